@@ -1,0 +1,3 @@
+"""spinscope: table-tennis spin measurement from a synchronised stereo camera pair."""
+
+__version__ = "0.1.0"
