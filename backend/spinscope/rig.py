@@ -174,7 +174,10 @@ def undistort_px(camera: Camera, px: ArrayLike, iterations: int = 20) -> FloatAr
         if np.all(np.abs(resid) < 1e-13):
             break
         j = _distortion_jacobian(xy, camera.dist)
-        xy = xy - np.linalg.solve(j, resid[..., None])[..., 0]
+        det = j[..., 0, 0] * j[..., 1, 1] - j[..., 0, 1] * j[..., 1, 0]
+        dx = (j[..., 1, 1] * resid[..., 0] - j[..., 0, 1] * resid[..., 1]) / det
+        dy = (j[..., 0, 0] * resid[..., 1] - j[..., 1, 0] * resid[..., 0]) / det
+        xy = xy - np.stack([dx, dy], axis=-1)
     return xy
 
 

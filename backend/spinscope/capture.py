@@ -1,0 +1,259 @@
+"""The capture folder of FORMATS.md: ``capture.json`` plus the two frame streams.
+
+A stream is a folder of images (sorted by file name) or one video file. Frames
+are read lazily, one index at a time, so a 500-frame recording never has to sit
+in memory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .rig import Rig, RigError, load_rig, rig_to_dict
+
+CAPTURE_FORMAT = "spinscope-capture/1"
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
+Image = NDArray[np.uint8]
+
+
+class CaptureError(ValueError):
+    """A capture folder that cannot be read; the message says what and where."""
+
+
+@dataclass(frozen=True)
+class ServeInfo:
+    """The serve machine's settings for this capture (FORMATS.md ``serve``)."""
+
+    top: float | None = None
+    bottom: float | None = None
+    angle_deg: float | None = None
+    player: str = ""
+    note: str = ""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"top": self.top, "bottom": self.bottom,
+                               "angle_deg": self.angle_deg, "player": self.player,
+                               "note": self.note}
+        out.update(self.extra)
+        return out
+
+
+@dataclass(frozen=True)
+class CaptureMeta:
+    """Parsed ``capture.json``. ``timestamps`` maps view → (N,) seconds or is None."""
+
+    fps: float
+    frame_count: int
+    left: str = "left"
+    right: str = "right"
+    rig: str | Mapping[str, Any] = "rig.json"
+    timestamps: dict[str, NDArray[np.float64]] | None = None
+    serve: ServeInfo | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def frame_times(self, view: str = "left") -> NDArray[np.float64]:
+        if self.timestamps is not None and view in self.timestamps:
+            return self.timestamps[view]
+        return np.arange(self.frame_count) / self.fps
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"format": CAPTURE_FORMAT, "fps": self.fps,
+                               "frame_count": self.frame_count, "left": self.left,
+                               "right": self.right, "rig": self.rig}
+        if self.timestamps is not None:
+            out["timestamps"] = {k: np.round(v, 9).tolist() for k, v in self.timestamps.items()}
+        if self.serve is not None:
+            out["serve"] = self.serve.to_dict()
+        out.update(self.extra)
+        return out
+
+
+def parse_capture_meta(obj: Any) -> CaptureMeta:
+    """Validate a parsed ``capture.json`` object."""
+    if not isinstance(obj, Mapping):
+        raise CaptureError("capture.json: must hold a JSON object")
+    if obj.get("format") != CAPTURE_FORMAT:
+        raise CaptureError(f"capture.json: format must be '{CAPTURE_FORMAT}', "
+                           f"got {obj.get('format')!r}")
+    for key in ("fps", "frame_count"):
+        if key not in obj:
+            raise CaptureError(f"capture.json: missing key '{key}'")
+    try:
+        fps = float(obj["fps"])
+        count = int(obj["frame_count"])
+    except (TypeError, ValueError) as exc:
+        raise CaptureError(f"capture.json: fps and frame_count must be numbers ({exc})") from exc
+    if not (math.isfinite(fps) and fps > 0):
+        raise CaptureError(f"capture.json: fps must be positive, got {obj['fps']}")
+    if count <= 0 or count != obj["frame_count"]:
+        raise CaptureError(f"capture.json: frame_count must be a positive integer, "
+                           f"got {obj['frame_count']}")
+    ts = None
+    if obj.get("timestamps") is not None:
+        ts = {}
+        for view, arr in obj["timestamps"].items():
+            a = np.asarray(arr, dtype=float)
+            if a.ndim != 1 or not np.all(np.isfinite(a)):
+                raise CaptureError(f"capture.json: timestamps.{view} must be a list of seconds")
+            if len(a) != count:
+                raise CaptureError(f"capture.json: timestamps.{view} has {len(a)} entries, "
+                                   f"frame_count is {count}")
+            if np.any(np.diff(a) <= 0):
+                raise CaptureError(f"capture.json: timestamps.{view} must increase")
+            ts[view] = a
+    serve = None
+    if isinstance(obj.get("serve"), Mapping):
+        s = obj["serve"]
+        known = {"top", "bottom", "angle_deg", "player", "note"}
+
+        def num(k: str) -> float | None:
+            v = s.get(k)
+            return None if v is None else float(v)
+
+        serve = ServeInfo(num("top"), num("bottom"), num("angle_deg"),
+                          str(s.get("player") or ""), str(s.get("note") or ""),
+                          {k: v for k, v in s.items() if k not in known})
+    rig = obj.get("rig", "rig.json")
+    if not isinstance(rig, str | Mapping):
+        raise CaptureError("capture.json: rig must be a path or an inline rig object")
+    known_top = {"format", "fps", "frame_count", "left", "right", "rig", "timestamps", "serve"}
+    return CaptureMeta(fps=fps, frame_count=count, left=str(obj.get("left", "left")),
+                       right=str(obj.get("right", "right")), rig=rig, timestamps=ts,
+                       serve=serve, extra={k: v for k, v in obj.items() if k not in known_top})
+
+
+class FrameStream(Protocol):
+    """Random access to one camera's frames."""
+
+    def __len__(self) -> int: ...
+
+    def read(self, index: int) -> Image: ...
+
+
+class ImageFolderStream:
+    """Frames from a folder of image files, sorted by name."""
+
+    def __init__(self, folder: Path):
+        if not folder.is_dir():
+            raise CaptureError(f"capture: frame folder {folder} does not exist")
+        self.folder = folder
+        self.files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self.files:
+            raise CaptureError(f"capture: no image files in {folder}")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def read(self, index: int) -> Image:
+        path = self.files[index]
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise CaptureError(f"capture: cannot read frame {index} ({path}): not an image "
+                               f"OpenCV can decode, or the file is damaged")
+        return img
+
+
+class VideoStream:
+    """Frames from a video file; sequential reads are fast, seeks are honoured."""
+
+    def __init__(self, path: Path):
+        if not path.is_file():
+            raise CaptureError(f"capture: video file {path} does not exist")
+        self.path = path
+        self.cap = cv2.VideoCapture(str(path))
+        if not self.cap.isOpened():
+            raise CaptureError(f"capture: OpenCV cannot open the video {path}")
+        self.count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.next_index = 0
+
+    def __len__(self) -> int:
+        return self.count
+
+    def read(self, index: int) -> Image:
+        if index != self.next_index:
+            self.cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, img = self.cap.read()
+        if not ok or img is None:
+            raise CaptureError(f"capture: cannot decode frame {index} of {self.path}")
+        self.next_index = index + 1
+        return np.asarray(img, dtype=np.uint8)
+
+
+def open_stream(base: Path, name: str) -> FrameStream:
+    path = (base / name).resolve()
+    if path.is_dir():
+        return ImageFolderStream(path)
+    if path.is_file():
+        return VideoStream(path)
+    raise CaptureError(f"capture: '{name}' is neither a frame folder nor a video file in {base}")
+
+
+@dataclass
+class Capture:
+    """An opened capture: metadata, rig and both frame streams."""
+
+    folder: Path
+    meta: CaptureMeta
+    rig: Rig
+    left: FrameStream
+    right: FrameStream
+
+    @property
+    def frame_count(self) -> int:
+        return min(len(self.left), len(self.right), self.meta.frame_count)
+
+    def stream(self, view: str) -> FrameStream:
+        return self.left if view == "left" else self.right
+
+    def frames(self) -> Iterator[tuple[int, Image, Image]]:
+        for i in range(self.frame_count):
+            yield i, self.left.read(i), self.right.read(i)
+
+
+def open_capture(folder: str | Path) -> Capture:
+    """Open and check a capture folder; raises :class:`CaptureError` with the reason."""
+    base = Path(folder)
+    meta_path = base / "capture.json"
+    if not meta_path.is_file():
+        raise CaptureError(f"capture: {base} has no capture.json — is this a capture folder?")
+    try:
+        obj = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise CaptureError(f"capture.json: not valid JSON ({exc})") from exc
+    meta = parse_capture_meta(obj)
+    try:
+        rig = load_rig(meta.rig if isinstance(meta.rig, Mapping) else base / meta.rig)
+    except RigError as exc:
+        raise CaptureError(str(exc)) from exc
+    left = open_stream(base, meta.left)
+    right = open_stream(base, meta.right)
+    if len(left) != len(right):
+        raise CaptureError(f"capture: left has {len(left)} frames but right has {len(right)}; "
+                           f"frame i of both streams must be the same instant")
+    if len(left) != meta.frame_count:
+        raise CaptureError(f"capture: capture.json says frame_count {meta.frame_count} but the "
+                           f"streams hold {len(left)} frames")
+    return Capture(base, meta, rig, left, right)
+
+
+def frame_path(folder: str | Path, view: str, index: int, suffix: str = ".png") -> Path:
+    return Path(folder) / view / f"{index:06d}{suffix}"
+
+
+def write_capture_json(folder: str | Path, meta: CaptureMeta, rig: Rig | None = None) -> None:
+    """Write ``capture.json`` (and ``rig.json`` when the meta names a rig file)."""
+    base = Path(folder)
+    base.mkdir(parents=True, exist_ok=True)
+    if rig is not None and isinstance(meta.rig, str):
+        (base / meta.rig).write_text(json.dumps(rig_to_dict(rig), indent=2) + "\n")
+    (base / "capture.json").write_text(json.dumps(meta.to_dict(), indent=2) + "\n")

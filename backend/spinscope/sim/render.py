@@ -1,0 +1,412 @@
+"""Stereo renderer: what each camera of a rig records while the ball flies.
+
+Geometry is exact: every pixel's ray comes from the lens model (undistortion
+of the raw pixel), so the table, the net and the ball are seen through the
+rig's distortion as the real cameras see them. The static hall is ray-traced
+once per camera; per frame only the ball (ray–sphere intersections over a
+super-sampled window, several time samples across the exposure for motion blur
+of both translation and rotation) and the moving distractor are drawn, then
+mains flicker, sensor noise and the optional Bayer/JPEG stages are applied.
+
+Images are BGR uint8 (OpenCV order).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import ndtri
+
+from spinscope.rig import (
+    NET_HEIGHT_M,
+    TABLE_LENGTH_M,
+    TABLE_WIDTH_M,
+    Rig,
+    View,
+    project,
+    undistort_px,
+)
+
+from . import scene
+from .physics import Flight
+
+FloatArray = NDArray[np.float64]
+
+BALL_COLOURS_BGR = {"orange": (0.06, 0.38, 0.97), "white": (0.90, 0.90, 0.87)}
+MARKER_BGR = (0.05, 0.05, 0.06)
+LIGHT_DIR = np.array([0.25, 0.1, 1.0]) / np.linalg.norm([0.25, 0.1, 1.0])
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """Everything about the look of a capture that is not geometry.
+
+    Sizes in metres, times in seconds. ``flicker`` is the peak relative
+    brightness swing of the mains-powered lights (100 Hz for 50 Hz mains),
+    ``noise_sigma`` the read noise in DN, ``shot_gain`` the photon-noise
+    variance per DN of signal.
+    """
+
+    exposure_s: float = 1.0e-3
+    ball_colour: str = "orange"
+    dot_diameter_m: float = 0.010
+    x_size_m: float = 0.011  # tip-to-tip length of each X arm
+    x_line_m: float = 0.0025
+    flicker: float = 0.12
+    flicker_hz: float = 100.0
+    noise_sigma: float = 1.5
+    shot_gain: float = 0.04
+    bayer: bool = False
+    jpeg_quality: int | None = None
+    distractor: bool = False
+    orange_object: bool = False
+    brightness: float = 1.0
+
+
+# ---------------------------------------------------------------------------
+# Ray helpers
+
+
+def pixel_rays(rig: Rig, view: View, px: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Camera centre (3,) and unit world ray directions (..., 3) for raw pixels (..., 2)."""
+    shape = px.shape[:-1]
+    xy = undistort_px(rig.camera(view), px.reshape(-1, 2))
+    d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    world_from_cam = rig.cam_from_world(view).inverse()
+    d = d_cam @ world_from_cam.R.T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return world_from_cam.t, d.reshape(*shape, 3)
+
+
+def _ray_box(o: FloatArray, d: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Distance along rays (N,3) to an axis-aligned box, inf where missed."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        t1 = (lo - o) * inv
+        t2 = (hi - o) * inv
+    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+    hit = (tmax >= np.maximum(tmin, 0)) & (tmin > 0)
+    return np.where(hit, tmin, np.inf)
+
+
+# ---------------------------------------------------------------------------
+# The static hall
+
+
+@dataclass(frozen=True)
+class Background:
+    """Linear radiance (H,W,3) float32 BGR and ray depth (H,W) of the static hall."""
+
+    radiance: NDArray[np.float32]
+    depth_m: NDArray[np.float32]
+
+
+def render_background(rig: Rig, view: View, appearance: Appearance) -> Background:
+    """Ray-trace floor, walls, table with its lines, net, machine (and the orange box)."""
+    W, H = rig.image_size
+    uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    o, d = pixel_rays(rig, view, np.stack([uu, vv], axis=-1))
+    d = d.reshape(-1, 3)
+    n = len(d)
+    depth = np.full(n, np.inf)
+    col = np.zeros((n, 3))
+
+    def paint(t: FloatArray, colour: FloatArray | tuple[float, float, float]) -> None:
+        closer = t < depth
+        depth[closer] = t[closer]
+        c = np.broadcast_to(np.asarray(colour, dtype=float), (n, 3)) if np.ndim(colour) == 1 \
+            else np.asarray(colour)
+        col[closer] = c[closer]
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Walls: far and sides, a dark curtain with a faint vertical gradient.
+        for axis, plane in ((0, scene.FAR_WALL_X), (1, scene.SIDE_WALL_Y[0]),
+                            (1, scene.SIDE_WALL_Y[1])):
+            t = (plane - o[axis]) / d[:, axis]
+            t = np.where(t > 0, t, np.inf)
+            z = o[2] + t * d[:, 2]
+            shade = np.clip(0.20 + 0.05 * (z + 0.76), 0.15, 0.35)[:, None]
+            paint(t, np.array([0.30, 0.24, 0.20]) * shade / 0.25)
+        # Floor: sports flooring with planks.
+        t = (scene.FLOOR_Z - o[2]) / d[:, 2]
+        t = np.where(t > 0, t, np.inf)
+        x = o[0] + t * d[:, 0]
+        y = o[1] + t * d[:, 1]
+        plank = 0.9 + 0.1 * np.sin(np.floor(y / 0.12) * 12.9898) ** 2
+        under = (x > -0.05) & (x < TABLE_LENGTH_M + 0.05) & (y > -0.05) & (y < TABLE_WIDTH_M + 0.05)
+        floor = np.array([0.10, 0.16, 0.33]) * (plank * np.where(under, 0.45, 1.0))[:, None]
+        paint(t, floor)
+        # Table top with white 2 cm edge lines and the 3 mm centre line.
+        t = -o[2] / d[:, 2]
+        t = np.where(t > 0, t, np.inf)
+        x = o[0] + t * d[:, 0]
+        y = o[1] + t * d[:, 1]
+        on = (x >= 0) & (x <= TABLE_LENGTH_M) & (y >= 0) & (y <= TABLE_WIDTH_M)
+        line = ((x < 0.02) | (x > TABLE_LENGTH_M - 0.02) | (y < 0.02) | (y > TABLE_WIDTH_M - 0.02)
+                | (np.abs(y - TABLE_WIDTH_M / 2) < 0.0015))
+        table = np.where(line[:, None], [0.85, 0.85, 0.85], [0.32, 0.14, 0.06])
+        paint(np.where(on, t, np.inf), table)
+        # Table edge (the 25 mm thick top, seen at the near end and the sides).
+        t_edge = _ray_box(np.broadcast_to(o, (n, 3)), d, np.array([0.0, 0.0, -0.025]),
+                          np.array([TABLE_LENGTH_M, TABLE_WIDTH_M, -1e-4]))
+        paint(t_edge, (0.12, 0.06, 0.03))
+        # Serve machine.
+        lo, hi = scene.MACHINE_BOX
+        paint(_ray_box(np.broadcast_to(o, (n, 3)), d, lo, hi), (0.09, 0.09, 0.10))
+        if appearance.orange_object:
+            lo, hi = scene.ORANGE_BOX
+            tb = _ray_box(np.broadcast_to(o, (n, 3)), d, lo, hi)
+            ob = np.broadcast_to(np.array(BALL_COLOURS_BGR["orange"]) * 0.9, (n, 3))
+            paint(tb, ob)
+        # Net: a dark mesh (half transparent) with a white 15 mm tape on top.
+        t = (TABLE_LENGTH_M / 2 - o[0]) / d[:, 0]
+        y = o[1] + t * d[:, 1]
+        z = o[2] + t * d[:, 2]
+        in_net = (t > 0) & (y > -0.1525) & (y < TABLE_WIDTH_M + 0.1525) & (z > 0) \
+            & (z < NET_HEIGHT_M)
+        front = in_net & (t < depth)
+        tape = z > NET_HEIGHT_M - 0.015
+        col[front & tape] = 0.9
+        mesh = front & ~tape
+        col[mesh] = 0.45 * col[mesh] + 0.55 * np.array([0.05, 0.05, 0.05])
+    shade = 0.85 + 0.15 * np.clip(-d[:, 2], 0, 1)[:, None]  # gentle vignetting-like falloff
+    rad = (col * shade * appearance.brightness).reshape(H, W, 3).astype(np.float32)
+    rad = cv2.GaussianBlur(rad, (0, 0), 0.6)
+    return Background(rad, depth.reshape(H, W).astype(np.float32))
+
+
+# ---------------------------------------------------------------------------
+# The ball
+
+
+def exposure_samples(rate_rps: float, speed_px_per_s: float, exposure_s: float) -> int:
+    """Time samples so that one step moves ≤ 0.5 px and turns ≤ 12°."""
+    turn = rate_rps * 360.0 * exposure_s / 12.0
+    move = speed_px_per_s * exposure_s / 0.5
+    return int(np.clip(math.ceil(max(turn, move, 1.0)), 3, 48))
+
+
+def ball_colour_bgr(normals_body: FloatArray, normals_world: FloatArray,
+                    appearance: Appearance, radius_m: float) -> FloatArray:
+    """Shaded colour (N,3) of ball surface points from their body and world normals.
+
+    Body frame: the dot marker is centred on +z, the X on −z with its arms
+    along the body's x = ±y diagonals.
+    """
+    base = np.broadcast_to(np.array(BALL_COLOURS_BGR[appearance.ball_colour]),
+                           normals_body.shape).copy()
+    qz = normals_body[:, 2]
+    cos_dot = math.cos(math.asin(min(appearance.dot_diameter_m / 2 / radius_m, 0.99)))
+    is_dot = qz > cos_dot
+    a = normals_body[:, 0] * radius_m
+    b = normals_body[:, 1] * radius_m
+    half = appearance.x_line_m / 2
+    arm = (np.abs(a - b) / math.sqrt(2) < half) | (np.abs(a + b) / math.sqrt(2) < half)
+    is_x = (qz < 0) & arm & (np.hypot(a, b) < appearance.x_size_m / 2)
+    base[is_dot | is_x] = MARKER_BGR
+    lambert = np.clip(normals_world @ LIGHT_DIR, 0.0, 1.0)
+    shade = 0.30 + 0.80 * lambert
+    return np.asarray(base * shade[:, None], dtype=float)
+
+
+def draw_ball(
+    radiance: NDArray[np.float32],
+    rig: Rig,
+    view: View,
+    flight: Flight,
+    t_launch: float,
+    t_mid: float,
+    appearance: Appearance,
+    supersample: int = 3,
+) -> bool:
+    """Composite the ball (exposure centred at ``t_mid``) into ``radiance`` in place.
+
+    Returns whether any part of the ball was drawn.
+    """
+    r = rig.ball_radius_m
+    e = appearance.exposure_s
+    t0, t1 = t_mid - e / 2, t_mid + e / 2
+    ft0, ft1 = t0 - t_launch, t1 - t_launch
+    if ft1 <= 0 or ft0 >= flight.t_end:
+        return False
+    # Coarse look to size the time sampling and the window.
+    probe = np.linspace(max(ft0, 0.0), min(ft1, flight.t_end), 3)
+    pos = np.array([flight.state(t)[0] for t in probe])
+    px = project(rig, pos, view)
+    if not np.all(np.isfinite(px)):
+        return False
+    cam = rig.cam_from_world(view)
+    depth = cam.apply(pos)[:, 2]
+    f = rig.camera(view).K[0, 0]
+    rad_px = f * r / depth.min() * 1.15 + 2.0
+    W, H = rig.image_size
+    x0 = int(math.floor(px[:, 0].min() - rad_px))
+    x1 = int(math.ceil(px[:, 0].max() + rad_px))
+    y0 = int(math.floor(px[:, 1].min() - rad_px))
+    y1 = int(math.ceil(px[:, 1].max() + rad_px))
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if x1 <= x0 or y1 <= y0:
+        return False
+    s = supersample
+    sub = (np.arange(s) + 0.5) / s - 0.5
+    us = (np.arange(x0, x1)[:, None] + sub[None, :]).ravel()
+    vs = (np.arange(y0, y1)[:, None] + sub[None, :]).ravel()
+    uu, vv = np.meshgrid(us, vs)
+    o, d = pixel_rays(rig, view, np.stack([uu, vv], axis=-1).reshape(-1, 2))
+    h, w = y1 - y0, x1 - x0
+    bg = np.repeat(np.repeat(radiance[y0:y1, x0:x1].astype(float), s, axis=0), s, axis=1)
+    bg = bg.reshape(-1, 3)
+    speed_px = float(np.linalg.norm(px[-1] - px[0])) / max(e, 1e-9)
+    rate = float(np.linalg.norm(flight.state(max(min(t_mid - t_launch, flight.t_end), 0))[2]))
+    n_t = exposure_samples(rate / (2 * math.pi), speed_px, e)
+    times = t0 + e * (np.arange(n_t) + 0.5) / n_t
+    acc = np.zeros_like(bg)
+    drawn = False
+    for tt in times:
+        ft = tt - t_launch
+        if ft < 0 or ft > flight.t_end:
+            acc += bg
+            continue
+        p, _v, _w, rot = flight.state(ft)
+        oc = o - p
+        b = d @ oc
+        c = oc @ oc - r * r
+        disc = b * b - c
+        hit = disc > 0
+        colour = bg.copy()
+        if np.any(hit):
+            drawn = True
+            th = -b[hit] - np.sqrt(disc[hit])
+            nw = (o + th[:, None] * d[hit] - p) / r
+            nb = rot.inv().apply(nw)
+            colour[hit] = ball_colour_bgr(nb, nw, appearance, r)
+        acc += colour
+    if not drawn:
+        return False
+    img = (acc / n_t).reshape(h, s, w, s, 3).mean(axis=(1, 3))
+    radiance[y0:y1, x0:x1] = img.astype(np.float32)
+    return True
+
+
+# ---------------------------------------------------------------------------
+# The moving distractor
+
+
+def person_polygons(t: float, rig: Rig, view: View) -> list[NDArray[np.int32]]:
+    """Pixel polygons of a person walking along the far wall at time t."""
+    x = TABLE_LENGTH_M + 1.6
+    y = -1.2 + 1.1 * t  # walks across at 1.1 m/s
+    fz = scene.FLOOR_Z
+    swing = 0.25 * math.sin(2 * math.pi * 0.9 * t)
+    parts = []
+    # torso (0.45 wide, 0.95..1.50 high), head, two legs, two arms; all in plane x.
+    def rect(yc: float, z0: float, z1: float, half_w: float, lean: float = 0.0) -> FloatArray:
+        return np.array([[x, yc - half_w, fz + z0], [x, yc + half_w, fz + z0],
+                         [x, yc + half_w + lean, fz + z1], [x, yc - half_w + lean, fz + z1]])
+    parts.append(rect(y, 0.85, 1.50, 0.22))
+    ang = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+    parts.append(np.stack([np.full(20, x), y + 0.11 * np.cos(ang),
+                           fz + 1.62 + 0.12 * np.sin(ang)], axis=1))
+    parts.append(rect(y - 0.1, 0.0, 0.88, 0.07, lean=-swing * 0.5))
+    parts.append(rect(y + 0.1, 0.0, 0.88, 0.07, lean=swing * 0.5))
+    parts.append(rect(y - 0.27, 0.80, 1.45, 0.05, lean=swing))
+    parts.append(rect(y + 0.27, 0.80, 1.45, 0.05, lean=-swing))
+    out = []
+    for poly in parts:
+        px = project(rig, poly, view)
+        if np.all(np.isfinite(px)):
+            out.append(np.round(px * 16).astype(np.int32))
+    return out
+
+
+def draw_person(radiance: NDArray[np.float32], depth: NDArray[np.float32], rig: Rig,
+                view: View, t: float) -> None:
+    """Draw the walking person where the static hall behind them is farther away."""
+    polys = person_polygons(t, rig, view)
+    if not polys:
+        return
+    H, W = depth.shape
+    mask = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(mask[:, :], polys[:1] + polys[2:], 255, lineType=cv2.LINE_AA, shift=4)
+    head = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(head, polys[1:2], 255, lineType=cv2.LINE_AA, shift=4)
+    person_depth = float(np.linalg.norm(rig.camera_center_world(view)
+                                        - [TABLE_LENGTH_M + 1.6, 0.7, -0.2]))
+    behind = depth > person_depth
+    for m, colour in ((mask, (0.16, 0.10, 0.08)), (head, (0.35, 0.45, 0.62))):
+        a = (m.astype(np.float32) / 255.0) * behind
+        ys, xs = np.nonzero(a)
+        if len(ys) == 0:
+            continue
+        sl = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
+        aa = a[sl][..., None]
+        radiance[sl] = radiance[sl] * (1 - aa) + np.array(colour, np.float32) * aa
+
+
+# ---------------------------------------------------------------------------
+# Sensor
+
+
+def flicker_gain(t: float, appearance: Appearance, phase: float) -> FloatArray:
+    """Per-channel (B,G,R) brightness gain at time t, averaged over the exposure.
+
+    Lamps on different mains phases give the channels slightly different phases,
+    so colour changes too. Integrating sin over the exposure scales the swing by
+    sinc(f·e).
+    """
+    f = appearance.flicker_hz
+    e = appearance.exposure_s
+    damp = np.sinc(f * e)
+    offsets = np.array([0.0, 0.35, 0.7])
+    return np.asarray(1.0 + appearance.flicker * damp
+                      * np.sin(2 * math.pi * f * t + phase + offsets), dtype=float)
+
+
+class Sensor:
+    """Turns radiance into recorded 8-bit BGR frames: gain, noise, Bayer, JPEG."""
+
+    def __init__(self, appearance: Appearance, rng: np.random.Generator):
+        self.a = appearance
+        self.rng = rng
+        # Noise by table lookup: value = clip(I + σ(I)·z_u), z_u 256 normal quantiles.
+        z = ndtri((np.arange(256) + 0.5) / 256.0)
+        levels = np.arange(256, dtype=float)[:, None]
+        sigma = np.sqrt(appearance.noise_sigma**2 + appearance.shot_gain * levels)
+        self.lut = np.clip(np.round(levels + sigma * z[None, :]), 0, 255).astype(np.uint8).ravel()
+        # Auto gain: a longer exposure is brighter, the camera's gain makes up half.
+        self.level = 255.0 * 0.62 * math.sqrt(appearance.exposure_s / 1.0e-3)
+
+    def record(self, radiance: NDArray[np.float32], gain_bgr: FloatArray) -> NDArray[np.uint8]:
+        g = np.diag(gain_bgr * self.level).astype(np.float32)
+        img = cv2.convertScaleAbs(cv2.transform(radiance, g))  # saturating cast to uint8
+        if self.a.bayer:
+            mosaic = self._noise(_bayer_mosaic(img))
+            img = cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR)
+        else:
+            img = self._noise(img)
+        if self.a.jpeg_quality is not None:
+            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.a.jpeg_quality])
+            assert ok
+            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        return np.asarray(img, dtype=np.uint8)
+
+    def _noise(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        u = np.frombuffer(self.rng.bytes(img.size), dtype=np.uint8).reshape(img.shape)
+        idx = (img.astype(np.uint16) << 8) | u
+        return np.asarray(self.lut[idx], dtype=np.uint8)
+
+
+def _bayer_mosaic(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """Single-channel mosaic, B at (0,0), R at (1,1): OpenCV's BayerRG2BGR undoes it."""
+    h, w = img.shape[:2]
+    m = np.empty((h, w), np.uint8)
+    m[0::2, 0::2] = img[0::2, 0::2, 0]  # B
+    m[0::2, 1::2] = img[0::2, 1::2, 1]  # G
+    m[1::2, 0::2] = img[1::2, 0::2, 1]  # G
+    m[1::2, 1::2] = img[1::2, 1::2, 2]  # R
+    return m

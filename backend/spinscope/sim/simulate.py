@@ -1,0 +1,370 @@
+"""Simulate one serve: flight, both cameras' frames, and the ground truth.
+
+:func:`simulate_capture` writes a capture folder per FORMATS.md and its truth as
+``<folder>.truth.json`` beside it (never inside, so nothing that analyses the
+capture can read it). :func:`render_frames` yields the same frames in memory
+for the service's simulated camera.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from spinscope.capture import CaptureMeta, ServeInfo, frame_path, write_capture_json
+from spinscope.rig import (
+    TABLE_CORNERS_WORLD,
+    Camera,
+    Pose,
+    Rig,
+    View,
+    project,
+    with_world_from_left,
+    world_from_corners,
+)
+
+from . import machine
+from .physics import Flight, FlightParams, simulate_flight
+from .render import Appearance, Background, Sensor, draw_ball, draw_person, flicker_gain
+from .render import render_background as _render_background
+from .scene import RigPlacement, place_rig
+
+FloatArray = NDArray[np.float64]
+TRUTH_FORMAT = "spinscope-truth/1"
+
+
+@dataclass(frozen=True)
+class CalibrationError:
+    """How far the written ``rig.json`` is from the true cameras."""
+
+    focal_rel: float = 0.0  # e.g. 0.005 = focal lengths 0.5 % off
+    principal_px: float = 0.0  # principal point shifted by this many pixels
+    rotation_deg: float = 0.0  # stereo rotation off by this angle
+    click_px: float = 0.0  # noise of the clicked table corners
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a simulated serve (all knobs recorded in the truth)."""
+
+    top: float = 8.0
+    bottom: float = 2.0
+    angle_deg: float = 0.0
+    direction_deg: float = 0.0
+    bounce_x: float = 0.7  # < 0: a long serve that never touches the table
+    spin_scale: float = 1.0
+    fps: float = 226.0
+    frames: int = 500
+    t_launch: float = 0.12
+    seed: int = 0
+    trigger_skew_s: float = 0.0  # right camera exposes this much later
+    placement: RigPlacement = RigPlacement()
+    flight: FlightParams = field(default_factory=FlightParams)
+    appearance: Appearance = Appearance()
+    calibration_error: CalibrationError = CalibrationError()
+    player: str = ""
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class SimResult:
+    capture_dir: Path
+    truth_path: Path
+    truth: dict[str, Any]
+
+
+def _seeds(seed: int) -> dict[str, int]:
+    ss = np.random.SeedSequence(seed)
+    names = ["machine", "orientation", "flicker", "left", "right", "calib"]
+    return {n: int(s.generate_state(1)[0]) for n, s in zip(names, ss.spawn(len(names)),
+                                                          strict=True)}
+
+
+def plan_flight(config: SimConfig, rig_true: Rig) -> tuple[machine.Launch, Flight, Rotation]:
+    """Solve the launch and integrate the flight (deterministic for a seed)."""
+    seeds = _seeds(config.seed)
+    params = replace(config.flight, radius_m=rig_true.ball_radius_m)
+    launch = machine.launch(config.top, config.bottom, config.angle_deg, params,
+                            direction_deg=config.direction_deg, bounce_x=config.bounce_x,
+                            rng=np.random.default_rng(seeds["machine"]),
+                            spin_scale=config.spin_scale)
+    rot0 = Rotation.random(random_state=seeds["orientation"])
+    flight = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, params,
+                             rot0=rot0, t_max=3.0)
+    return launch, flight, rot0
+
+
+def written_rig(rig_true: Rig, err: CalibrationError, seed: int) -> Rig:
+    """The ``rig.json`` a user would have: calibration error and clicked corners applied."""
+    rng = np.random.default_rng(seed)
+    corners = {v: project(rig_true, TABLE_CORNERS_WORLD, v) for v in ("left", "right")}
+    if err == CalibrationError():
+        return Rig(image_size=rig_true.image_size, left=rig_true.left, right=rig_true.right,
+                   R=rig_true.R, T=rig_true.T, world_from_left=rig_true.world_from_left,
+                   ball_radius_m=rig_true.ball_radius_m, table_corners_px=corners)
+
+    def cam(c: Camera) -> Camera:
+        K = c.K.copy()
+        K[0, 0] *= 1 + err.focal_rel * rng.choice([-1, 1])
+        K[1, 1] *= 1 + err.focal_rel * rng.choice([-1, 1])
+        ang = rng.uniform(0, 2 * math.pi)
+        K[0, 2] += err.principal_px * math.cos(ang)
+        K[1, 2] += err.principal_px * math.sin(ang)
+        return Camera(K, c.dist)
+
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    dR = Rotation.from_rotvec(axis * math.radians(err.rotation_deg)).as_matrix()
+    clicks = {v: c + rng.normal(scale=err.click_px, size=c.shape) if err.click_px else c
+              for v, c in corners.items()}
+    rig = Rig(image_size=rig_true.image_size, left=cam(rig_true.left), right=cam(rig_true.right),
+              R=dR @ rig_true.R, T=rig_true.T, world_from_left=rig_true.world_from_left,
+              ball_radius_m=rig_true.ball_radius_m, table_corners_px=clicks)
+    # As the rig set-up does: the world frame comes from the clicked corners.
+    fit = world_from_corners(rig, clicks["left"], clicks["right"], limit_mm=1e9)
+    return with_world_from_left(rig, fit.world_from_left)
+
+
+class ViewRenderer:
+    """Renders one camera's frames of one serve (one per process when writing)."""
+
+    def __init__(self, config: SimConfig, rig_true: Rig, view: View, flight: Flight):
+        self.config = config
+        self.rig = rig_true
+        self.view = view
+        self.flight = flight
+        seeds = _seeds(config.seed)
+        self.background: Background = _background(rig_true, view, config.appearance)
+        self.sensor = Sensor(config.appearance, np.random.default_rng(seeds[view]))
+        self.flicker_phase = float(np.random.default_rng(seeds["flicker"]).uniform(0, 2 * math.pi))
+        self.skew = config.trigger_skew_s if view == "right" else 0.0
+
+    def frame(self, i: int) -> NDArray[np.uint8]:
+        c = self.config
+        t_mid = i / c.fps + self.skew
+        rad = self.background.radiance
+        need_copy = True
+        if c.appearance.distractor:
+            rad = rad.copy()
+            need_copy = False
+            draw_person(rad, self.background.depth_m, self.rig, self.view, t_mid)
+        ft = t_mid - c.t_launch
+        if -c.appearance.exposure_s < ft < self.flight.t_end + c.appearance.exposure_s:
+            if need_copy:
+                rad = rad.copy()
+            draw_ball(rad, self.rig, self.view, self.flight, c.t_launch, t_mid, c.appearance)
+        return self.sensor.record(rad, flicker_gain(t_mid, c.appearance, self.flicker_phase))
+
+
+_BG_CACHE: dict[tuple[Any, ...], Background] = {}
+
+
+def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
+    key = (view, rig.image_size, rig.world_from_left.R.tobytes(), rig.world_from_left.t.tobytes(),
+           rig.camera(view).K.tobytes(), rig.camera(view).dist.tobytes(), rig.R.tobytes(),
+           rig.T.tobytes(), appearance.orange_object, appearance.brightness)
+    if key not in _BG_CACHE:
+        if len(_BG_CACHE) > 8:
+            _BG_CACHE.clear()
+        _BG_CACHE[key] = _render_background(rig, view, appearance)
+    return _BG_CACHE[key]
+
+
+def true_rig(config: SimConfig, rig: Rig | None = None) -> Rig:
+    return rig if rig is not None else place_rig(config.placement)
+
+
+def build_truth(config: SimConfig, rig_true: Rig, rig_written: Rig, launch: machine.Launch,
+                flight: Flight, capture_name: str) -> dict[str, Any]:
+    """The truth file's content (FORMATS.md ``spinscope-truth/1`` plus our metadata)."""
+    r = rig_true.ball_radius_m
+    W, H = rig_true.image_size
+    n = config.frames
+    t_end = flight.t_end
+    frames = []
+    phases: list[int] = []
+    for i in range(n):
+        entry: dict[str, Any] = {"frame": i, "t": round(i / config.fps, 9)}
+        px: dict[str, Any] = {}
+        in_view: dict[str, bool] = {}
+        dot_vis: dict[str, bool] = {}
+        x_vis: dict[str, bool] = {}
+        for view in ("left", "right"):
+            t_mid = i / config.fps + (config.trigger_skew_s if view == "right" else 0.0)
+            ft = t_mid - config.t_launch
+            p, _v, _w, rot = flight.state(min(max(ft, 0.0), t_end))
+            dot = rot.apply([0.0, 0.0, 1.0])
+            if view == "left":
+                entry["xyz"] = np.round(p, 6).tolist()
+                entry["dot"] = np.round(dot, 6).tolist()
+                phases.append(flight.segment_at(ft) if 0 <= ft <= t_end else -1)
+            uv = project(rig_true, p, view)[0]
+            c = rig_true.camera_center_world(view)
+            inside = bool(np.all(np.isfinite(uv)) and 0 <= uv[0] < W and 0 <= uv[1] < H)
+            flying = 0.0 <= ft <= t_end
+            in_view[view] = inside and flying
+            px[view] = np.round(uv, 3).tolist() if np.all(np.isfinite(uv)) else None
+            dot_vis[view] = bool(in_view[view] and np.dot(c - (p + r * dot), dot) > 0)
+            x_vis[view] = bool(in_view[view] and np.dot(c - (p - r * dot), -dot) > 0)
+        entry.update(px=px, in_view=in_view, dot_visible=dot_vis, x_visible=x_vis)
+        frames.append(entry)
+
+    bounce = None
+    segments = []
+    seg_frames: dict[int, list[int]] = {}
+    for i, ph in enumerate(phases):
+        if ph >= 0:
+            seg_frames.setdefault(ph, []).append(i)
+    bounces = flight.bounces
+    if bounces:
+        tb, pb = bounces[0]
+        bounce = {"frame": int(round((tb + config.t_launch) * config.fps)),
+                  "t": round(tb + config.t_launch, 9), "xyz": np.round(pb, 6).tolist()}
+    for k, name in enumerate(["pre_bounce", "post_bounce"]):
+        if k >= len(flight.segments) or (k == 1 and not bounces):
+            break
+        idx = [i for i in seg_frames.get(k, []) if bounce is None or
+               (i < bounce["frame"] if k == 0 else i > bounce["frame"])]
+        if not idx:
+            continue
+        omegas = np.array([flight.state(i / config.fps - config.t_launch)[2] for i in idx])
+        w = omegas.mean(axis=0)
+        rate = float(np.linalg.norm(w))
+        segments.append({
+            "phase": name, "frames": [idx[0], idx[-1]],
+            "omega_rad_s": np.round(w, 6).tolist(),
+            "spin_rps": round(rate / (2 * math.pi), 6),
+            "axis": np.round(w / rate, 6).tolist() if rate > 0 else None,
+            "omega_start_rad_s": np.round(flight.segments[k].omega0_rad_s, 6).tolist(),
+        })
+    app = asdict(config.appearance)
+    return {
+        "format": TRUTH_FORMAT,
+        "capture": capture_name,
+        "fps": config.fps,
+        "ball_radius_m": r,
+        "serve": {"top": config.top, "bottom": config.bottom, "angle_deg": config.angle_deg},
+        "world_from_left": {"R": np.round(rig_true.world_from_left.R, 10).tolist(),
+                            "t": np.round(rig_true.world_from_left.t, 10).tolist()},
+        "frames": frames,
+        "bounce": bounce,
+        "segments": segments,
+        # Beyond FORMATS.md: every knob, so a benchmark can say what it varied.
+        "realism": {
+            "appearance": app,
+            "trigger_skew_s": config.trigger_skew_s,
+            "calibration_error": asdict(config.calibration_error),
+            "placement": asdict(config.placement),
+            "seed": config.seed,
+            "t_launch_s": config.t_launch,
+            "spin_scale": config.spin_scale,
+        },
+        "flight": {**asdict(flight.params),
+                   "ended_by": [s.ended_by for s in flight.segments]},
+        "launch": {"position": launch.position.tolist(), "velocity": launch.velocity.tolist(),
+                   "omega_rad_s": launch.omega_rad_s.tolist(),
+                   "elevation_deg": launch.elevation_deg, "bounce_x": launch.target_bounce_x},
+        "true_rig_differs_from_file": rig_written is not rig_true
+        and config.calibration_error != CalibrationError(),
+    }
+
+
+def png_params(level: int = 1) -> list[int]:
+    """Fast PNG settings for noisy frames: SUB filter + Huffman (≈ 40 ms, 2 MB a frame)."""
+    return [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+
+
+def _write_view(config: SimConfig, rig_true: Rig, view: View, launch: machine.Launch,
+                rot0: Rotation, out_dir: str, png_level: int) -> int:
+    params = replace(config.flight, radius_m=rig_true.ball_radius_m)
+    flight = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, params,
+                             rot0=rot0, t_max=3.0)
+    cv2.setNumThreads(1)
+    renderer = ViewRenderer(config, rig_true, view, flight)
+    (Path(out_dir) / view).mkdir(parents=True, exist_ok=True)
+    for i in range(config.frames):
+        img = renderer.frame(i)
+        ok = cv2.imwrite(str(frame_path(out_dir, view, i)), img, png_params(png_level))
+        if not ok:
+            raise OSError(f"cannot write {frame_path(out_dir, view, i)}")
+    return config.frames
+
+
+def simulate_capture(
+    out_dir: str | Path,
+    config: SimConfig,
+    rig: Rig | None = None,
+    workers: int | None = None,
+    png_level: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> SimResult:
+    """Simulate a serve and write the capture folder and ``<out_dir>.truth.json``.
+
+    ``rig`` gives the true cameras (default: the reference rig in its default
+    place). The two views are rendered by two processes when ``workers`` ≥ 2.
+    """
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"simulate: {out} exists and is not empty; choose a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    rig_true = true_rig(config, rig)
+    machine.validate_settings(config.top, config.bottom, config.angle_deg)
+    launch, flight, rot0 = plan_flight(config, rig_true)
+    rig_file = written_rig(rig_true, config.calibration_error, _seeds(config.seed)["calib"])
+    meta = CaptureMeta(
+        fps=config.fps, frame_count=config.frames, rig="rig.json",
+        timestamps={"left": np.arange(config.frames) / config.fps,
+                    "right": np.arange(config.frames) / config.fps},
+        serve=ServeInfo(config.top, config.bottom, config.angle_deg, config.player, config.note),
+    )
+    write_capture_json(out, meta, rig_file)
+    n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+    if progress:
+        progress(f"rendering {config.frames} frames × 2 views")
+    if n_workers >= 2:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+        with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
+            futs = [pool.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
+                                png_level) for v in ("left", "right")]
+            for f in futs:
+                f.result()
+    else:
+        for v in ("left", "right"):
+            _write_view(config, rig_true, v, launch, rot0, str(out), png_level)
+    truth = build_truth(config, rig_true, rig_file, launch, flight, out.name)
+    truth_path = out.parent / f"{out.name}.truth.json"
+    truth_path.write_text(json.dumps(truth, indent=1) + "\n")
+    return SimResult(out, truth_path, truth)
+
+
+def render_frames(config: SimConfig, rig: Rig | None = None
+                  ) -> Iterator[tuple[int, NDArray[np.uint8], NDArray[np.uint8]]]:
+    """Yield ``(index, left, right)`` BGR frames of a simulated serve, in memory."""
+    rig_true = true_rig(config, rig)
+    launch, flight, _ = plan_flight(config, rig_true)
+    left = ViewRenderer(config, rig_true, "left", flight)
+    right = ViewRenderer(config, rig_true, "right", flight)
+    for i in range(config.frames):
+        yield i, left.frame(i), right.frame(i)
+
+
+def config_for_rig(config: SimConfig, rig: Rig) -> SimConfig:
+    """Keep the config's knobs but take the ball radius from the rig."""
+    return replace(config, flight=replace(config.flight, radius_m=rig.ball_radius_m))
+
+
+__all__ = ["CalibrationError", "Pose", "SimConfig", "SimResult", "render_frames",
+           "simulate_capture"]
