@@ -326,6 +326,15 @@ def world_from_corners(
     resid_mm = resid * 1000.0
     rms = float(np.sqrt(np.mean(resid_mm**2)))
     reproj = np.maximum(tri.error_left_px, tri.error_right_px)
+    # A mirrored order (c3, c2, c1, c0) fits as well but puts the table upside
+    # down, with the cameras below it.
+    cams_z = [pose.apply(np.zeros(3))[2], pose.apply(-rig.R.T @ rig.T)[2]]
+    if min(cams_z) <= 0 and rms <= limit_mm:
+        raise RigError(
+            "table_corners_px: the clicked corners are mirrored (the fitted table has the "
+            "cameras below it). Click c0..c3 in order going round the table: c0 (0,0), c1 "
+            "along the long side, c2 diagonally opposite c0, c3 along the short side."
+        )
     if rms > limit_mm or not np.all(tri.points_world[:, 2] > 0):
         worst = int(np.argmax(resid_mm))
         raise RigError(

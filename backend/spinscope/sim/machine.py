@@ -133,7 +133,7 @@ def spin_axis_world(direction_world: FloatArray, angle_deg: float) -> FloatArray
     horiz = np.array([d[0], d[1], 0.0])
     a0 = np.cross([0.0, 0.0, 1.0], horiz)
     a0 /= np.linalg.norm(a0)
-    roll = Rotation.from_rotvec(-d * math.radians(angle_deg))
+    roll = Rotation.from_rotvec(d * math.radians(angle_deg))
     return np.asarray(roll.apply(a0), dtype=float)
 
 

@@ -199,7 +199,9 @@ def simulate_flight(
             return np.concatenate([y[3:], acceleration(y[3:], w, params)])
 
         def ev_table(tt: float, y: FloatArray) -> float:
-            if not _over_table(y[0], y[1]) or y[5] > 0:
+            # Only a falling ball over the table, near its surface, can touch it
+            # (not one passing under the table's edge).
+            if not _over_table(y[0], y[1]) or y[5] > 0 or y[2] < -0.03:
                 return 1.0
             return float(y[2] - r)
 
@@ -215,9 +217,9 @@ def simulate_flight(
         ev_floor.terminal = True  # type: ignore[attr-defined]
         ev_floor.direction = -1  # type: ignore[attr-defined]
 
-        # Start a hair after an event so it does not re-trigger at once.
         sol = solve_ivp(rhs, (t, t_max), state, method="DOP853", rtol=1e-10, atol=1e-12,
-                        dense_output=True, events=[ev_table, ev_net, ev_floor])
+                        dense_output=True, events=[ev_table, ev_net, ev_floor],
+                        max_step=0.005)  # short steps so no event is stepped over
         t_end = float(sol.t[-1])
         ended = "time"
         # Net crossing below the tape, between the posts: a net ball.

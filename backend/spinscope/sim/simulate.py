@@ -335,8 +335,9 @@ def simulate_capture(
     if progress:
         progress(f"rendering {config.frames} frames × 2 views")
     if n_workers >= 2:
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-        with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
+        # spawn, not fork: a forked child of a process whose OpenCV/BLAS thread
+        # pools are running can deadlock.
+        with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
             futs = [pool.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
                                 png_level) for v in ("left", "right")]
             for f in futs:

@@ -1,0 +1,256 @@
+"""The ``spinscope`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from .rig import RigError, load_rig, save_rig, with_world_from_left, world_from_corners
+
+
+def _err(msg: str) -> int:
+    print(f"spinscope: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _floats(text: str, n: int, what: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
+    except ValueError as exc:
+        raise ValueError(f"{what}: expected {n} numbers separated by commas, got {text!r}") from exc
+    if len(vals) != n:
+        raise ValueError(f"{what}: expected {n} numbers, got {len(vals)}")
+    return vals
+
+
+# ---------------------------------------------------------------------------
+# simulate
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "simulate", help="render a simulated serve as a capture folder plus its ground truth",
+        description="Simulate a serve machine's ball filmed by a calibrated stereo rig. Writes "
+        "the capture folder OUT (capture.json, rig.json, left/, right/) and the truth as "
+        "OUT.truth.json beside it. Realism knobs default to a clean indoor hall.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--top", type=float, default=8.0, help="top wheel level 0.0–9.9")
+    p.add_argument("--bottom", type=float, default=2.0, help="bottom wheel level 0.0–9.9")
+    p.add_argument("--angle", type=float, default=0.0,
+                   help="head angle in degrees (0 straight, ±45 side spin)")
+    p.add_argument("--out", required=True, type=Path, help="capture folder to create")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=500)
+    p.add_argument("--fps", type=float, default=226.0)
+    p.add_argument("--rig", type=Path, help="rig.json of the true cameras (default: the "
+                   "reference rig behind the near end)")
+    p.add_argument("--direction", type=float, default=0.0, help="machine yaw, degrees")
+    p.add_argument("--bounce-x", type=float, default=0.7,
+                   help="where the ball should land (m from the near end)")
+    p.add_argument("--no-bounce", action="store_true", help="serve long: never touch the table")
+    p.add_argument("--spin-scale", type=float, default=1.0,
+                   help="multiply the machine's spin (e.g. 1.8 for ~150 rps)")
+    g = p.add_argument_group("realism knobs")
+    g.add_argument("--exposure-ms", type=float, default=1.0, help="exposure 0.5–3 ms")
+    g.add_argument("--ball-colour", choices=["orange", "white"], default="orange")
+    g.add_argument("--marker-mm", type=float, default=10.0, help="dot diameter and X size")
+    g.add_argument("--flicker", type=float, default=0.12, help="mains flicker, relative swing")
+    g.add_argument("--noise", type=float, default=1.5, help="read noise, DN")
+    g.add_argument("--bayer", action="store_true", help="Bayer mosaic + demosaicing")
+    g.add_argument("--jpeg", type=int, metavar="Q", help="JPEG-compress frames at quality Q")
+    g.add_argument("--skew-ms", type=float, default=0.0,
+                   help="right camera triggers this much later (0–0.5)")
+    g.add_argument("--calib-error", metavar="FOCAL%,DEG", help="written rig.json off by this "
+                   "focal error (%%) and stereo rotation (deg), e.g. 0.5,0.1")
+    g.add_argument("--spin-decay", type=float, default=0.0, help="spin decay per second")
+    g.add_argument("--far", action="store_true", help="rig 4.7 m behind the table (~12 px ball)")
+    g.add_argument("--distractor", action="store_true", help="a person walking behind")
+    g.add_argument("--orange-object", action="store_true", help="an orange box in the hall")
+    g.add_argument("--drag-scale", type=float, default=1.0, help="× drag constant")
+    g.add_argument("--magnus-scale", type=float, default=1.0, help="× Magnus constant")
+    g.add_argument("--restitution", type=float, default=0.90)
+    g.add_argument("--friction", type=float, default=0.22)
+    p.add_argument("--workers", type=int, default=2, help="processes (one per view)")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def sim_config_from_args(a: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from .sim.physics import FlightParams
+    from .sim.render import Appearance
+    from .sim.scene import RigPlacement
+    from .sim.simulate import CalibrationError, SimConfig
+
+    base = FlightParams()
+    flight = replace(base, k_drag=base.k_drag * a.drag_scale,
+                     k_magnus=base.k_magnus * a.magnus_scale, restitution=a.restitution,
+                     friction=a.friction, spin_decay_per_s=a.spin_decay)
+    marker = a.marker_mm / 1000.0
+    app = Appearance(exposure_s=a.exposure_ms / 1000.0, ball_colour=a.ball_colour,
+                     dot_diameter_m=marker, x_size_m=marker * 1.1, x_line_m=marker * 0.25,
+                     flicker=a.flicker, noise_sigma=a.noise, bayer=a.bayer,
+                     jpeg_quality=a.jpeg, distractor=a.distractor,
+                     orange_object=a.orange_object)
+    calib = CalibrationError()
+    if a.calib_error:
+        focal_pct, deg = _floats(a.calib_error, 2, "--calib-error")
+        calib = CalibrationError(focal_rel=focal_pct / 100.0, principal_px=2.0,
+                                 rotation_deg=deg, click_px=0.5)
+    placement = RigPlacement(behind_m=4.7, height_m=1.0, aim_x_m=1.0) if a.far else RigPlacement()
+    return SimConfig(top=a.top, bottom=a.bottom, angle_deg=a.angle, direction_deg=a.direction,
+                     bounce_x=-0.3 if a.no_bounce else a.bounce_x, spin_scale=a.spin_scale,
+                     fps=a.fps, frames=a.frames, seed=a.seed, trigger_skew_s=a.skew_ms / 1000.0,
+                     placement=placement, flight=flight, appearance=app,
+                     calibration_error=calib)
+
+
+def _cmd_simulate(a: argparse.Namespace) -> int:
+    from .sim.machine import SettingsError
+    from .sim.simulate import simulate_capture
+
+    try:
+        config = sim_config_from_args(a)
+        rig = load_rig(a.rig) if a.rig else None
+        t0 = time.perf_counter()
+        res = simulate_capture(a.out, config, rig=rig, workers=a.workers)
+    except (SettingsError, RigError, ValueError, FileExistsError) as exc:
+        return _err(str(exc))
+    dt = time.perf_counter() - t0
+    tr = res.truth
+    print(f"capture  {res.capture_dir}")
+    print(f"truth    {res.truth_path}")
+    print(f"rendered {config.frames} frames × 2 views in {dt:.1f} s")
+    for s in tr["segments"]:
+        ax = ", ".join(f"{v:+.3f}" for v in s["axis"]) if s["axis"] else "-"
+        print(f"{s['phase']:<12} {s['spin_rps']:7.2f} rps  axis ({ax})  frames {s['frames']}")
+    if tr["bounce"]:
+        print(f"bounce   frame {tr['bounce']['frame']} at {tr['bounce']['xyz']}")
+    else:
+        print("bounce   none (the ball never touched the table)")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# calibrate / corners
+
+
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "calibrate", help="stereo calibration from chessboard image pairs",
+        description="Find the chessboard in every left/right pair (paired by sorted file name), "
+        "calibrate both cameras and the pair, and write rig.json. The world frame is the left "
+        "camera until you set the table corners with 'spinscope corners'.")
+    p.add_argument("--left", required=True, type=Path, help="folder of left images")
+    p.add_argument("--right", required=True, type=Path, help="folder of right images")
+    p.add_argument("--board", default="9x6", help="inner corners, COLSxROWS")
+    p.add_argument("--square-mm", type=float, default=25.0, help="square size in mm")
+    p.add_argument("--out", required=True, type=Path, help="rig.json to write")
+    p.set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_calibrate(a: argparse.Namespace) -> int:
+    from .calibrate import CalibrationError, calibrate_folders, parse_board
+
+    try:
+        board = parse_board(a.board)
+        if a.square_mm <= 0:
+            raise CalibrationError(f"--square-mm must be positive, got {a.square_mm}")
+        rep = calibrate_folders(a.left, a.right, board, a.square_mm / 1000.0)
+    except CalibrationError as exc:
+        return _err(str(exc))
+    save_rig(rep.rig, a.out)
+    print(rep.summary())
+    print(f"wrote {a.out}")
+    return 0
+
+
+def _add_corners(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "corners", help="set the world (table) frame from clicked table corners",
+        description="Triangulate the four table corners c0..c3 clicked in the raw left and "
+        "right images and fit the table frame; prints the residual in mm and refuses corners "
+        "clicked in the wrong order or on the wrong image.")
+    p.add_argument("rig", type=Path, help="rig.json to update")
+    p.add_argument("--left", required=True, help="u0,v0,u1,v1,u2,v2,u3,v3 in the left image")
+    p.add_argument("--right", required=True, help="the same four corners in the right image")
+    p.add_argument("--out", type=Path, help="write here instead of updating RIG")
+    p.set_defaults(func=_cmd_corners)
+
+
+def _cmd_corners(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    try:
+        rig = load_rig(a.rig)
+        cl = np.array(_floats(a.left, 8, "--left")).reshape(4, 2)
+        cr = np.array(_floats(a.right, 8, "--right")).reshape(4, 2)
+        fit = world_from_corners(rig, cl, cr)
+    except (RigError, ValueError) as exc:
+        return _err(str(exc))
+    from .rig import Rig
+
+    placed = with_world_from_left(rig, fit.world_from_left)
+    placed = Rig(**{**placed.__dict__, "table_corners_px": {"left": cl, "right": cr}})
+    save_rig(placed, a.out or a.rig)
+    res = ", ".join(f"c{i} {r:.1f}" for i, r in enumerate(fit.residual_mm))
+    print(f"world frame fitted: rms residual {fit.rms_mm:.1f} mm ({res} mm)")
+    print(f"wrote {a.out or a.rig}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# demo (the main job until the dashboard exists)
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("demo", help="simulate one serve into the data directory and say where",
+                       description="Simulate one serve with the embedded simulated rig into "
+                       "DATA/sessions/demo-<time> and print where it went.")
+    p.add_argument("--data", type=Path, default=Path("sessions").resolve().parent,
+                   help="data directory (sessions/ is created inside)")
+    p.add_argument("--frames", type=int, default=300)
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from .sim.simulate import SimConfig, simulate_capture
+
+    out = a.data / "sessions" / time.strftime("demo-%Y%m%d-%H%M%S")
+    res = simulate_capture(out, SimConfig(frames=a.frames, seed=int(time.time()) % 10000))
+    seg = res.truth["segments"]
+    print(f"simulated serve (top 8, bottom 2): {seg[0]['spin_rps']:.1f} rps pre-bounce")
+    print(f"capture  {res.capture_dir}")
+    print(f"truth    {res.truth_path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="spinscope",
+        description="Table-tennis spin measurement from a synchronised stereo camera pair.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"spinscope {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_demo(sub)
+    _add_simulate(sub)
+    _add_calibrate(sub)
+    _add_corners(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

@@ -1,0 +1,132 @@
+"""Simulator physics: flight invariants, analytic case, rebound model."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from spinscope.sim.physics import (
+    FlightParams,
+    acceleration,
+    drag_constant,
+    magnus_constant,
+    rebound,
+    simulate_flight,
+)
+
+P0 = np.array([2.9, 0.76, 0.3])
+V0 = np.array([-7.0, 0.0, 1.0])
+
+
+def _pos(flight, t):
+    return flight.state(t)[0]
+
+
+def test_constants_for_a_40mm_2_7g_ball():
+    assert drag_constant() == pytest.approx(0.1396, rel=1e-3)
+    assert magnus_constant() == pytest.approx(0.005585, rel=1e-3)
+
+
+def test_no_drag_no_spin_matches_the_parabola():
+    p = FlightParams(k_drag=0.0, k_magnus=0.0)
+    fl = simulate_flight(P0, V0, np.zeros(3), p, t_max=0.2)
+    for t in np.linspace(0, 0.2, 9):
+        expect = P0 + V0 * t + 0.5 * np.array([0, 0, -p.gravity]) * t * t
+        assert np.linalg.norm(_pos(fl, t) - expect) < 1e-9
+
+
+def test_no_spin_means_no_sideways_deviation():
+    fl = simulate_flight(P0, V0, np.zeros(3), FlightParams(), t_max=0.3)
+    ys = [_pos(fl, t)[1] for t in np.linspace(0, 0.3, 20)]
+    assert max(abs(y - P0[1]) for y in ys) < 1e-12
+
+
+def test_topspin_dips_faster_and_backspin_floats():
+    p = FlightParams()
+    axis_top = np.cross([0, 0, 1.0], V0 / np.linalg.norm(V0))  # z × d
+    axis_top /= np.linalg.norm(axis_top)
+    z = {}
+    for name, w in (("top", 400.0), ("none", 0.0), ("back", -400.0)):
+        fl = simulate_flight(P0, V0, w * axis_top, p, t_max=0.12)
+        z[name] = _pos(fl, 0.12)[2]
+    assert z["top"] < z["none"] < z["back"]
+
+
+def test_side_spin_curves_sideways():
+    fl = simulate_flight(P0, V0, np.array([0, 0, 300.0]), FlightParams(), t_max=0.2)
+    # ω = +z with v = −x: ω × v = −y.
+    assert _pos(fl, 0.2)[1] < P0[1] - 0.01
+
+
+def test_bounce_reverses_vertical_velocity_with_the_restitution():
+    p = FlightParams(restitution=0.85)
+    fl = simulate_flight([1.0, 0.7, 0.5], [0.0, 0.0, 0.0], np.zeros(3), p, t_max=1.0)
+    first = fl.segments[0]
+    assert first.ended_by == "bounce"
+    v_before = fl.state(first.t1 - 1e-9)[1]
+    v_after = fl.state(first.t1 + 1e-6)[1]
+    assert v_after[2] == pytest.approx(-0.85 * v_before[2], rel=1e-3)
+
+
+def test_floor_ends_the_flight_and_balls_off_the_table_do_not_bounce():
+    fl = simulate_flight([-0.5, 0.7, 0.5], [0.0, 0, 0], np.zeros(3), FlightParams(), t_max=2)
+    assert [s.ended_by for s in fl.segments] == ["floor"]
+    assert _pos(fl, fl.t_end)[2] == pytest.approx(0.02 - 0.76, abs=1e-6)
+
+
+def test_a_low_ball_hits_the_net():
+    fl = simulate_flight([2.0, 0.7, 0.09], [-8.0, 0, 0], np.zeros(3),
+                         FlightParams(k_drag=0, k_magnus=0), t_max=1.0)
+    assert fl.segments[0].ended_by == "net"
+    assert _pos(fl, fl.t_end)[0] > 1.3
+
+
+@pytest.mark.parametrize("spin", [0.0, 200.0, -200.0, 600.0])
+def test_rebound_conserves_angular_momentum_about_the_contact_point(spin):
+    # Friction acts at the contact point, so L about it is conserved (thin shell).
+    p = FlightParams()
+    v = np.array([-6.0, 0.5, -3.0])
+    w = np.array([10.0, spin, -20.0])
+    v2, w2 = rebound(v, w, p)
+    r, I = p.radius_m, 2.0 / 3.0 * p.radius_m**2  # per unit mass
+    rc = np.array([0, 0, r])  # centre relative to the contact point
+    L1 = np.cross(rc, v) + I * w
+    L2 = np.cross(rc, v2) + I * w2
+    assert np.allclose(L1[:2], L2[:2], atol=1e-9)
+    assert v2[2] == pytest.approx(3.0 * p.restitution)
+
+
+def test_rebound_rolls_when_friction_is_large():
+    p = replace(FlightParams(), friction=5.0)
+    v2, w2 = rebound(np.array([-5.0, 0, -3.0]), np.zeros(3), p)
+    contact = v2 + np.cross(w2, [0, 0, -p.radius_m])
+    assert np.allclose(contact[:2], 0, atol=1e-9)
+
+
+def test_magnus_force_is_perpendicular_to_velocity_and_spin():
+    v = np.array([-7.0, 1.0, 0.5])
+    w = np.array([30.0, -400.0, 20.0])
+    p = FlightParams(k_drag=0.0, gravity=0.0)
+    a = acceleration(v, w, p)
+    assert abs(a @ v) < 1e-9 and abs(a @ w) < 1e-6
+
+
+def test_spin_decay_reduces_the_rate_but_keeps_the_axis():
+    p = FlightParams(spin_decay_per_s=0.5)
+    w0 = np.array([0.0, -500.0, 100.0])
+    fl = simulate_flight(P0, V0, w0, p, t_max=0.3)
+    assert fl.segments[0].t1 > 0.05
+    w = fl.state(0.05)[2]
+    assert np.linalg.norm(w) == pytest.approx(np.linalg.norm(w0) * math.exp(-0.025), rel=1e-9)
+    assert np.allclose(w / np.linalg.norm(w), w0 / np.linalg.norm(w0))
+
+
+def test_orientation_turns_at_the_spin_rate():
+    w0 = np.array([0.0, 0.0, 2 * math.pi * 50])
+    fl = simulate_flight(P0, V0, w0, FlightParams(), t_max=0.1)
+    r1, r2 = fl.state(0.010)[3], fl.state(0.015)[3]
+    dq = r2 * r1.inv()
+    assert np.allclose(dq.as_rotvec(), w0 * 0.005, atol=1e-9)

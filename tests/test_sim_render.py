@@ -1,0 +1,127 @@
+"""Renderer and capture writer: the picture agrees with the geometry and the truth."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from spinscope.capture import open_capture
+from spinscope.rig import load_rig, project
+from spinscope.sim.render import Appearance, exposure_samples, flicker_gain
+from spinscope.sim.simulate import SimConfig, ViewRenderer, plan_flight, simulate_capture
+
+CLEAN = Appearance(exposure_s=0.2e-3, flicker=0.0, noise_sigma=0.0, shot_gain=0.0)
+
+
+@pytest.fixture(scope="module")
+def clean_serve(rig):
+    config = SimConfig(top=5, bottom=2, frames=120, seed=7, appearance=CLEAN)
+    _, flight, _ = plan_flight(config, rig)
+    views = {v: ViewRenderer(config, rig, v, flight) for v in ("left", "right")}
+    return config, flight, views
+
+
+def _ball_mask(img, bg, box):
+    x0, y0, x1, y1 = box
+    d = np.abs(img[y0:y1, x0:x1].astype(float) - bg[y0:y1, x0:x1].astype(float)).sum(axis=2)
+    return d
+
+
+@pytest.mark.parametrize("frame", [45, 60, 75])
+@pytest.mark.parametrize("view", ["left", "right"])
+def test_rendered_ball_centre_is_where_the_projection_says(clean_serve, rig, frame, view):
+    config, flight, views = clean_serve
+    r = views[view]
+    img = r.frame(frame)
+    bg = r.sensor.record(r.background.radiance, np.ones(3))
+    t = frame / config.fps - config.t_launch
+    centre = flight.state(t)[0]
+    u, v = project(rig, centre, view)[0]
+    box = (int(u) - 30, int(v) - 30, int(u) + 30, int(v) + 30)
+    d = _ball_mask(img, bg, box)
+    mask = (d > 2.0).astype(np.uint8)  # no noise: any change is the ball
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
+    biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    cnts, _ = cv2.findContours((labels == biggest).astype(np.uint8), cv2.RETR_EXTERNAL,
+                               cv2.CHAIN_APPROX_NONE)
+    (cx, cy), _radius = cv2.minEnclosingCircle(cnts[0])
+    assert np.hypot(cx + box[0] - u, cy + box[1] - v) <= 1.0
+
+
+def test_markers_are_where_the_truth_says(clean_serve, rig):
+    config, flight, views = clean_serve
+    # Oracle: the same frame rendered without markers; the difference is the markers.
+    bare_cfg = replace(config, appearance=replace(CLEAN, dot_diameter_m=1e-6, x_size_m=0.0))
+    bare = {v: ViewRenderer(bare_cfg, rig, v, flight) for v in ("left", "right")}
+    checked = 0
+    for frame in range(40, 110, 2):
+        t = frame / config.fps - config.t_launch
+        if t > flight.t_end:
+            break
+        p, _, _, rot = flight.state(t)
+        dot = rot.apply([0, 0, 1.0])
+        for view, r in views.items():
+            c = rig.camera_center_world(view)
+            to_cam = (c - p) / np.linalg.norm(c - p)
+            for sign in (1.0, -1.0):  # the dot, then the X on the opposite pole
+                if sign * dot @ to_cam < 0.7:  # face-on only: no foreshortening bias
+                    continue
+                diff = (bare[view].frame(frame).astype(float)
+                        - r.frame(frame).astype(float)).sum(axis=2)
+                u, v = project(rig, p + sign * rig.ball_radius_m * dot, view)[0]
+                y0, x0 = int(v) - 8, int(u) - 8
+                win = np.clip(diff[y0:y0 + 17, x0:x0 + 17], 0, None)
+                assert win.sum() > 0, (frame, view, sign)
+                yy, xx = np.mgrid[0:17, 0:17]
+                cx = (win * xx).sum() / win.sum() + x0
+                cy = (win * yy).sum() / win.sum() + y0
+                assert np.hypot(cx - u, cy - v) < 1.0, (frame, view, sign)
+                checked += 1
+    assert checked >= 5
+
+
+def test_flicker_changes_brightness_frame_to_frame():
+    a = Appearance(flicker=0.2)
+    gains = np.array([flicker_gain(i / 226.0, a, 0.3)[0] for i in range(20)])
+    assert gains.std() > 0.05
+    longer = Appearance(flicker=0.2, exposure_s=3e-3)
+    g_long = np.array([flicker_gain(i / 226.0, longer, 0.3)[0] for i in range(20)])
+    assert g_long.std() < gains.std()  # a longer exposure averages the flicker
+
+
+def test_more_motion_and_spin_need_more_time_samples():
+    assert exposure_samples(150, 4000, 3e-3) > exposure_samples(20, 1000, 1e-3) >= 3
+
+
+def test_capture_folder_rereads_cleanly_and_truth_stays_outside(tmp_path, rig):
+    out = tmp_path / "serve-0001"
+    config = SimConfig(frames=40, seed=3, t_launch=0.02,
+                       appearance=replace(Appearance(), distractor=True, orange_object=True))
+    res = simulate_capture(out, config, workers=2)
+    cap = open_capture(out)
+    assert cap.frame_count == 40 and cap.meta.fps == 226.0
+    assert cap.meta.serve is not None and cap.meta.serve.top == 8.0
+    left0 = cap.left.read(0)
+    assert left0.shape == (1080, 1440, 3) and left0.dtype == np.uint8
+    assert not any(p.name.endswith("truth.json") for p in out.rglob("*"))
+    truth = json.loads((tmp_path / "serve-0001.truth.json").read_text())
+    assert truth["format"] == "spinscope-truth/1" and len(truth["frames"]) == 40
+    assert truth["realism"]["appearance"]["distractor"] is True
+    seen = [f for f in truth["frames"] if f["in_view"]["left"]]
+    assert seen, "the ball should be in view within 40 frames"
+    f = seen[-1]
+    expect = project(load_rig(out / "rig.json"), f["xyz"], "left")[0]
+    assert np.allclose(f["px"]["left"], expect, atol=1e-3)
+    assert res.truth["segments"][0]["phase"] == "pre_bounce"
+
+
+def test_refuses_to_overwrite_a_capture(tmp_path):
+    (tmp_path / "cap").mkdir()
+    (tmp_path / "cap" / "x").write_text("keep me")
+    with pytest.raises(FileExistsError):
+        simulate_capture(tmp_path / "cap", SimConfig(frames=2))
+    assert (tmp_path / "cap" / "x").read_text() == "keep me"
