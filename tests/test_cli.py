@@ -55,8 +55,9 @@ def test_knobs_reach_the_config():
 
 
 def test_corners_command_places_the_rig(tmp_path, rig, capsys):
-    from spinscope.rig import Pose, with_world_from_left
     import numpy as np
+
+    from spinscope.rig import Pose, with_world_from_left
 
     unplaced = with_world_from_left(rig, Pose(np.eye(3), np.zeros(3)))
     path = tmp_path / "rig.json"

@@ -44,7 +44,7 @@ def test_rendered_ball_centre_is_where_the_projection_says(clean_serve, rig, fra
     box = (int(u) - 30, int(v) - 30, int(u) + 30, int(v) + 30)
     d = _ball_mask(img, bg, box)
     mask = (d > 2.0).astype(np.uint8)  # no noise: any change is the ball
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
+    _n, labels, stats, _cents = cv2.connectedComponentsWithStats(mask)
     biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     cnts, _ = cv2.findContours((labels == biggest).astype(np.uint8), cv2.RETR_EXTERNAL,
                                cv2.CHAIN_APPROX_NONE)

@@ -107,7 +107,8 @@ def calibrate_images(
             continue
         cl, cr = find_board(il, board), find_board(ir, board)
         if cl is None or cr is None:
-            side = "both views" if cl is None and cr is None else ("left" if cl is None else "right")
+            side = ("both views" if cl is None and cr is None
+                    else "left" if cl is None else "right")
             rejected.append((name, f"no {board[0]}×{board[1]} chessboard found in {side}"))
             continue
         pts_l.append(cl)
@@ -126,14 +127,15 @@ def calibrate_images(
     rms_s, K1, d1, K2, d2, R, T, _, _ = cv2.stereoCalibrate(
         objs, pts_l, pts_r, K1, d1, K2, d2, size, criteria=crit, flags=cv2.CALIB_FIX_INTRINSIC)
     rig = Rig(image_size=(int(size[0]), int(size[1])),
-              left=Camera(K1, np.asarray(d1).ravel()[:5]),
-              right=Camera(K2, np.asarray(d2).ravel()[:5]),
-              R=R, T=np.asarray(T).ravel(), world_from_left=Pose(np.eye(3), np.zeros(3)),
+              left=Camera(np.asarray(K1, float), np.asarray(d1, float).ravel()[:5]),
+              right=Camera(np.asarray(K2, float), np.asarray(d2, float).ravel()[:5]),
+              R=np.asarray(R, float), T=np.asarray(T, float).ravel(),
+              world_from_left=Pose(np.eye(3), np.zeros(3)),
               ball_radius_m=ball_radius_m, world_from_left_given=True,
               extra={"calibration": {"rms_left_px": float(rms_l), "rms_right_px": float(rms_r),
                                      "rms_stereo_px": float(rms_s), "pairs_used": len(used),
                                      "board": list(board), "square_m": square_m,
-                                     "world_frame": "left camera (table corners not set)"}})
+                                     "world_frame": "left camera (corners not set)"}})
     return CalibrationReport(rig, float(rms_l), float(rms_r), float(rms_s), used, rejected)
 
 
@@ -154,8 +156,8 @@ def calibrate_folders(
         ia, ib = cv2.imread(str(a)), cv2.imread(str(b))
         if ia is None or ib is None:
             raise CalibrationError(f"calibrate: cannot read {a if ia is None else b}")
-        left.append(ia)
-        right.append(ib)
+        left.append(np.asarray(ia, np.uint8))
+        right.append(np.asarray(ib, np.uint8))
         names.append(a.name)
         if progress:
             progress(f"read {a.name}")

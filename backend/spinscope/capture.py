@@ -160,7 +160,7 @@ class ImageFolderStream:
         if img is None:
             raise CaptureError(f"capture: cannot read frame {index} ({path}): not an image "
                                f"OpenCV can decode, or the file is damaged")
-        return img
+        return np.asarray(img, dtype=np.uint8)
 
 
 class VideoStream:

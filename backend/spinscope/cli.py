@@ -31,7 +31,7 @@ def _floats(text: str, n: int, what: str) -> list[float]:
 # simulate
 
 
-def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate", help="render a simulated serve as a capture folder plus its ground truth",
         description="Simulate a serve machine's ball filmed by a calibrated stereo rig. Writes "
@@ -78,7 +78,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=_cmd_simulate)
 
 
-def sim_config_from_args(a: argparse.Namespace):  # type: ignore[no-untyped-def]
+def sim_config_from_args(a: argparse.Namespace):
     from .sim.physics import FlightParams
     from .sim.render import Appearance
     from .sim.scene import RigPlacement
@@ -137,7 +137,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 # calibrate / corners
 
 
-def _add_calibrate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate", help="stereo calibration from chessboard image pairs",
         description="Find the chessboard in every left/right pair (paired by sorted file name), "
@@ -167,7 +167,7 @@ def _cmd_calibrate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _add_corners(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_corners(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "corners", help="set the world (table) frame from clicked table corners",
         description="Triangulate the four table corners c0..c3 clicked in the raw left and "
@@ -205,7 +205,7 @@ def _cmd_corners(a: argparse.Namespace) -> int:
 # demo (the main job until the dashboard exists)
 
 
-def _add_demo(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="simulate one serve into the data directory and say where",
                        description="Simulate one serve with the embedded simulated rig into "
                        "DATA/sessions/demo-<time> and print where it went.")

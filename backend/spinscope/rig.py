@@ -148,7 +148,7 @@ def _distortion_jacobian(xy: FloatArray, dist: FloatArray) -> FloatArray:
     r2 = x * x + y * y
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
-    j = np.empty(xy.shape[:-1] + (2, 2))
+    j = np.empty((*xy.shape[:-1], 2, 2))
     j[..., 0, 0] = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
     j[..., 0, 1] = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
     j[..., 1, 0] = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
@@ -207,7 +207,7 @@ def project(rig: Rig, points_world: ArrayLike, view: View) -> FloatArray:
 def rays_world(rig: Rig, view: View, px: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Raw pixels (N,2) -> (camera centre (3,), unit ray directions (N,3)) in world."""
     xy = undistort_px(rig.camera(view), px)
-    d_cam = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+    d_cam = np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1)
     world_from_cam = rig.cam_from_world(view).inverse()
     d = d_cam @ world_from_cam.R.T
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
@@ -470,7 +470,8 @@ def rig_to_dict(rig: Rig) -> dict[str, Any]:
     """Serialise per FORMATS.md; ``world_from_left`` is always written."""
 
     def lst(a: FloatArray) -> list[Any]:
-        return np.round(a, 10).tolist()  # type: ignore[no-any-return]
+        out: list[Any] = np.round(a, 10).tolist()
+        return out
 
     out: dict[str, Any] = {
         "format": RIG_FORMAT,
@@ -515,12 +516,12 @@ def save_rig(rig: Rig, path: str | Path) -> None:
 # The reference rig of FORMATS.md (intrinsics and stereo extrinsics only).
 
 REFERENCE_LEFT = Camera(
-    K=[[1568.39, 0, 749.72], [0, 1572.81, 561.19], [0, 0, 1]],
-    dist=[-0.3962, 0.2782, -0.0000, 0.0004, -0.1801],
+    K=np.array([[1568.39, 0, 749.72], [0, 1572.81, 561.19], [0, 0, 1]]),
+    dist=np.array([-0.3962, 0.2782, -0.0000, 0.0004, -0.1801]),
 )
 REFERENCE_RIGHT = Camera(
-    K=[[1559.41, 0, 736.03], [0, 1563.76, 585.86], [0, 0, 1]],
-    dist=[-0.3963, 0.2640, 0.0004, -0.0005, -0.1624],
+    K=np.array([[1559.41, 0, 736.03], [0, 1563.76, 585.86], [0, 0, 1]]),
+    dist=np.array([-0.3963, 0.2640, 0.0004, -0.0005, -0.1624]),
 )
 REFERENCE_R = _rotation(
     [[0.9102, 0.0044, 0.4142], [-0.0008, 0.9996, -0.0088], [-0.4142, 0.0076, 0.9101]], "R"

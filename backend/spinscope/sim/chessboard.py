@@ -114,10 +114,10 @@ def random_poses(rig: Rig, board: tuple[int, int], square_m: float, count: int,
         pose = BoardPose(R, t)
         ok = True
         for view in ("left", "right"):
-            px = board_corners_px(rig, view, pose, board, square_m)  # type: ignore[arg-type]
+            px = board_corners_px(rig, view, pose, board, square_m)
             outer = np.array([[-1, -1], [cols, -1], [cols, rows], [-1, rows]]) * square_m
             op = project(rig, rig.world_from_left.apply(
-                np.c_[outer, np.zeros(4)] @ R.T + t), view)  # type: ignore[arg-type]
+                np.c_[outer, np.zeros(4)] @ R.T + t), view)
             allp = np.vstack([px, op])
             if not np.all(np.isfinite(allp)) or allp[:, 0].min() < margin_px \
                     or allp[:, 1].min() < margin_px or allp[:, 0].max() > W - margin_px \

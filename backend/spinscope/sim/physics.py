@@ -109,7 +109,7 @@ class Flight:
 
     @staticmethod
     def _eval(s: Segment, t: float) -> FloatArray:
-        return np.asarray(s.solution(t), dtype=float)  # type: ignore[operator]
+        return np.asarray(s.solution(t), dtype=np.float64)  # type: ignore[operator]
 
     def state(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray, Rotation]:
         """(position (3,), velocity (3,), ω (3,), orientation) at time t ≥ 0."""
@@ -194,7 +194,7 @@ def simulate_flight(
         k = params.spin_decay_per_s
 
         def rhs(tt: float, y: FloatArray, t_start: float = t_start,
-                w_start: FloatArray = w_start) -> FloatArray:
+                w_start: FloatArray = w_start, k: float = k) -> FloatArray:
             w = w_start * math.exp(-k * (tt - t_start))
             return np.concatenate([y[3:], acceleration(y[3:], w, params)])
 

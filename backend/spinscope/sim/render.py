@@ -176,7 +176,7 @@ def render_background(rig: Rig, view: View, appearance: Appearance) -> Backgroun
         col[mesh] = 0.45 * col[mesh] + 0.55 * np.array([0.05, 0.05, 0.05])
     shade = 0.85 + 0.15 * np.clip(-d[:, 2], 0, 1)[:, None]  # gentle vignetting-like falloff
     rad = (col * shade * appearance.brightness).reshape(H, W, 3).astype(np.float32)
-    rad = cv2.GaussianBlur(rad, (0, 0), 0.6)
+    rad = np.asarray(cv2.GaussianBlur(rad, (0, 0), 0.6), np.float32)
     return Background(rad, depth.reshape(H, W).astype(np.float32))
 
 
@@ -245,10 +245,10 @@ def draw_ball(
     f = rig.camera(view).K[0, 0]
     rad_px = f * r / depth.min() * 1.15 + 2.0
     W, H = rig.image_size
-    x0 = int(math.floor(px[:, 0].min() - rad_px))
-    x1 = int(math.ceil(px[:, 0].max() + rad_px))
-    y0 = int(math.floor(px[:, 1].min() - rad_px))
-    y1 = int(math.ceil(px[:, 1].max() + rad_px))
+    x0 = math.floor(px[:, 0].min() - rad_px)
+    x1 = math.ceil(px[:, 0].max() + rad_px)
+    y0 = math.floor(px[:, 1].min() - rad_px)
+    y1 = math.ceil(px[:, 1].max() + rad_px)
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 <= x0 or y1 <= y0:
         return False
@@ -383,16 +383,16 @@ class Sensor:
 
     def record(self, radiance: NDArray[np.float32], gain_bgr: FloatArray) -> NDArray[np.uint8]:
         g = np.diag(gain_bgr * self.level).astype(np.float32)
-        img = cv2.convertScaleAbs(cv2.transform(radiance, g))  # saturating cast to uint8
+        img = np.asarray(cv2.convertScaleAbs(cv2.transform(radiance, g)), np.uint8)  # saturates
         if self.a.bayer:
             mosaic = self._noise(_bayer_mosaic(img))
-            img = cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR)
+            img = np.asarray(cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR), np.uint8)
         else:
             img = self._noise(img)
         if self.a.jpeg_quality is not None:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.a.jpeg_quality])
             assert ok
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), np.uint8)
         return np.asarray(img, dtype=np.uint8)
 
     def _noise(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:

@@ -70,10 +70,10 @@ class SimConfig:
     t_launch: float = 0.12
     seed: int = 0
     trigger_skew_s: float = 0.0  # right camera exposes this much later
-    placement: RigPlacement = RigPlacement()
+    placement: RigPlacement = field(default_factory=RigPlacement)
     flight: FlightParams = field(default_factory=FlightParams)
-    appearance: Appearance = Appearance()
-    calibration_error: CalibrationError = CalibrationError()
+    appearance: Appearance = field(default_factory=Appearance)
+    calibration_error: CalibrationError = field(default_factory=CalibrationError)
     player: str = ""
     note: str = ""
 
@@ -230,7 +230,7 @@ def build_truth(config: SimConfig, rig_true: Rig, rig_written: Rig, launch: mach
     bounces = flight.bounces
     if bounces:
         tb, pb = bounces[0]
-        bounce = {"frame": int(round((tb + config.t_launch) * config.fps)),
+        bounce = {"frame": round((tb + config.t_launch) * config.fps),
                   "t": round(tb + config.t_launch, 9), "xyz": np.round(pb, 6).tolist()}
     for k, name in enumerate(["pre_bounce", "post_bounce"]):
         if k >= len(flight.segments) or (k == 1 and not bounces):
@@ -355,7 +355,7 @@ def render_frames(config: SimConfig, rig: Rig | None = None
                   ) -> Iterator[tuple[int, NDArray[np.uint8], NDArray[np.uint8]]]:
     """Yield ``(index, left, right)`` BGR frames of a simulated serve, in memory."""
     rig_true = true_rig(config, rig)
-    launch, flight, _ = plan_flight(config, rig_true)
+    _launch, flight, _ = plan_flight(config, rig_true)
     left = ViewRenderer(config, rig_true, "left", flight)
     right = ViewRenderer(config, rig_true, "right", flight)
     for i in range(config.frames):
