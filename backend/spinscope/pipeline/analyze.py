@@ -1,0 +1,243 @@
+"""Orchestration: frames → detections → 3D flight → spin per segment → result.
+
+:func:`analyze_capture` reads a capture folder; :func:`analyze_frames` takes
+frames from anything with random access (the service's live path passes
+frames held in memory, never writing PNGs).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from spinscope.capture import Capture, CaptureError
+from spinscope.rig import Rig, project
+
+from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
+from .flight import FlightModel
+from .result import build_result
+from .spin import SpinResult, measure_spin
+from .stereo import BallPoints, Sightings, marker_sightings, triangulate_balls
+from .trajectory import Bounce, SmoothedArc, find_bounce, knn_outliers, local_outliers, smooth_arc
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+
+
+class AnalysisError(ValueError):
+    """The recording cannot give a measurement; the message says why."""
+
+
+class FramePairs(Protocol):
+    """Random access to synchronised frame pairs."""
+
+    def __len__(self) -> int: ...
+
+    def read(self, index: int) -> tuple[Image, Image]: ...
+
+
+class CapturePairs:
+    """Frame pairs of an opened capture folder."""
+
+    def __init__(self, capture: Capture):
+        self.capture = capture
+
+    def __len__(self) -> int:
+        return self.capture.frame_count
+
+    def read(self, index: int) -> tuple[Image, Image]:
+        return self.capture.left.read(index), self.capture.right.read(index)
+
+
+class MemoryPairs:
+    """Frame pairs held in memory: a sequence of (left, right) images."""
+
+    def __init__(self, pairs: Sequence[tuple[Image, Image]]):
+        self.pairs = pairs
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def read(self, index: int) -> tuple[Image, Image]:
+        return self.pairs[index]
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """Knobs of the pipeline (all have defaults that work on the reference rig)."""
+
+    detector: str = "classical"
+    max_reproj_px: float = 3.0
+    flight: FlightModel = field(default_factory=FlightModel)
+    max_rate_rps: float = 240.0
+    min_markers: int = 8
+    background_samples: int = 11
+
+
+@dataclass
+class Analysis:
+    """Everything the pipeline produced, for result.json and for tests."""
+
+    fps: float
+    frame_count: int
+    detections: FrameDetections
+    balls: BallPoints
+    inlier: NDArray[np.bool_]
+    bounce: Bounce | None
+    arcs: list[tuple[str, SmoothedArc, NDArray[np.int64]]]
+    sightings: Sightings
+    spins: list[tuple[str, SpinResult]]
+    warnings: list[str]
+    timing_s: dict[str, float]
+    detector_name: str
+    rig: Rig
+
+    def result(self) -> dict[str, Any]:
+        return build_result(self)
+
+
+def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
+                progress: Progress | None) -> FrameDetections:
+    n = len(pairs)
+    idx = np.unique(np.linspace(0, n - 1, min(n, n_samples)).round().astype(int))
+    samples = [pairs.read(int(i)) for i in idx]
+    detector.prepare([s[0] for s in samples], [s[1] for s in samples])
+    left: list[ViewDetection] = []
+    right: list[ViewDetection] = []
+    # Decode ahead on a second thread (PNG decoding releases the GIL).
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(pairs.read, i) for i in range(min(n, 4))]
+        for i in range(n):
+            li, ri = futures[i].result()
+            if i + 4 < n:
+                futures.append(pool.submit(pairs.read, i + 4))
+            futures[i] = None  # type: ignore[call-overload]
+            dl, dr = detector.detect(i, li, ri)
+            left.append(dl)
+            right.append(dr)
+            if progress and (i % 10 == 0 or i == n - 1):
+                progress("detect", i + 1, n)
+    return FrameDetections(left, right)
+
+
+def analyze_frames(
+    pairs: FramePairs,
+    rig: Rig,
+    fps: float,
+    frame_times: FloatArray | None = None,
+    options: AnalysisOptions | None = None,
+    detector: Detector | None = None,
+    progress: Progress | None = None,
+) -> Analysis:
+    """Run the whole pipeline on synchronised frame pairs.
+
+    Raises :class:`AnalysisError` when the ball is not found often enough.
+    """
+    opt = options or AnalysisOptions()
+    det = detector or make_detector(opt.detector)
+    n = len(pairs)
+    times = np.arange(n) / fps if frame_times is None else np.asarray(frame_times, float)
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    first = pairs.read(0)[0]
+    if (first.shape[1], first.shape[0]) != tuple(rig.image_size):
+        raise AnalysisError(
+            f"frames are {first.shape[1]}×{first.shape[0]} but rig.json image_size is "
+            f"{rig.image_size[0]}×{rig.image_size[1]}: the rig does not belong to these cameras")
+    dets = _detect_all(pairs, det, opt.background_samples, progress)
+    timing["detect"] = time.perf_counter() - t0
+    if progress:
+        progress("reconstruct", 0, 1)
+    t1 = time.perf_counter()
+    warnings: list[str] = []
+    balls = triangulate_balls(rig, dets, max_reproj_px=opt.max_reproj_px)
+    if len(balls.frames) < 8:
+        seen_l = sum(d.ball is not None for d in dets.left)
+        seen_r = sum(d.ball is not None for d in dets.right)
+        raise AnalysisError(
+            f"the ball was found in both views in only {len(balls.frames)} frames (left "
+            f"{seen_l}, right {seen_r} of {n}); need ≥ 8 to rebuild a flight. Check that the "
+            f"cameras see the serve and that rig.json belongs to this rig.")
+    if balls.rejected_reproj:
+        warnings.append(f"{balls.rejected_reproj} frames dropped: ball pair reprojection "
+                        f"above {opt.max_reproj_px} px")
+    t_b = times[balls.frames]
+    inlier = ~knn_outliers(balls.xyz_world)
+    bounce = find_bounce(t_b[inlier], balls.xyz_world[inlier], rig.ball_radius_m)
+    segments: list[tuple[str, NDArray[np.bool_]]] = []
+    if bounce is None:
+        segments.append(("pre_bounce", inlier.copy()))
+    else:
+        segments.append(("pre_bounce", inlier & (t_b < bounce.t)))
+        segments.append(("post_bounce", inlier & (t_b > bounce.t)))
+    arcs: list[tuple[str, SmoothedArc, NDArray[np.int64]]] = []
+    seg_masks: dict[str, NDArray[np.bool_]] = {}
+    for phase, mask in segments:
+        sel = np.nonzero(mask)[0]
+        if len(sel) >= 6:
+            bad = local_outliers(t_b[sel], balls.xyz_world[sel])
+            inlier[sel[bad]] = False
+            mask = mask & inlier
+        sel = np.nonzero(mask)[0]
+        seg_masks[phase] = mask
+        if len(sel) < 6:
+            warnings.append(f"{phase}: only {len(sel)} ball positions; segment not measured")
+            continue
+        cov = balls.cov_world[sel] * (0.35**2) + np.eye(3) * (0.3e-3) ** 2
+        arc = smooth_arc(t_b[sel], balls.xyz_world[sel], cov, opt.flight)
+        f0, f1 = int(balls.frames[sel[0]]), int(balls.frames[sel[-1]])
+        arcs.append((phase, arc, np.arange(f0, f1 + 1)))
+    if bounce is None:
+        warnings.append("no bounce found: the ball did not touch the table in view")
+    # Markers on the sphere around the smoothed centre of every frame of an arc.
+    frames_all = np.concatenate([fr for _, _, fr in arcs]) if arcs else np.zeros(0, np.int64)
+    centres = np.concatenate([arc.at(times[fr]) for _, arc, fr in arcs]) \
+        if arcs else np.zeros((0, 3))
+    sightings = marker_sightings(rig, dets, frames_all, centres)
+    timing["reconstruct"] = time.perf_counter() - t1
+    if progress:
+        progress("spin", 0, 1)
+    t2 = time.perf_counter()
+    spins: list[tuple[str, SpinResult]] = []
+    for phase, arc, fr in arcs:
+        sel_s = np.isin(sightings.frames, fr)
+        mask = seg_masks[phase]
+        w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
+        w_traj = w_traj / w_traj.mean()
+        sp = measure_spin(times[sightings.frames[sel_s]], sightings.dirs_world[sel_s],
+                          sightings.weights[sel_s], t_b[mask], balls.xyz_world[mask], w_traj,
+                          fps, opt.flight, phase, max_rate_rps=opt.max_rate_rps,
+                          min_markers=opt.min_markers)
+        spins.append((phase, sp))
+        warnings.extend(sp.warnings)
+    timing["spin"] = time.perf_counter() - t2
+    if progress:
+        progress("done", 1, 1)
+    return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
+                    timing, det.name, rig)
+
+
+def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,
+                    detector: Detector | None = None,
+                    progress: Progress | None = None) -> Analysis:
+    """Run the pipeline on an opened capture folder."""
+    try:
+        return analyze_frames(CapturePairs(capture), capture.rig, capture.meta.fps,
+                              capture.meta.frame_times("left"), options, detector, progress)
+    except CaptureError as exc:
+        raise AnalysisError(str(exc)) from exc
+
+
+def reprojection_px(rig: Rig, xyz: FloatArray, px: FloatArray) -> float:
+    if not len(xyz):
+        return math.nan
+    e = [np.linalg.norm(project(rig, xyz, v) - px[:, k, :2], axis=1)
+         for k, v in enumerate(("left", "right"))]
+    return float(np.mean(0.5 * (e[0] + e[1])))

@@ -1,0 +1,122 @@
+"""2D detections and the detector interface.
+
+A detector turns a pair of synchronised frames into, per view, the ball's
+centre and radius in raw pixels and any dot / X marker centres, each with a
+score. Detectors are looked up by name in :data:`REGISTRY` so the pipeline,
+the CLI (``--detector``) and the service pick one without knowing its module.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+Image = NDArray[np.uint8]
+MarkerKind = Literal["dot", "x"]
+
+
+@dataclass(frozen=True)
+class BallDetection:
+    """Ball centre ``(u, v)`` and radius in raw pixels, score in 0–1."""
+
+    u: float
+    v: float
+    radius_px: float
+    score: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.u) and np.isfinite(self.v) and self.radius_px > 0):
+            raise ValueError(f"BallDetection: bad centre/radius ({self.u}, {self.v}, "
+                             f"{self.radius_px})")
+
+
+@dataclass(frozen=True)
+class MarkerDetection:
+    """A marker centre ``(u, v)`` in raw pixels, its kind and score.
+
+    ``radial`` is the distance from the ball centre in ball radii (0 = centre
+    of the disc, 1 = silhouette); markers near the silhouette are foreshortened.
+    """
+
+    u: float
+    v: float
+    kind: MarkerKind
+    score: float = 1.0
+    radial: float = 0.0
+
+
+@dataclass(frozen=True)
+class ViewDetection:
+    """Everything one detector found in one view of one frame."""
+
+    ball: BallDetection | None = None
+    markers: tuple[MarkerDetection, ...] = ()
+    alternatives: tuple[ViewDetection, ...] = ()  # other ball candidates, best first
+
+    def best(self, kind: MarkerKind) -> MarkerDetection | None:
+        found = [m for m in self.markers if m.kind == kind]
+        return max(found, key=lambda m: m.score) if found else None
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """Per-frame detections of both views (index = frame number)."""
+
+    left: list[ViewDetection]
+    right: list[ViewDetection]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.left) != len(self.right):
+            raise ValueError("FrameDetections: left and right differ in length")
+
+    def __len__(self) -> int:
+        return len(self.left)
+
+    def ball_px(self, view: str) -> NDArray[np.float64]:
+        """(T,3) array of u, v, radius (NaN where no ball)."""
+        dets = self.left if view == "left" else self.right
+        out = np.full((len(dets), 3), np.nan)
+        for i, d in enumerate(dets):
+            if d.ball is not None:
+                out[i] = (d.ball.u, d.ball.v, d.ball.radius_px)
+        return out
+
+
+class Detector(Protocol):
+    """Finds the ball and its markers in synchronised frame pairs.
+
+    ``prepare`` gets a few frames of the whole recording (spread over it) before
+    detection starts, for detectors that model the static background; then
+    ``detect`` is called once per frame pair, in frame order.
+    """
+
+    name: str
+
+    def prepare(self, sample_left: Sequence[Image], sample_right: Sequence[Image]) -> None: ...
+
+    def detect(self, index: int, left: Image, right: Image
+               ) -> tuple[ViewDetection, ViewDetection]: ...
+
+
+REGISTRY: dict[str, Callable[..., Detector]] = {}
+
+
+def register(name: str) -> Callable[[Callable[..., Detector]], Callable[..., Detector]]:
+    def deco(factory: Callable[..., Detector]) -> Callable[..., Detector]:
+        REGISTRY[name] = factory
+        return factory
+    return deco
+
+
+def make_detector(name: str, **options: Any) -> Detector:
+    """Build a registered detector; unknown names list the known ones."""
+    from . import classical  # noqa: F401  (registers itself)
+
+    if name not in REGISTRY:
+        raise ValueError(f"unknown detector {name!r}; available: {', '.join(sorted(REGISTRY))}")
+    return REGISTRY[name](**options)

@@ -1,0 +1,145 @@
+"""The pipeline's own aerodynamic model (METHOD.md step 12, thesis eq. 2-1).
+
+    P'' = k_M ω × P' − k_D |P'| P' − (0, 0, g)
+
+Independent of the simulator's physics: its own constants (literature values,
+deliberately not the simulator's), its own fixed-step RK4 integrator batched
+over parameter sets, and a small Levenberg–Marquardt fit of the launch state
+(and optionally the drag and Magnus constants) to a measured arc.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FlightModel:
+    """Constants: k_drag (1/m), k_magnus (per rad), gravity (m/s²).
+
+    Defaults are mid-range literature values for a 40 mm ball (C_D ≈ 0.45,
+    C_L/ω-model ≈ 0.9); the fit can free ``k_drag`` and scale ``k_magnus``
+    because a hall's air and a ball's surface move them by tens of percent.
+    """
+
+    k_drag: float = 0.126
+    k_magnus: float = 0.0050
+    gravity: float = 9.81
+
+
+def accel(v: FloatArray, omega: FloatArray, k_drag: FloatArray | float,
+          k_magnus: FloatArray | float, gravity: float) -> FloatArray:
+    """Batched acceleration: v (B,3), omega (B,3), constants scalar or (B,)."""
+    kd = np.asarray(k_drag, dtype=float).reshape(-1, 1) if np.ndim(k_drag) else k_drag
+    km = np.asarray(k_magnus, dtype=float).reshape(-1, 1) if np.ndim(k_magnus) else k_magnus
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    a = km * np.cross(omega, v) - kd * speed * v
+    a[..., 2] -= gravity
+    return np.asarray(a)
+
+
+def propagate(p0: FloatArray, v0: FloatArray, omega: FloatArray, times: FloatArray,
+              k_drag: FloatArray | float, k_magnus: FloatArray | float, gravity: float,
+              max_step: float = 1.0e-3) -> tuple[FloatArray, FloatArray]:
+    """Integrate B flights from t=times[0]; positions and velocities (B,T,3).
+
+    ``p0``, ``v0``, ``omega`` are (B,3) (or (3,)); RK4 with steps ≤ ``max_step``.
+    """
+    p = np.atleast_2d(np.asarray(p0, float)).copy()
+    v = np.atleast_2d(np.asarray(v0, float)).copy()
+    w = np.broadcast_to(np.atleast_2d(np.asarray(omega, float)), p.shape)
+    T = len(times)
+    P = np.empty((p.shape[0], T, 3))
+    V = np.empty_like(P)
+    P[:, 0], V[:, 0] = p, v
+    for k in range(1, T):
+        dt_total = float(times[k] - times[k - 1])
+        n = max(1, int(np.ceil(abs(dt_total) / max_step)))
+        h = dt_total / n
+        for _ in range(n):
+            a1 = accel(v, w, k_drag, k_magnus, gravity)
+            v2 = v + 0.5 * h * a1
+            a2 = accel(v2, w, k_drag, k_magnus, gravity)
+            v3 = v + 0.5 * h * a2
+            a3 = accel(v3, w, k_drag, k_magnus, gravity)
+            v4 = v + h * a3
+            a4 = accel(v4, w, k_drag, k_magnus, gravity)
+            p = p + h * (v + h / 6.0 * (a1 + a2 + a3))
+            v = v + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+        P[:, k], V[:, k] = p, v
+    return P, V
+
+
+@dataclass(frozen=True)
+class FlightFit:
+    """Result of :func:`fit_flight`: launch state at ``t[0]``, constants, residual."""
+
+    p0: FloatArray
+    v0: FloatArray
+    k_drag: float
+    k_magnus: float
+    rms_m: float
+    residual_m: FloatArray  # (T,) distance of each point from the fitted arc
+
+
+def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightModel,
+               weights: FloatArray | None = None, fit_drag: bool = True,
+               fit_magnus: bool = False, iterations: int = 12) -> FlightFit:
+    """Least-squares launch state (and constants) of one arc for a given spin ω (3,).
+
+    Levenberg–Marquardt with a forward-difference Jacobian computed as one
+    batched integration of all perturbed parameter sets.
+    """
+    t = np.asarray(t, float)
+    xyz = np.asarray(xyz, float)
+    w = np.ones(len(t)) if weights is None else np.asarray(weights, float)
+    sw = np.sqrt(w)[:, None]
+    # Initial guess from a quadratic fit.
+    tt = t - t[0]
+    A = np.stack([np.ones_like(tt), tt, tt * tt], axis=1)
+    coef = np.linalg.lstsq(A * sw, xyz * sw, rcond=None)[0]
+    theta = np.concatenate([coef[0], coef[1], [model.k_drag], [model.k_magnus]])
+    free = np.array([True] * 6 + [fit_drag, fit_magnus])
+    scale = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3, 1e-4])
+
+    def run(thetas: FloatArray) -> FloatArray:
+        P, _ = propagate(thetas[:, 0:3], thetas[:, 3:6], np.broadcast_to(omega, (len(thetas), 3)),
+                         t, thetas[:, 6], thetas[:, 7], model.gravity)
+        return np.asarray(((P - xyz[None]) * sw[None]).reshape(len(thetas), -1))
+
+    lam = 1e-3
+    r0 = run(theta[None])[0]
+    cost = float(r0 @ r0)
+    idx = np.nonzero(free)[0]
+    for _ in range(iterations):
+        batch = np.repeat(theta[None], 1 + len(idx), axis=0)
+        for j, k in enumerate(idx):
+            batch[1 + j, k] += scale[k]
+        R = run(batch)
+        J = ((R[1:] - R[0]) / scale[idx][:, None]).T
+        g = J.T @ R[0]
+        H = J.T @ J
+        improved = False
+        for _ in range(6):
+            step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
+            cand = theta.copy()
+            cand[idx] += step
+            cand[6] = max(cand[6], 0.0)
+            rc = run(cand[None])[0]
+            c = float(rc @ rc)
+            if c < cost:
+                theta, cost, lam, improved = cand, c, max(lam / 5, 1e-9), True
+                break
+            lam *= 10
+        if not improved or np.all(np.abs(step) < 1e-9 * (1 + np.abs(theta[idx]))):
+            break
+    P, _ = propagate(theta[None, 0:3], theta[None, 3:6], omega[None], t, theta[6], theta[7],
+                     model.gravity)
+    resid = np.linalg.norm(P[0] - xyz, axis=1)
+    return FlightFit(theta[0:3], theta[3:6], float(theta[6]), float(theta[7]),
+                     float(np.sqrt(np.average(resid**2, weights=w))), resid)

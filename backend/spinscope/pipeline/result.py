@@ -1,0 +1,199 @@
+"""``result.json`` (FORMATS.md ``spinscope-result/1``) and the human summary."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from spinscope.rig import project
+
+if TYPE_CHECKING:
+    from .analyze import Analysis
+
+RESULT_FORMAT = "spinscope-result/1"
+HIGH_REPROJ_PX = 1.5
+
+
+def _r(x: float, nd: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def _vec(v: Any, nd: int = 4) -> list[float]:
+    return [round(float(a), nd) for a in v]
+
+
+def _detections(a: Analysis) -> list[dict[str, Any]]:
+    out = []
+    for i, (dl, dr) in enumerate(zip(a.detections.left, a.detections.right, strict=True)):
+        if dl.ball is None and dr.ball is None and not dl.markers and not dr.markers:
+            continue
+        entry: dict[str, Any] = {"frame": i}
+        for view, d in (("left", dl), ("right", dr)):
+            dot, x = d.best("dot"), d.best("x")
+            entry[view] = {
+                "ball": _vec([d.ball.u, d.ball.v, d.ball.radius_px], 2) if d.ball else None,
+                "dot": _vec([dot.u, dot.v], 2) if dot else None,
+                "x": _vec([x.u, x.v], 2) if x else None,
+            }
+        out.append(entry)
+    return out
+
+
+def _rates(a: Analysis) -> dict[str, Any]:
+    seen = [i for i, (dl, dr) in enumerate(zip(a.detections.left, a.detections.right,
+                                                strict=True))
+            if dl.ball is not None or dr.ball is not None]
+    inl_frames = a.balls.frames[a.inlier]
+    first = int(inl_frames.min()) if len(inl_frames) else (seen[0] if seen else 0)
+    last = int(inl_frames.max()) if len(inl_frames) else (seen[-1] if seen else 0)
+    span = range(first, last + 1)
+    n = max(len(span), 1)
+
+    def frac(view: str, what: str) -> float:
+        seq = a.detections.left if view == "left" else a.detections.right
+        if what == "ball":
+            return sum(seq[i].ball is not None for i in span) / n
+        return sum(bool(seq[i].markers) for i in span) / n
+
+    return {"ball_left": _r(frac("left", "ball")), "ball_right": _r(frac("right", "ball")),
+            "marker_left": _r(frac("left", "marker")),
+            "marker_right": _r(frac("right", "marker")),
+            "first_frame": first, "last_frame": last}
+
+
+def _marker_reprojection(a: Analysis) -> float:
+    """Mean error of markers seen in both views: the averaged surface point
+    reprojected into both images."""
+    s = a.sightings
+    errs = []
+    for f in np.unique(s.frames):
+        sel = np.nonzero(s.frames == f)[0]
+        for kind in ("dot", "x"):
+            lk = [i for i in sel if s.kinds[i] == kind and s.views[i] == "left"]
+            rk = [i for i in sel if s.kinds[i] == kind and s.views[i] == "right"]
+            if lk and rk:
+                p = 0.5 * (s.surface_world[lk[0]] + s.surface_world[rk[0]])
+                e = 0.0
+                for view, idx in (("left", lk[0]), ("right", rk[0])):
+                    seq = a.detections.left if view == "left" else a.detections.right
+                    m = seq[int(f)].best(kind)  # type: ignore[arg-type]
+                    if m is None:
+                        continue
+                    e += float(np.linalg.norm(project(a.rig, p, view)[0] - [m.u, m.v]))
+                errs.append(e / 2)
+    return float(np.mean(errs)) if errs else math.nan
+
+
+def build_result(a: Analysis) -> dict[str, Any]:
+    """The result.json object for an :class:`Analysis`."""
+    times = np.arange(a.frame_count) / a.fps
+    trajectory = []
+    speeds: dict[str, float] = {}
+    seg_frames: dict[str, list[int]] = {}
+    for phase, arc, frames in a.arcs:
+        xyz = arc.at(times[frames])
+        for f, p in zip(frames, xyz, strict=True):
+            trajectory.append({"frame": int(f), "t": _r(times[f], 6), "xyz": _vec(p, 5)})
+        speeds[phase] = float(np.mean(np.linalg.norm(arc.vel_world, axis=1)))
+        seg_frames[phase] = [int(frames[0]), int(frames[-1])]
+    markers = []
+    r = a.rig.ball_radius_m
+    centre_of = {}
+    for _phase, arc, frames in a.arcs:
+        for f, p in zip(frames, arc.at(times[frames]), strict=True):
+            centre_of[int(f)] = p
+    s = a.sightings
+    for i in range(len(s)):
+        c = centre_of.get(int(s.frames[i]))
+        if c is None:
+            continue
+        markers.append({"frame": int(s.frames[i]), "xyz": _vec(c + r * s.dirs_world[i], 5),
+                        "kind": str(s.kinds[i]), "view": str(s.views[i]),
+                        "weight": _r(s.weights[i], 3)})
+    warnings = list(a.warnings)
+    flags_all: list[str] = []
+    ball_reproj = float(np.mean(a.balls.reproj_px[a.inlier])) if a.inlier.any() else math.nan
+    segments = []
+    for phase, sp in a.spins:
+        flags = list(sp.flags)
+        if a.bounce is None:
+            flags.append("bounce_not_found")
+        if ball_reproj > HIGH_REPROJ_PX:
+            flags.append("high_reprojection_error")
+        entry: dict[str, Any] = {"phase": phase, "frames": seg_frames.get(phase)}
+        om = sp.omega_rad_s
+        measured = om is not None and "no_rotation" not in sp.flags
+        rate = float(np.linalg.norm(om)) / (2 * math.pi) if om is not None else None
+        entry["spin_rps"] = _r(rate, 3) if om is not None else None
+        entry["axis"] = _vec(om / np.linalg.norm(om)) if measured and om is not None else None
+        entry["speed_mps"] = _r(speeds.get(phase, math.nan), 3)
+        entry["markers_used"] = sp.markers_used
+        entry["residual_deg"] = _r(sp.residual_deg, 2) if sp.residual_deg is not None else None
+        entry["rpm"] = _r(rate * 60, 1) if rate is not None else None
+        entry["omega_rad_s"] = _vec(om, 3) if om is not None else None
+        entry["flags"] = flags
+        entry["confident"] = measured and not flags
+        entry["candidates"] = [{"spin_rps": _r(c.spin_rps, 3), "sense": "+" if
+                                float(np.dot(c.omega_rad_s, sp.candidates[0].omega_rad_s)) > 0
+                                else "-", "flight_rms_mm": _r(c.rms_m * 1000, 3),
+                                "k_magnus_fit": _r(c.k_magnus_fit, 6)}
+                               for c in sp.candidates]
+        entry["kinds_redecided"] = sp.kinds_flipped
+        flags_all.extend(flags)
+        segments.append(entry)
+    present = {p for p, _ in a.spins}
+    for phase, _arc, frames in a.arcs:
+        if phase not in present:
+            segments.append({"phase": phase, "frames": [int(frames[0]), int(frames[-1])],
+                             "spin_rps": None, "axis": None, "speed_mps": None,
+                             "markers_used": 0, "residual_deg": None, "flags": ["few_markers"]})
+    bounce = None
+    if a.bounce is not None:
+        bounce = {"frame": int(round(a.bounce.t * a.fps)), "t": _r(a.bounce.t, 6),
+                  "xyz": _vec(a.bounce.xyz_world, 4)}
+    return {
+        "format": RESULT_FORMAT,
+        "fps": a.fps,
+        "frames": a.frame_count,
+        "detection": _rates(a),
+        "reprojection_px": {"ball_mean": _r(ball_reproj, 3),
+                            "marker_mean": _r(_marker_reprojection(a), 3)},
+        "trajectory": trajectory,
+        "markers": markers,
+        "detections": _detections(a),
+        "bounce": bounce,
+        "segments": segments,
+        "warnings": warnings,
+        # Beyond FORMATS.md:
+        "detector": a.detector_name,
+        "raw_points": [{"frame": int(f), "xyz": _vec(p, 5), "inlier": bool(k)}
+                       for f, p, k in zip(a.balls.frames, a.balls.xyz_world, a.inlier,
+                                          strict=True)],
+        "timing_s": {k: round(v, 3) for k, v in a.timing_s.items()},
+        "flags": sorted(set(flags_all)),
+    }
+
+
+def summary(result: dict[str, Any]) -> str:
+    """A few lines for a person: spin per segment in rps and rpm, axis, speed."""
+    lines = []
+    for s in result["segments"]:
+        if s.get("spin_rps") is None:
+            lines.append(f"{s['phase']:<12} not measured")
+            continue
+        ax = s.get("axis")
+        axs = "(" + ", ".join(f"{v:+.3f}" for v in ax) + ")" if ax else "undefined"
+        flag = "" if not s.get("flags") else "  [" + ", ".join(s["flags"]) + "]"
+        lines.append(f"{s['phase']:<12} {s['spin_rps']:7.2f} rps {s['spin_rps'] * 60:8.0f} rpm  "
+                     f"axis {axs}  speed {s.get('speed_mps') or 0:.2f} m/s  "
+                     f"markers {s['markers_used']}{flag}")
+    b = result.get("bounce")
+    lines.append(f"bounce       frame {b['frame']} at {b['xyz']}" if b else "bounce       none")
+    d = result["detection"]
+    lines.append(f"detection    ball {d['ball_left']:.0%} / {d['ball_right']:.0%}, markers "
+                 f"{d['marker_left']:.0%} / {d['marker_right']:.0%} (left / right)")
+    for w in result["warnings"]:
+        lines.append(f"warning      {w}")
+    return "\n".join(lines)

@@ -1,0 +1,412 @@
+"""Spin axis, rate and direction of one segment (METHOD.md steps 10–12).
+
+1. Axis: with a constant axis every dot direction lies on one plane; a weighted
+   SVD plane fit gives its normal. Refused when the sightings cover too short
+   an arc of the circle (ill-conditioned).
+2. Rate: angles of the sightings in the spin plane; every pair of sightings
+   within a few frames gives candidate rates (θ and θ − 2π, more for wider gaps),
+   RANSAC finds the rate most pairs agree with, then the phase is unwrapped and
+   fitted against time over the whole segment. The samples cannot tell ω from
+   ω + k·2π·fps, so every alias up to the maximum rate stays a candidate.
+3. Joint refinement of axis, rate, phase and latitude on all sightings
+   (robust loss), re-deciding each sighting's kind (dot or X) from which pole
+   it agrees with, then refitting.
+4. Direction: each candidate signed ω goes through the aerodynamic model
+   fitted to the measured arc; the one that explains the flight wins.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from .flight import FlightModel, fit_flight
+
+FloatArray = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """Spin plane: unit normal (3,), offset (n·u), arc coverage (deg), conditioning."""
+
+    normal: FloatArray
+    offset: float
+    coverage_deg: float
+    conditioning: float  # middle / largest eigenvalue of the scatter
+
+    @property
+    def well_conditioned(self) -> bool:
+        return self.coverage_deg >= 100.0 and self.conditioning >= 0.02
+
+
+def _basis(n: FloatArray) -> tuple[FloatArray, FloatArray]:
+    a = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def plane_angles(u: FloatArray, n: FloatArray) -> FloatArray:
+    """Angle (rad) of each direction (N,3) around normal n in the plane's basis."""
+    e1, e2 = _basis(n)
+    return np.asarray(np.arctan2(u @ e2, u @ e1))
+
+
+def arc_coverage_deg(angles: FloatArray) -> float:
+    """360° minus the largest gap between sorted angles."""
+    if len(angles) < 2:
+        return 0.0
+    a = np.sort(np.mod(angles, TWO_PI))
+    gaps = np.diff(np.r_[a, a[0] + TWO_PI])
+    return float(math.degrees(TWO_PI - gaps.max()))
+
+
+def fit_plane(u: FloatArray, w: FloatArray | None = None) -> PlaneFit:
+    """Weighted SVD plane fit of unit vectors u (N,3) (thesis §3.6.1)."""
+    w = np.ones(len(u)) if w is None else np.asarray(w, float)
+    c = (w[:, None] * u).sum(axis=0) / w.sum()
+    d = (u - c) * np.sqrt(w)[:, None]
+    _, s, vt = np.linalg.svd(d, full_matrices=False)
+    n = vt[-1] / np.linalg.norm(vt[-1])
+    lam = s**2
+    cond = float(lam[1] / lam[0]) if lam[0] > 0 else 0.0
+    return PlaneFit(n, float(n @ c), arc_coverage_deg(plane_angles(u, n)), cond)
+
+
+def _fibonacci_hemisphere(n: int) -> FloatArray:
+    i = np.arange(n) + 0.5
+    z = i / n  # upper hemisphere: an axis and its opposite are the same plane
+    phi = math.pi * (1 + 5**0.5) * i
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+_GRID = _fibonacci_hemisphere(4000)
+
+
+def fit_axis_unsigned(u: FloatArray, w: FloatArray) -> tuple[FloatArray, float]:
+    """Spin-plane normal when dot and X cannot be told apart.
+
+    A sighting of the wrong kind is the antipode, on the mirror plane
+    n·u = −d; so minimise the weighted variance of |n·u|, which is the same
+    for both kinds (grid over the hemisphere, then a local refinement).
+    Returns the normal and the mean |n·u| (sine of the circle's latitude).
+    """
+    ww = w / w.sum()
+
+    def cost(n: FloatArray) -> FloatArray:
+        a = np.abs(u @ n.T)  # (N, K)
+        m = ww @ a
+        return np.asarray(ww @ (a - m) ** 2)
+
+    c = cost(_GRID)
+    n = _GRID[int(np.argmin(c))]
+
+    def resid(p: FloatArray) -> FloatArray:
+        e1, e2 = _basis(n)
+        nn = n + p[0] * e1 + p[1] * e2
+        nn = nn / np.linalg.norm(nn)
+        a = np.abs(u @ nn)
+        return np.asarray(np.sqrt(ww) * (a - ww @ a))
+
+    sol = least_squares(resid, np.zeros(2), x_scale=0.01)
+    e1, e2 = _basis(n)
+    nn = n + sol.x[0] * e1 + sol.x[1] * e2
+    nn /= np.linalg.norm(nn)
+    return nn, float(ww @ np.abs(u @ nn))
+
+
+def wrap(a: FloatArray | float) -> FloatArray:
+    return np.asarray(np.mod(np.asarray(a) + math.pi, TWO_PI) - math.pi)
+
+
+@dataclass(frozen=True)
+class RateFit:
+    """Rate about the plane normal (rad/s, signed), its phase at t_ref and support."""
+
+    omega_rad_s: float
+    phase0: float
+    t_ref: float
+    inliers: NDArray[np.bool_]
+    residual_rad: float
+
+
+def ransac_rate(t: FloatArray, angles: FloatArray, max_rate_rad_s: float,
+                max_gap_s: float, tol_rad: float = math.radians(15.0),
+                rng: np.random.Generator | None = None, iterations: int = 400) -> RateFit | None:
+    """Constant rate from sighting angles (N,) at times (N,) (sorted by time).
+
+    Pairs of sightings at most ``max_gap_s`` apart vote; a hypothesis is scored
+    by how many pairs' wrapped angle differences it explains within ``tol_rad``.
+    """
+    n = len(t)
+    if n < 3:
+        return None
+    rng = rng or np.random.default_rng(0)
+    i_idx, j_idx = np.triu_indices(n, k=1)
+    dt = t[j_idx] - t[i_idx]
+    keep = (dt > 1e-6) & (dt <= max_gap_s)
+    i_idx, j_idx, dt = i_idx[keep], j_idx[keep], dt[keep]
+    if len(dt) < 2:
+        return None
+    dpsi = wrap(angles[j_idx] - angles[i_idx])
+    # Hypotheses from the closest pairs: every alias within the rate limit.
+    order = np.argsort(dt)
+    seeds = order[: min(len(order), iterations)]
+    best_score, best_w = -1.0, 0.0
+    for s in seeds:
+        kmax = int(np.ceil(max_rate_rad_s * dt[s] / TWO_PI)) + 1
+        for k in range(-kmax, kmax + 1):
+            w_h = (dpsi[s] + TWO_PI * k) / dt[s]
+            if abs(w_h) > max_rate_rad_s:
+                continue
+            r = np.abs(wrap(dpsi - w_h * dt))
+            score = float(np.sum(np.clip(1 - r / tol_rad, 0, None)))
+            if score > best_score:
+                best_score, best_w = score, w_h
+    # Unwrap the phase against time and fit it over the whole segment.
+    t_ref = float(np.median(t))
+    w_est = best_w
+    phase0 = float(np.angle(np.sum(np.exp(1j * (angles - w_est * (t - t_ref))))))
+    inl = np.ones(n, bool)
+    for _ in range(4):
+        pred = phase0 + w_est * (t - t_ref)
+        r = wrap(angles - pred)
+        inl = np.abs(r) < 2.5 * tol_rad
+        if inl.sum() < 3:
+            return None
+        unwrapped = pred + r
+        A = np.stack([np.ones(int(inl.sum())), t[inl] - t_ref], axis=1)
+        phase0, w_est = np.linalg.lstsq(A, unwrapped[inl], rcond=None)[0]
+    r = wrap(angles - (phase0 + w_est * (t - t_ref)))
+    inl = np.abs(r) < 2.5 * tol_rad
+    return RateFit(float(w_est), float(phase0), t_ref, inl,
+                   float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else math.pi)
+
+
+def rotate_about(u0: FloatArray, axis: FloatArray, angle: FloatArray) -> FloatArray:
+    """Rodrigues: rotate u0 (3,) about unit axis (3,) by angles (N,) -> (N,3)."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    return np.asarray(u0 * c + np.cross(axis, u0) * s + axis * (axis @ u0) * (1 - c))
+
+
+@dataclass(frozen=True)
+class RotationFit:
+    """Constant rotation fitted to sightings: ω (3,) rad/s, u0 at t_ref, residuals."""
+
+    omega_rad_s: FloatArray
+    u_ref: FloatArray
+    t_ref: float
+    residual_deg: FloatArray  # per sighting
+
+
+def _params_to_model(p: FloatArray, n0: FloatArray) -> tuple[FloatArray, float, float, float]:
+    e1, e2 = _basis(n0)
+    n = n0 + p[0] * e1 + p[1] * e2
+    n /= np.linalg.norm(n)
+    return n, float(p[2]), float(p[3]), float(p[4])
+
+
+def refine_rotation(t: FloatArray, u: FloatArray, w: FloatArray, normal: FloatArray,
+                    rate: RateFit, latitude: float) -> RotationFit:
+    """Least squares on all sightings: axis (2 dof), rate, phase, latitude."""
+    n0 = normal / np.linalg.norm(normal)
+
+    def model(p: FloatArray) -> FloatArray:
+        n, om, ph, lat = _params_to_model(p, n0)
+        e1, e2 = _basis(n)
+        ang = ph + om * (t - rate.t_ref)
+        return np.asarray(math.sin(lat) * n + math.cos(lat) * (
+            np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2))
+
+    # Phase in the refined basis equals the plane basis phase at p=0.
+    p0 = np.array([0.0, 0.0, rate.omega_rad_s, rate.phase0, latitude])
+    sw = np.sqrt(w)[:, None]
+
+    def resid(p: FloatArray) -> FloatArray:
+        return np.asarray(((model(p) - u) * sw).ravel())
+
+    sol = least_squares(resid, p0, loss="soft_l1", f_scale=0.08, x_scale=[0.01, 0.01, 10, 0.1,
+                                                                           0.01])
+    n, om, ph, lat = _params_to_model(sol.x, n0)
+    pred = model(sol.x)
+    ang_err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, u), -1, 1)))
+    e1, e2 = _basis(n)
+    u_ref = math.sin(lat) * n + math.cos(lat) * (math.cos(ph) * e1 + math.sin(ph) * e2)
+    return RotationFit(om * n, u_ref, rate.t_ref, ang_err)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A signed spin vector and how well the flight model explains the arc with it."""
+
+    omega_rad_s: FloatArray
+    rms_m: float
+    k_magnus_fit: float
+
+    @property
+    def spin_rps(self) -> float:
+        return float(np.linalg.norm(self.omega_rad_s) / TWO_PI)
+
+
+def alias_rates(omega: float, fps: float, max_rate_rad_s: float) -> list[float]:
+    """All ω + k·2π·fps with |·| ≤ max: indistinguishable from the markers alone."""
+    step = TWO_PI * fps
+    k0 = -int(np.ceil((max_rate_rad_s + abs(omega)) / step)) - 1
+    out = [omega + k * step for k in range(k0, -k0 + 1)]
+    return sorted((w for w in out if abs(w) <= max_rate_rad_s), key=abs)
+
+
+def choose_direction(t: FloatArray, xyz: FloatArray, weights: FloatArray,
+                     axis: FloatArray, rates: list[float], model: FlightModel
+                     ) -> list[Candidate]:
+    """Fit the flight model with each signed rate about ``axis``; best first."""
+    out = []
+    for w in rates:
+        om = w * axis
+        fit = fit_flight(t, xyz, om, model, weights=weights, fit_drag=True, fit_magnus=False)
+        free = fit_flight(t, xyz, om, model, weights=weights, fit_drag=True, fit_magnus=True)
+        out.append(Candidate(om, fit.rms_m, free.k_magnus))
+    return sorted(out, key=lambda c: magnus_implausibility(c, model))
+
+
+def magnus_implausibility(c: Candidate, model: FlightModel) -> float:
+    """How far the Magnus constant this candidate needs is from a real ball's.
+
+    The wrong sense of rotation needs a negative constant (the ball would curve
+    the other way); a wrong alias of the right sense a constant several times
+    off. Halls differ by tens of percent, so the fixed-constant residual
+    decides only between equally plausible candidates.
+    """
+    if c.k_magnus_fit <= 0:
+        return 10.0 + c.rms_m
+    return abs(math.log(c.k_magnus_fit / model.k_magnus)) + 0.01 * c.rms_m
+
+
+@dataclass
+class SpinResult:
+    """Outcome for one segment; ``omega_rad_s`` None when it could not be measured."""
+
+    omega_rad_s: FloatArray | None
+    markers_used: int
+    residual_deg: float | None
+    flags: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    candidates: list[Candidate] = field(default_factory=list)
+    kinds_flipped: int = 0
+    coverage_deg: float = 0.0
+
+
+def measure_spin(
+    t_sight: FloatArray, u_sight: FloatArray, w_sight: FloatArray,
+    t_traj: FloatArray, xyz_traj: FloatArray, w_traj: FloatArray,
+    fps: float, model: FlightModel, phase: str,
+    max_rate_rps: float = 240.0, min_markers: int = 8,
+) -> SpinResult:
+    """Measure one segment's signed spin from its sightings and its trajectory.
+
+    ``t_sight`` (M,), ``u_sight`` (M,3) unit dot directions (world),
+    ``w_sight`` (M,) weights; ``t_traj``/``xyz_traj``/``w_traj`` the segment's
+    measured ball centres for the direction choice.
+    """
+    res = SpinResult(None, int(len(t_sight)), None)
+    if len(t_sight) < min_markers:
+        res.flags.append("few_markers")
+        res.warnings.append(f"{phase}: only {len(t_sight)} marker sightings (need "
+                            f"{min_markers}); spin not measured")
+        return res
+    order = np.argsort(t_sight, kind="stable")
+    t, u, w = t_sight[order], u_sight[order], w_sight[order]
+    spread = float(np.degrees(np.max(np.arccos(np.clip(u @ (u.mean(0) / np.linalg.norm(
+        u.mean(0))), -1, 1)))))
+    if spread < 8.0:
+        res.flags.append("no_rotation")
+        res.warnings.append(f"{phase}: the markers did not move (spread {spread:.1f}°): "
+                            f"spin below what can be measured; axis undefined")
+        res.omega_rad_s = np.zeros(3)
+        res.residual_deg = spread
+        return res
+    max_rate = TWO_PI * max_rate_rps
+    flipped_total = 0
+    fit: RotationFit | None = None
+    kinds_sign = np.ones(len(t))
+    normal_u, lat_sin = fit_axis_unsigned(u, w)
+    if lat_sin > 0.3:
+        # The dot circle and the X circle are apart: each sighting's side of the
+        # plane says which pole it is (METHOD.md pitfalls); keep the polarity
+        # most detector labels agree with.
+        side = np.sign(u @ normal_u)
+        if float(np.sum(w * side)) < 0:
+            side = -side
+        kinds_sign = side
+        flipped_total = int(np.sum(side < 0))
+    for _attempt in range(3):
+        uu = u * kinds_sign[:, None]
+        plane = fit_plane(uu, w)
+        if not plane.well_conditioned:
+            res.flags.append("ill_conditioned_plane")
+            res.warnings.append(
+                f"{phase}: marker sightings cover only {plane.coverage_deg:.0f}° of the spin "
+                f"circle (need ≥ 100°); axis not trustworthy, spin not reported")
+            return res
+        res.coverage_deg = plane.coverage_deg
+        ang = plane_angles(uu, plane.normal)
+        rate = ransac_rate(t, ang, max_rate, max_gap_s=4.5 / fps)
+        if rate is None:
+            res.flags.append("rate_not_found")
+            res.warnings.append(f"{phase}: no constant spin rate agrees with the sightings")
+            return res
+        lat = math.asin(float(np.clip(plane.offset, -1, 1)))
+        keep = rate.inliers
+        fit = refine_rotation(t[keep], uu[keep], w[keep], plane.normal, rate, lat)
+        # Re-decide each sighting's kind from which pole it agrees with.
+        om = fit.omega_rad_s
+        rate_mag = float(np.linalg.norm(om))
+        axis = om / rate_mag if rate_mag > 0 else plane.normal
+        pred = rotate_about(fit.u_ref, axis, rate_mag * (t - fit.t_ref))
+        agree = np.einsum("ij,ij->i", pred, uu)
+        flip = agree < -0.5
+        if not flip.any():
+            break
+        kinds_sign[flip] *= -1
+        flipped_total += int(flip.sum())
+    assert fit is not None
+    res.kinds_flipped = flipped_total
+    uu = u * kinds_sign[:, None]
+    rate_mag = float(np.linalg.norm(fit.omega_rad_s))
+    axis = fit.omega_rad_s / rate_mag
+    pred = rotate_about(fit.u_ref, axis, rate_mag * (t - fit.t_ref))
+    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, uu), -1, 1)))
+    inl = err < 25.0
+    res.markers_used = int(inl.sum())
+    res.residual_deg = float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else None
+    if res.markers_used < min_markers:
+        res.flags.append("few_markers")
+        res.warnings.append(f"{phase}: only {res.markers_used} sightings agree with one "
+                            f"rotation; spin not measured")
+        return res
+    rates = alias_rates(rate_mag, fps, max_rate)
+    cands = choose_direction(t_traj, xyz_traj, w_traj, axis, rates, model)
+    res.candidates = cands
+    best = cands[0]
+    res.omega_rad_s = best.omega_rad_s
+    km_ratio = best.k_magnus_fit / model.k_magnus
+    if len(cands) > 1 and magnus_implausibility(cands[1], model) < math.log(3.0):
+        res.flags.append("magnus_ambiguous")
+        res.warnings.append(
+            f"{phase}: the flight is explained by {best.spin_rps:.1f} rps and by "
+            f"{cands[1].spin_rps:.1f} rps (Magnus constants {best.k_magnus_fit:.4f} and "
+            f"{cands[1].k_magnus_fit:.4f}); the sense of rotation is uncertain")
+    elif not 0.33 < km_ratio < 3.0:
+        res.flags.append("magnus_ambiguous")
+        res.warnings.append(
+            f"{phase}: the flight needs a Magnus constant {km_ratio:.2f}× a normal ball's "
+            f"for {best.spin_rps:.1f} rps; the sense of rotation is uncertain")
+    if res.residual_deg is not None and res.residual_deg > 12.0:
+        res.flags.append("high_marker_residual")
+    return res

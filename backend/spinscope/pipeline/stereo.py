@@ -1,0 +1,208 @@
+"""Stereo stage: ball triangulation with candidate matching, markers on the sphere.
+
+Ball: every frame's left × right candidates are triangulated (DLT); a pair is
+kept when its reprojection error is below a threshold and the ball size it
+implies (radius_px · depth / f) is a table-tennis ball's, so a round head in
+the background cannot pair with the ball. Each point gets a measurement
+covariance from the triangulation's Jacobian with respect to the pixels.
+
+Markers (METHOD.md step 7, and its pitfalls): each view's marker ray is
+intersected with the ball sphere around the (smoothed) centre — far more precise
+than triangulating a 5-pixel blob, whose depth error exceeds the ball radius —
+and an X becomes the dot's position by the antipode. A marker seen in one view
+only is still used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from spinscope.rig import VIEWS, Rig, View, project, rays_world, triangulate
+
+from .detection import FrameDetections, ViewDetection
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BallPoints:
+    """Triangulated ball centres.
+
+    ``frames`` (N,) frame indices; ``xyz_world`` (N,3) metres; ``reproj_px``
+    (N,) mean reprojection error; ``cov_world`` (N,3,3) m² for 1 px of noise per
+    pixel coordinate; ``px`` (N,2,3) the chosen (u, v, radius) per view.
+    """
+
+    frames: NDArray[np.int64]
+    xyz_world: FloatArray
+    reproj_px: FloatArray
+    cov_world: FloatArray
+    px: FloatArray
+    rejected_reproj: int
+
+    def __post_init__(self) -> None:
+        n = len(self.frames)
+        assert self.xyz_world.shape == (n, 3) and self.cov_world.shape == (n, 3, 3)
+
+
+def _candidates(d: ViewDetection) -> list[tuple[float, float, float]]:
+    out = []
+    for c in (d, *d.alternatives):
+        if c.ball is not None:
+            out.append((c.ball.u, c.ball.v, c.ball.radius_px))
+    return out
+
+
+def triangulation_covariance(rig: Rig, px_left: FloatArray, px_right: FloatArray,
+                             step: float = 0.25) -> FloatArray:
+    """(N,3,3) world covariance of DLT points for 1 px σ per pixel coordinate."""
+    base = triangulate(rig, px_left, px_right).points_world
+    n = len(base)
+    J = np.empty((n, 3, 4))
+    for k in range(4):
+        pl, pr = px_left.copy(), px_right.copy()
+        if k < 2:
+            pl[:, k] += step
+        else:
+            pr[:, k - 2] += step
+        J[:, :, k] = (triangulate(rig, pl, pr).points_world - base) / step
+    return np.asarray(J @ np.transpose(J, (0, 2, 1)))
+
+
+def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.0,
+                      size_tolerance: float = 0.45) -> BallPoints:
+    """Choose and triangulate the ball in every frame seen by both views."""
+    frames, pts, errs, chosen = [], [], [], []
+    rejected = 0
+    fl = rig.left.K[0, 0]
+    cam_l = rig.camera_center_world("left")
+    for i, (dl, dr) in enumerate(zip(dets.left, dets.right, strict=True)):
+        cl, cr = _candidates(dl), _candidates(dr)
+        if not cl or not cr:
+            continue
+        L = np.array([[a[0], a[1]] for a in cl for _ in cr])
+        R = np.array([[b[0], b[1]] for _ in cl for b in cr])
+        radii = np.array([a[2] for a in cl for _ in cr])
+        tri = triangulate(rig, L, R)
+        depth = np.linalg.norm(tri.points_world - cam_l, axis=1)
+        implied = radii * depth / fl
+        ok = (tri.error_px < max_reproj_px) & (np.abs(implied / rig.ball_radius_m - 1)
+                                               < size_tolerance)
+        if not ok.any():
+            if np.any(np.abs(implied / rig.ball_radius_m - 1) < size_tolerance):
+                rejected += 1
+            continue
+        k = int(np.argmin(np.where(ok, tri.error_px, np.inf)))
+        a, b = cl[k // len(cr)], cr[k % len(cr)]
+        frames.append(i)
+        pts.append(tri.points_world[k])
+        errs.append(tri.error_px[k])
+        chosen.append([a, b])
+    if not frames:
+        return BallPoints(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0),
+                          np.zeros((0, 3, 3)), np.zeros((0, 2, 3)), rejected)
+    px = np.array(chosen, dtype=float)
+    cov = triangulation_covariance(rig, px[:, 0, :2], px[:, 1, :2])
+    return BallPoints(np.array(frames), np.array(pts), np.array(errs), cov, px, rejected)
+
+
+@dataclass(frozen=True)
+class Sightings:
+    """Marker sightings turned into dot directions.
+
+    ``frames`` (M,), ``views`` (M,) 'left'/'right', ``kinds`` (M,) 'dot'/'x' as
+    detected, ``dirs_world`` (M,3) unit vector centre → dot (an X already
+    flipped), ``weights`` (M,) 0–1 (foreshortening near the silhouette),
+    ``surface_world`` (M,3) the marker's own point on the ball surface.
+    """
+
+    frames: NDArray[np.int64]
+    views: NDArray[np.str_]
+    kinds: NDArray[np.str_]
+    dirs_world: FloatArray
+    weights: FloatArray
+    surface_world: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def subset(self, mask: NDArray[np.bool_]) -> Sightings:
+        return Sightings(self.frames[mask], self.views[mask], self.kinds[mask],
+                         self.dirs_world[mask], self.weights[mask], self.surface_world[mask])
+
+
+def ray_sphere_front(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
+                     radius: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Nearest intersection of rays (N,3) with spheres (N,3); misses are clamped
+    to the silhouette (closest point of the ray) and flagged False."""
+    oc = origin - centres
+    b = np.einsum("ij,ij->i", dirs, oc)
+    c = np.einsum("ij,ij->i", oc, oc) - radius**2
+    disc = b * b - c
+    hit = disc >= 0
+    t = -b - np.sqrt(np.clip(disc, 0, None))
+    return origin + t[:, None] * dirs, hit
+
+
+def marker_weight(radial: float) -> float:
+    """Full weight inside 0.5 ball radii, none beyond 0.85 (METHOD.md pitfalls)."""
+    return float(np.clip((0.85 - radial) / 0.35, 0.0, 1.0))
+
+
+def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
+                     centres_world: FloatArray) -> Sightings:
+    """Intersect every marker ray with the ball sphere at the given centres.
+
+    ``frames`` (T,) and ``centres_world`` (T,3) give the ball centre of each frame
+    with a trustworthy centre; markers of other frames are ignored.
+    """
+    r = rig.ball_radius_m
+    centre_of = {int(f): c for f, c in zip(frames, centres_world, strict=True)}
+    rows: list[tuple[int, str, str, float, float, float]] = []
+    for view in VIEWS:
+        seq = dets.left if view == "left" else dets.right
+        for i, d in enumerate(seq):
+            if i not in centre_of or d.ball is None:
+                continue
+            for m in d.markers:
+                w = marker_weight(m.radial) * m.score
+                if w > 0:
+                    rows.append((i, view, m.kind, m.u, m.v, w))
+    if not rows:
+        e = np.zeros((0, 3))
+        return Sightings(np.zeros(0, np.int64), np.array([], str), np.array([], str), e,
+                         np.zeros(0), e)
+    f = np.array([x[0] for x in rows])
+    views = np.array([x[1] for x in rows])
+    kinds = np.array([x[2] for x in rows])
+    px = np.array([[x[3], x[4]] for x in rows])
+    wts = np.array([x[5] for x in rows])
+    surf = np.zeros((len(rows), 3))
+    good = np.zeros(len(rows), bool)
+    centres = np.array([centre_of[int(i)] for i in f])
+    for view in VIEWS:
+        sel = views == view
+        if not sel.any():
+            continue
+        origin, dirs = rays_world(rig, view, px[sel])  # type: ignore[arg-type]
+        pts, hit = ray_sphere_front(origin, dirs, centres[sel], r)
+        surf[sel] = pts
+        good[sel] = hit
+    u = (surf - centres) / r
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    dirs_dot = np.where((kinds == "x")[:, None], -u, u)
+    keep = good
+    return Sightings(f[keep], views[keep], kinds[keep], dirs_dot[keep], wts[keep], surf[keep])
+
+
+def reprojection_of(rig: Rig, xyz_world: FloatArray, px: FloatArray) -> FloatArray:
+    """Mean reprojection error (N,) of points against chosen pixels (N,2,≥2)."""
+    e = [np.linalg.norm(project(rig, xyz_world, v) - px[:, k, :2], axis=1)
+         for k, v in enumerate(VIEWS)]
+    return np.asarray(0.5 * (e[0] + e[1]))
+
+
+__all__ = ["BallPoints", "Sightings", "View", "marker_sightings", "triangulate_balls"]
