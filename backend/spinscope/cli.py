@@ -202,6 +202,54 @@ def _cmd_corners(a: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------
+# analyze
+
+
+def _add_analyze(sub: argparse._SubParsersAction) -> None:
+    from .pipeline.detection import available_detectors
+
+    p = sub.add_parser(
+        "analyze", help="measure the spin of a recorded serve (capture folder → result.json)",
+        description="Detect the ball and its markers in both views, rebuild the 3D flight, "
+        "find the bounce and measure the signed spin vector before and after it. Writes "
+        "result.json (FORMATS.md) and prints a short summary.")
+    p.add_argument("capture", type=Path, help="capture folder (with capture.json)")
+    p.add_argument("--out", type=Path, help="result.json to write (default: "
+                   "CAPTURE/result.json)")
+    p.add_argument("--detector", default="classical", choices=available_detectors(),
+                   help="detector backend")
+    p.add_argument("--progress", action="store_true", help="print progress to stderr")
+    p.set_defaults(func=_cmd_analyze)
+
+
+def _cmd_analyze(a: argparse.Namespace) -> int:
+    import json
+
+    from .capture import CaptureError, open_capture
+    from .pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
+    from .pipeline.result import summary
+
+    def progress(stage: str, done: int, total: int) -> None:
+        print(f"\r{stage:<12} {done}/{total}", end="\n" if done == total else "",
+              file=sys.stderr, flush=True)
+
+    try:
+        cap = open_capture(a.capture)
+        analysis = analyze_capture(cap, AnalysisOptions(detector=a.detector),
+                                   progress=progress if a.progress else None)
+    except (CaptureError, AnalysisError, RigError) as exc:
+        return _err(str(exc))
+    result = analysis.result()
+    out = a.out or a.capture / "result.json"
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    tmp.replace(out)
+    print(summary(result))
+    print(f"wrote {out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
 # demo (the main job until the dashboard exists)
 
 
@@ -237,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_demo(sub)
     _add_simulate(sub)
+    _add_analyze(sub)
     _add_calibrate(sub)
     _add_corners(sub)
     return parser

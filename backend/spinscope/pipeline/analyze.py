@@ -7,7 +7,6 @@ frames held in memory, never writing PNGs).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -18,13 +17,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinscope.capture import Capture, CaptureError
-from spinscope.rig import Rig, project
+from spinscope.rig import Rig
 
 from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
 from .flight import FlightModel
 from .result import build_result
 from .spin import SpinResult, measure_spin
-from .stereo import BallPoints, Sightings, marker_sightings, triangulate_balls
+from .stereo import (
+    BallPoints,
+    Sightings,
+    compensate_skew,
+    estimate_trigger_skew,
+    marker_sightings,
+    triangulate_balls,
+)
 from .trajectory import Bounce, SmoothedArc, find_bounce, knn_outliers, local_outliers, smooth_arc
 
 FloatArray = NDArray[np.float64]
@@ -98,6 +104,7 @@ class Analysis:
     timing_s: dict[str, float]
     detector_name: str
     rig: Rig
+    trigger_skew_s: float = 0.0
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -165,6 +172,13 @@ def analyze_frames(
             f"the ball was found in both views in only {len(balls.frames)} frames (left "
             f"{seen_l}, right {seen_r} of {n}); need ≥ 8 to rebuild a flight. Check that the "
             f"cameras see the serve and that rig.json belongs to this rig.")
+    skew = estimate_trigger_skew(rig, balls, times)
+    skew_s = 0.0
+    if skew.significant:
+        skew_s = skew.skew_s
+        balls = compensate_skew(rig, balls, times, skew_s)
+        warnings.append(f"trigger skew: the right camera exposed {skew_s * 1000:.3f} ms "
+                        f"(± {skew.stderr_s * 1000:.3f}) after the left; compensated")
     if balls.rejected_reproj:
         warnings.append(f"{balls.rejected_reproj} frames dropped: ball pair reprojection "
                         f"above {opt.max_reproj_px} px")
@@ -200,18 +214,22 @@ def analyze_frames(
     frames_all = np.concatenate([fr for _, _, fr in arcs]) if arcs else np.zeros(0, np.int64)
     centres = np.concatenate([arc.at(times[fr]) for _, arc, fr in arcs]) \
         if arcs else np.zeros((0, 3))
-    sightings = marker_sightings(rig, dets, frames_all, centres)
+    centres_r = np.concatenate([arc.at(times[fr] + skew_s) for _, arc, fr in arcs]) \
+        if arcs else np.zeros((0, 3))
+    sightings = marker_sightings(rig, dets, frames_all, centres, centres_r)
     timing["reconstruct"] = time.perf_counter() - t1
     if progress:
         progress("spin", 0, 1)
     t2 = time.perf_counter()
     spins: list[tuple[str, SpinResult]] = []
-    for phase, arc, fr in arcs:
+    for phase, _arc, fr in arcs:
         sel_s = np.isin(sightings.frames, fr)
         mask = seg_masks[phase]
         w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
         w_traj = w_traj / w_traj.mean()
-        sp = measure_spin(times[sightings.frames[sel_s]], sightings.dirs_world[sel_s],
+        t_s = times[sightings.frames[sel_s]] + np.where(sightings.views[sel_s] == "right",
+                                                         skew_s, 0.0)
+        sp = measure_spin(t_s, sightings.dirs_world[sel_s],
                           sightings.weights[sel_s], t_b[mask], balls.xyz_world[mask], w_traj,
                           fps, opt.flight, phase, max_rate_rps=opt.max_rate_rps,
                           min_markers=opt.min_markers)
@@ -221,7 +239,7 @@ def analyze_frames(
     if progress:
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig)
+                    timing, det.name, rig, skew_s)
 
 
 def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,
@@ -233,11 +251,3 @@ def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,
                               capture.meta.frame_times("left"), options, detector, progress)
     except CaptureError as exc:
         raise AnalysisError(str(exc)) from exc
-
-
-def reprojection_px(rig: Rig, xyz: FloatArray, px: FloatArray) -> float:
-    if not len(xyz):
-        return math.nan
-    e = [np.linalg.norm(project(rig, xyz, v) - px[:, k, :2], axis=1)
-         for k, v in enumerate(("left", "right"))]
-    return float(np.mean(0.5 * (e[0] + e[1])))

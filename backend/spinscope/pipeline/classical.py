@@ -23,7 +23,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .detection import BallDetection, Image, MarkerDetection, ViewDetection, register
+from .detection import (
+    BallDetection,
+    Image,
+    MarkerDetection,
+    MarkerKind,
+    ViewDetection,
+    register,
+)
 
 FloatImage = NDArray[np.float32]
 
@@ -89,7 +96,8 @@ class ClassicalDetector:
             raise RuntimeError("classical detector: prepare() was not called")
         m = self.models[view]
         H, W = img.shape[:2]
-        half = cv2.resize(img, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+        half = np.asarray(cv2.resize(img, (W // 2, H // 2), interpolation=cv2.INTER_AREA),
+                          np.uint8)
         norm_half = self._normalise(m, half)
         diff = np.abs(norm_half - m.background_half).max(axis=-1)
         strong = (diff > 2.0 * m.threshold).astype(np.uint8)
@@ -124,7 +132,7 @@ class ClassicalDetector:
         diff = np.abs(roi - bg).max(axis=-1)
         weak = (diff > m.threshold).astype(np.uint8)
         strong = diff > 2.0 * m.threshold
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(weak, connectivity=8)
+        n, labels, _stats, _ = cv2.connectedComponentsWithStats(weak, connectivity=8)
         if n < 2:
             return None
         # Hysteresis: the weak component holding the most strong pixels.
@@ -181,7 +189,8 @@ class ClassicalDetector:
         dip = (closed - bright) / np.maximum(closed, 1.0)
         core = cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         cand = (dip > self.marker_dip) & core
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), 8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            np.asarray(cand, np.uint8), connectivity=8)
         out = []
         for k in range(1, n):
             if stats[k, cv2.CC_STAT_AREA] < 2:
@@ -197,7 +206,8 @@ class ClassicalDetector:
             cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             hull_area = cv2.contourArea(cv2.convexHull(cnts[0])) if cnts else 0.0
             solidity = float(stats[k, cv2.CC_STAT_AREA]) / max(hull_area + 1.0, 1.0)
-            kind = "x" if solidity < 0.62 and stats[k, cv2.CC_STAT_AREA] > 12 else "dot"
+            kind: MarkerKind = "x" if solidity < 0.62 and stats[k, cv2.CC_STAT_AREA] > 12 \
+                else "dot"
             score = float(np.clip(wts.mean() * 1.5, 0, 1) * (1.0 - 0.5 * radial))
             out.append(MarkerDetection(mu + x0, mv + y0, kind, score, radial))
         out.sort(key=lambda mk: -mk.score)

@@ -113,6 +113,12 @@ def register(name: str) -> Callable[[Callable[..., Detector]], Callable[..., Det
     return deco
 
 
+def available_detectors() -> list[str]:
+    from . import classical  # noqa: F401  (registers itself)
+
+    return sorted(REGISTRY)
+
+
 def make_detector(name: str, **options: Any) -> Detector:
     """Build a registered detector; unknown names list the known ones."""
     from . import classical  # noqa: F401  (registers itself)

@@ -89,7 +89,8 @@ class FlightFit:
 
 def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightModel,
                weights: FloatArray | None = None, fit_drag: bool = True,
-               fit_magnus: bool = False, iterations: int = 12) -> FlightFit:
+               fit_magnus: bool = False, iterations: int = 12,
+               max_step: float = 2.5e-3) -> FlightFit:
     """Least-squares launch state (and constants) of one arc for a given spin ω (3,).
 
     Levenberg–Marquardt with a forward-difference Jacobian computed as one
@@ -109,7 +110,7 @@ def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightM
 
     def run(thetas: FloatArray) -> FloatArray:
         P, _ = propagate(thetas[:, 0:3], thetas[:, 3:6], np.broadcast_to(omega, (len(thetas), 3)),
-                         t, thetas[:, 6], thetas[:, 7], model.gravity)
+                         t, thetas[:, 6], thetas[:, 7], model.gravity, max_step=max_step)
         return np.asarray(((P - xyz[None]) * sw[None]).reshape(len(thetas), -1))
 
     lam = 1e-3
@@ -139,7 +140,7 @@ def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightM
         if not improved or np.all(np.abs(step) < 1e-9 * (1 + np.abs(theta[idx]))):
             break
     P, _ = propagate(theta[None, 0:3], theta[None, 3:6], omega[None], t, theta[6], theta[7],
-                     model.gravity)
+                     model.gravity, max_step=max_step)
     resid = np.linalg.norm(P[0] - xyz, axis=1)
     return FlightFit(theta[0:3], theta[3:6], float(theta[6]), float(theta[7]),
                      float(np.sqrt(np.average(resid**2, weights=w))), resid)

@@ -16,7 +16,7 @@ RESULT_FORMAT = "spinscope-result/1"
 HIGH_REPROJ_PX = 1.5
 
 
-def _r(x: float, nd: int = 4) -> float | None:
+def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
 
@@ -76,12 +76,13 @@ def _marker_reprojection(a: Analysis) -> float:
             if lk and rk:
                 p = 0.5 * (s.surface_world[lk[0]] + s.surface_world[rk[0]])
                 e = 0.0
-                for view, idx in (("left", lk[0]), ("right", rk[0])):
+                for view, _idx in (("left", lk[0]), ("right", rk[0])):
                     seq = a.detections.left if view == "left" else a.detections.right
-                    m = seq[int(f)].best(kind)  # type: ignore[arg-type]
+                    m = seq[int(f)].best(kind)
                     if m is None:
                         continue
-                    e += float(np.linalg.norm(project(a.rig, p, view)[0] - [m.u, m.v]))
+                    e += float(np.linalg.norm(project(a.rig, p, view)[0]  # type: ignore[arg-type]
+                                              - [m.u, m.v]))
                 errs.append(e / 2)
     return float(np.mean(errs)) if errs else math.nan
 
@@ -126,12 +127,12 @@ def build_result(a: Analysis) -> dict[str, Any]:
         om = sp.omega_rad_s
         measured = om is not None and "no_rotation" not in sp.flags
         rate = float(np.linalg.norm(om)) / (2 * math.pi) if om is not None else None
-        entry["spin_rps"] = _r(rate, 3) if om is not None else None
+        entry["spin_rps"] = _r(rate, 3) if rate is not None else None
         entry["axis"] = _vec(om / np.linalg.norm(om)) if measured and om is not None else None
         entry["speed_mps"] = _r(speeds.get(phase, math.nan), 3)
         entry["markers_used"] = sp.markers_used
         entry["residual_deg"] = _r(sp.residual_deg, 2) if sp.residual_deg is not None else None
-        entry["rpm"] = _r(rate * 60, 1) if rate is not None else None
+        entry["rpm"] = _r(rate * 60.0, 1) if rate is not None else None
         entry["omega_rad_s"] = _vec(om, 3) if om is not None else None
         entry["flags"] = flags
         entry["confident"] = measured and not flags
@@ -151,7 +152,7 @@ def build_result(a: Analysis) -> dict[str, Any]:
                              "markers_used": 0, "residual_deg": None, "flags": ["few_markers"]})
     bounce = None
     if a.bounce is not None:
-        bounce = {"frame": int(round(a.bounce.t * a.fps)), "t": _r(a.bounce.t, 6),
+        bounce = {"frame": round(a.bounce.t * a.fps), "t": _r(a.bounce.t, 6),
                   "xyz": _vec(a.bounce.xyz_world, 4)}
     return {
         "format": RESULT_FORMAT,
@@ -172,6 +173,7 @@ def build_result(a: Analysis) -> dict[str, Any]:
                        for f, p, k in zip(a.balls.frames, a.balls.xyz_world, a.inlier,
                                           strict=True)],
         "timing_s": {k: round(v, 3) for k, v in a.timing_s.items()},
+        "trigger_skew_ms": round(a.trigger_skew_s * 1000, 4),
         "flags": sorted(set(flags_all)),
     }
 

@@ -69,6 +69,8 @@ def arc_coverage_deg(angles: FloatArray) -> float:
 def fit_plane(u: FloatArray, w: FloatArray | None = None) -> PlaneFit:
     """Weighted SVD plane fit of unit vectors u (N,3) (thesis §3.6.1)."""
     w = np.ones(len(u)) if w is None else np.asarray(w, float)
+    if len(u) < 3 or w.sum() <= 0:
+        return PlaneFit(np.array([0.0, 0.0, 1.0]), 0.0, 0.0, 0.0)
     c = (w[:, None] * u).sum(axis=0) / w.sum()
     d = (u - c) * np.sqrt(w)[:, None]
     _, s, vt = np.linalg.svd(d, full_matrices=False)
@@ -150,7 +152,9 @@ def ransac_rate(t: FloatArray, angles: FloatArray, max_rate_rad_s: float,
     rng = rng or np.random.default_rng(0)
     i_idx, j_idx = np.triu_indices(n, k=1)
     dt = t[j_idx] - t[i_idx]
-    keep = (dt > 1e-6) & (dt <= max_gap_s)
+    # Pairs from different frames only: two views of one frame (at most a
+    # trigger skew apart) say nothing about the rate.
+    keep = (dt > 0.2 * max_gap_s / 4.5) & (dt <= max_gap_s)
     i_idx, j_idx, dt = i_idx[keep], j_idx[keep], dt[keep]
     if len(dt) < 2:
         return None
@@ -265,13 +269,13 @@ def alias_rates(omega: float, fps: float, max_rate_rad_s: float) -> list[float]:
 def choose_direction(t: FloatArray, xyz: FloatArray, weights: FloatArray,
                      axis: FloatArray, rates: list[float], model: FlightModel
                      ) -> list[Candidate]:
-    """Fit the flight model with each signed rate about ``axis``; best first."""
+    """Fit the flight model (launch state, drag and Magnus constants free) with each
+    signed rate about ``axis``; the most plausible first."""
     out = []
     for w in rates:
         om = w * axis
-        fit = fit_flight(t, xyz, om, model, weights=weights, fit_drag=True, fit_magnus=False)
         free = fit_flight(t, xyz, om, model, weights=weights, fit_drag=True, fit_magnus=True)
-        out.append(Candidate(om, fit.rms_m, free.k_magnus))
+        out.append(Candidate(om, free.rms_m, free.k_magnus))
     return sorted(out, key=lambda c: magnus_implausibility(c, model))
 
 
@@ -302,6 +306,85 @@ class SpinResult:
     coverage_deg: float = 0.0
 
 
+@dataclass(frozen=True)
+class _Hypothesis:
+    """One consistent reading of the sightings: kinds (signs), rotation, support."""
+
+    signs: FloatArray  # +1 detector's kind kept, −1 swapped (dot ↔ X)
+    fit: RotationFit
+    markers_used: int
+    residual_deg: float
+    aliases: bool  # whether ω + k·2π·fps are still open
+
+
+def _score(t: FloatArray, u: FloatArray, signs: FloatArray, fit: RotationFit
+           ) -> tuple[int, float]:
+    rate_mag = float(np.linalg.norm(fit.omega_rad_s))
+    axis = fit.omega_rad_s / max(rate_mag, 1e-12)
+    pred = rotate_about(fit.u_ref, axis, rate_mag * (t - fit.t_ref))
+    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, u * signs[:, None]), -1, 1)))
+    inl = err < 25.0
+    return int(inl.sum()), float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else 180.0
+
+
+def _hypotheses_by_side(t: FloatArray, u: FloatArray, w: FloatArray, fps: float,
+                        max_rate: float, normal: FloatArray) -> list[_Hypothesis]:
+    """Dot and X circles apart: each sighting's side of the plane gives its kind."""
+    signs = np.sign(u @ normal)
+    signs[signs == 0] = 1.0
+    if float(np.sum(w * signs)) < 0:
+        signs = -signs  # keep the polarity most detector labels agree with
+    uu = u * signs[:, None]
+    plane = fit_plane(uu, w)
+    rate = ransac_rate(t, plane_angles(uu, plane.normal), max_rate, max_gap_s=4.5 / fps)
+    if rate is None:
+        return []
+    lat = math.asin(float(np.clip(plane.offset, -1, 1)))
+    keep = rate.inliers
+    fit = refine_rotation(t[keep], uu[keep], w[keep], plane.normal, rate, lat)
+    used, resid = _score(t, u, signs, fit)
+    return [_Hypothesis(signs, fit, used, resid, aliases=True)]
+
+
+def _hypotheses_by_phase(t: FloatArray, u: FloatArray, w: FloatArray, fps: float,
+                         max_rate: float, normal: FloatArray) -> list[_Hypothesis]:
+    """Dot and X on (nearly) one great circle: kinds cannot be told by position.
+
+    Swapping a kind adds π to its angle, so the doubled angle is blind to
+    labels: RANSAC on it gives 2ω. Each ω + k·π·fps within the limit is then a
+    hypothesis whose phase decides every sighting's kind; the flight model
+    chooses among them.
+    """
+    ang = plane_angles(u, normal)
+    rate2 = ransac_rate(t, wrap(2 * ang), 2 * max_rate, max_gap_s=4.5 / fps,
+                        tol_rad=math.radians(30.0))
+    if rate2 is None:
+        return []
+    base = rate2.omega_rad_s / 2
+    step = math.pi * fps
+    out = []
+    for k in range(-int(2 * max_rate / step) - 1, int(2 * max_rate / step) + 2):
+        om = base + k * step
+        if abs(om) > max_rate:
+            continue
+        phase0 = rate2.phase0 / 2
+        pred = phase0 + om * (t - rate2.t_ref)
+        signs = np.where(np.abs(wrap(ang - pred)) < math.pi / 2, 1.0, -1.0)
+        if float(np.sum(w * signs)) < 0:
+            signs, phase0 = -signs, phase0 + math.pi
+        uu = u * signs[:, None]
+        r = wrap(plane_angles(uu, normal) - (phase0 + om * (t - rate2.t_ref)))
+        inl = np.abs(r) < math.radians(40)
+        if inl.sum() < 3:
+            continue
+        rf = RateFit(om, phase0, rate2.t_ref, inl, float(np.sqrt(np.mean(r[inl] ** 2))))
+        lat = math.asin(float(np.clip(np.average(uu @ normal, weights=w), -1, 1)))
+        fit = refine_rotation(t[inl], uu[inl], w[inl], normal, rf, lat)
+        used, resid = _score(t, u, signs, fit)
+        out.append(_Hypothesis(signs, fit, used, resid, aliases=False))
+    return out
+
+
 def measure_spin(
     t_sight: FloatArray, u_sight: FloatArray, w_sight: FloatArray,
     t_traj: FloatArray, xyz_traj: FloatArray, w_traj: FloatArray,
@@ -314,7 +397,7 @@ def measure_spin(
     ``w_sight`` (M,) weights; ``t_traj``/``xyz_traj``/``w_traj`` the segment's
     measured ball centres for the direction choice.
     """
-    res = SpinResult(None, int(len(t_sight)), None)
+    res = SpinResult(None, len(t_sight), None)
     if len(t_sight) < min_markers:
         res.flags.append("few_markers")
         res.warnings.append(f"{phase}: only {len(t_sight)} marker sightings (need "
@@ -332,69 +415,46 @@ def measure_spin(
         res.residual_deg = spread
         return res
     max_rate = TWO_PI * max_rate_rps
-    flipped_total = 0
-    fit: RotationFit | None = None
-    kinds_sign = np.ones(len(t))
     normal_u, lat_sin = fit_axis_unsigned(u, w)
-    if lat_sin > 0.3:
-        # The dot circle and the X circle are apart: each sighting's side of the
-        # plane says which pole it is (METHOD.md pitfalls); keep the polarity
-        # most detector labels agree with.
-        side = np.sign(u @ normal_u)
-        if float(np.sum(w * side)) < 0:
-            side = -side
-        kinds_sign = side
-        flipped_total = int(np.sum(side < 0))
-    for _attempt in range(3):
-        uu = u * kinds_sign[:, None]
-        plane = fit_plane(uu, w)
-        if not plane.well_conditioned:
-            res.flags.append("ill_conditioned_plane")
-            res.warnings.append(
-                f"{phase}: marker sightings cover only {plane.coverage_deg:.0f}° of the spin "
-                f"circle (need ≥ 100°); axis not trustworthy, spin not reported")
-            return res
-        res.coverage_deg = plane.coverage_deg
-        ang = plane_angles(uu, plane.normal)
-        rate = ransac_rate(t, ang, max_rate, max_gap_s=4.5 / fps)
-        if rate is None:
-            res.flags.append("rate_not_found")
-            res.warnings.append(f"{phase}: no constant spin rate agrees with the sightings")
-            return res
-        lat = math.asin(float(np.clip(plane.offset, -1, 1)))
-        keep = rate.inliers
-        fit = refine_rotation(t[keep], uu[keep], w[keep], plane.normal, rate, lat)
-        # Re-decide each sighting's kind from which pole it agrees with.
-        om = fit.omega_rad_s
-        rate_mag = float(np.linalg.norm(om))
-        axis = om / rate_mag if rate_mag > 0 else plane.normal
-        pred = rotate_about(fit.u_ref, axis, rate_mag * (t - fit.t_ref))
-        agree = np.einsum("ij,ij->i", pred, uu)
-        flip = agree < -0.5
-        if not flip.any():
-            break
-        kinds_sign[flip] *= -1
-        flipped_total += int(flip.sum())
-    assert fit is not None
-    res.kinds_flipped = flipped_total
-    uu = u * kinds_sign[:, None]
-    rate_mag = float(np.linalg.norm(fit.omega_rad_s))
-    axis = fit.omega_rad_s / rate_mag
-    pred = rotate_about(fit.u_ref, axis, rate_mag * (t - fit.t_ref))
-    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, uu), -1, 1)))
-    inl = err < 25.0
-    res.markers_used = int(inl.sum())
-    res.residual_deg = float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else None
-    if res.markers_used < min_markers:
+    hyps = (_hypotheses_by_side(t, u, w, fps, max_rate, normal_u) if lat_sin > 0.3
+            else _hypotheses_by_phase(t, u, w, fps, max_rate, normal_u))
+    if not hyps:
+        res.flags.append("rate_not_found")
+        res.warnings.append(f"{phase}: no constant spin rate agrees with the sightings")
+        return res
+    plane = fit_plane(u * hyps[0].signs[:, None], w)
+    res.coverage_deg = plane.coverage_deg
+    if not plane.well_conditioned:
+        res.flags.append("ill_conditioned_plane")
+        res.warnings.append(
+            f"{phase}: marker sightings cover only {plane.coverage_deg:.0f}° of the spin "
+            f"circle (need ≥ 100°); axis not trustworthy, spin not reported")
+        return res
+    # Every hypothesis and alias goes to the flight model; the plausible one wins.
+    pool: list[tuple[Candidate, _Hypothesis]] = []
+    for h in hyps:
+        if h.markers_used < min_markers:
+            continue
+        rate_mag = float(np.linalg.norm(h.fit.omega_rad_s))
+        axis = h.fit.omega_rad_s / rate_mag
+        rates = alias_rates(rate_mag, fps, max_rate) if h.aliases else [rate_mag]
+        for c in choose_direction(t_traj, xyz_traj, w_traj, axis, rates, model):
+            pool.append((c, h))
+    if not pool:
+        best_h = max(hyps, key=lambda h: h.markers_used)
+        res.markers_used = best_h.markers_used
         res.flags.append("few_markers")
-        res.warnings.append(f"{phase}: only {res.markers_used} sightings agree with one "
+        res.warnings.append(f"{phase}: only {best_h.markers_used} sightings agree with one "
                             f"rotation; spin not measured")
         return res
-    rates = alias_rates(rate_mag, fps, max_rate)
-    cands = choose_direction(t_traj, xyz_traj, w_traj, axis, rates, model)
+    pool.sort(key=lambda ch: magnus_implausibility(ch[0], model))
+    best, h = pool[0]
+    cands = [c for c, _ in pool]
     res.candidates = cands
-    best = cands[0]
     res.omega_rad_s = best.omega_rad_s
+    res.markers_used = h.markers_used
+    res.residual_deg = h.residual_deg
+    res.kinds_flipped = int(np.sum(h.signs < 0))
     km_ratio = best.k_magnus_fit / model.k_magnus
     if len(cands) > 1 and magnus_implausibility(cands[1], model) < math.log(3.0):
         res.flags.append("magnus_ambiguous")

@@ -15,12 +15,13 @@ only is still used.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from spinscope.rig import VIEWS, Rig, View, project, rays_world, triangulate
+from spinscope.rig import VIEWS, Rig, View, project, rays_world, triangulate, undistort_px
 
 from .detection import FrameDetections, ViewDetection
 
@@ -109,6 +110,97 @@ def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.
     return BallPoints(np.array(frames), np.array(pts), np.array(errs), cov, px, rejected)
 
 
+def _skew(m: FloatArray) -> FloatArray:
+    return np.array([[0, -m[2], m[1]], [m[2], 0, -m[0]], [-m[1], m[0], 0]])
+
+
+def image_velocity(frames: NDArray[np.int64], px: FloatArray, times: FloatArray) -> FloatArray:
+    """Pixel velocity (N,2) px/s of a track by finite differences over neighbours.
+
+    Central where both neighbouring frames are present, one-sided otherwise;
+    NaN for isolated points.
+    """
+    n = len(frames)
+    vel = np.full((n, 2), np.nan)
+    pos = {int(f): k for k, f in enumerate(frames)}
+    for k, f in enumerate(frames):
+        a, b = pos.get(int(f) - 1), pos.get(int(f) + 1)
+        if a is not None and b is not None:
+            vel[k] = (px[b] - px[a]) / (times[b] - times[a])
+        elif b is not None:
+            vel[k] = (px[b] - px[k]) / (times[b] - times[k])
+        elif a is not None:
+            vel[k] = (px[k] - px[a]) / (times[k] - times[a])
+    return vel
+
+
+@dataclass(frozen=True)
+class SkewEstimate:
+    """Right-camera trigger delay (s) estimated from the epipolar residuals."""
+
+    skew_s: float
+    stderr_s: float
+    used: int
+
+    @property
+    def significant(self) -> bool:
+        return self.used >= 10 and abs(self.skew_s) > max(4 * self.stderr_s, 2e-5)
+
+
+def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> SkewEstimate:
+    """Least-squares delay Δ of the right camera from the ball track.
+
+    A right frame exposed Δ late shows the ball where it is at t + Δ; moving the
+    right point back by Δ·(image velocity) must put it on the epipolar line of
+    the left point. The signed epipolar distance is linear in Δ, so
+    Δ = Σ d·g / Σ g² (g = the distance's rate of change per second of shift).
+    """
+    if len(balls.frames) < 10:
+        return SkewEstimate(0.0, math.inf, 0)
+    t = times[balls.frames]
+    pl, pr = balls.px[:, 0, :2], balls.px[:, 1, :2]
+    xl = undistort_px(rig.left, pl)
+    xr = undistort_px(rig.right, pr)
+    vel_px = image_velocity(balls.frames, pr, t)
+    ok = np.all(np.isfinite(vel_px), axis=1)
+    step = 1e-3  # seconds of shift, for the normalised-coordinate velocity
+    xr_shift = undistort_px(rig.right, pr - np.nan_to_num(vel_px) * step)
+    vel_n = (xr_shift - xr) / step  # d(normalised)/d(Δ) of the corrected point, per s
+    E = _skew(rig.T) @ rig.R
+    hl = np.c_[xl, np.ones(len(xl))]
+    lines = hl @ E.T  # epipolar lines in the right normalised image
+    norm = np.linalg.norm(lines[:, :2], axis=1)
+    d0 = (np.c_[xr, np.ones(len(xr))] * lines).sum(axis=1) / norm
+    g = (vel_n * lines[:, :2]).sum(axis=1) / norm  # d(distance)/dΔ
+    ok &= np.isfinite(g) & (np.abs(g) > 1e-9)
+    if ok.sum() < 10:
+        return SkewEstimate(0.0, math.inf, int(ok.sum()))
+    # Robust: two passes, dropping points beyond 3 MAD.
+    sel = ok
+    skew = 0.0
+    for _ in range(2):
+        skew = float(-(d0[sel] * g[sel]).sum() / (g[sel] ** 2).sum())
+        r = d0 + skew * g
+        mad = float(np.median(np.abs(r[ok]))) + 1e-12
+        sel = ok & (np.abs(r) < 4 * 1.4826 * mad)
+    r = d0[sel] + skew * g[sel]
+    sigma = float(np.sqrt(np.mean(r**2)))
+    stderr = sigma / float(np.sqrt((g[sel] ** 2).sum()))
+    return SkewEstimate(skew, stderr, int(sel.sum()))
+
+
+def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: float) -> BallPoints:
+    """Re-triangulate with each right point moved back by skew × its image velocity."""
+    t = times[balls.frames]
+    vel = image_velocity(balls.frames, balls.px[:, 1, :2], t)
+    px = balls.px.copy()
+    px[:, 1, :2] -= np.nan_to_num(vel) * skew_s
+    tri = triangulate(rig, px[:, 0, :2], px[:, 1, :2])
+    cov = triangulation_covariance(rig, px[:, 0, :2], px[:, 1, :2])
+    return BallPoints(balls.frames, tri.points_world, tri.error_px, cov, px,
+                      balls.rejected_reproj)
+
+
 @dataclass(frozen=True)
 class Sightings:
     """Marker sightings turned into dot directions.
@@ -153,14 +245,19 @@ def marker_weight(radial: float) -> float:
 
 
 def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
-                     centres_world: FloatArray) -> Sightings:
+                     centres_world: FloatArray,
+                     centres_right_world: FloatArray | None = None) -> Sightings:
     """Intersect every marker ray with the ball sphere at the given centres.
 
     ``frames`` (T,) and ``centres_world`` (T,3) give the ball centre of each frame
     with a trustworthy centre; markers of other frames are ignored.
+    ``centres_right_world`` gives the centres at the right camera's own exposure
+    times when it triggers late (default: the same as the left).
     """
     r = rig.ball_radius_m
     centre_of = {int(f): c for f, c in zip(frames, centres_world, strict=True)}
+    right_of = centre_of if centres_right_world is None else {
+        int(f): c for f, c in zip(frames, centres_right_world, strict=True)}
     rows: list[tuple[int, str, str, float, float, float]] = []
     for view in VIEWS:
         seq = dets.left if view == "left" else dets.right
@@ -182,12 +279,13 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
     wts = np.array([x[5] for x in rows])
     surf = np.zeros((len(rows), 3))
     good = np.zeros(len(rows), bool)
-    centres = np.array([centre_of[int(i)] for i in f])
+    centres = np.array([(centre_of if v == "left" else right_of)[int(i)]
+                        for i, v in zip(f, views, strict=True)])
     for view in VIEWS:
         sel = views == view
         if not sel.any():
             continue
-        origin, dirs = rays_world(rig, view, px[sel])  # type: ignore[arg-type]
+        origin, dirs = rays_world(rig, view, px[sel])
         pts, hit = ray_sphere_front(origin, dirs, centres[sel], r)
         surf[sel] = pts
         good[sel] = hit

@@ -22,8 +22,8 @@ from .flight import FlightModel
 FloatArray = NDArray[np.float64]
 
 
-def knn_outliers(xyz: FloatArray, k: int = 4, factor: float = 4.0,
-                 floor_m: float = 0.03) -> NDArray[np.bool_]:
+def knn_outliers(xyz: FloatArray, k: int = 4, factor: float = 3.0,
+                 floor_m: float = 0.08) -> NDArray[np.bool_]:
     """True for points whose mean distance to their k nearest neighbours exceeds
     ``factor`` × the median of that distance plus ``floor_m``."""
     n = len(xyz)
@@ -36,22 +36,40 @@ def knn_outliers(xyz: FloatArray, k: int = 4, factor: float = 4.0,
 
 def local_outliers(t: FloatArray, xyz: FloatArray, half_window: int = 5,
                    sigma_floor_m: float = 0.004, factor: float = 6.0) -> NDArray[np.bool_]:
-    """True for points far from a local quadratic through their neighbours (not them)."""
+    """True for points far from a local quadratic through their neighbours.
+
+    Worst first: the farthest point is dropped and the test repeated, so two
+    neighbouring outliers cannot hide each other or spoil the good points
+    around them.
+    """
     n = len(t)
     bad = np.zeros(n, bool)
     if n < 7:
         return bad
-    res = np.zeros(n)
-    for i in range(n):
-        lo, hi = max(0, i - half_window), min(n, i + half_window + 1)
-        idx = [j for j in range(lo, hi) if j != i]
-        tt = t[idx] - t[i]
-        A = np.stack([np.ones_like(tt), tt, tt * tt], axis=1)
-        coef = np.linalg.lstsq(A, xyz[idx], rcond=None)[0]
-        res[i] = np.linalg.norm(coef[0] - xyz[i])
-    scale = max(1.4826 * float(np.median(res)), sigma_floor_m)
-    bad = res > factor * scale
-    return np.asarray(bad)
+
+    def residuals(alive: NDArray[np.int64]) -> FloatArray:
+        res = np.zeros(len(alive))
+        for k, i in enumerate(alive):
+            lo, hi = max(0, k - half_window), min(len(alive), k + half_window + 1)
+            idx = [alive[j] for j in range(lo, hi) if j != k]
+            tt = t[idx] - t[i]
+            A = np.stack([np.ones_like(tt), tt, tt * tt], axis=1)
+            coef = np.linalg.lstsq(A, xyz[idx], rcond=None)[0]
+            res[k] = np.linalg.norm(coef[0] - xyz[i])
+        return res
+
+    alive = np.arange(n)
+    for _ in range(n // 4):
+        if len(alive) < 7:
+            break
+        res = residuals(alive)
+        scale = max(1.4826 * float(np.median(res)), sigma_floor_m)
+        worst = int(np.argmax(res))
+        if res[worst] <= factor * scale:
+            break
+        bad[alive[worst]] = True
+        alive = np.delete(alive, worst)
+    return bad
 
 
 @dataclass(frozen=True)
@@ -101,7 +119,7 @@ def find_bounce(t: FloatArray, xyz: FloatArray, radius_m: float,
         if not len(roots):
             continue
         tc = float(roots[np.argmin(np.abs(roots - 0.5 * (t[split] + t[split + 1])))])
-        err = abs(np.polyval(cpre, tc) - radius_m)
+        err = float(abs(np.polyval(cpre, tc) - radius_m))
         if best is None or err < best[0]:
             best = (err, tc, split)
     if best is None:

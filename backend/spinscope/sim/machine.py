@@ -176,46 +176,16 @@ def launch(
         speed *= 1 + 0.01 * rng.standard_normal()
         yaw += math.radians(0.3) * rng.standard_normal()
     pos = MACHINE_HEAD_WORLD.copy()
-
-    def flight_for(elev_deg: float) -> tuple[Flight, FloatArray]:
-        e = math.radians(elev_deg)
-        d = np.array([math.cos(e) * math.cos(yaw), math.cos(e) * math.sin(yaw), math.sin(e)])
-        omega = 2 * math.pi * spin * spin_axis_world(d, angle_deg)
-        return simulate_flight(pos, speed * d, omega, params, t_max=1.6, max_bounces=0), omega
-
-    def first_contact_x(elev_deg: float) -> float:
-        fl, _ = flight_for(elev_deg)
-        b = fl.bounces
-        if b:
-            return float(b[0][1][0])
-        seg = fl.segments[0]
-        if seg.ended_by == "net":
-            return TABLE_LENGTH_M / 2  # into the net: just short of the receiver's half
-        return -1.0  # long: past the near end
-
-    grid = np.linspace(-25.0, 45.0, 71)
-    xs = [first_contact_x(g) for g in grid]
     elev = None
-    pairs = list(zip(grid[:-1], grid[1:], xs[:-1], xs[1:], strict=True))
-    if bounce_x < 0:
-        # A long serve: the lowest elevation that clears the whole table, plus 1°.
-        for g0, _g1, x0, x1 in pairs:
-            if 0 <= x0 < TABLE_LENGTH_M and x1 < 0:
-                g_edge = brentq(lambda g: first_contact_x(g) + 0.5, g0, _g1, xtol=1e-3)
-                elev = g_edge + 1.0
-                break
-    else:
-        # The wanted landing spot first, then the nearest ones a coach would accept.
-        for target in sorted(np.arange(0.25, 1.30, 0.05), key=lambda x: abs(x - bounce_x)):
-            for g0, g1, x0, x1 in pairs:
-                if (x0 - target) * (x1 - target) <= 0 and x0 != x1:
-                    g = brentq(lambda g, tx=target: first_contact_x(g) - tx, g0, g1, xtol=1e-4)
-                    if abs(first_contact_x(g) - target) < 0.01:  # not a jump (net, long)
-                        elev = g
-                        break
-            if elev is not None:
-                bounce_x = float(target)
-                break
+    # Heavy backspin floats: if no elevation lands the ball, serve slower
+    # (as a coach turns the speed down), down to 55 %.
+    for slow in (1.0, 0.85, 0.7, 0.55):
+        elev, bounce_at = _solve_elevation(pos, speed * slow, yaw, spin, angle_deg, params,
+                                           bounce_x)
+        if elev is not None:
+            speed *= slow
+            bounce_x = bounce_at
+            break
     if elev is None:
         raise SettingsError(
             f"top={top}, bottom={bottom}: no head elevation lands the ball at x={bounce_x} m"
@@ -224,3 +194,42 @@ def launch(
     d = np.array([math.cos(e) * math.cos(yaw), math.cos(e) * math.sin(yaw), math.sin(e)])
     omega = 2 * math.pi * spin * spin_axis_world(d, angle_deg)
     return Launch(pos, speed * d, omega, float(elev), bounce_x)
+
+
+def _solve_elevation(pos: FloatArray, speed: float, yaw: float, spin: float, angle_deg: float,
+                     params: FlightParams, bounce_x: float) -> tuple[float | None, float]:
+    """Head elevation (deg) that lands the ball at ``bounce_x`` (or nearby), or None."""
+
+    def flight_for(elev_deg: float) -> Flight:
+        e = math.radians(elev_deg)
+        d = np.array([math.cos(e) * math.cos(yaw), math.cos(e) * math.sin(yaw), math.sin(e)])
+        omega = 2 * math.pi * spin * spin_axis_world(d, angle_deg)
+        return simulate_flight(pos, speed * d, omega, params, t_max=1.6, max_bounces=0)
+
+    def first_contact_x(elev_deg: float) -> float:
+        fl = flight_for(elev_deg)
+        b = fl.bounces
+        if b:
+            return float(b[0][1][0])
+        if fl.segments[0].ended_by == "net":
+            return TABLE_LENGTH_M / 2  # into the net: just short of the receiver's half
+        return -1.0  # long: past the near end
+
+    grid = np.linspace(-25.0, 45.0, 71)
+    xs = [first_contact_x(g) for g in grid]
+    pairs = list(zip(grid[:-1], grid[1:], xs[:-1], xs[1:], strict=True))
+    if bounce_x < 0:
+        # A long serve: the lowest elevation that clears the whole table, plus 1°.
+        for g0, g1, x0, x1 in pairs:
+            if 0 <= x0 < TABLE_LENGTH_M and x1 < 0:
+                g_edge = brentq(lambda g: first_contact_x(g) + 0.5, g0, g1, xtol=1e-3)
+                return g_edge + 1.0, bounce_x
+        return None, bounce_x
+    # The wanted landing spot first, then the nearest ones a coach would accept.
+    for target in sorted(np.arange(0.25, 1.30, 0.05), key=lambda x: abs(x - bounce_x)):
+        for g0, g1, x0, x1 in pairs:
+            if (x0 - target) * (x1 - target) <= 0 and x0 != x1:
+                g = brentq(lambda g, tx=target: first_contact_x(g) - tx, g0, g1, xtol=1e-4)
+                if abs(first_contact_x(g) - target) < 0.01:  # not a jump (net, long)
+                    return float(g), float(target)
+    return None, bounce_x

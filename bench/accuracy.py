@@ -1,0 +1,246 @@
+"""Accuracy of `spinscope analyze` against the simulator's truth.
+
+    python bench/accuracy.py [--tier clean|hard|all] [--detector classical] [--only NAME]
+
+Simulates a fixed, seeded set of serves, runs the pipeline on each capture
+folder (the same code path as `spinscope analyze`) and prints, per segment, the
+true and measured rate, the rate error, the signed-axis error (a flipped axis is
+180°), the bounce frame error, the mean 3D centre error and the detection rates;
+then the median and p90 of the rate and axis errors, the fraction of segments
+measured and the number of confident wrong answers.
+
+Every case also varies what a real hall varies — drag and Magnus constants,
+restitution, friction, lighting, marker size, ball colour — away from the
+pipeline's defaults (seeded, so reruns are identical).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from spinscope.capture import open_capture
+from spinscope.pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
+from spinscope.sim.physics import FlightParams
+from spinscope.sim.render import Appearance
+from spinscope.sim.scene import RigPlacement
+from spinscope.sim.simulate import CalibrationError, SimConfig, simulate_capture
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    top: float
+    bottom: float
+    angle: float = 0.0
+    target_rps: float | None = None  # scale the machine's spin to about this
+    no_bounce: bool = False
+    appearance: dict[str, object] = field(default_factory=dict)
+    skew_ms: float = 0.0
+    calib: CalibrationError = field(default_factory=CalibrationError)
+    far: bool = False
+
+
+CLEAN = [
+    Case("topspin-20", 5, 2, target_rps=20),
+    Case("topspin-60", 7, 4, target_rps=60),
+    Case("topspin-100", 8, 2, target_rps=100),
+    Case("topspin-140", 9, 3, target_rps=140),
+    Case("backspin-15", 2, 5, target_rps=15),
+    Case("backspin-45", 2, 8, target_rps=45),
+    Case("backspin-90", 3, 9, target_rps=90),
+    Case("near-zero", 3, 3, target_rps=2.5),
+    Case("side+45", 6, 3, angle=45),
+    Case("side-45", 6, 3, angle=-45),
+    Case("half-turn-113", 8, 2, target_rps=113),
+    Case("person-behind", 6, 3, appearance={"distractor": True, "orange_object": True}),
+    Case("flicker-noise", 7, 4, appearance={"flicker": 0.35, "noise_sigma": 4.0}),
+    Case("no-bounce", 8, 2, no_bounce=True),
+]
+HARD_APP = {"exposure_s": 3e-3, "bayer": True, "jpeg_quality": 85, "dot_diameter_m": 0.007,
+            "x_size_m": 0.0077, "x_line_m": 0.00175}
+HARD_CAL = CalibrationError(focal_rel=0.005, principal_px=2.0, rotation_deg=0.1, click_px=0.5)
+HARD = [
+    Case(f"hard-{name}", t, b, angle=ang, target_rps=rps, appearance=HARD_APP, skew_ms=0.3,
+         calib=HARD_CAL, far=far)
+    for name, t, b, ang, rps, far in [
+        ("top-150", 9, 3, 0, 150, False), ("top-175", 9.9, 4, 0, 175, False),
+        ("top-200", 9, 3, 0, 200, False), ("back-160", 3, 9, 0, 160, False),
+        ("side-160", 9, 3, 45, 160, False), ("far-top-150", 9, 3, 0, 150, True),
+        ("far-back-170", 3, 9, 0, 170, True), ("far-side-180", 9, 3, -45, 180, True),
+    ]
+]
+
+
+def hall_variation(seed: int) -> tuple[FlightParams, dict[str, object]]:
+    """Seeded hall: physics and lighting away from the pipeline's defaults."""
+    rng = np.random.default_rng(1000 + seed)
+    base = FlightParams()
+    params = replace(base, k_drag=base.k_drag * rng.uniform(0.85, 1.15),
+                     k_magnus=base.k_magnus * rng.uniform(0.8, 1.25),
+                     restitution=rng.uniform(0.85, 0.93), friction=rng.uniform(0.15, 0.3))
+    marker = rng.uniform(0.009, 0.011)
+    look = {"brightness": rng.uniform(0.8, 1.2), "dot_diameter_m": marker,
+            "x_size_m": marker * 1.1, "x_line_m": marker * 0.25,
+            "ball_colour": "white" if seed % 5 == 4 else "orange"}
+    return params, look
+
+
+def config_for(case: Case, seed: int, frames: int) -> SimConfig:
+    from spinscope.sim import machine
+
+    params, look = hall_variation(seed)
+    look.update(case.appearance)
+    scale = 1.0
+    if case.target_rps is not None:
+        scale = case.target_rps / abs(machine.wheel_model().spin_rps(case.top, case.bottom))
+    placement = RigPlacement(behind_m=4.7, height_m=1.0, aim_x_m=1.0) if case.far \
+        else RigPlacement()
+    return SimConfig(top=case.top, bottom=case.bottom, angle_deg=case.angle,
+                     bounce_x=-0.3 if case.no_bounce else 0.7, spin_scale=scale,
+                     frames=frames, seed=seed, trigger_skew_s=case.skew_ms / 1000,
+                     placement=placement, flight=params,
+                     appearance=replace(Appearance(), **look),  # type: ignore[arg-type]
+                     calibration_error=case.calib)
+
+
+def axis_error_deg(a: list[float] | None, b: list[float] | None) -> float:
+    if a is None or b is None:
+        return math.nan
+    return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1, 1))))
+
+
+def run_case(case: Case, seed: int, frames: int, root: Path, detector: str) -> list[dict]:
+    cap_dir = root / case.name
+    config = config_for(case, seed, frames)
+    t0 = time.perf_counter()
+    try:
+        sim = simulate_capture(cap_dir, config, workers=2)
+    except ValueError as exc:  # the machine cannot serve it: say so, do not crash
+        print(f"  {case.name}: cannot simulate ({exc})", file=sys.stderr)
+        return []
+    t_sim = time.perf_counter() - t0
+    truth = sim.truth
+    rows = []
+    t1 = time.perf_counter()
+    try:
+        analysis = analyze_capture(open_capture(cap_dir), AnalysisOptions(detector=detector))
+        res = analysis.result()
+    except AnalysisError as exc:
+        res = {"segments": [], "warnings": [str(exc)], "trajectory": [], "bounce": None,
+               "detection": {}}
+    t_an = time.perf_counter() - t1
+    tf = {f["frame"]: np.array(f["xyz"]) for f in truth["frames"]}
+    # Centre error against the truth world frame. With a calibration error the
+    # measured world frame itself is off (as in a real hall); compare anyway.
+    cerr = [np.linalg.norm(np.array(p["xyz"]) - tf[p["frame"]]) for p in res["trajectory"]]
+    centre_mm = float(np.mean(cerr) * 1000) if cerr else math.nan
+    bounce_err = math.nan
+    if truth["bounce"] and res.get("bounce"):
+        bounce_err = res["bounce"]["frame"] - truth["bounce"]["frame"]
+    measured = {s["phase"]: s for s in res["segments"]}
+    for ts in truth["segments"]:
+        ms = measured.get(ts["phase"], {})
+        rate = ms.get("spin_rps")
+        rows.append({
+            "case": case.name, "phase": ts["phase"], "true_rps": ts["spin_rps"],
+            "rps": rate, "rate_err_pct": abs(rate - ts["spin_rps"]) / ts["spin_rps"] * 100
+            if rate is not None and ts["spin_rps"] > 0 else math.nan,
+            "axis_err_deg": axis_error_deg(ms.get("axis"), ts["axis"]),
+            "bounce_err": bounce_err, "centre_mm": centre_mm,
+            "det": res.get("detection", {}), "flags": ms.get("flags", ["not_measured"]),
+            "confident": bool(ms.get("confident")), "t_sim": t_sim, "t_an": t_an,
+            "warnings": res.get("warnings", []),
+        })
+    shutil.rmtree(cap_dir, ignore_errors=True)
+    (root / f"{case.name}.truth.json").unlink(missing_ok=True)
+    return rows
+
+
+def fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
+    print(f"\n== {title} ==")
+    print(f"{'case':<20} {'phase':<12} {'true':>7} {'meas':>7} {'rate%':>7} {'axis°':>6} "
+          f"{'bnc':>4} {'ctr mm':>6} {'ballL/R':>9} {'mrkL/R':>9}  flags")
+    for r in rows:
+        d = r["det"] or {}
+        print(f"{r['case']:<20} {r['phase']:<12} {r['true_rps']:7.2f} {fmt(r['rps'], '7.2f')} "
+              f"{fmt(r['rate_err_pct'], '7.3f')} {fmt(r['axis_err_deg'], '6.2f')} "
+              f"{fmt(r['bounce_err'], '4.0f')} {fmt(r['centre_mm'], '6.2f')} "
+              f"{fmt(d.get('ball_left'), '4.2f')}/{fmt(d.get('ball_right'), '4.2f')} "
+              f"{fmt(d.get('marker_left'), '4.2f')}/{fmt(d.get('marker_right'), '4.2f')}  "
+              f"{','.join(r['flags']) or ('ok' if r['confident'] else '')}")
+    rate = np.array([r["rate_err_pct"] for r in rows if r["rps"] is not None
+                     and not math.isnan(r["rate_err_pct"])])
+    axis = np.array([r["axis_err_deg"] for r in rows if not math.isnan(r["axis_err_deg"])])
+    measured = np.mean([r["rps"] is not None and r["confident"] for r in rows])
+    reported = np.mean([r["rps"] is not None for r in rows])
+    wrong = [r for r in rows if r["confident"] and (r["rate_err_pct"] > 5 or
+                                                     r["axis_err_deg"] > 10)]
+    centre = np.array([r["centre_mm"] for r in rows if not math.isnan(r["centre_mm"])])
+
+    def q(a: np.ndarray, p: float) -> float:
+        return float(np.percentile(a, p)) if len(a) else math.nan
+
+    print(f"rate error %:  median {q(rate, 50):.3f}  p90 {q(rate, 90):.3f}   "
+          f"(targets {targets['rate_med']} / {targets['rate_p90']})")
+    print(f"axis error °:  median {q(axis, 50):.2f}  p90 {q(axis, 90):.2f}   "
+          f"(targets {targets['axis_med']} / {targets['axis_p90']})")
+    print(f"measured confidently: {measured:.0%} of {len(rows)} segments "
+          f"(reported at all: {reported:.0%}); confident wrong answers: {len(wrong)}")
+    print(f"centre error mm: mean over cases {np.mean(centre):.2f}, worst {np.max(centre):.2f}")
+    for r in wrong:
+        print(f"  CONFIDENT WRONG: {r['case']} {r['phase']} {r['rps']} vs {r['true_rps']}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tier", choices=["clean", "hard", "all"], default="all")
+    ap.add_argument("--detector", default="classical")
+    ap.add_argument("--frames", type=int, default=260)
+    ap.add_argument("--only", help="run only cases whose name contains this")
+    ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    a = ap.parse_args()
+    root = Path(tempfile.mkdtemp(prefix="spinscope-acc-"))
+    tiers = []
+    if a.tier in ("clean", "all"):
+        tiers.append(("clean tier", CLEAN, {"rate_med": 0.1, "rate_p90": 0.5, "axis_med": 1,
+                                            "axis_p90": 2}))
+    if a.tier in ("hard", "all"):
+        tiers.append(("hard tier", HARD, {"rate_med": 1, "rate_p90": 3, "axis_med": 2,
+                                          "axis_p90": 6}))
+    everything = {}
+    try:
+        for title, cases, targets in tiers:
+            rows: list[dict] = []
+            for seed, case in enumerate(cases):
+                if a.only and a.only not in case.name:
+                    continue
+                got = run_case(case, seed, a.frames, root, a.detector)
+                rows.extend(got)
+                print(f"  {case.name}: sim {got[0]['t_sim']:.0f} s, analyze "
+                      f"{got[0]['t_an']:.1f} s" if got else f"  {case.name}: no segments",
+                      file=sys.stderr, flush=True)
+            if rows:
+                report(f"{title} ({a.detector} detector)", rows, targets)
+                everything[title] = rows
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    if a.json:
+        a.json.write_text(json.dumps(everything, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

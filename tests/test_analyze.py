@@ -1,0 +1,106 @@
+"""End to end: a short simulated serve through `spinscope analyze`, and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from spinscope.cli import main
+from spinscope.sim.simulate import SimConfig, simulate_capture
+
+
+@pytest.fixture(scope="module")
+def serve(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    res = simulate_capture(root / "serve", SimConfig(top=7, bottom=4, frames=110, seed=11,
+                                                     t_launch=0.02), workers=2)
+    return root / "serve", res.truth
+
+
+@pytest.fixture(scope="module")
+def analysed(serve, tmp_path_factory):
+    cap, truth = serve
+    out = tmp_path_factory.mktemp("out") / "result.json"
+    assert main(["analyze", str(cap), "--out", str(out)]) == 0
+    return json.loads(out.read_text()), truth
+
+
+def test_result_follows_the_format(analysed):
+    res, _ = analysed
+    assert res["format"] == "spinscope-result/1" and res["fps"] == 226.0
+    for key in ("detection", "reprojection_px", "trajectory", "markers", "detections",
+                "bounce", "segments", "warnings"):
+        assert key in res
+    d = res["detection"]
+    assert 0 <= d["ball_left"] <= 1 and d["first_frame"] < d["last_frame"]
+    det = res["detections"][len(res["detections"]) // 2]
+    assert len(det["left"]["ball"]) == 3
+    assert {m["kind"] for m in res["markers"]} <= {"dot", "x"}
+
+
+def test_spin_and_axis_match_the_truth(analysed):
+    res, truth = analysed
+    t_pre = truth["segments"][0]
+    m_pre = next(s for s in res["segments"] if s["phase"] == "pre_bounce")
+    assert m_pre["spin_rps"] == pytest.approx(t_pre["spin_rps"], rel=0.01)
+    ang = math.degrees(math.acos(np.clip(np.dot(m_pre["axis"], t_pre["axis"]), -1, 1)))
+    assert ang < 3.0
+    assert m_pre["markers_used"] >= 8 and m_pre["residual_deg"] < 15
+
+
+def test_bounce_and_trajectory_match_the_truth(analysed):
+    res, truth = analysed
+    assert abs(res["bounce"]["frame"] - truth["bounce"]["frame"]) <= 1
+    tf = {f["frame"]: np.array(f["xyz"]) for f in truth["frames"]}
+    err = [np.linalg.norm(np.array(p["xyz"]) - tf[p["frame"]]) for p in res["trajectory"]]
+    assert np.mean(err) < 0.003
+
+
+def _copy(serve, tmp_path):
+    cap, _ = serve
+    dst = tmp_path / "cap"
+    shutil.copytree(cap, dst)
+    return dst
+
+
+def _fails_cleanly(capsys, args, expect):
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert expect in err and "Traceback" not in err
+    return err
+
+
+def test_missing_frame(serve, tmp_path, capsys):
+    cap = _copy(serve, tmp_path)
+    (cap / "left" / "000050.png").unlink()
+    _fails_cleanly(capsys, ["analyze", str(cap)], "left has 109 frames but right has 110")
+
+
+def test_unreadable_frame(serve, tmp_path, capsys):
+    cap = _copy(serve, tmp_path)
+    (cap / "right" / "000030.png").write_bytes(b"not a png")
+    _fails_cleanly(capsys, ["analyze", str(cap)], "cannot read frame 30")
+    assert not (cap / "result.json").exists()
+
+
+def test_rig_of_another_camera(serve, tmp_path, capsys):
+    cap = _copy(serve, tmp_path)
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = [1280, 720]
+    (cap / "rig.json").write_text(json.dumps(rig))
+    _fails_cleanly(capsys, ["analyze", str(cap)], "image_size is 1280×720")
+
+
+def test_not_a_capture(tmp_path, capsys):
+    _fails_cleanly(capsys, ["analyze", str(tmp_path)], "no capture.json")
+
+
+def test_ball_never_found(tmp_path, capsys):
+    cap = tmp_path / "empty"
+    simulate_capture(cap, SimConfig(frames=16, seed=1), workers=1)  # before the launch
+    _fails_cleanly(capsys, ["analyze", str(cap)], "the ball was found in both views in only")

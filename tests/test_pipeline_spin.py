@@ -1,0 +1,130 @@
+"""Spin stage on synthetic sightings and on simulated flights with known ω."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from spinscope.pipeline.flight import FlightModel
+from spinscope.pipeline.spin import (
+    alias_rates,
+    fit_axis_unsigned,
+    fit_plane,
+    measure_spin,
+    plane_angles,
+    rotate_about,
+    wrap,
+)
+from spinscope.sim.physics import FlightParams, simulate_flight
+
+FPS = 226.0
+
+
+def _sightings(omega, n_frames=60, latitude_deg=30.0, seed=0, noise_deg=0.0, mislabel=0.0,
+               visible_frac=0.5):
+    """Dot directions of a ball turning at ω, seen in some frames, some as the X."""
+    rng = np.random.default_rng(seed)
+    rate = np.linalg.norm(omega)
+    axis = omega / rate
+    e1 = np.cross(axis, [0.3, 0.5, 0.8])
+    e1 /= np.linalg.norm(e1)
+    lat = math.radians(latitude_deg)
+    u0 = math.sin(lat) * axis + math.cos(lat) * e1
+    t = np.arange(n_frames) / FPS
+    u = rotate_about(u0, axis, rate * t)
+    if noise_deg:
+        u = u + rng.normal(scale=math.radians(noise_deg), size=u.shape)
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+    keep = rng.random(n_frames) < visible_frac
+    flip = rng.random(n_frames) < mislabel
+    u = np.where(flip[:, None], -u, u)
+    return t[keep], u[keep]
+
+
+def _flight(omega, seconds=0.3):
+    p = FlightParams(k_magnus=FlightParams().k_magnus * 1.1)  # not the pipeline's constant
+    fl = simulate_flight([2.9, 0.76, 0.35], [-8.0, 0.0, 1.2], omega, p, t_max=seconds,
+                         max_bounces=0)
+    t = np.arange(0, min(seconds, fl.segments[0].t1), 1 / FPS)
+    xyz = np.array([fl.state(tt)[0] for tt in t])
+    return t, xyz
+
+
+def test_plane_fit_of_exact_vectors_gives_the_axis():
+    axis = np.array([0.2, -0.9, 0.3])
+    axis /= np.linalg.norm(axis)
+    _t, u = _sightings(axis * 400.0, visible_frac=1.0)
+    pf = fit_plane(u)
+    assert abs(abs(pf.normal @ axis) - 1) < 1e-10
+    assert pf.well_conditioned
+
+
+def test_sightings_on_one_side_are_ill_conditioned():
+    axis = np.array([0.0, -1.0, 0.0])
+    _t, u = _sightings(axis * 500.0, visible_frac=1.0)
+    ang = plane_angles(u, axis)
+    one_side = u[np.abs(wrap(ang - ang[0])) < 0.6]  # a 70° arc only
+    assert len(one_side) >= 3
+    assert not fit_plane(one_side).well_conditioned
+
+
+def test_unsigned_axis_survives_mislabelled_kinds():
+    axis = np.array([0.6, -0.8, 0.0])
+    _t, u = _sightings(axis * 300.0, latitude_deg=40, mislabel=0.5, visible_frac=1.0, seed=3)
+    n, lat_sin = fit_axis_unsigned(u, np.ones(len(u)))
+    assert abs(abs(n @ axis) - 1) < 1e-6
+    assert lat_sin == pytest.approx(math.sin(math.radians(40)), abs=1e-6)
+
+
+def test_alias_rates_include_the_opposite_sense():
+    w = 2 * math.pi * 80
+    rates = alias_rates(w, FPS, 2 * math.pi * 240)
+    assert any(abs(r - w) < 1e-9 for r in rates)
+    assert any(abs(r - (w - 2 * math.pi * FPS)) < 1e-9 for r in rates)
+
+
+@pytest.mark.parametrize("rps, axis", [
+    (20.0, [0.0, -1.0, 0.0]),     # topspin
+    (80.0, [0.0, -1.0, 0.0]),
+    (112.0, [0.0, -1.0, 0.0]),    # about half a turn per frame: only Magnus decides
+    (140.0, [0.0, -1.0, 0.0]),    # above 113 rps: the alias is −86 rps
+    (45.0, [0.0, 1.0, 0.0]),      # backspin
+    (60.0, [0.0, -0.7071, 0.7071]),  # tilted side spin
+])
+def test_measure_spin_signed_on_simulated_flights(rps, axis):
+    axis = np.asarray(axis) / np.linalg.norm(axis)
+    omega = 2 * math.pi * rps * axis
+    t_s, u_s = _sightings(omega, latitude_deg=25, noise_deg=2.0, mislabel=0.3, seed=int(rps))
+    t_f, xyz = _flight(omega)
+    xyz = xyz + np.random.default_rng(1).normal(scale=0.7e-3, size=xyz.shape)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce")
+    assert res.omega_rad_s is not None, res.warnings
+    got_rps = np.linalg.norm(res.omega_rad_s) / (2 * math.pi)
+    got_axis = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
+    assert got_rps == pytest.approx(rps, rel=0.01)
+    assert math.degrees(math.acos(np.clip(got_axis @ axis, -1, 1))) < 2.0
+    assert "magnus_ambiguous" not in res.flags
+
+
+def test_exact_markers_give_exact_rate_and_axis():
+    axis = np.array([0.1, -0.95, 0.2])
+    axis /= np.linalg.norm(axis)
+    omega = 2 * math.pi * 70 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=35, seed=2)
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce")
+    assert np.linalg.norm(res.omega_rad_s - omega) / np.linalg.norm(omega) < 1e-6
+    assert res.residual_deg < 1e-3
+
+
+def test_few_markers_are_refused_not_guessed():
+    omega = np.array([0, -500.0, 0])
+    t_s, u_s = _sightings(omega, n_frames=8, visible_frac=0.5)
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce")
+    assert res.omega_rad_s is None and "few_markers" in res.flags and res.warnings

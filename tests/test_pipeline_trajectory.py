@@ -1,0 +1,93 @@
+"""Trajectory stage: outliers, bounce, smoothing, the pipeline's flight model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spinscope.pipeline.flight import FlightModel, fit_flight, propagate
+from spinscope.pipeline.trajectory import find_bounce, knn_outliers, local_outliers, smooth_arc
+from spinscope.sim import machine
+from spinscope.sim.physics import FlightParams, simulate_flight
+
+FPS = 226.0
+
+
+@pytest.fixture(scope="module")
+def bouncing():
+    p = FlightParams()
+    launch = machine.launch(6, 3, 0, p, bounce_x=0.7)
+    fl = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, p, t_max=0.9,
+                         max_bounces=1)
+    assert fl.bounces and fl.bounces[0][1][0] < 1.37
+    t = np.arange(0, fl.t_end, 1 / FPS)
+    return fl, t, np.array([fl.state(tt)[0] for tt in t])
+
+
+def test_planted_outliers_are_removed(bouncing, rng):
+    fl, t, xyz = bouncing
+    arc = t < fl.bounces[0][0]  # the pipeline tests each arc on its own
+    t, xyz = t[arc], xyz[arc]
+    noisy = xyz + rng.normal(scale=0.8e-3, size=xyz.shape)
+    planted = [10, 40, 41, 60]
+    noisy[planted] += rng.normal(scale=0.3, size=(4, 3))
+    bad = knn_outliers(noisy)
+    assert set(np.nonzero(bad)[0]) & set(planted) and bad.sum() <= 6  # no good point lost
+    keep = ~bad
+    # Two adjacent outliers can shield each other from KNN; the local test gets them.
+    bad2 = local_outliers(t[keep], noisy[keep])
+    kept_idx = np.nonzero(keep)[0][~bad2]
+    assert not set(planted) & set(kept_idx)
+    assert len(kept_idx) >= len(t) - 8
+
+
+def test_bounce_is_found_to_a_fraction_of_a_frame(bouncing, rng):
+    fl, t, xyz = bouncing
+    noisy = xyz + rng.normal(scale=0.5e-3, size=xyz.shape)
+    b = find_bounce(t, noisy, 0.02)
+    t_true, p_true = fl.bounces[0]
+    assert b is not None
+    assert abs(b.t - t_true) * FPS < 0.15
+    assert np.linalg.norm(b.xyz_world - p_true) < 0.01
+
+
+def test_no_bounce_when_the_ball_never_comes_down(rng):
+    t = np.arange(0, 0.3, 1 / FPS)
+    xyz = np.stack([2.5 - 8 * t, 0.7 + 0 * t, 0.4 + 0.2 * t - 4.9 * t * t], axis=1)
+    assert find_bounce(t, xyz, 0.02) is None
+
+
+def test_smoothing_beats_the_raw_points(bouncing, rng):
+    fl, t, xyz = bouncing
+    tb = fl.bounces[0][0]
+    sel = t < tb - 0.002
+    noisy = xyz[sel] + rng.normal(scale=1.5e-3, size=xyz[sel].shape)
+    cov = np.repeat(np.eye(3)[None] * (1.5e-3) ** 2, sel.sum(), axis=0)
+    arc = smooth_arc(t[sel], noisy, cov, FlightModel())
+    raw = np.linalg.norm(noisy - xyz[sel], axis=1).mean()
+    smooth = np.linalg.norm(arc.xyz_world - xyz[sel], axis=1).mean()
+    assert smooth < 0.6 * raw
+
+
+def test_flight_fit_recovers_the_constants_of_a_known_flight():
+    FlightModel(k_drag=0.15, k_magnus=0.006)
+    omega = np.array([0.0, -500.0, 30.0])
+    t = np.arange(0, 0.3, 1 / FPS)
+    P, _ = propagate(np.array([2.9, 0.7, 0.3]), np.array([-8.0, 0.2, 1.0]), omega, t,
+                     0.15, 0.006, 9.81)
+    fit = fit_flight(t, P[0], omega, FlightModel(), fit_drag=True, fit_magnus=True)
+    assert fit.k_drag == pytest.approx(0.15, rel=1e-3)
+    assert fit.k_magnus == pytest.approx(0.006, rel=1e-3)
+    assert fit.rms_m < 1e-6
+
+
+def test_flight_model_against_the_simulators_independent_integrator():
+    # Oracle: two integrators written separately agree on the same physics.
+    p = FlightParams()
+    omega = np.array([0.0, -400.0, 50.0])
+    fl = simulate_flight([2.9, 0.7, 0.4], [-7.0, 0.1, 1.0], omega, p, t_max=0.15, max_bounces=0)
+    t = np.linspace(0, 0.12, 20)
+    P, _ = propagate(np.array([2.9, 0.7, 0.4]), np.array([-7.0, 0.1, 1.0]), omega, t,
+                     p.k_drag, p.k_magnus, p.gravity, max_step=2e-4)
+    ref = np.array([fl.state(tt)[0] for tt in t])
+    assert np.abs(P[0] - ref).max() < 1e-7
