@@ -119,7 +119,8 @@ def axis_error_deg(a: list[float] | None, b: list[float] | None) -> float:
     return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1, 1))))
 
 
-def run_case(case: Case, seed: int, frames: int, root: Path, detector: str) -> list[dict]:
+def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
+             single_view: bool = True) -> list[dict]:
     cap_dir = root / case.name
     config = config_for(case, seed, frames)
     t0 = time.perf_counter()
@@ -133,7 +134,8 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str) -> l
     rows = []
     t1 = time.perf_counter()
     try:
-        analysis = analyze_capture(open_capture(cap_dir), AnalysisOptions(detector=detector))
+        analysis = analyze_capture(open_capture(cap_dir), AnalysisOptions(
+            detector=detector, single_view_markers=single_view))
         res = analysis.result()
     except AnalysisError as exc:
         res = {"segments": [], "warnings": [str(exc)], "trajectory": [], "bounce": None,
@@ -212,6 +214,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=260)
     ap.add_argument("--only", help="run only cases whose name contains this")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    ap.add_argument("--both-views-only", action="store_true",
+                    help="use only markers seen by both cameras (the thesis's rule)")
     a = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="spinscope-acc-"))
     tiers = []
@@ -228,7 +232,8 @@ def main() -> None:
             for seed, case in enumerate(cases):
                 if a.only and a.only not in case.name:
                     continue
-                got = run_case(case, seed, a.frames, root, a.detector)
+                got = run_case(case, seed, a.frames, root, a.detector,
+                               single_view=not a.both_views_only)
                 rows.extend(got)
                 print(f"  {case.name}: sim {got[0]['t_sim']:.0f} s, analyze "
                       f"{got[0]['t_an']:.1f} s" if got else f"  {case.name}: no segments",

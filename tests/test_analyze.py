@@ -104,3 +104,27 @@ def test_ball_never_found(tmp_path, capsys):
     cap = tmp_path / "empty"
     simulate_capture(cap, SimConfig(frames=16, seed=1), workers=1)  # before the launch
     _fails_cleanly(capsys, ["analyze", str(cap)], "the ball was found in both views in only")
+
+
+def test_frames_from_memory_give_the_same_answer(serve, analysed):
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import MemoryPairs, analyze_frames
+
+    cap_dir, _ = serve
+    res_cli, _ = analysed
+    cap = open_capture(cap_dir)
+    pairs = MemoryPairs([(cap.left.read(i), cap.right.read(i)) for i in range(cap.frame_count)])
+    res = analyze_frames(pairs, cap.rig, cap.meta.fps).result()
+    for a, b in zip(res["segments"], res_cli["segments"], strict=True):
+        assert a["spin_rps"] == pytest.approx(b["spin_rps"], rel=1e-9)
+
+
+def test_single_view_markers_add_sightings(serve):
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture
+
+    cap = open_capture(serve[0])
+    both = analyze_capture(cap, AnalysisOptions(single_view_markers=False))
+    assert len(both.sightings) > 0
+    one = analyze_capture(cap)
+    assert len(one.sightings) > len(both.sightings)

@@ -82,8 +82,8 @@ def test_flight_fit_recovers_the_constants_of_a_known_flight():
 
 
 def test_flight_model_against_the_simulators_independent_integrator():
-    # Oracle: two integrators written separately agree on the same physics.
-    p = FlightParams()
+    # Oracle: two integrators written separately agree on the same (linear) physics.
+    p = FlightParams(lift_max=None)
     omega = np.array([0.0, -400.0, 50.0])
     fl = simulate_flight([2.9, 0.7, 0.4], [-7.0, 0.1, 1.0], omega, p, t_max=0.15, max_bounces=0)
     t = np.linspace(0, 0.12, 20)

@@ -106,6 +106,18 @@ def test_rebound_rolls_when_friction_is_large():
     assert np.allclose(contact[:2], 0, atol=1e-9)
 
 
+def test_lift_saturates_at_high_spin_parameter():
+    p = FlightParams(k_drag=0.0, gravity=0.0)
+    v = np.array([-5.0, 0, 0])
+    low = np.linalg.norm(acceleration(v, np.array([0, -20.0, 0]), p)) / 20.0
+    high = np.linalg.norm(acceleration(v, np.array([0, -900.0, 0]), p)) / 900.0
+    assert low == pytest.approx(p.k_magnus * 5.0, rel=0.15)
+    assert high < 0.5 * low
+    linear = FlightParams(k_drag=0.0, gravity=0.0, lift_max=None)
+    assert np.linalg.norm(acceleration(v, np.array([0, -900.0, 0]), linear)) == pytest.approx(
+        p.k_magnus * 900 * 5)
+
+
 def test_magnus_force_is_perpendicular_to_velocity_and_spin():
     v = np.array([-7.0, 1.0, 0.5])
     w = np.array([30.0, -400.0, 20.0])

@@ -29,6 +29,7 @@ from .stereo import (
     compensate_skew,
     estimate_trigger_skew,
     marker_sightings,
+    seen_in_both_views,
     triangulate_balls,
 )
 from .trajectory import Bounce, SmoothedArc, find_bounce, knn_outliers, local_outliers, smooth_arc
@@ -85,6 +86,9 @@ class AnalysisOptions:
     max_rate_rps: float = 240.0
     min_markers: int = 8
     background_samples: int = 11
+    # Beyond the thesis: a marker seen by one camera only still gives a direction
+    # (its ray meets the ball sphere). False keeps only markers seen in both.
+    single_view_markers: bool = True
 
 
 @dataclass
@@ -217,6 +221,8 @@ def analyze_frames(
     centres_r = np.concatenate([arc.at(times[fr] + skew_s) for _, arc, fr in arcs]) \
         if arcs else np.zeros((0, 3))
     sightings = marker_sightings(rig, dets, frames_all, centres, centres_r)
+    if not opt.single_view_markers:
+        sightings = sightings.subset(seen_in_both_views(sightings))
     timing["reconstruct"] = time.perf_counter() - t1
     if progress:
         progress("spin", 0, 1)

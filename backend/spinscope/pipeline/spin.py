@@ -456,13 +456,17 @@ def measure_spin(
     res.residual_deg = h.residual_deg
     res.kinds_flipped = int(np.sum(h.signs < 0))
     km_ratio = best.k_magnus_fit / model.k_magnus
-    if len(cands) > 1 and magnus_implausibility(cands[1], model) < math.log(3.0):
+    # Real balls: lift saturates at high spin, so the linear constant a flight
+    # needs falls to ~0.2× at 150+ rps; anything in 0.12–4× is a ball.
+    if len(cands) > 1 and magnus_implausibility(cands[1], model) < math.log(4.0) and \
+            abs(magnus_implausibility(cands[1], model) - magnus_implausibility(best, model)) \
+            < math.log(2.0):
         res.flags.append("magnus_ambiguous")
         res.warnings.append(
             f"{phase}: the flight is explained by {best.spin_rps:.1f} rps and by "
             f"{cands[1].spin_rps:.1f} rps (Magnus constants {best.k_magnus_fit:.4f} and "
             f"{cands[1].k_magnus_fit:.4f}); the sense of rotation is uncertain")
-    elif not 0.33 < km_ratio < 3.0:
+    elif not 0.12 < km_ratio < 4.0:
         res.flags.append("magnus_ambiguous")
         res.warnings.append(
             f"{phase}: the flight needs a Magnus constant {km_ratio:.2f}× a normal ball's "

@@ -296,6 +296,17 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
     return Sightings(f[keep], views[keep], kinds[keep], dirs_dot[keep], wts[keep], surf[keep])
 
 
+def seen_in_both_views(s: Sightings) -> NDArray[np.bool_]:
+    """True for sightings whose frame has the same kind of marker in both views."""
+    key_l = {(int(f), str(k)) for f, v, k in zip(s.frames, s.views, s.kinds, strict=True)
+             if v == "left"}
+    key_r = {(int(f), str(k)) for f, v, k in zip(s.frames, s.views, s.kinds, strict=True)
+             if v == "right"}
+    both = key_l & key_r
+    return np.array([(int(f), str(k)) in both for f, k in zip(s.frames, s.kinds, strict=True)],
+                    dtype=bool)
+
+
 def reprojection_of(rig: Rig, xyz_world: FloatArray, px: FloatArray) -> FloatArray:
     """Mean reprojection error (N,) of points against chosen pixels (N,2,≥2)."""
     e = [np.linalg.norm(project(rig, xyz_world, v) - px[:, k, :2], axis=1)

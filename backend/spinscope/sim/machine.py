@@ -215,7 +215,7 @@ def _solve_elevation(pos: FloatArray, speed: float, yaw: float, spin: float, ang
             return TABLE_LENGTH_M / 2  # into the net: just short of the receiver's half
         return -1.0  # long: past the near end
 
-    grid = np.linspace(-25.0, 45.0, 71)
+    grid = np.linspace(-25.0, 45.0, 47)
     xs = [first_contact_x(g) for g in grid]
     pairs = list(zip(grid[:-1], grid[1:], xs[:-1], xs[1:], strict=True))
     if bounce_x < 0:

@@ -62,6 +62,10 @@ class FlightParams:
     friction: float = 0.22  # ball on table, Coulomb
     spin_decay_per_s: float = 0.0  # k_ω; ~0.2–1 /s measured for table-tennis balls
     radius_m: float = BALL_RADIUS_M
+    # The lift of a spinning ball saturates: with spin parameter S = rω/v the
+    # linear model gives C_L = C_M·S, measured lift coefficients level off near
+    # 0.4–0.6. C_L = C_M·S / (1 + C_M·S / lift_max); None keeps it linear.
+    lift_max: float | None = 0.6
 
 
 @dataclass(frozen=True)
@@ -130,9 +134,15 @@ class Flight:
 
 
 def acceleration(v: FloatArray, omega: FloatArray, p: FlightParams) -> FloatArray:
-    """P'' of METHOD.md step 12 for velocity v (3,) and spin ω (3,)."""
+    """P'' of METHOD.md step 12 for velocity v (3,) and spin ω (3,), with the
+    lift saturating at high spin parameter (see ``FlightParams.lift_max``)."""
     speed = float(np.linalg.norm(v))
-    return (p.k_magnus * np.cross(omega, v) - p.k_drag * speed * v
+    k_m = p.k_magnus
+    if p.lift_max is not None and speed > 0:
+        c_m = 2.0 * k_m * BALL_MASS_KG / (AIR_DENSITY * math.pi * p.radius_m**3)
+        s_lift = c_m * p.radius_m * float(np.linalg.norm(omega)) / speed
+        k_m = k_m / (1.0 + s_lift / p.lift_max)
+    return (k_m * np.cross(omega, v) - p.k_drag * speed * v
             - np.array([0.0, 0.0, p.gravity]))
 
 
@@ -187,6 +197,7 @@ def simulate_flight(
     t = 0.0
     segments: list[Segment] = []
     bounces = 0
+    net_done = False  # after a net ball, the ball drops and the net no longer counts
 
     while t < t_max:
         t_start = t
@@ -205,8 +216,8 @@ def simulate_flight(
                 return 1.0
             return float(y[2] - r)
 
-        def ev_net(tt: float, y: FloatArray) -> float:
-            return float(y[0] - TABLE_LENGTH_M / 2)
+        def ev_net(tt: float, y: FloatArray, net_done: bool = net_done) -> float:
+            return 1.0 if net_done else float(y[0] - TABLE_LENGTH_M / 2)
 
         def ev_floor(tt: float, y: FloatArray) -> float:
             return float(y[2] - r + TABLE_HEIGHT_M)
@@ -258,6 +269,7 @@ def simulate_flight(
             if bounces > max_bounces:
                 break
         elif ended == "net":
+            net_done = True
             v = y_end[3:]
             state = np.concatenate([y_end[:3], np.array([-0.1 * v[0], 0.3 * v[1], min(v[2], 0)])])
             state[0] += 1e-4 * np.sign(state[3] or -1.0)
