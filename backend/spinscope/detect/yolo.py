@@ -108,7 +108,7 @@ def _decode_rows(output0: NDArray[np.float32], lb: Letterbox, num_classes: int,
     if class_agnostic:
         keep = nms(boxes, score, iou)
     else:
-        keep_list = []
+        keep_list: list[int] = []
         for c in np.unique(cls):
             idx = np.nonzero(cls == c)[0]
             keep_list.extend(idx[nms(boxes[idx], score[idx], iou)])

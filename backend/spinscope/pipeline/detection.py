@@ -113,15 +113,20 @@ def register(name: str) -> Callable[[Callable[..., Detector]], Callable[..., Det
     return deco
 
 
-def available_detectors() -> list[str]:
-    from . import classical  # noqa: F401  (registers itself)
+def _register_builtin() -> None:
+    from spinscope.detect import yolo_twostage  # noqa: F401  (registers itself)
 
+    from . import classical  # noqa: F401
+
+
+def available_detectors() -> list[str]:
+    _register_builtin()
     return sorted(REGISTRY)
 
 
 def make_detector(name: str, **options: Any) -> Detector:
     """Build a registered detector; unknown names list the known ones."""
-    from . import classical  # noqa: F401  (registers itself)
+    _register_builtin()
 
     if name not in REGISTRY:
         raise ValueError(f"unknown detector {name!r}; available: {', '.join(sorted(REGISTRY))}")
