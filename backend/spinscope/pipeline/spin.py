@@ -174,7 +174,9 @@ def ransac_rate(t: FloatArray, angles: FloatArray, max_rate_rad_s: float,
             if score > best_score:
                 best_score, best_w = score, w_h
     # Unwrap the phase against time and fit it over the whole segment.
-    t_ref = float(np.median(t))
+    # A sample's own time: aliases one half-frame apart must keep whole-frame
+    # phase steps, which a median between two samples would break.
+    t_ref = float(t[len(t) // 2])
     w_est = best_w
     phase0 = float(np.angle(np.sum(np.exp(1j * (angles - w_est * (t - t_ref))))))
     inl = np.ones(n, bool)
@@ -447,7 +449,9 @@ def measure_spin(
         res.warnings.append(f"{phase}: only {best_h.markers_used} sightings agree with one "
                             f"rotation; spin not measured")
         return res
-    pool.sort(key=lambda ch: magnus_implausibility(ch[0], model))
+    # Magnus plausibility first; the markers' own fit breaks near ties (a wrong
+    # half-frame alias fits them a few degrees worse).
+    pool.sort(key=lambda ch: magnus_implausibility(ch[0], model) + 0.03 * ch[1].residual_deg)
     best, h = pool[0]
     cands = [c for c, _ in pool]
     res.candidates = cands
