@@ -128,3 +128,20 @@ def test_few_markers_are_refused_not_guessed():
     res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
                        FlightModel(), "post_bounce")
     assert res.omega_rad_s is None and "few_markers" in res.flags and res.warnings
+
+
+@pytest.mark.parametrize("rps", [60.0, -45.0])
+def test_markers_on_a_great_circle_with_unknown_kinds(rps):
+    # Dot and X run on (almost) one circle: kinds come from the phase, and the
+    # half-frame alias (ω + π·fps) must be among the hypotheses the flight decides.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * rps * axis
+    t_s, u_s = _sightings(omega, n_frames=70, latitude_deg=4, noise_deg=1.5, mislabel=0.4,
+                          seed=9, visible_frac=0.8)
+    if len(t_s) % 2:
+        t_s, u_s = t_s[1:], u_s[1:]  # an even count: the median falls between two samples
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce")
+    assert res.omega_rad_s is not None, res.warnings
+    assert np.linalg.norm(res.omega_rad_s - omega) / np.linalg.norm(omega) < 0.01
