@@ -161,6 +161,7 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
             "bounce_err": bounce_err, "centre_mm": centre_mm,
             "det": res.get("detection", {}), "flags": ms.get("flags", ["not_measured"]),
             "confident": bool(ms.get("confident")), "t_sim": t_sim, "t_an": t_an,
+            "markers_used": ms.get("markers_used"), "residual_deg": ms.get("residual_deg"),
             "warnings": res.get("warnings", []),
         })
     shutil.rmtree(cap_dir, ignore_errors=True)

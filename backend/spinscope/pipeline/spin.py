@@ -475,6 +475,8 @@ def measure_spin(
         res.warnings.append(
             f"{phase}: the flight needs a Magnus constant {km_ratio:.2f}× a normal ball's "
             f"for {best.spin_rps:.1f} rps; the sense of rotation is uncertain")
-    if res.residual_deg is not None and res.residual_deg > 12.0:
+    if res.residual_deg is not None and res.residual_deg > 10.0:
         res.flags.append("high_marker_residual")
+    if res.markers_used < 2 * min_markers:
+        res.flags.append("low_marker_support")
     return res
