@@ -176,14 +176,15 @@ def fmt(x: float | None, spec: str) -> str:
 def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
     print(f"\n== {title} ==")
     print(f"{'case':<20} {'phase':<12} {'true':>7} {'meas':>7} {'rate%':>7} {'axis°':>6} "
-          f"{'bnc':>4} {'ctr mm':>6} {'ballL/R':>9} {'mrkL/R':>9}  flags")
+          f"{'bnc':>4} {'ctr mm':>6} {'ballL/R':>9} {'mrkL/R':>9} {'used':>4} {'res°':>5}  flags")
     for r in rows:
         d = r["det"] or {}
         print(f"{r['case']:<20} {r['phase']:<12} {r['true_rps']:7.2f} {fmt(r['rps'], '7.2f')} "
               f"{fmt(r['rate_err_pct'], '7.3f')} {fmt(r['axis_err_deg'], '6.2f')} "
               f"{fmt(r['bounce_err'], '4.0f')} {fmt(r['centre_mm'], '6.2f')} "
               f"{fmt(d.get('ball_left'), '4.2f')}/{fmt(d.get('ball_right'), '4.2f')} "
-              f"{fmt(d.get('marker_left'), '4.2f')}/{fmt(d.get('marker_right'), '4.2f')}  "
+              f"{fmt(d.get('marker_left'), '4.2f')}/{fmt(d.get('marker_right'), '4.2f')} "
+              f"{fmt(r['markers_used'], '4d')} {fmt(r['residual_deg'], '5.1f')}  "
               f"{','.join(r['flags']) or ('ok' if r['confident'] else '')}")
     rate = np.array([r["rate_err_pct"] for r in rows if r["rps"] is not None
                      and not math.isnan(r["rate_err_pct"])])
