@@ -128,3 +128,9 @@ def test_single_view_markers_add_sightings(serve):
     assert len(both.sightings) > 0
     one = analyze_capture(cap)
     assert len(one.sightings) > len(both.sightings)
+
+
+def test_missing_learned_model_is_a_clear_error(serve, tmp_path, capsys):
+    cap, _ = serve
+    _fails_cleanly(capsys, ["analyze", str(cap), "--detector", "yolo11", "--model-dir",
+                            str(tmp_path / "nowhere")], "classes.json does not exist")

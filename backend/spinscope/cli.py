@@ -218,6 +218,8 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
                    "CAPTURE/result.json)")
     p.add_argument("--detector", default="classical", choices=available_detectors(),
                    help="detector backend")
+    p.add_argument("--model-dir", type=Path, help="folder of a learned detector's models "
+                   "(yolo11: detect.onnx, segment.onnx, classes.json)")
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
     p.set_defaults(func=_cmd_analyze)
 
@@ -226,7 +228,9 @@ def _cmd_analyze(a: argparse.Namespace) -> int:
     import json
 
     from .capture import CaptureError, open_capture
+    from .detect.onnx_models import ModelError
     from .pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
+    from .pipeline.detection import make_detector
     from .pipeline.result import summary
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -235,9 +239,14 @@ def _cmd_analyze(a: argparse.Namespace) -> int:
 
     try:
         cap = open_capture(a.capture)
-        analysis = analyze_capture(cap, AnalysisOptions(detector=a.detector),
+        try:
+            detector = make_detector(a.detector, **({"model_dir": a.model_dir}
+                                                     if a.model_dir else {}))
+        except TypeError:
+            return _err(f"the {a.detector} detector takes no --model-dir")
+        analysis = analyze_capture(cap, AnalysisOptions(detector=a.detector), detector=detector,
                                    progress=progress if a.progress else None)
-    except (CaptureError, AnalysisError, RigError) as exc:
+    except (CaptureError, AnalysisError, RigError, ModelError) as exc:
         return _err(str(exc))
     result = analysis.result()
     out = a.out or a.capture / "result.json"
