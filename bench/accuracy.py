@@ -116,7 +116,8 @@ def config_for(case: Case, seed: int, frames: int) -> SimConfig:
 def axis_error_deg(a: list[float] | None, b: list[float] | None) -> float:
     if a is None or b is None:
         return math.nan
-    return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1, 1))))
+    # atan2 of |a×b| and a·b: exact for small angles, where acos rounds to 0.
+    return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(np.dot(a, b))))
 
 
 def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
