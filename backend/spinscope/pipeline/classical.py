@@ -73,10 +73,11 @@ class ClassicalDetector:
             norm = np.stack([s.astype(np.float32) * (target / m).astype(np.float32)
                              for s, m in zip(samples, means, strict=True)])
             bg = np.median(norm, axis=0).astype(np.float32)
-            # Noise: robust spread of sample − background, ignoring moving things.
-            resid = np.abs(norm[:, ::4, ::4] - bg[::4, ::4]).max(axis=-1)
-            sigma = float(np.median(resid)) / 0.6745 * 0.8 + 0.5
-            thr = float(np.clip(5.0 * sigma, 6.0, 40.0))
+            # Noise: robust spread of sample − background per channel (the
+            # median ignores moving things), the worst channel counts.
+            resid = np.abs(norm[:, ::4, ::4] - bg[::4, ::4]).reshape(-1, 3)
+            sigma = float(np.max(np.median(resid, axis=0))) / 0.6745 + 0.3
+            thr = float(np.clip(4.0 * sigma, 6.0, 40.0))
             half = cv2.resize(bg, (bg.shape[1] // 2, bg.shape[0] // 2),
                               interpolation=cv2.INTER_AREA)
             self.models[view] = _ViewModel(bg, np.asarray(half, np.float32), target, thr)
@@ -173,14 +174,17 @@ class ClassicalDetector:
         score = float(np.clip(fill, 0, 1) * np.clip(colour * 1.6, 0, 1)
                       * (1.0 if elong < 3 else 0.6))
         ball = BallDetection(float(cx + x0), float(cy + y0), float(r_minor), score)
-        markers = self._markers(roi, inside, cx, cy, r_minor, r_major, x0, y0)
+        markers = self._markers(roi, inside, cx, cy, r_minor, r_major, x0, y0,
+                                noise_dn=m.threshold / 4.0)
         return ViewDetection(ball, markers)
 
     def _markers(self, roi: FloatImage, inside: NDArray[np.bool_], cx: float, cy: float,
-                 r: float, r_major: float, x0: int, y0: int) -> tuple[MarkerDetection, ...]:
+                 r: float, r_major: float, x0: int, y0: int,
+                 noise_dn: float = 2.0) -> tuple[MarkerDetection, ...]:
         if r < 3.0:
             return ()
-        bright = roi.max(axis=-1)
+        # Light smoothing so single noisy pixels on the ball's dark side are no dips.
+        bright = cv2.GaussianBlur(np.ascontiguousarray(roi.max(axis=-1)), (0, 0), 0.7)
         ksz = int(max(5, round(0.9 * r))) | 1
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ksz, ksz))
         # Fill the ball's own dark spots: closing of the brightest channel.
@@ -188,12 +192,14 @@ class ClassicalDetector:
         closed = cv2.morphologyEx(filled, cv2.MORPH_CLOSE, kernel)
         dip = (closed - bright) / np.maximum(closed, 1.0)
         core = cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        cand = (dip > self.marker_dip) & core
+        # A dip must be deep relative to the ball and well above the noise.
+        cand = (dip > self.marker_dip) & ((closed - bright) > 3.0 * noise_dn) & core
+        min_area = max(2.0, 0.01 * math.pi * r * r)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(
             np.asarray(cand, np.uint8), connectivity=8)
         out = []
         for k in range(1, n):
-            if stats[k, cv2.CC_STAT_AREA] < 2:
+            if stats[k, cv2.CC_STAT_AREA] < min_area:
                 continue
             sel = labels == k
             wts = dip[sel]
