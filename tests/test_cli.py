@@ -73,3 +73,10 @@ def test_corners_command_places_the_rig(tmp_path, rig, capsys):
     assert main(["corners", str(path), "--left", cr, "--right", cl]) == 2
     assert path.read_text() == before
     assert "residual" in capsys.readouterr().err
+
+
+def test_demo_simulates_into_the_data_directory(tmp_path, capsys):
+    assert main(["demo", "--data", str(tmp_path), "--frames", "40", "--no-analyze"]) == 0
+    out = capsys.readouterr().out
+    caps = list((tmp_path / "sessions").glob("demo-*"))
+    assert len([c for c in caps if c.is_dir()]) == 1 and "capture" in out and "true" in out

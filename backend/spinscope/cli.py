@@ -263,24 +263,43 @@ def _cmd_analyze(a: argparse.Namespace) -> int:
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="simulate one serve into the data directory and say where",
+    p = sub.add_parser("demo", help="simulate one serve, measure it, say where it went",
                        description="Simulate one serve with the embedded simulated rig into "
-                       "DATA/sessions/demo-<time> and print where it went.")
+                       "DATA/sessions/demo-<time>, print where it went and its true spin, "
+                       "then analyse it and print the measured spin next to the truth.")
     p.add_argument("--data", type=Path, default=Path("sessions").resolve().parent,
                    help="data directory (sessions/ is created inside)")
     p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--no-analyze", action="store_true", help="only simulate")
     p.set_defaults(func=_cmd_demo)
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
+    import json
+
     from .sim.simulate import SimConfig, simulate_capture
 
     out = a.data / "sessions" / time.strftime("demo-%Y%m%d-%H%M%S")
     res = simulate_capture(out, SimConfig(frames=a.frames, seed=int(time.time()) % 10000))
-    seg = res.truth["segments"]
-    print(f"simulated serve (top 8, bottom 2): {seg[0]['spin_rps']:.1f} rps pre-bounce")
     print(f"capture  {res.capture_dir}")
     print(f"truth    {res.truth_path}")
+    for s in res.truth["segments"]:
+        print(f"true     {s['phase']:<12} {s['spin_rps']:7.2f} rps  axis "
+              f"({', '.join(f'{v:+.3f}' for v in s['axis'])})")
+    if a.no_analyze:
+        return 0
+    from .capture import open_capture
+    from .pipeline.analyze import AnalysisError, analyze_capture
+    from .pipeline.result import summary
+
+    try:
+        result = analyze_capture(open_capture(out)).result()
+    except AnalysisError as exc:
+        return _err(str(exc))
+    (out / "result.json").write_text(json.dumps(result, indent=1) + "\n")
+    print("measured:")
+    print(summary(result))
+    print(f"result   {out / 'result.json'}")
     return 0
 
 
