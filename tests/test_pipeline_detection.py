@@ -1,0 +1,70 @@
+"""The classical detector on rendered frames whose answer is known."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from spinscope.pipeline.detection import FrameDetections, make_detector
+from spinscope.pipeline.stereo import triangulate_balls
+from spinscope.rig import project
+from spinscope.sim.render import Appearance
+from spinscope.sim.simulate import SimConfig, ViewRenderer, plan_flight
+
+
+@pytest.fixture(scope="module")
+def scene(rig):
+    config = SimConfig(top=6, bottom=3, frames=120, seed=21, t_launch=0.01,
+                       appearance=replace(Appearance(), distractor=True, orange_object=True,
+                                          flicker=0.3))
+    _, flight, _ = plan_flight(config, rig)
+    views = {v: ViewRenderer(config, rig, v, flight) for v in ("left", "right")}
+    frames = {i: (views["left"].frame(i), views["right"].frame(i)) for i in range(0, 120, 6)}
+    return config, flight, frames
+
+
+def test_ball_found_where_the_projection_says_despite_person_box_and_flicker(scene, rig):
+    config, flight, frames = scene
+    det = make_detector("classical")
+    idx = sorted(frames)
+    det.prepare([frames[i][0] for i in idx[::2]], [frames[i][1] for i in idx[::2]])
+    errors, missed = [], 0
+    left, right, flying = [], [], []
+    for i in idx:
+        t = i / config.fps - config.t_launch
+        dl, dr = det.detect(i, *frames[i])
+        left.append(dl)
+        right.append(dr)
+        flying.append(0 <= t <= flight.t_end)
+        for view, d in (("left", dl), ("right", dr)):
+            if not 0 <= t <= flight.t_end:
+                continue
+            u, v = project(rig, flight.state(t)[0], view)[0]
+            if not (0 <= u < 1440 and 0 <= v < 1080):
+                continue
+            cands = [c.ball for c in (d, *d.alternatives) if c.ball is not None]
+            if not cands:
+                missed += 1
+                continue
+            # The ball must be among the candidates (the stereo stage picks it).
+            errors.append(min(np.hypot(c.u - u, c.v - v) for c in cands))
+    assert missed == 0
+    assert np.median(errors) < 0.5 and max(errors) < 2.0
+    # Stereo matching finds the ball in the flying frames, within a centimetre
+    # (stray person blobs that happen to pair up are left to the trajectory
+    # stage's outlier tests).
+    balls = triangulate_balls(rig, FrameDetections(left, right))
+    good = 0
+    for k, p in zip(balls.frames, balls.xyz_world, strict=True):
+        i = idx[k]
+        if flying[k] and np.linalg.norm(p - flight.state(i / config.fps - config.t_launch)[0]) \
+                < 0.01:
+            good += 1
+    assert good >= sum(flying) - 2
+
+
+def test_unknown_detector_lists_the_known_ones():
+    with pytest.raises(ValueError, match="available: classical"):
+        make_detector("nope")
