@@ -8,6 +8,7 @@ frames held in memory, never writing PNGs).
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -122,14 +123,14 @@ def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
     detector.prepare([s[0] for s in samples], [s[1] for s in samples])
     left: list[ViewDetection] = []
     right: list[ViewDetection] = []
-    # Decode ahead on a second thread (PNG decoding releases the GIL).
+    # Decode a few frames ahead on other threads (PNG decoding releases the GIL).
+    ahead = 4
     with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = [pool.submit(pairs.read, i) for i in range(min(n, 4))]
+        pending = deque(pool.submit(pairs.read, i) for i in range(min(n, ahead)))
         for i in range(n):
-            li, ri = futures[i].result()
-            if i + 4 < n:
-                futures.append(pool.submit(pairs.read, i + 4))
-            futures[i] = None  # type: ignore[call-overload]
+            li, ri = pending.popleft().result()
+            if i + ahead < n:
+                pending.append(pool.submit(pairs.read, i + ahead))
             dl, dr = detector.detect(i, li, ri)
             left.append(dl)
             right.append(dr)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from spinscope.rig import VIEWS, Rig, View, project, rays_world, triangulate, undistort_px
+from spinscope.rig import VIEWS, Rig, rays_world, triangulate, undistort_px
 
 from .detection import FrameDetections, ViewDetection
 
@@ -307,11 +307,4 @@ def seen_in_both_views(s: Sightings) -> NDArray[np.bool_]:
                     dtype=bool)
 
 
-def reprojection_of(rig: Rig, xyz_world: FloatArray, px: FloatArray) -> FloatArray:
-    """Mean reprojection error (N,) of points against chosen pixels (N,2,≥2)."""
-    e = [np.linalg.norm(project(rig, xyz_world, v) - px[:, k, :2], axis=1)
-         for k, v in enumerate(VIEWS)]
-    return np.asarray(0.5 * (e[0] + e[1]))
-
-
-__all__ = ["BallPoints", "Sightings", "View", "marker_sightings", "triangulate_balls"]
+__all__ = ["BallPoints", "Sightings", "marker_sightings", "triangulate_balls"]

@@ -27,7 +27,6 @@ from spinscope.capture import CaptureMeta, ServeInfo, frame_path, write_capture_
 from spinscope.rig import (
     TABLE_CORNERS_WORLD,
     Camera,
-    Pose,
     Rig,
     View,
     project,
@@ -186,7 +185,7 @@ def true_rig(config: SimConfig, rig: Rig | None = None) -> Rig:
     return rig if rig is not None else place_rig(config.placement)
 
 
-def build_truth(config: SimConfig, rig_true: Rig, rig_written: Rig, launch: machine.Launch,
+def build_truth(config: SimConfig, rig_true: Rig, launch: machine.Launch,
                 flight: Flight, capture_name: str) -> dict[str, Any]:
     """The truth file's content (FORMATS.md ``spinscope-truth/1`` plus our metadata)."""
     r = rig_true.ball_radius_m
@@ -276,8 +275,7 @@ def build_truth(config: SimConfig, rig_true: Rig, rig_written: Rig, launch: mach
         "launch": {"position": launch.position.tolist(), "velocity": launch.velocity.tolist(),
                    "omega_rad_s": launch.omega_rad_s.tolist(),
                    "elevation_deg": launch.elevation_deg, "bounce_x": launch.target_bounce_x},
-        "true_rig_differs_from_file": rig_written is not rig_true
-        and config.calibration_error != CalibrationError(),
+        "true_rig_differs_from_file": config.calibration_error != CalibrationError(),
     }
 
 
@@ -345,7 +343,7 @@ def simulate_capture(
     else:
         for v in ("left", "right"):
             _write_view(config, rig_true, v, launch, rot0, str(out), png_level)
-    truth = build_truth(config, rig_true, rig_file, launch, flight, out.name)
+    truth = build_truth(config, rig_true, launch, flight, out.name)
     truth_path = out.parent / f"{out.name}.truth.json"
     truth_path.write_text(json.dumps(truth, indent=1) + "\n")
     return SimResult(out, truth_path, truth)
@@ -362,10 +360,4 @@ def render_frames(config: SimConfig, rig: Rig | None = None
         yield i, left.frame(i), right.frame(i)
 
 
-def config_for_rig(config: SimConfig, rig: Rig) -> SimConfig:
-    """Keep the config's knobs but take the ball radius from the rig."""
-    return replace(config, flight=replace(config.flight, radius_m=rig.ball_radius_m))
-
-
-__all__ = ["CalibrationError", "Pose", "SimConfig", "SimResult", "render_frames",
-           "simulate_capture"]
+__all__ = ["CalibrationError", "SimConfig", "SimResult", "render_frames", "simulate_capture"]
