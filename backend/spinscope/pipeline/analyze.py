@@ -33,7 +33,15 @@ from .stereo import (
     seen_in_both_views,
     triangulate_balls,
 )
-from .trajectory import Bounce, SmoothedArc, find_bounce, knn_outliers, local_outliers, smooth_arc
+from .trajectory import (
+    Bounce,
+    SmoothedArc,
+    find_bounce,
+    knn_outliers,
+    local_outliers,
+    longest_continuous_run,
+    smooth_arc,
+)
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[str, int, int], None]
@@ -177,7 +185,11 @@ def analyze_frames(
             f"the ball was found in both views in only {len(balls.frames)} frames (left "
             f"{seen_l}, right {seen_r} of {n}); need ≥ 8 to rebuild a flight. Check that the "
             f"cameras see the serve and that rig.json belongs to this rig.")
-    skew = estimate_trigger_skew(rig, balls, times)
+    # The ball's own points: no KNN outliers, one run a ball could fly through.
+    t_all = times[balls.frames]
+    track = ~knn_outliers(balls.xyz_world)
+    track[track] = longest_continuous_run(t_all[track], balls.xyz_world[track])
+    skew = estimate_trigger_skew(rig, balls.subset(track), times)
     skew_s = 0.0
     if skew.significant:
         skew_s = skew.skew_s
@@ -188,7 +200,7 @@ def analyze_frames(
         warnings.append(f"{balls.rejected_reproj} frames dropped: ball pair reprojection "
                         f"above {opt.max_reproj_px} px")
     t_b = times[balls.frames]
-    inlier = ~knn_outliers(balls.xyz_world)
+    inlier = track.copy()
     bounce = find_bounce(t_b[inlier], balls.xyz_world[inlier], rig.ball_radius_m)
     segments: list[tuple[str, NDArray[np.bool_]]] = []
     if bounce is None:

@@ -48,6 +48,10 @@ class BallPoints:
         n = len(self.frames)
         assert self.xyz_world.shape == (n, 3) and self.cov_world.shape == (n, 3, 3)
 
+    def subset(self, mask: NDArray[np.bool_]) -> BallPoints:
+        return BallPoints(self.frames[mask], self.xyz_world[mask], self.reproj_px[mask],
+                          self.cov_world[mask], self.px[mask], self.rejected_reproj)
+
 
 def _candidates(d: ViewDetection) -> list[tuple[float, float, float]]:
     out = []
@@ -74,12 +78,19 @@ def triangulation_covariance(rig: Rig, px_left: FloatArray, px_right: FloatArray
 
 
 def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.0,
-                      size_tolerance: float = 0.45) -> BallPoints:
-    """Choose and triangulate the ball in every frame seen by both views."""
-    frames, pts, errs, chosen = [], [], [], []
-    rejected = 0
+                      size_tolerance: float = 0.45, gate_m: float = 0.25) -> BallPoints:
+    """Choose and triangulate the ball in every frame seen by both views.
+
+    Every left × right candidate pair that reprojects within ``max_reproj_px``
+    and implies a ball of the right size is kept; first the pair with the
+    smallest reprojection error wins, then each frame re-chooses the pair
+    nearest to the median of its neighbours' choices (within ``gate_m``), so a
+    background blob that happens to pair up well cannot replace the ball.
+    """
     fl = rig.left.K[0, 0]
     cam_l = rig.camera_center_world("left")
+    options: dict[int, list[tuple[float, FloatArray, tuple[float, ...], tuple[float, ...]]]] = {}
+    rejected = 0
     for i, (dl, dr) in enumerate(zip(dets.left, dets.right, strict=True)):
         cl, cr = _candidates(dl), _candidates(dr)
         if not cl or not cr:
@@ -89,25 +100,40 @@ def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.
         radii = np.array([a[2] for a in cl for _ in cr])
         tri = triangulate(rig, L, R)
         depth = np.linalg.norm(tri.points_world - cam_l, axis=1)
-        implied = radii * depth / fl
-        ok = (tri.error_px < max_reproj_px) & (np.abs(implied / rig.ball_radius_m - 1)
-                                               < size_tolerance)
+        size_ok = np.abs(radii * depth / fl / rig.ball_radius_m - 1) < size_tolerance
+        ok = (tri.error_px < max_reproj_px) & size_ok
         if not ok.any():
-            if np.any(np.abs(implied / rig.ball_radius_m - 1) < size_tolerance):
-                rejected += 1
+            rejected += int(size_ok.any())
             continue
-        k = int(np.argmin(np.where(ok, tri.error_px, np.inf)))
-        a, b = cl[k // len(cr)], cr[k % len(cr)]
-        frames.append(i)
-        pts.append(tri.points_world[k])
-        errs.append(tri.error_px[k])
-        chosen.append([a, b])
-    if not frames:
+        options[i] = sorted(
+            ((float(tri.error_px[k]), tri.points_world[k], cl[k // len(cr)], cr[k % len(cr)])
+             for k in np.nonzero(ok)[0]), key=lambda o: o[0])
+    if not options:
         return BallPoints(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0),
                           np.zeros((0, 3, 3)), np.zeros((0, 2, 3)), rejected)
-    px = np.array(chosen, dtype=float)
+    frames = sorted(options)
+    choice = {i: 0 for i in frames}
+    for _ in range(3):
+        pos = {i: options[i][choice[i]][1] for i in frames}
+        changed = False
+        for n, i in enumerate(frames):
+            if len(options[i]) < 2:
+                continue
+            near = [pos[j] for j in frames[max(0, n - 3):n + 4] if j != i and abs(j - i) <= 4]
+            if len(near) < 2:
+                continue
+            pred = np.median(np.array(near), axis=0)
+            d = [float(np.linalg.norm(o[1] - pred)) for o in options[i]]
+            k = int(np.argmin(d))
+            if d[k] < gate_m and k != choice[i]:
+                choice[i], changed = k, True
+        if not changed:
+            break
+    chosen = [options[i][choice[i]] for i in frames]
+    px = np.array([[o[2], o[3]] for o in chosen], dtype=float)
     cov = triangulation_covariance(rig, px[:, 0, :2], px[:, 1, :2])
-    return BallPoints(np.array(frames), np.array(pts), np.array(errs), cov, px, rejected)
+    return BallPoints(np.array(frames), np.array([o[1] for o in chosen]),
+                      np.array([o[0] for o in chosen]), cov, px, rejected)
 
 
 def _skew(m: FloatArray) -> FloatArray:
@@ -144,7 +170,8 @@ class SkewEstimate:
 
     @property
     def significant(self) -> bool:
-        return self.used >= 10 and abs(self.skew_s) > max(4 * self.stderr_s, 2e-5)
+        # Detector biases fake ~0.1 ms; a smaller real skew moves points < 1.5 mm.
+        return self.used >= 10 and abs(self.skew_s) > max(4 * self.stderr_s, 1.2e-4)
 
 
 def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> SkewEstimate:

@@ -34,6 +34,25 @@ def knn_outliers(xyz: FloatArray, k: int = 4, factor: float = 3.0,
     return np.asarray(mean_d > factor * np.median(mean_d) + floor_m)
 
 
+def longest_continuous_run(t: FloatArray, xyz: FloatArray, max_speed_mps: float = 30.0,
+                           slack_m: float = 0.05) -> NDArray[np.bool_]:
+    """True for the longest run of samples a ball could fly through.
+
+    A step between consecutive samples longer than ``max_speed_mps``·Δt +
+    ``slack_m`` breaks the run: points of something else (a person's hands
+    that happened to pair up after the ball left the view) form their own runs.
+    """
+    n = len(t)
+    keep = np.zeros(n, bool)
+    if n == 0:
+        return keep
+    step = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    breaks = step > max_speed_mps * np.diff(t) + slack_m
+    run_id = np.concatenate([[0], np.cumsum(breaks)])
+    best = int(np.argmax(np.bincount(run_id)))
+    return np.asarray(run_id == best)
+
+
 def local_outliers(t: FloatArray, xyz: FloatArray, half_window: int = 5,
                    sigma_floor_m: float = 0.004, factor: float = 6.0) -> NDArray[np.bool_]:
     """True for points far from a local quadratic through their neighbours.
