@@ -93,18 +93,16 @@ def build_result(a: Analysis) -> dict[str, Any]:
     trajectory = []
     speeds: dict[str, float] = {}
     seg_frames: dict[str, list[int]] = {}
+    centre_of: dict[int, Any] = {}
     for phase, arc, frames in a.arcs:
         xyz = arc.at(times[frames])
         for f, p in zip(frames, xyz, strict=True):
             trajectory.append({"frame": int(f), "t": _r(times[f], 6), "xyz": _vec(p, 5)})
+            centre_of[int(f)] = p
         speeds[phase] = float(np.mean(np.linalg.norm(arc.vel_world, axis=1)))
         seg_frames[phase] = [int(frames[0]), int(frames[-1])]
     markers = []
     r = a.rig.ball_radius_m
-    centre_of = {}
-    for _phase, arc, frames in a.arcs:
-        for f, p in zip(frames, arc.at(times[frames]), strict=True):
-            centre_of[int(f)] = p
     s = a.sightings
     for i in range(len(s)):
         c = centre_of.get(int(s.frames[i]))

@@ -28,7 +28,7 @@ from spinscope.rig import (
     Rig,
     View,
     project,
-    undistort_px,
+    rays_world,
 )
 
 from . import scene
@@ -73,13 +73,8 @@ class Appearance:
 
 def pixel_rays(rig: Rig, view: View, px: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Camera centre (3,) and unit world ray directions (..., 3) for raw pixels (..., 2)."""
-    shape = px.shape[:-1]
-    xy = undistort_px(rig.camera(view), px.reshape(-1, 2))
-    d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-    world_from_cam = rig.cam_from_world(view).inverse()
-    d = d_cam @ world_from_cam.R.T
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return world_from_cam.t, d.reshape(*shape, 3)
+    centre, d = rays_world(rig, view, px.reshape(-1, 2))
+    return centre, d.reshape(*px.shape[:-1], 3)
 
 
 def _ray_box(o: FloatArray, d: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
