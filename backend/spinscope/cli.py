@@ -259,6 +259,46 @@ def _cmd_analyze(a: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------
+# curve
+
+
+def _add_curve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "curve", help="fit measured spin against the wheel-level difference (JSON)",
+        description="Fit rps = a·d² + b·d + c over d = top − bottom for one phase (as the "
+        "thesis does) and print JSON: coefficients [a, b, c], r2, n (serves behind the fit), "
+        "rmse, the predicted rps at each --at difference, and a joint quadratic fit on "
+        "(top, bottom).")
+    p.add_argument("--csv", type=Path, help="CSV with the columns of thesis_serves.csv "
+                   "(top, bottom, angle_deg, pre_rps, post_rps); default: the thesis's "
+                   "30 measured settings")
+    p.add_argument("--phase", choices=["pre", "post"], default="pre")
+    p.add_argument("--angle", type=float, help="only serves at this head angle (±2.5°); "
+                   "default: all angles pooled")
+    p.add_argument("--at", default="-10,-6,0,6,10",
+                   help="level differences to predict at (comma separated)")
+    p.set_defaults(func=_cmd_curve)
+
+
+def _cmd_curve(a: argparse.Namespace) -> int:
+    import json
+
+    from .curve import CurveError, curve_report, read_csv, reference_samples
+
+    try:
+        at = [float(v) for v in a.at.split(",") if v.strip()]
+    except ValueError:
+        return _err(f"--at: expected numbers separated by commas, got {a.at!r}")
+    try:
+        samples = read_csv(a.csv) if a.csv else reference_samples()
+        report = curve_report(samples, a.phase, a.angle, at)
+    except CurveError as exc:
+        return _err(str(exc))
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------------
 # demo (the main job until the dashboard exists)
 
 
@@ -316,11 +356,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_analyze(sub)
     _add_calibrate(sub)
     _add_corners(sub)
+    _add_curve(sub)
+    from .service.server import add_commands
+
+    add_commands(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # `--at -10,-6,0` would read as an option to argparse: glue it to its value.
+    for i in range(len(argv) - 2, -1, -1):
+        if argv[i] == "--at" and argv[i + 1].startswith("-"):
+            argv[i:i + 2] = [f"--at={argv[i + 1]}"]
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

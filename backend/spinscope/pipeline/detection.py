@@ -114,7 +114,7 @@ def register(name: str) -> Callable[[Callable[..., Detector]], Callable[..., Det
 
 
 def _register_builtin() -> None:
-    from spinscope.detect import yolo_twostage  # noqa: F401  (registers itself)
+    from spinscope.detect import learned, yolo_twostage  # noqa: F401  (register themselves)
 
     from . import classical  # noqa: F401
 

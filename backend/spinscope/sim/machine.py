@@ -13,50 +13,27 @@ about the launch direction by the head angle for side-spin serves.
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 from functools import cache
-from importlib import resources
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import brentq, nnls
 from scipy.spatial.transform import Rotation
 
+from spinscope.machine import (  # the real machine's limits and data
+    SettingsError,
+    thesis_rows,
+    validate_settings,
+)
 from spinscope.rig import TABLE_LENGTH_M, TABLE_WIDTH_M
 
 from .physics import Flight, FlightParams, simulate_flight
 
 FloatArray = NDArray[np.float64]
-LEVEL_MIN, LEVEL_MAX = 0.0, 9.9
-# Thesis table 3-5: (top max, bottom max) per kind of serve.
-LEVEL_LIMITS = {"topspin": (9.9, 4.0), "no-spin": (5.0, 3.5), "backspin": (4.0, 9.9)}
 KNOTS = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 9.9])
 MACHINE_HEAD_WORLD = np.array([TABLE_LENGTH_M + 0.10, TABLE_WIDTH_M / 2, 0.40])
-
-
-class SettingsError(ValueError):
-    """Wheel levels or angle outside what the machine can do."""
-
-
-def validate_settings(top: float, bottom: float, angle_deg: float) -> None:
-    """Raise :class:`SettingsError` unless the machine accepts these settings.
-
-    Levels must be 0.0–9.9 and fit the limits of at least one kind of serve
-    (thesis table 3-5); the head angle must be within ±45°.
-    """
-    for name, val in (("top", top), ("bottom", bottom)):
-        if not (math.isfinite(val) and LEVEL_MIN <= val <= LEVEL_MAX):
-            raise SettingsError(f"{name}: wheel level must be 0.0–9.9, got {val}")
-    if not (math.isfinite(angle_deg) and -45.0 <= angle_deg <= 45.0):
-        raise SettingsError(f"angle_deg: head angle must be within ±45°, got {angle_deg}")
-    if not any(top <= tmax and bottom <= bmax for tmax, bmax in LEVEL_LIMITS.values()):
-        limits = "; ".join(f"{k}: top ≤ {t}, bottom ≤ {b}" for k, (t, b) in LEVEL_LIMITS.items())
-        raise SettingsError(
-            f"top={top}, bottom={bottom}: the machine does not allow this combination "
-            f"({limits})"
-        )
 
 
 def _ramp_basis(level: float | FloatArray) -> FloatArray:
@@ -87,15 +64,6 @@ class WheelModel:
         """Launch speed: 4.5 m/s plus a share of the mean wheel speed, at most 14 m/s."""
         mean = 0.5 * (self.wheel_top(top) + 1.0 * self.wheel_bottom(bottom))
         return float(min(4.5 + 0.11 * mean, 14.0))
-
-
-def thesis_rows() -> list[dict[str, float | None]]:
-    """The thesis's 30 measured settings (data/thesis_serves.csv) as dicts."""
-    text = resources.files("spinscope").joinpath("data/thesis_serves.csv").read_text()
-    rows = []
-    for r in csv.DictReader(text.splitlines()):
-        rows.append({k: (float(v) if v not in ("", None) else None) for k, v in r.items()})
-    return rows
 
 
 @cache

@@ -279,6 +279,46 @@ def build_truth(config: SimConfig, rig_true: Rig, launch: machine.Launch,
     }
 
 
+def _apparent_radius(rig: Rig, view: View, p: np.ndarray, r: float) -> float:
+    c = rig.camera_center_world(view)
+    ray = (p - c) / np.linalg.norm(p - c)
+    e = np.cross(ray, [0.0, 0.0, 1.0])
+    e /= np.linalg.norm(e)
+    uv = project(rig, np.stack([p, p + r * e, p - r * e]), view)
+    return float(0.5 * (np.linalg.norm(uv[1] - uv[0]) + np.linalg.norm(uv[2] - uv[0])))
+
+
+def image_truth(config: SimConfig, rig: Rig, flight: Flight, view: View, i: int
+                 ) -> dict[str, Any] | None:
+    """Where the ball and its markers are in frame ``i`` of ``view`` (raw pixels,
+    mid-exposure), or None when the ball is not in view.
+
+    ``u, v`` the projected centre, ``r`` the apparent radius; ``dot`` and ``x``
+    are ``(u, v, cos)`` with ``cos`` the cosine between the marker's surface
+    normal and the direction to the camera (> 0: it faces the camera).
+    """
+    ft = i / config.fps - config.t_launch
+    if not 0.0 <= ft <= flight.t_end:
+        return None
+    W, H = rig.image_size
+    p, _v, _w, rot = flight.state(ft)
+    r = rig.ball_radius_m
+    uv = project(rig, p, view)[0]
+    if not (np.all(np.isfinite(uv)) and 0 <= uv[0] < W and 0 <= uv[1] < H):
+        return None
+    c = rig.camera_center_world(view)
+    dot = rot.apply([0.0, 0.0, 1.0])
+    out: dict[str, Any] = {"u": float(uv[0]), "v": float(uv[1]),
+                           "r": _apparent_radius(rig, view, p, r)}
+    for name, n in (("dot", dot), ("x", -dot)):
+        s = p + r * n
+        to_cam = (c - s) / np.linalg.norm(c - s)
+        cos = float(np.dot(to_cam, n))
+        m = project(rig, s, view)[0]
+        out[name] = (float(m[0]), float(m[1]), cos)
+    return out
+
+
 def png_params(level: int = 1) -> list[int]:
     """Fast PNG settings for noisy frames: SUB filter + Huffman (≈ 40 ms, 2 MB a frame)."""
     return [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,

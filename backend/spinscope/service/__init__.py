@@ -1,0 +1,1 @@
+"""The spinscope service: API, job queue, storage, camera rigs (see server.py)."""

@@ -1,0 +1,689 @@
+"""The spinscope HTTP API (FastAPI). Interactive docs at ``/api/docs``.
+
+``create_app(settings)`` builds an app bound to one data directory (no global
+state). Authentication: ``POST /api/auth/login`` gives a bearer token; send it
+as ``Authorization: Bearer <token>`` (or ``?token=`` where a browser cannot
+set headers, e.g. ``EventSource``). Coaches may do everything; players read
+their own serves only. Missing or bad credentials → 401, a forbidden action →
+403, an unknown id → 404, a bad field → 422 naming it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import datetime as dt
+import io
+import json
+import shutil
+import sqlite3
+import tempfile
+import zipfile
+from collections.abc import AsyncIterator, Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from pydantic import BaseModel, Field
+
+from spinscope import __version__
+from spinscope.capture import CaptureError, open_capture
+from spinscope.curve import CurveError, Sample, fit_joint, fit_quadratic, plan
+from spinscope.curve import reference_samples as thesis_samples
+from spinscope.curve import select as select_samples
+from spinscope.machine import SettingsError, validate_settings
+from spinscope.rig import RigError
+
+from . import auth, storage, store
+from .cameras import CaptureRequest
+from .db import connect, migrate, now, transaction
+from .jobs import SQLiteJobQueue
+from .settings import Settings
+
+Level = Annotated[float, Field(ge=0.0, le=9.9, description="wheel level 0.0–9.9")]
+Angle = Annotated[float, Field(ge=-45.0, le=45.0, description="head angle, degrees")]
+
+
+# ---------------------------------------------------------------------------
+# Request bodies
+
+
+class LoginIn(BaseModel):
+    username: str
+    password: str
+
+
+class UserIn(BaseModel):
+    username: str = Field(min_length=1, max_length=64)
+    password: str = Field(min_length=8)
+    role: Literal["coach", "player"]
+    player_id: int | None = None
+
+
+class PlayerIn(BaseModel):
+    name: str = Field(min_length=1, max_length=100)
+    handedness: Literal["left", "right"] | None = None
+    notes: str = ""
+
+
+class PlayerPatch(BaseModel):
+    name: str | None = Field(default=None, min_length=1, max_length=100)
+    handedness: Literal["left", "right"] | None = None
+    notes: str | None = None
+
+
+class MachineIn(BaseModel):
+    name: str = Field(min_length=1, max_length=100)
+    notes: str = ""
+
+
+class RigIn(BaseModel):
+    name: str = Field(min_length=1, max_length=100)
+    rig: dict[str, Any] = Field(description="a rig.json object (FORMATS.md)")
+
+
+class SessionIn(BaseModel):
+    date: dt.date | None = None
+    coach: str = ""
+    rig_id: int | None = None
+    machine_id: int | None = None
+    notes: str = ""
+
+
+class CaptureIn(BaseModel):
+    session_id: int
+    player_id: int | None = None
+    top: Level
+    bottom: Level
+    angle_deg: Angle = 0.0
+    label: str = Field(default="", max_length=200)
+    frames: int | None = Field(default=None, ge=50, le=2000)
+    fps: float = Field(default=226.0, gt=0, le=10000)
+    exposure_ms: float = Field(default=1.0, gt=0, le=20)
+    seed: int | None = Field(default=None, description="simulated rig only: repeatable serve")
+
+
+class ImportIn(BaseModel):
+    session_id: int
+    player_id: int | None = None
+    path: str = Field(description="capture folder, relative to DATA/imports")
+    label: str = ""
+
+
+class PlanIn(BaseModel):
+    machine_id: int
+    spin_type: Literal["topspin", "backspin", "no-spin"]
+    rps: float = Field(ge=0, le=300)
+    phase: Literal["pre", "post"] = "pre"
+    angle_deg: Angle | None = None
+    model: Literal["diff", "joint"] = "joint"
+    k: int = Field(default=5, ge=1, le=50)
+
+
+# ---------------------------------------------------------------------------
+
+
+# ---------------------------------------------------------------------------
+# Dependencies (the app's settings live in app.state)
+
+
+def db(request: Request) -> Iterator[sqlite3.Connection]:
+    conn = connect(request.app.state.settings.db_path)
+    try:
+        yield conn
+    finally:
+        conn.close()
+
+
+Db = Annotated[sqlite3.Connection, Depends(db)]
+
+
+def current_user(request: Request, conn: Db) -> auth.User:
+    header = request.headers.get("authorization", "")
+    token = header[7:].strip() if header.lower().startswith("bearer ") else \
+        request.query_params.get("token", "")
+    user = auth.user_for_token(conn, token) if token else None
+    if user is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "log in first: POST /api/auth/login",
+                            headers={"WWW-Authenticate": "Bearer"})
+    return user
+
+
+User = Annotated[auth.User, Depends(current_user)]
+
+
+def coach(user: User) -> auth.User:
+    if not user.is_coach:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "coaches only")
+    return user
+
+
+Coach = Annotated[auth.User, Depends(coach)]
+SpinType = Literal["topspin", "backspin", "sidespin", "mixed", "none"]
+Status = Literal["queued", "capturing", "analyzing", "done", "failed"]
+JobStatus = Literal["queued", "running", "done", "failed"]
+
+
+def _field_error(field: str, msg: str) -> HTTPException:
+    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                         detail=[{"loc": ["body", field], "msg": msg, "type": "value_error"}])
+
+
+def create_app(settings: Settings) -> FastAPI:
+    settings.data.mkdir(parents=True, exist_ok=True)
+    settings.sessions_dir.mkdir(parents=True, exist_ok=True)
+    boot = connect(settings.db_path)
+    migrate(boot)
+    store.ensure_reference_machine(boot)
+    boot.close()
+
+    app = FastAPI(title="spinscope", version=__version__, docs_url="/api/docs",
+                  openapi_url="/api/openapi.json", redoc_url=None,
+                  description=__doc__)
+    app.state.settings = settings
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
+                           allow_methods=["*"], allow_headers=["*"])
+
+    def queue(conn: sqlite3.Connection) -> SQLiteJobQueue:
+        return SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
+
+    @app.exception_handler(store.NotFound)
+    async def not_found(_request: Request, exc: store.NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    # -- health & auth ------------------------------------------------------------
+
+    @app.get("/api/health", tags=["service"])
+    def health(conn: Db) -> dict[str, Any]:
+        counts = dict(conn.execute("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+                      .fetchall())
+        return {"status": "ok", "version": __version__, "schema": int(
+            conn.execute("PRAGMA user_version").fetchone()[0]), "jobs": counts,
+            "disk": storage.disk_status(settings)}
+
+    @app.post("/api/auth/login", tags=["auth"])
+    def login(body: LoginIn, conn: Db) -> dict[str, Any]:
+        token = auth.login(conn, body.username, body.password, settings.token_hours)
+        if token is None:
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
+        user = auth.user_for_token(conn, token)
+        assert user is not None
+        return {"token": token, "token_type": "bearer", "role": user.role,
+                "expires_in_s": int(settings.token_hours * 3600)}
+
+    @app.post("/api/auth/logout", tags=["auth"], status_code=204)
+    def logout(request: Request, conn: Db, _user: User) -> Response:
+        auth.logout(conn, request.headers.get("authorization", "")[7:].strip())
+        return Response(status_code=204)
+
+    @app.get("/api/me", tags=["auth"])
+    def me(user: User) -> dict[str, Any]:
+        return {"id": user.id, "username": user.username, "role": user.role,
+                "player_id": user.player_id}
+
+    @app.post("/api/users", tags=["auth"], status_code=201)
+    def create_user(body: UserIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        if body.role == "player":
+            if body.player_id is None:
+                raise _field_error("player_id", "a player account needs the player it belongs to")
+            store.get(conn, "players", body.player_id, "player")
+        try:
+            u = auth.create_user(conn, body.username, body.password, body.role, body.player_id)
+        except sqlite3.IntegrityError as exc:
+            raise HTTPException(409, f"username {body.username!r} is taken") from exc
+        return {"id": u.id, "username": u.username, "role": u.role, "player_id": u.player_id}
+
+    # -- players, machines, rigs, sessions -----------------------------------------
+
+    @app.get("/api/players", tags=["players"])
+    def players(conn: Db, user: User) -> list[dict[str, Any]]:
+        if user.is_coach:
+            return [dict(r) for r in conn.execute("SELECT * FROM players ORDER BY name")]
+        return [dict(r) for r in conn.execute("SELECT * FROM players WHERE id = ?",
+                                              (user.player_id,))]
+
+    @app.post("/api/players", tags=["players"], status_code=201)
+    def add_player(body: PlayerIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        pid = store.insert(conn, "players", {**body.model_dump(), "created_at": now()})
+        return store.get(conn, "players", pid, "player")
+
+    @app.get("/api/players/{player_id}", tags=["players"])
+    def get_player(player_id: int, conn: Db, user: User) -> dict[str, Any]:
+        if not user.is_coach and user.player_id != player_id:
+            raise HTTPException(403, "players see their own record only")
+        return store.get(conn, "players", player_id, "player")
+
+    @app.patch("/api/players/{player_id}", tags=["players"])
+    def patch_player(player_id: int, body: PlayerPatch, conn: Db, _c: Coach) -> dict[str, Any]:
+        store.update(conn, "players", player_id, body.model_dump(exclude_unset=True))
+        return store.get(conn, "players", player_id, "player")
+
+    @app.get("/api/machines", tags=["machines"])
+    def machines(conn: Db, _u: User) -> list[dict[str, Any]]:
+        return [dict(r) for r in conn.execute("SELECT * FROM machines ORDER BY id")]
+
+    @app.post("/api/machines", tags=["machines"], status_code=201)
+    def add_machine(body: MachineIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        try:
+            mid = store.insert(conn, "machines", {**body.model_dump(), "created_at": now()})
+        except sqlite3.IntegrityError as exc:
+            raise HTTPException(409, f"machine {body.name!r} exists") from exc
+        return store.get(conn, "machines", mid, "machine")
+
+    @app.get("/api/rigs", tags=["rigs"])
+    def rigs(conn: Db, _u: User) -> list[dict[str, Any]]:
+        return [dict(r) for r in conn.execute(
+            "SELECT id, name, version, sha256, created_at FROM rigs ORDER BY name, version")]
+
+    @app.post("/api/rigs", tags=["rigs"], status_code=201)
+    def add_rig(body: RigIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        try:
+            row = store.add_rig(conn, body.name, body.rig)
+        except RigError as exc:
+            raise _field_error("rig", str(exc)) from exc
+        return {**row, "rig_json": json.loads(row["rig_json"])}
+
+    @app.get("/api/rigs/{rig_id}", tags=["rigs"])
+    def get_rig(rig_id: int, conn: Db, _u: User) -> dict[str, Any]:
+        row = store.get(conn, "rigs", rig_id, "rig")
+        return {**row, "rig_json": json.loads(row["rig_json"])}
+
+    @app.get("/api/sessions", tags=["sessions"])
+    def sessions(conn: Db, _c: Coach) -> list[dict[str, Any]]:
+        return [dict(r) for r in conn.execute(
+            "SELECT ps.*, COUNT(s.id) AS serves, COALESCE(SUM(s.disk_bytes), 0) AS disk_bytes "
+            "FROM practice_sessions ps LEFT JOIN serves s ON s.session_id = ps.id "
+            "GROUP BY ps.id ORDER BY ps.date DESC, ps.id DESC")]
+
+    @app.post("/api/sessions", tags=["sessions"], status_code=201)
+    def add_session(body: SessionIn, conn: Db, user: Coach) -> dict[str, Any]:
+        if body.rig_id is not None:
+            store.get(conn, "rigs", body.rig_id, "rig")
+        if body.machine_id is not None:
+            store.get(conn, "machines", body.machine_id, "machine")
+        sid = store.insert(conn, "practice_sessions", {
+            "date": (body.date or dt.date.today()).isoformat(),
+            "coach": body.coach or user.username, "rig_id": body.rig_id,
+            "machine_id": body.machine_id, "notes": body.notes, "created_at": now()})
+        return store.get(conn, "practice_sessions", sid, "session")
+
+    @app.get("/api/sessions/{session_id}", tags=["sessions"])
+    def get_session(session_id: int, conn: Db, _c: Coach) -> dict[str, Any]:
+        s = store.get(conn, "practice_sessions", session_id, "session")
+        s["disk_bytes"] = store.session_disk_use(conn, session_id)
+        s["serves"] = int(conn.execute("SELECT COUNT(*) FROM serves WHERE session_id = ?",
+                                       (session_id,)).fetchone()[0])
+        return s
+
+    # -- serves ------------------------------------------------------------------------
+
+    def _new_serve(conn: sqlite3.Connection, session_id: int, player_id: int | None,
+                   source: str, settings_: tuple[float | None, float | None, float | None],
+                   label: str) -> tuple[int, Path]:
+        sess = store.get(conn, "practice_sessions", session_id, "session")
+        if player_id is not None:
+            store.get(conn, "players", player_id, "player")
+        t = now()
+        cur = conn.execute(
+            "INSERT INTO serves (session_id, player_id, top, bottom, angle_deg, label, source, "
+            "rig_id, status, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', "
+            "?, ?)", (session_id, player_id, *settings_, label, source, sess["rig_id"], t, t))
+        serve_id = int(cur.lastrowid or 0)
+        cap = settings.sessions_dir / f"session-{session_id:05d}" / f"serve-{serve_id:06d}"
+        conn.execute("UPDATE serves SET capture_dir = ? WHERE id = ?", (str(cap), serve_id))
+        return serve_id, cap
+
+    def _queued(conn: sqlite3.Connection, serve_id: int, job_id: int) -> dict[str, Any]:
+        return {"serve": store.serve_with_result(conn, serve_id),
+                "job": queue(conn).get(job_id).to_dict()}  # type: ignore[union-attr]
+
+    @app.post("/api/serves/capture", tags=["serves"], status_code=202)
+    def capture(body: CaptureIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        """Record a serve with the configured rig and queue its analysis."""
+        try:
+            validate_settings(body.top, body.bottom, body.angle_deg)
+        except SettingsError as exc:
+            raise _field_error(exc.field, str(exc)) from exc
+        player = ""
+        if body.player_id is not None:
+            player = store.get(conn, "players", body.player_id, "player")["name"]
+        sess = store.get(conn, "practice_sessions", body.session_id, "session")
+        rig = None
+        if sess["rig_id"] is not None:
+            rig = json.loads(store.get(conn, "rigs", sess["rig_id"], "rig")["rig_json"])
+        req = CaptureRequest(top=body.top, bottom=body.bottom, angle_deg=body.angle_deg,
+                             frames=body.frames or settings.sim_frames, fps=body.fps,
+                             exposure_s=body.exposure_ms / 1000, player=player,
+                             note=body.label, seed=body.seed, rig=rig)
+        with transaction(conn):
+            serve_id, _cap = _new_serve(conn, body.session_id, body.player_id, settings.camera,
+                                        (body.top, body.bottom, body.angle_deg), body.label)
+            job_id = queue(conn).enqueue(serve_id, "capture", {"request": req.__dict__}, conn)
+        return _queued(conn, serve_id, job_id)
+
+    def _queue_capture_folder(conn: sqlite3.Connection, src: Path, session_id: int,
+                              player_id: int | None, label: str, source: str,
+                              move: bool) -> dict[str, Any]:
+        try:
+            cap = open_capture(src)
+        except (CaptureError, RigError) as exc:
+            raise HTTPException(400, f"not a usable capture: {exc}") from exc
+        serve_info = cap.meta.serve
+        s = (serve_info.top, serve_info.bottom, serve_info.angle_deg) if serve_info else \
+            (None, None, None)
+        with transaction(conn):
+            serve_id, dest = _new_serve(conn, session_id, player_id, source, s, label)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if move:
+                shutil.move(str(src), dest)
+            else:
+                shutil.copytree(src, dest)
+            conn.execute("UPDATE serves SET disk_bytes = ? WHERE id = ?",
+                         (storage.disk_bytes(dest), serve_id))
+            job_id = queue(conn).enqueue(serve_id, "analyze", {}, conn)
+        return _queued(conn, serve_id, job_id)
+
+    @app.post("/api/serves/import", tags=["serves"], status_code=202)
+    def import_folder(body: ImportIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        """Copy a capture folder from ``DATA/imports`` and queue its analysis."""
+        root = settings.import_dir.resolve()
+        src = (root / body.path).resolve()
+        if not src.is_relative_to(root):
+            raise _field_error("path", f"only folders under {root} can be imported")
+        if not src.is_dir():
+            raise _field_error("path", f"{body.path} is not a folder under {root}")
+        return _queue_capture_folder(conn, src, body.session_id, body.player_id, body.label,
+                                     "import", move=False)
+
+    @app.post("/api/serves/upload", tags=["serves"], status_code=202,
+              openapi_extra={"requestBody": {"content": {"application/zip": {
+                  "schema": {"type": "string", "format": "binary"}}}, "required": True}})
+    async def upload(request: Request, session_id: int, conn: Db, _c: Coach,
+                     player_id: int | None = None, label: str = "") -> dict[str, Any]:
+        """Upload a zip of one capture folder (capture.json at its root or in one folder)."""
+        limit = settings.max_upload_mb * 1024 * 1024
+        tmp_root = settings.data / "tmp"
+        tmp_root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=tmp_root) as tmp:
+            zpath = Path(tmp) / "upload.zip"
+            size = 0
+            with zpath.open("wb") as fh:
+                async for chunk in request.stream():
+                    size += len(chunk)
+                    if size > limit:
+                        raise HTTPException(413, f"upload larger than {settings.max_upload_mb} "
+                                                 f"MB (max_upload_mb)")
+                    fh.write(chunk)
+            folder = await run_in_threadpool(_safe_extract, zpath, Path(tmp) / "x", limit * 4)
+            return await run_in_threadpool(_queue_capture_folder, conn, folder, session_id,
+                                           player_id, label, "upload", True)
+
+    def _serve_filters(player_id: int | None, session_id: int | None, status_: str | None,
+                       date_from: dt.date | None, date_to: dt.date | None, top: float | None,
+                       bottom: float | None, angle_deg: float | None, spin_type: str | None,
+                       machine_id: int | None, user: auth.User) -> dict[str, Any]:
+        if not user.is_coach:
+            if player_id is not None and player_id != user.player_id:
+                raise HTTPException(403, "players see their own serves only")
+            player_id = user.player_id if user.player_id is not None else -1
+
+        def ts(d: dt.date | None, end: bool) -> float | None:
+            if d is None:
+                return None
+            t = datetime(d.year, d.month, d.day, tzinfo=UTC).timestamp()
+            return t + 86400 if end else t
+
+        return {"player_id": player_id, "session_id": session_id, "status": status_,
+                "date_from": ts(date_from, False), "date_to": ts(date_to, True), "top": top,
+                "bottom": bottom, "angle_deg": angle_deg, "spin_type": spin_type,
+                "machine_id": machine_id}
+
+
+    @app.get("/api/serves", tags=["serves"])
+    def serves(conn: Db, user: User, player_id: int | None = None,
+               session_id: int | None = None,
+               status_: Annotated[Status | None, Query(alias="status")] = None,
+               date_from: dt.date | None = None, date_to: dt.date | None = None,
+               top: float | None = None, bottom: float | None = None,
+               angle_deg: float | None = None, spin_type: SpinType | None = None,
+               machine_id: int | None = None, limit: Annotated[int, Query(ge=1, le=500)] = 50,
+               offset: Annotated[int, Query(ge=0)] = 0) -> dict[str, Any]:
+        f = _serve_filters(player_id, session_id, status_, date_from, date_to, top, bottom,
+                           angle_deg, spin_type, machine_id, user)
+        items, total = store.list_serves(conn, f, limit, offset)
+        for it in items:
+            it["result"] = store.result_summary(conn, it["id"])
+        return {"items": items, "total": total, "limit": limit, "offset": offset}
+
+    @app.get("/api/serves/export.csv", tags=["serves"], response_class=Response)
+    def export_csv(conn: Db, user: User, player_id: int | None = None,
+                   session_id: int | None = None,
+                   status_: Annotated[Status | None, Query(alias="status")] = None,
+                   date_from: dt.date | None = None, date_to: dt.date | None = None,
+                   top: float | None = None, bottom: float | None = None,
+                   angle_deg: float | None = None, spin_type: SpinType | None = None,
+                   machine_id: int | None = None) -> Response:
+        """One row per serve, pre- and post-bounce columns, units in the header."""
+        f = _serve_filters(player_id, session_id, status_, date_from, date_to, top, bottom,
+                           angle_deg, spin_type, machine_id, user)
+        items, _ = store.list_serves(conn, f, 1_000_000, 0)
+        names = {r["id"]: r["name"] for r in conn.execute("SELECT id, name FROM players")}
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(CSV_HEADER)
+        for s in items:
+            res = store.result_summary(conn, s["id"])
+            w.writerow(csv_row(s, res, names.get(s["player_id"], "")))
+        return Response(buf.getvalue(), media_type="text/csv; charset=utf-8", headers={
+            "Content-Disposition": 'attachment; filename="spinscope-serves.csv"'})
+
+    def _serve_for(conn: sqlite3.Connection, serve_id: int, user: auth.User) -> dict[str, Any]:
+        s = store.serve_with_result(conn, serve_id)
+        if not user.is_coach and s["player_id"] != user.player_id:
+            raise HTTPException(403, "players see their own serves only")
+        return s
+
+    @app.get("/api/serves/{serve_id}", tags=["serves"])
+    def get_serve(serve_id: int, conn: Db, user: User) -> dict[str, Any]:
+        return _serve_for(conn, serve_id, user)
+
+    @app.get("/api/serves/{serve_id}/result.json", tags=["serves"])
+    def get_result(serve_id: int, conn: Db, user: User) -> FileResponse:
+        s = _serve_for(conn, serve_id, user)
+        path = Path(s["capture_dir"] or "") / "result.json"
+        if s["result"] is None or not path.is_file():
+            raise HTTPException(404, f"serve {serve_id} has no result yet (status {s['status']})")
+        return FileResponse(path, media_type="application/json",
+                            filename=f"serve-{serve_id}-result.json")
+
+    # -- jobs --------------------------------------------------------------------------
+
+    @app.get("/api/jobs", tags=["jobs"])
+    def jobs(conn: Db, _c: Coach,
+             status_: Annotated[JobStatus | None, Query(alias="status")] = None,
+             limit: Annotated[int, Query(ge=1, le=500)] = 50) -> list[dict[str, Any]]:
+        sql = "SELECT id FROM jobs" + (" WHERE status = ?" if status_ else "") + \
+            " ORDER BY id DESC LIMIT ?"
+        ids = [r[0] for r in conn.execute(sql, (status_, limit) if status_ else (limit,))]
+        q = queue(conn)
+        return [q.get(i).to_dict() for i in ids]  # type: ignore[union-attr]
+
+    def _job_for(conn: sqlite3.Connection, job_id: int, user: auth.User) -> dict[str, Any]:
+        job = queue(conn).get(job_id)
+        if job is None:
+            raise store.NotFound("job", job_id)
+        _serve_for(conn, job.serve_id, user)
+        return job.to_dict()
+
+    @app.get("/api/jobs/{job_id}", tags=["jobs"])
+    def get_job(job_id: int, conn: Db, user: User) -> dict[str, Any]:
+        return _job_for(conn, job_id, user)
+
+    @app.post("/api/jobs/{job_id}/retry", tags=["jobs"])
+    def retry_job(job_id: int, conn: Db, _c: Coach) -> dict[str, Any]:
+        job = queue(conn).get(job_id)
+        if job is None:
+            raise store.NotFound("job", job_id)
+        if not queue(conn).retry(job_id):
+            raise HTTPException(409, f"job {job_id} is {job.status}; only failed jobs retry")
+        store.update(conn, "serves", job.serve_id, {"status": "queued", "error": None,
+                                                    "updated_at": now()})
+        return _job_for(conn, job_id, _c)
+
+    @app.get("/api/jobs/{job_id}/events", tags=["jobs"])
+    async def job_events(job_id: int, conn: Db, user: User) -> StreamingResponse:
+        """Server-sent events: ``progress`` on every change, then ``end``."""
+        _job_for(conn, job_id, user)
+
+        async def gen() -> AsyncIterator[str]:
+            c = connect(settings.db_path)
+            last = None
+            try:
+                while True:
+                    job = queue(c).get(job_id)
+                    if job is None:
+                        return
+                    d = job.to_dict()
+                    key = (d["status"], d["stage"], d["done"], d["total"], d["attempts"])
+                    if key != last:
+                        last = key
+                        yield f"event: progress\ndata: {json.dumps(d)}\n\n"
+                    if d["status"] in ("done", "failed"):
+                        yield f"event: end\ndata: {json.dumps(d)}\n\n"
+                        return
+                    await asyncio.sleep(0.3)
+            finally:
+                c.close()
+
+        return StreamingResponse(gen(), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-cache"})
+
+    # -- calibration curves ---------------------------------------------------------------
+
+    def _machine_samples(conn: sqlite3.Connection, machine_id: int) -> list[Sample]:
+        m = store.get(conn, "machines", machine_id, "machine")
+        if m["reference"]:
+            return thesis_samples()
+        rows = conn.execute(
+            "SELECT s.top, s.bottom, s.angle_deg, g.phase, g.spin_rps FROM serves s "
+            "JOIN practice_sessions ps ON ps.id = s.session_id JOIN segments g "
+            "ON g.serve_id = s.id WHERE ps.machine_id = ? AND g.spin_rps IS NOT NULL "
+            "AND g.confident = 1 AND s.top IS NOT NULL", (machine_id,)).fetchall()
+        return [Sample(r["top"], r["bottom"], r["angle_deg"] or 0.0,
+                       "pre" if r["phase"] == "pre_bounce" else "post", r["spin_rps"])
+                for r in rows]
+
+    @app.get("/api/curves", tags=["curves"])
+    def curves(conn: Db, _u: User, machine_id: int, phase: Literal["pre", "post"] = "pre",
+               angle_deg: float | None = None) -> dict[str, Any]:
+        """Spin against the wheel settings for a machine (confident serves only)."""
+        sel = select_samples(_machine_samples(conn, machine_id), phase, angle_deg)
+        out: dict[str, Any] = {"machine_id": machine_id, "phase": phase,
+                               "angle_deg": angle_deg, "n": len(sel),
+                               "points": [{"top": s.top, "bottom": s.bottom, "diff": s.diff,
+                                           "angle_deg": s.angle_deg, "rps": s.rps}
+                                          for s in sel]}
+        for name, fit in (("quadratic", fit_quadratic), ("joint", fit_joint)):
+            try:
+                out[name] = fit(sel).to_dict()
+            except CurveError as exc:
+                out[name] = {"error": str(exc)}
+        return out
+
+    @app.post("/api/curves/plan", tags=["curves"])
+    def plan_settings(body: PlanIn, conn: Db, _u: User) -> dict[str, Any]:
+        """Settings that give a wanted spin type and rate, best first."""
+        sel = select_samples(_machine_samples(conn, body.machine_id), body.phase,
+                             body.angle_deg)
+        try:
+            fit = fit_joint(sel) if body.model == "joint" else fit_quadratic(sel)
+            plans = plan(fit, body.spin_type, body.rps, body.k)
+        except CurveError as exc:
+            raise HTTPException(409, f"cannot plan for machine {body.machine_id}: {exc}") from exc
+        return {"fit": fit.to_dict(), "plans": [p.to_dict() for p in plans]}
+
+    # -- storage -----------------------------------------------------------------------------
+
+    @app.get("/api/storage", tags=["service"])
+    def storage_use(conn: Db, _c: Coach) -> dict[str, Any]:
+        per = [dict(r) for r in conn.execute(
+            "SELECT session_id, COUNT(*) AS serves, COALESCE(SUM(disk_bytes), 0) AS disk_bytes "
+            "FROM serves GROUP BY session_id ORDER BY session_id")]
+        return {**storage.disk_status(settings), "sessions": per}
+
+    return app
+
+
+# ---------------------------------------------------------------------------
+# CSV
+
+
+SEG_COLS = [("spin (rps)", "spin_rps"), ("spin (rpm)", "rpm"), ("axis x", "axis_x"),
+            ("axis y", "axis_y"), ("axis z", "axis_z"), ("spin type", "spin_type"),
+            ("topspin (rps)", "topspin_rps"), ("sidespin (rps)", "sidespin_rps"),
+            ("gyro (rps)", "gyro_rps"), ("axis clock", "clock"), ("speed (m/s)", "speed_mps"),
+            ("spin ratio wr/v", "spin_ratio"), ("markers used", "markers_used"),
+            ("residual (deg)", "residual_deg"), ("confident", "confident"), ("flags", "flags")]
+CSV_HEADER = ["serve id", "time (UTC)", "session id", "player", "top level", "bottom level",
+              "angle (deg)", "label", "status",
+              *[f"{ph} {name}" for ph in ("pre", "post") for name, _ in SEG_COLS],
+              "bounce x (m)", "bounce y (m)", "bounce frame", "warnings"]
+
+
+def csv_row(s: dict[str, Any], res: dict[str, Any] | None, player: str) -> list[Any]:
+    row: list[Any] = [s["id"], datetime.fromtimestamp(s["created_at"], UTC).isoformat(
+        timespec="seconds"), s["session_id"], player, s["top"], s["bottom"], s["angle_deg"],
+        s["label"], s["status"]]
+    segs = (res or {}).get("segments", {})
+    for ph in ("pre_bounce", "post_bounce"):
+        seg = segs.get(ph) or {}
+        for _name, key in SEG_COLS:
+            if key.startswith("axis_"):
+                ax = seg.get("axis")
+                v = ax["xyz".index(key[-1])] if ax else None
+            else:
+                v = seg.get(key)
+            if isinstance(v, list):
+                v = ";".join(v)
+            if isinstance(v, float):
+                v = round(v, 4)
+            row.append("" if v is None else v)
+    b = (res or {}).get("bounce")
+    row += [round(b["xyz"][0], 4) if b else "", round(b["xyz"][1], 4) if b else "",
+            b["frame"] if b else "", " | ".join((res or {}).get("warnings", []))]
+    return row
+
+
+def _safe_extract(zpath: Path, dest: Path, max_bytes: int) -> Path:
+    """Extract a capture zip, refusing anything that could escape ``dest``."""
+    try:
+        zf = zipfile.ZipFile(zpath)
+    except zipfile.BadZipFile as exc:
+        raise HTTPException(400, "the upload is not a zip file") from exc
+    with zf:
+        total = 0
+        for info in zf.infolist():
+            name = info.filename
+            parts = Path(name).parts
+            if name.startswith(("/", "\\")) or ".." in parts or (parts and ":" in parts[0]):
+                raise HTTPException(400, f"zip entry {name!r} points outside the capture; "
+                                         f"nothing was written")
+            if (info.external_attr >> 16) & 0o170000 == 0o120000:
+                raise HTTPException(400, f"zip entry {name!r} is a symbolic link; not accepted")
+            total += info.file_size
+            if total > max_bytes:
+                raise HTTPException(413, "the zip unpacks to more than the upload limit allows")
+        dest.mkdir(parents=True)
+        zf.extractall(dest)
+    if (dest / "capture.json").is_file():
+        return dest
+    subs = [p for p in dest.iterdir() if p.is_dir() and (p / "capture.json").is_file()]
+    if len(subs) == 1:
+        return subs[0]
+    raise HTTPException(400, "the zip holds no capture.json (at its root or in one folder): "
+                             "zip the capture folder itself")

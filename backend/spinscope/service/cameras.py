@@ -1,0 +1,94 @@
+"""Camera rigs: something that records one serve into a capture folder.
+
+:class:`CameraRig` is the interface; the service picks a backend by the
+``camera`` setting:
+
+* ``simulated`` (default) — the simulator renders the serve the coach set up
+  (wheel levels, angle) through the configured rig: no hardware needed.
+* ``pylon`` — two Basler cameras through ``pypylon`` (optional extra).
+* ``genicam`` — two GenICam cameras (FLIR included, via the vendor's GenTL
+  producer ``.cti``) through ``harvesters`` (optional extra).
+
+The hardware backends software-trigger both cameras together for every frame
+(as the thesis did), set frame count, FPS and exposure, and record host
+timestamps; they live in :mod:`spinscope.service.sdk_cameras`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from .settings import Settings
+
+Progress = Callable[[str, int, int], None]
+
+
+class CameraError(RuntimeError):
+    """The rig cannot record (not connected, not configured, SDK missing)."""
+
+
+@dataclass(frozen=True)
+class CaptureRequest:
+    top: float
+    bottom: float
+    angle_deg: float
+    frames: int = 300
+    fps: float = 226.0
+    exposure_s: float = 1.0e-3
+    player: str = ""
+    note: str = ""
+    seed: int | None = None
+    rig: dict[str, Any] | None = None  # the session's calibrated rig (real cameras)
+
+
+class CameraRig(Protocol):
+    name: str
+
+    def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
+                ) -> Path: ...
+
+
+class SimulatedCameraRig:
+    """Renders the requested serve with the simulator (the embedded default)."""
+
+    name = "simulated"
+
+    def __init__(self, workers: int = 1):
+        self.workers = workers
+
+    def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
+                ) -> Path:
+        from spinscope.sim.render import Appearance
+        from spinscope.sim.simulate import SimConfig, simulate_capture
+
+        seed = request.seed if request.seed is not None else int(time.time() * 1000) % 100000
+        config = SimConfig(top=request.top, bottom=request.bottom, angle_deg=request.angle_deg,
+                           frames=request.frames, fps=request.fps, seed=seed,
+                           appearance=Appearance(exposure_s=request.exposure_s),
+                           player=request.player, note=request.note)
+        if progress:
+            progress("capture", 0, request.frames)
+        res = simulate_capture(out_dir, config, workers=self.workers)
+        if progress:
+            progress("capture", request.frames, request.frames)
+        return res.capture_dir
+
+
+def make_camera_rig(settings: Settings) -> CameraRig:
+    """The camera rig the settings name (``camera``, ``camera_serials``, ``genicam_cti``)."""
+    kind = settings.camera
+    serials = (settings.camera_serials[0], settings.camera_serials[1]) \
+        if settings.camera_serials else None
+    if kind == "simulated":
+        return SimulatedCameraRig()
+    from . import sdk_cameras
+
+    if kind == "pylon":
+        return sdk_cameras.PylonCameraRig(serials)
+    if kind == "genicam":
+        return sdk_cameras.GenicamCameraRig(settings.genicam_cti, serials)
+    raise CameraError(f"unknown camera backend {kind!r} (simulated, pylon, genicam)")

@@ -1,0 +1,172 @@
+"""The durable job queue.
+
+:class:`JobQueue` is the small interface the service uses; :class:`SQLiteJobQueue`
+is the embedded default, a table in the service's own database. A worker
+*claims* a job atomically (one ``UPDATE … RETURNING``, so two workers never get
+the same job) and holds a lease it renews with every progress report. A job
+whose worker died (``kill -9``, power cut) keeps ``running`` until its lease
+runs out; the next claim puts it back in the queue, or fails it for good after
+``max_attempts`` tries, with the reason kept. A deployment that outgrows one
+machine can implement :class:`JobQueue` over another engine (Huey, RQ, Celery).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from .db import now, transaction
+
+
+@dataclass(frozen=True)
+class Job:
+    id: int
+    serve_id: int
+    kind: str
+    status: str
+    payload: dict[str, Any]
+    attempts: int
+    max_attempts: int
+    error: str | None
+    stage: str | None
+    done: int | None
+    total: int | None
+    worker: str | None
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+
+    @staticmethod
+    def from_row(row: sqlite3.Row) -> Job:
+        d = dict(row)
+        d["payload"] = json.loads(d.pop("payload") or "{}")
+        d.pop("lease_until", None)
+        return Job(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+class LeaseLost(RuntimeError):
+    """The job was taken away from this worker (its lease ran out)."""
+
+
+class JobQueue(Protocol):
+    def enqueue(self, serve_id: int, kind: str, payload: dict[str, Any] | None = None,
+                conn: sqlite3.Connection | None = None) -> int: ...
+
+    def claim(self, worker: str) -> Job | None: ...
+
+    def progress(self, job_id: int, worker: str, stage: str, done: int, total: int) -> None: ...
+
+    def complete(self, job_id: int, worker: str) -> None: ...
+
+    def fail(self, job_id: int, worker: str, error: str, retry: bool) -> bool: ...
+
+    def get(self, job_id: int) -> Job | None: ...
+
+
+class SQLiteJobQueue:
+    """:class:`JobQueue` on the service's SQLite database (WAL, one host)."""
+
+    def __init__(self, conn: sqlite3.Connection, lease_s: float = 60.0, max_attempts: int = 3):
+        self.conn = conn
+        self.lease_s = lease_s
+        self.max_attempts = max_attempts
+
+    def enqueue(self, serve_id: int, kind: str, payload: dict[str, Any] | None = None,
+                conn: sqlite3.Connection | None = None) -> int:
+        """Queue a job; pass ``conn`` to make it part of the caller's open transaction."""
+        c = conn or self.conn
+        sql = ("INSERT INTO jobs (serve_id, kind, status, payload, max_attempts, created_at) "
+               "VALUES (?, ?, 'queued', ?, ?, ?)")
+        args = (serve_id, kind, json.dumps(payload or {}), self.max_attempts, now())
+        if conn is not None:
+            return int(c.execute(sql, args).lastrowid or 0)
+        with transaction(c):
+            return int(c.execute(sql, args).lastrowid or 0)
+
+    def _reap(self) -> None:
+        """Requeue (or give up on) running jobs whose lease has run out."""
+        t = now()
+        dead = self.conn.execute(
+            "UPDATE jobs SET status = 'failed', finished_at = ?, worker = NULL, "
+            "error = 'the worker stopped (killed or crashed) during attempt ' || attempts || "
+            "' of ' || max_attempts || '; giving up' "
+            "WHERE status = 'running' AND lease_until < ? AND attempts >= max_attempts "
+            "RETURNING serve_id, error", (t, t)).fetchall()
+        for row in dead:  # the job's serve fails with it (the recording stays)
+            self.conn.execute("UPDATE serves SET status = 'failed', error = ?, updated_at = ? "
+                              "WHERE id = ?", (row["error"], t, row["serve_id"]))
+        self.conn.execute(
+            "UPDATE jobs SET status = 'queued', worker = NULL, lease_until = NULL, "
+            "error = 'the worker stopped (killed or crashed) during attempt ' || attempts "
+            "WHERE status = 'running' AND lease_until < ?", (t,))
+
+    def claim(self, worker: str) -> Job | None:
+        with transaction(self.conn):
+            self._reap()
+            row = self.conn.execute(
+                "UPDATE jobs SET status = 'running', worker = ?, attempts = attempts + 1, "
+                "lease_until = ?, started_at = ?, stage = 'starting', done = 0, total = 0 "
+                "WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1) "
+                "RETURNING *", (worker, now() + self.lease_s, now())).fetchone()
+        return Job.from_row(row) if row else None
+
+    def _owned(self, job_id: int, worker: str) -> None:
+        self._owned_on(self.conn, job_id, worker)
+
+    def progress(self, job_id: int, worker: str, stage: str, done: int, total: int) -> None:
+        with transaction(self.conn):
+            self._owned(job_id, worker)
+            self.conn.execute("UPDATE jobs SET stage = ?, done = ?, total = ?, lease_until = ? "
+                              "WHERE id = ?", (stage, done, total, now() + self.lease_s, job_id))
+
+    def complete(self, job_id: int, worker: str, conn: sqlite3.Connection | None = None) -> None:
+        """Mark done; with ``conn`` inside the caller's transaction (with the result)."""
+        c = conn or self.conn
+
+        def run() -> None:
+            self._owned_on(c, job_id, worker)
+            c.execute("UPDATE jobs SET status = 'done', stage = 'done', finished_at = ?, "
+                      "lease_until = NULL, error = NULL WHERE id = ?", (now(), job_id))
+
+        if conn is not None:
+            run()
+        else:
+            with transaction(c):
+                run()
+
+    @staticmethod
+    def _owned_on(c: sqlite3.Connection, job_id: int, worker: str) -> None:
+        row = c.execute("SELECT status, worker FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None or row["status"] != "running" or row["worker"] != worker:
+            raise LeaseLost(f"job {job_id} is no longer held by {worker}")
+
+    def fail(self, job_id: int, worker: str, error: str, retry: bool) -> bool:
+        """Record a failure; requeue when ``retry`` and attempts are left.
+        Returns True when the job failed for good."""
+        with transaction(self.conn):
+            self._owned(job_id, worker)
+            row = self.conn.execute("SELECT attempts, max_attempts FROM jobs WHERE id = ?",
+                                    (job_id,)).fetchone()
+            final = not retry or row["attempts"] >= row["max_attempts"]
+            self.conn.execute(
+                "UPDATE jobs SET status = ?, error = ?, worker = NULL, lease_until = NULL, "
+                "finished_at = ? WHERE id = ?",
+                ("failed" if final else "queued", error, now() if final else None, job_id))
+        return final
+
+    def get(self, job_id: int) -> Job | None:
+        row = self.conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return Job.from_row(row) if row else None
+
+    def retry(self, job_id: int) -> bool:
+        """Put a failed job back in the queue with fresh attempts (a coach's retry)."""
+        with transaction(self.conn):
+            cur = self.conn.execute(
+                "UPDATE jobs SET status = 'queued', attempts = 0, error = NULL, "
+                "finished_at = NULL, stage = NULL WHERE id = ? AND status = 'failed'", (job_id,))
+        return cur.rowcount == 1

@@ -1,0 +1,288 @@
+"""Real camera rigs through vendor SDKs (optional extras).
+
+Both backends open two cameras (left = the first serial / device, right = the
+second), put them in software-trigger mode, set exposure, and for every frame
+trigger both together, as the thesis did, pacing the triggers at the requested
+FPS from the host clock. Host timestamps of each trigger are recorded per view
+(the emulators report 0 as camera timestamps). Frames are written as PNG
+(fast settings) into a capture folder per FORMATS.md with the session's
+calibrated rig.
+
+* :class:`PylonCameraRig` — Basler, ``pip install pypylon``. In CI it runs on
+  pylon's camera emulator (``PYLON_CAMEMU=2``), which can replay a folder of
+  images (``image_dirs``): simulator frames go through the real SDK path.
+* :class:`GenicamCameraRig` — any GenICam camera (FLIR included) through its
+  vendor's GenTL producer (``.cti``) and ``harvesters``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from spinscope.capture import CaptureMeta, ServeInfo, frame_path, write_capture_json
+from spinscope.rig import Rig, RigError, rig_from_dict
+
+from .cameras import CameraError, CaptureRequest, Progress
+from .storage import FAST_PNG
+
+log = logging.getLogger("spinscope.cameras")
+VIEWS = ("left", "right")
+
+
+def to_bgr(img: np.ndarray, pixel_format: str) -> np.ndarray:
+    """Camera buffer → 8-bit BGR for the pipeline (mono, Bayer, RGB, BGR)."""
+    pf = pixel_format.lower()
+    if img.dtype != np.uint8:
+        shift = {"10": 2, "12": 4, "16": 8}.get(next((b for b in ("10", "12", "16") if b in pf),
+                                                     ""), 0)
+        img = (img >> shift).astype(np.uint8)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return np.ascontiguousarray(img[..., ::-1]) if pf.startswith("rgb") else img
+    if img.ndim == 3:
+        img = img[..., 0]
+    # OpenCV names a Bayer pattern by its second row: the camera's RG is OpenCV's BG.
+    codes = {"bayerrg": cv2.COLOR_BayerBG2BGR, "bayerbg": cv2.COLOR_BayerRG2BGR,
+             "bayergr": cv2.COLOR_BayerGB2BGR, "bayergb": cv2.COLOR_BayerGR2BGR}
+    for key, code in codes.items():
+        if pf.startswith(key):
+            return np.asarray(cv2.cvtColor(img, code))
+    return np.asarray(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+
+
+def _rig(request_rig: dict[str, Any] | None) -> Rig:
+    if request_rig is None:
+        raise CameraError("a real camera rig needs its calibration: add the rig.json with "
+                          "POST /api/rigs and set rig_id on the practice session")
+    try:
+        return rig_from_dict(request_rig)
+    except RigError as exc:
+        raise CameraError(f"the session's rig is not usable: {exc}") from exc
+
+
+def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, list[float]],
+            extra: dict[str, Any]) -> Path:
+    t0 = stamps["left"][0] if stamps["left"] else 0.0
+    meta = CaptureMeta(
+        fps=request.fps, frame_count=len(stamps["left"]), rig="rig.json",
+        timestamps={v: np.asarray(stamps[v]) - t0 for v in VIEWS},
+        serve=ServeInfo(request.top, request.bottom, request.angle_deg, request.player,
+                        request.note), extra={"camera": extra})
+    write_capture_json(out_dir, meta, rig)
+    return out_dir
+
+
+class PylonCameraRig:
+    """Two Basler cameras, software-triggered together (pypylon)."""
+
+    name = "pylon"
+
+    def __init__(self, serials: tuple[str, str] | None = None,
+                 image_dirs: tuple[Path, Path] | None = None):
+        self.serials = serials
+        self.image_dirs = image_dirs  # emulator only: replay these folders
+
+    def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
+                ) -> Path:
+        try:
+            from pypylon import genicam, pylon
+        except ImportError as exc:
+            raise CameraError("the pylon backend needs pypylon: pip install pypylon") from exc
+        rig = _rig(request.rig)
+        tlf = pylon.TlFactory.GetInstance()
+        devices = list(tlf.EnumerateDevices())
+        if self.serials:
+            by_serial = {d.GetSerialNumber(): d for d in devices}
+            missing = [s for s in self.serials if s not in by_serial]
+            if missing:
+                raise CameraError(f"pylon: camera(s) {', '.join(missing)} not found "
+                                  f"(found {', '.join(by_serial) or 'none'})")
+            devices = [by_serial[s] for s in self.serials]
+        if len(devices) < 2:
+            raise CameraError(f"pylon: found {len(devices)} camera(s), need 2 (left, right)")
+        cams = pylon.InstantCameraArray(2)
+        for cam, dev in zip(cams, devices[:2], strict=False):
+            cam.Attach(tlf.CreateDevice(dev))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
+        fmt = ""
+        try:
+            cams.Open()
+            for k, cam in enumerate(cams):
+                self._configure(cam, request, k)
+            fmt = str(cams[0].PixelFormat.Value)
+            cams.StartGrabbing(pylon.GrabStrategy_OneByOne)
+            t_start = time.perf_counter()
+            for i in range(request.frames):
+                wait = t_start + i / request.fps - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                for cam in cams:
+                    cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
+                t = time.time()
+                for cam in cams:
+                    cam.ExecuteSoftwareTrigger()
+                for view, cam in zip(VIEWS, cams, strict=True):
+                    res = cam.RetrieveResult(5000, pylon.TimeoutHandling_ThrowException)
+                    try:
+                        if not res.GrabSucceeded():
+                            raise CameraError(f"pylon: {view} frame {i} failed: "
+                                              f"{res.GetErrorDescription()}")
+                        img = to_bgr(np.asarray(res.Array), fmt)
+                    finally:
+                        res.Release()
+                    path = frame_path(out_dir, view, i)
+                    path.parent.mkdir(exist_ok=True)
+                    cv2.imwrite(str(path), img, FAST_PNG)
+                    stamps[view].append(t)
+                if progress and i % 10 == 0:
+                    progress("capture", i + 1, request.frames)
+        except genicam.GenericException as exc:
+            raise CameraError(f"pylon: {exc}") from exc
+        finally:
+            if cams.IsGrabbing():
+                cams.StopGrabbing()
+            cams.Close()
+        return _finish(out_dir, request, rig, stamps, {"backend": "pylon", "pixel_format": fmt,
+                                                       "trigger": "software"})
+
+    def _configure(self, cam: Any, request: CaptureRequest, k: int) -> None:
+        cam.TriggerSelector.Value = "FrameStart"
+        cam.TriggerMode.Value = "On"
+        cam.TriggerSource.Value = "Software"
+        exposure_us = request.exposure_s * 1e6
+        for node in ("ExposureTime", "ExposureTimeAbs"):
+            if hasattr(cam, node):
+                try:
+                    getattr(cam, node).Value = exposure_us
+                    break
+                except Exception:  # read-only on some models
+                    log.warning("pylon: cannot set %s", node)
+        for fmt in ("BGR8", "BGR8Packed", "RGB8", "RGB8Packed", "BayerRG8"):
+            try:
+                if fmt in cam.PixelFormat.Symbolics:
+                    cam.PixelFormat.Value = fmt
+                    break
+            except Exception:
+                break
+        if self.image_dirs is not None and hasattr(cam, "ImageFileMode"):
+            cam.TestImageSelector.Value = "Off"
+            cam.ImageFileMode.Value = "On"
+            cam.ImageFilename.Value = str(self.image_dirs[k])
+
+
+class GenicamCameraRig:
+    """Two GenICam cameras through a GenTL producer (harvesters)."""
+
+    name = "genicam"
+
+    def __init__(self, cti: Path | None = None, serials: tuple[str, str] | None = None):
+        self.cti = cti
+        self.serials = serials
+
+    def _producer(self) -> Path:
+        import os
+
+        if self.cti is not None:
+            if not self.cti.is_file():
+                raise CameraError(f"genicam: GenTL producer {self.cti} does not exist")
+            return self.cti
+        for d in os.environ.get("GENICAM_GENTL64_PATH", "").split(os.pathsep):
+            if d and Path(d).is_dir():
+                found = sorted(Path(d).glob("*.cti"))
+                if found:
+                    return found[0]
+        raise CameraError("genicam: no GenTL producer (.cti): set genicam_cti or "
+                          "GENICAM_GENTL64_PATH to your camera vendor's producer")
+
+    def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
+                ) -> Path:
+        try:
+            from harvesters.core import Harvester
+        except ImportError as exc:
+            raise CameraError("the genicam backend needs harvesters: "
+                              "pip install harvesters") from exc
+        rig = _rig(request.rig)
+        h = Harvester()
+        h.add_file(str(self._producer()))
+        h.update()
+        infos = list(h.device_info_list)
+        if len(infos) < 2:
+            h.reset()
+            raise CameraError(f"genicam: found {len(infos)} camera(s), need 2 (left, right)")
+        order = list(range(2))
+        if self.serials:
+            serials = [getattr(d, "serial_number", "") for d in infos]
+            try:
+                order = [serials.index(s) for s in self.serials]
+            except ValueError as exc:
+                h.reset()
+                raise CameraError(f"genicam: cameras {self.serials} not all found "
+                                  f"(found {serials})") from exc
+        ias = [h.create(k) for k in order]
+        triggered = [self._configure(ia.remote_device.node_map, request) for ia in ias]
+        stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fmt = ""
+        try:
+            for ia in ias:
+                ia.start()
+            t_start = time.perf_counter()
+            for i in range(request.frames):
+                wait = t_start + i / request.fps - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                t = time.time()
+                for ia, trig in zip(ias, triggered, strict=True):
+                    if trig:
+                        ia.remote_device.node_map.TriggerSoftware.execute()
+                for view, ia in zip(VIEWS, ias, strict=True):
+                    with ia.fetch(timeout=5.0) as buf:
+                        comp = buf.payload.components[0]
+                        fmt = str(comp.data_format)
+                        ch = int(comp.num_components_per_pixel or 1)
+                        data = np.asarray(comp.data).copy()
+                        shape = (comp.height, comp.width, ch) if ch > 1 else \
+                            (comp.height, comp.width)
+                        img = to_bgr(data.reshape(shape), fmt)
+                    path = frame_path(out_dir, view, i)
+                    path.parent.mkdir(exist_ok=True)
+                    cv2.imwrite(str(path), img, FAST_PNG)
+                    stamps[view].append(t)
+                if progress and i % 10 == 0:
+                    progress("capture", i + 1, request.frames)
+        finally:
+            for ia in ias:
+                ia.stop()
+                ia.destroy()
+            h.reset()
+        return _finish(out_dir, request, rig, stamps, {
+            "backend": "genicam", "pixel_format": fmt,
+            "trigger": "software" if all(triggered) else "free-running (no TriggerSoftware)"})
+
+    @staticmethod
+    def _configure(nm: Any, request: CaptureRequest) -> bool:
+        """Software trigger and exposure where the device has them; True if triggered."""
+        def try_set(name: str, value: Any) -> bool:
+            try:
+                getattr(nm, name).value = value
+                return True
+            except Exception:
+                return False
+
+        for name in ("ExposureTime", "ExposureTimeAbs"):
+            if try_set(name, request.exposure_s * 1e6):
+                break
+        try_set("TriggerSelector", "FrameStart")
+        ok = try_set("TriggerMode", "On") and try_set("TriggerSource", "Software")
+        if not ok:
+            log.warning("genicam: device has no software trigger; frames are free-running")
+        return ok
+
+
+__all__ = ["GenicamCameraRig", "PylonCameraRig", "to_bgr"]

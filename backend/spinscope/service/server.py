@@ -1,0 +1,169 @@
+"""``spinscope serve`` and ``spinscope worker``: the processes of a hall's server.
+
+``serve`` runs the API (uvicorn, one process) and, unless ``--workers 0``,
+its analysis workers as child processes that it restarts if they die (a
+``kill -9`` of a worker loses no job: the job's lease runs out and a worker
+takes it again). ``worker`` runs workers alone, for a deployment that puts
+them in their own container (docker-compose.yml).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import multiprocessing as mp
+import sys
+import threading
+from dataclasses import asdict, fields
+from pathlib import Path
+from typing import Any
+
+from .settings import HELP, Settings, SettingsError, load_settings
+
+log = logging.getLogger("spinscope.server")
+
+
+def add_setting_options(p: argparse.ArgumentParser, names: list[str]) -> None:
+    p.add_argument("--config", type=Path, help="TOML config file (also SPINSCOPE_CONFIG)")
+    defaults = Settings()
+    for f in fields(Settings):
+        if f.name not in names:
+            continue
+        default = getattr(defaults, f.name)
+        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
+                       metavar=f.name.upper(),
+                       help=f"{HELP[f.name]} (env SPINSCOPE_{f.name.upper()}; default "
+                            f"{default if default not in (None, ()) else 'none'})")
+
+
+SERVE_OPTIONS = [f.name for f in fields(Settings)]
+
+
+def settings_from_args(a: argparse.Namespace) -> Settings:
+    cli = {k: getattr(a, k) for k in SERVE_OPTIONS if getattr(a, k, None) is not None}
+    return load_settings(cli, config_file=a.config)
+
+
+class WorkerPool:
+    """N worker processes, restarted when one dies."""
+
+    def __init__(self, settings: Settings, n: int):
+        self.settings = settings
+        self.n = n
+        self.procs: list[Any] = []
+        self.stop = threading.Event()
+        self.ctx = mp.get_context("spawn")
+        self.restarts = 0
+
+    def _start_one(self) -> Any:
+        from .worker import spawn_target
+
+        p = self.ctx.Process(target=spawn_target, args=(asdict(self.settings),), daemon=True,
+                             name="spinscope-worker")
+        p.start()
+        return p
+
+    def start(self) -> None:
+        self.procs = [self._start_one() for _ in range(self.n)]
+        threading.Thread(target=self._watch, daemon=True).start()
+
+    def _watch(self) -> None:
+        while not self.stop.wait(1.0):
+            for i, p in enumerate(self.procs):
+                if not p.is_alive():
+                    log.warning("worker pid %s exited (code %s); starting another", p.pid,
+                                p.exitcode)
+                    self.restarts += 1
+                    self.procs[i] = self._start_one()
+
+    def shutdown(self) -> None:
+        self.stop.set()
+        for p in self.procs:
+            p.terminate()
+        for p in self.procs:
+            p.join(10)
+
+
+def prepare_data(settings: Settings) -> None:
+    """Create the data directory and database; create and announce the first admin."""
+    from . import store
+    from .auth import ensure_admin
+    from .db import connect, migrate
+
+    settings.data.mkdir(parents=True, exist_ok=True)
+    settings.sessions_dir.mkdir(exist_ok=True)
+    settings.import_dir.mkdir(exist_ok=True)
+    conn = connect(settings.db_path)
+    migrate(conn)
+    store.ensure_reference_machine(conn)
+    generated = ensure_admin(conn, settings.admin_password)
+    conn.close()
+    if generated:
+        print(f"spinscope: created user 'admin' with password {generated} — write it down, "
+              f"it is shown only once (set SPINSCOPE_ADMIN_PASSWORD to choose it)", flush=True)
+
+
+def cmd_serve(a: argparse.Namespace) -> int:
+    import uvicorn
+
+    from .api import create_app
+
+    try:
+        settings = settings_from_args(a)
+    except SettingsError as exc:
+        print(f"spinscope: error: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    prepare_data(settings)
+    pool = WorkerPool(settings, settings.workers)
+    pool.start()
+    print(f"spinscope: API on http://{settings.host}:{settings.port}/ (docs /api/docs), "
+          f"{settings.workers} worker(s), data in {settings.data.resolve()}", flush=True)
+    try:
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
+                    log_level="warning")
+    finally:
+        pool.shutdown()
+    return 0
+
+
+def cmd_worker(a: argparse.Namespace) -> int:
+    try:
+        settings = settings_from_args(a)
+    except SettingsError as exc:
+        print(f"spinscope: error: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    prepare_data(settings)
+    if settings.workers <= 1:
+        from .worker import worker_main
+
+        worker_main(settings)
+        return 0
+    pool = WorkerPool(settings, settings.workers)
+    pool.start()
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        pool.shutdown()
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "serve", help="start the API and its analysis workers",
+        description="Start the spinscope API (FastAPI on uvicorn) and its analysis workers on "
+        "the embedded default: SQLite and the simulated camera rig under the data directory. "
+        "Every option is also an environment variable SPINSCOPE_<NAME> and a key in the "
+        "TOML config file. The first start creates the user 'admin' and prints its password "
+        "once, unless SPINSCOPE_ADMIN_PASSWORD sets it.")
+    add_setting_options(p, SERVE_OPTIONS)
+    p.set_defaults(func=cmd_serve)
+    w = sub.add_parser(
+        "worker", help="run analysis workers only (for a separate worker container)",
+        description="Take jobs from the queue in the data directory and run them; --workers N "
+        "starts N processes. Same settings as `spinscope serve`.")
+    add_setting_options(w, SERVE_OPTIONS)
+    w.set_defaults(func=cmd_worker)

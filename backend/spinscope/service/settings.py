@@ -1,0 +1,150 @@
+"""Service settings: defaults < config file (TOML) < environment < command line.
+
+Every setting has an environment variable ``SPINSCOPE_<NAME>`` and a key of the
+same name (lower case) in the config file given by ``--config`` or
+``SPINSCOPE_CONFIG``. The database file and the recordings live under one
+data directory: ``DATA/spinscope.db`` and ``DATA/sessions/``.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+
+class SettingsError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Settings:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    data: Path = Path(".")
+    workers: int = 1
+    admin_password: str | None = None
+    detector: str = "classical"
+    model_dir: Path | None = None
+    camera: str = "simulated"  # simulated | pylon | genicam
+    camera_serials: tuple[str, ...] = field(default_factory=tuple)  # left, right
+    genicam_cti: Path | None = None
+    max_attempts: int = 3
+    lease_s: float = 60.0  # a running job whose worker is silent this long is requeued
+    keep_frames: str = "crops"  # after success: all | crops | none
+    keep_full_frames: int = 3
+    crop_margin: float = 2.5  # kept crop side = margin × ball diameter
+    max_upload_mb: int = 4096
+    disk_warn_gb: float = 5.0
+    token_hours: float = 12.0
+    sim_frames: int = 300
+    cors_origins: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def db_path(self) -> Path:
+        return self.data / "spinscope.db"
+
+    @property
+    def sessions_dir(self) -> Path:
+        return self.data / "sessions"
+
+    @property
+    def import_dir(self) -> Path:
+        return self.data / "imports"
+
+
+HELP = {
+    "host": "address to listen on",
+    "port": "port to listen on",
+    "data": "data directory: spinscope.db and sessions/ live here",
+    "workers": "analysis worker processes",
+    "admin_password": "password of the first admin (else one is printed once)",
+    "detector": "detector for analysis (classical, learned, yolo11)",
+    "model_dir": "model folder for a learned detector",
+    "camera": "camera rig backend: simulated (default), pylon (Basler), genicam",
+    "camera_serials": "serial numbers of the left and right camera, comma separated",
+    "genicam_cti": "GenTL producer (.cti) of the GenICam cameras",
+    "max_attempts": "a job is tried this many times before it fails for good",
+    "lease_s": "seconds without a worker heartbeat before a running job is requeued",
+    "keep_frames": "after a successful analysis keep all frames, ball crops, or none",
+    "keep_full_frames": "full frames kept for review with keep_frames=crops",
+    "crop_margin": "kept crop side in ball diameters",
+    "max_upload_mb": "largest accepted capture upload",
+    "disk_warn_gb": "warn when less disk than this is free",
+    "token_hours": "login token lifetime",
+    "sim_frames": "frames per simulated capture",
+    "cors_origins": "comma-separated browser origins allowed to call the API",
+}
+
+
+def _convert(name: str, typ: Any, value: Any) -> Any:
+    if value is None:
+        return None
+    try:
+        if name in ("port", "workers", "max_attempts", "keep_full_frames", "max_upload_mb",
+                    "sim_frames"):
+            return int(value)
+        if name in ("lease_s", "crop_margin", "disk_warn_gb", "token_hours"):
+            return float(value)
+        if name in ("data", "model_dir", "genicam_cti"):
+            return Path(value)
+        if name in ("cors_origins", "camera_serials"):
+            if isinstance(value, str):
+                return tuple(v.strip() for v in value.split(",") if v.strip())
+            return tuple(value)
+        return str(value)
+    except (TypeError, ValueError) as exc:
+        raise SettingsError(f"setting {name}: cannot use {value!r} ({exc})") from exc
+
+
+def load_settings(cli: Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None,
+                  config_file: Path | None = None) -> Settings:
+    """Merge the sources; raises :class:`SettingsError` naming the bad setting."""
+    env = os.environ if env is None else env
+    cfg: dict[str, Any] = {}
+    path = config_file or (Path(env["SPINSCOPE_CONFIG"]) if env.get("SPINSCOPE_CONFIG") else None)
+    if path is not None:
+        if not path.is_file():
+            raise SettingsError(f"config file {path} does not exist")
+        try:
+            cfg = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"config file {path}: not valid TOML ({exc})") from exc
+        unknown = set(cfg) - {f.name for f in fields(Settings)}
+        if unknown:
+            raise SettingsError(f"config file {path}: unknown setting(s) "
+                                f"{', '.join(sorted(unknown))}")
+    s = Settings()
+    values: dict[str, Any] = {}
+    for f in fields(Settings):
+        v = cfg.get(f.name)
+        e = env.get(f"SPINSCOPE_{f.name.upper()}")
+        if e not in (None, ""):
+            v = e
+        if cli and cli.get(f.name) is not None:
+            v = cli[f.name]
+        if v is not None:
+            values[f.name] = _convert(f.name, f.type, v)
+    s = replace(s, **values)
+    check(s)
+    return s
+
+
+def check(s: Settings) -> None:
+    if not 0 < s.port < 65536:
+        raise SettingsError(f"port must be 1–65535, got {s.port}")
+    if s.workers < 0:
+        raise SettingsError(f"workers must be ≥ 0, got {s.workers}")
+    if s.keep_frames not in ("all", "crops", "none"):
+        raise SettingsError(f"keep_frames must be all, crops or none, got {s.keep_frames!r}")
+    if s.camera not in ("simulated", "pylon", "genicam"):
+        raise SettingsError(f"camera must be simulated, pylon or genicam, got {s.camera!r}")
+    if s.camera_serials and len(s.camera_serials) != 2:
+        raise SettingsError("camera_serials must name two cameras: LEFT,RIGHT")
+    if s.max_attempts < 1:
+        raise SettingsError("max_attempts must be ≥ 1")
+    if s.lease_s <= 1:
+        raise SettingsError("lease_s must be > 1 second")

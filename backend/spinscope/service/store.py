@@ -1,0 +1,226 @@
+"""Reading and writing the service's records (players, sessions, rigs, serves, results).
+
+Plain functions over a connection; writes run in one transaction each. A
+result is stored with its derived coaching values (spin type, components,
+clock-face tilt, RPM, spin ratio) computed by :mod:`spinscope.derived` — the
+one place they are computed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spinscope.derived import breakdown
+from spinscope.rig import rig_from_dict, rig_to_dict
+
+from .db import now, transaction
+
+PHASES = ("pre_bounce", "post_bounce")
+
+
+class NotFound(LookupError):
+    def __init__(self, what: str, ident: object):
+        super().__init__(f"{what} {ident} does not exist")
+        self.what = what
+
+
+def row_dict(row: sqlite3.Row | None) -> dict[str, Any] | None:
+    return dict(row) if row is not None else None
+
+
+def get(conn: sqlite3.Connection, table: str, ident: int, what: str) -> dict[str, Any]:
+    row = conn.execute(f"SELECT * FROM {table} WHERE id = ?", (ident,)).fetchone()
+    if row is None:
+        raise NotFound(what, ident)
+    return dict(row)
+
+
+def insert(conn: sqlite3.Connection, table: str, values: dict[str, Any]) -> int:
+    cols = ", ".join(values)
+    marks = ", ".join("?" for _ in values)
+    with transaction(conn):
+        cur = conn.execute(f"INSERT INTO {table} ({cols}) VALUES ({marks})",
+                           tuple(values.values()))
+    return int(cur.lastrowid or 0)
+
+
+def update(conn: sqlite3.Connection, table: str, ident: int, values: dict[str, Any]) -> None:
+    if not values:
+        return
+    sets = ", ".join(f"{k} = ?" for k in values)
+    with transaction(conn):
+        cur = conn.execute(f"UPDATE {table} SET {sets} WHERE id = ?",
+                           (*values.values(), ident))
+    if cur.rowcount == 0:
+        raise NotFound(table.rstrip("s"), ident)
+
+
+# -- rigs --------------------------------------------------------------------
+
+
+def add_rig(conn: sqlite3.Connection, name: str, rig_obj: dict[str, Any]) -> dict[str, Any]:
+    """Store a rig.json version (validated); an identical one is not duplicated."""
+    rig = rig_from_dict(rig_obj)  # raises RigError naming the field
+    text = json.dumps(rig_to_dict(rig), sort_keys=True)
+    sha = hashlib.sha256(text.encode()).hexdigest()
+    with transaction(conn):
+        row = conn.execute("SELECT * FROM rigs WHERE name = ? AND sha256 = ?",
+                           (name, sha)).fetchone()
+        if row is not None:
+            return dict(row)
+        version = int(conn.execute("SELECT COALESCE(MAX(version), 0) + 1 FROM rigs "
+                                   "WHERE name = ?", (name,)).fetchone()[0])
+        cur = conn.execute("INSERT INTO rigs (name, version, rig_json, sha256, created_at) "
+                           "VALUES (?, ?, ?, ?, ?)", (name, version, text, sha, now()))
+    return get(conn, "rigs", int(cur.lastrowid or 0), "rig")
+
+
+# -- machines ------------------------------------------------------------------
+
+REFERENCE_MACHINE = "thesis OK-787 (reference)"
+
+
+def ensure_reference_machine(conn: sqlite3.Connection) -> int:
+    row = conn.execute("SELECT id FROM machines WHERE reference = 1").fetchone()
+    if row:
+        return int(row["id"])
+    try:
+        return insert(conn, "machines", {
+            "name": REFERENCE_MACHINE, "reference": 1, "created_at": now(),
+            "notes": "the 30 settings measured in the thesis (thesis_serves.csv)"})
+    except sqlite3.IntegrityError:
+        return int(conn.execute("SELECT id FROM machines WHERE reference = 1").fetchone()[0])
+
+
+# -- results -------------------------------------------------------------------
+
+
+def _direction(result: dict[str, Any], frames: list[int] | None) -> np.ndarray | None:
+    traj = [p for p in result.get("trajectory", [])
+            if frames is None or frames[0] <= p["frame"] <= frames[1]]
+    if len(traj) < 2:
+        return None
+    d = np.asarray(traj[-1]["xyz"], float) - np.asarray(traj[0]["xyz"], float)
+    return d if np.linalg.norm(d) > 1e-6 else None
+
+
+def segment_rows(result: dict[str, Any], radius_m: float = 0.020) -> list[dict[str, Any]]:
+    """One row per segment of a result.json with the derived coaching values."""
+    rows = []
+    for seg in result.get("segments", []):
+        if seg.get("phase") not in PHASES:
+            continue
+        row: dict[str, Any] = {
+            "phase": seg["phase"], "spin_rps": seg.get("spin_rps"),
+            "speed_mps": seg.get("speed_mps"), "markers_used": seg.get("markers_used"),
+            "residual_deg": seg.get("residual_deg"),
+            "confident": int(bool(seg.get("confident", seg.get("spin_rps") is not None))),
+            "flags": ",".join(seg.get("flags", [])),
+        }
+        axis, rps = seg.get("axis"), seg.get("spin_rps")
+        if axis is not None and rps is not None:
+            row.update(rpm=60.0 * rps, axis_x=axis[0], axis_y=axis[1], axis_z=axis[2])
+            direction = _direction(result, seg.get("frames"))
+            if direction is not None:
+                try:
+                    b = breakdown(np.asarray(axis) * rps, direction, seg.get("speed_mps"),
+                                  radius_m)
+                    row.update(spin_type=b.spin_type, topspin_rps=b.topspin_rps,
+                               sidespin_rps=b.sidespin_rps, gyro_rps=b.gyro_rps,
+                               clock=b.clock, clock_deg=b.clock_deg, spin_ratio=b.spin_ratio)
+                except ValueError:
+                    pass
+        rows.append(row)
+    return rows
+
+
+def store_result(conn: sqlite3.Connection, serve_id: int, result: dict[str, Any],
+                 result_path: Path) -> None:
+    """Insert a serve's result and segments (inside the caller's transaction)."""
+    skew = result.get("trigger_skew_ms")
+    conn.execute("DELETE FROM results WHERE serve_id = ?", (serve_id,))
+    conn.execute(
+        "INSERT INTO results (serve_id, result_path, fps, frames, bounce_json, detection_json, "
+        "warnings_json, trigger_skew_ms, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        (serve_id, str(result_path), result.get("fps"), result.get("frames"),
+         json.dumps(result.get("bounce")), json.dumps(result.get("detection", {})),
+         json.dumps(result.get("warnings", [])),
+         skew if isinstance(skew, (int, float)) and math.isfinite(skew) else None, now()))
+    for row in segment_rows(result):
+        cols = ["serve_id", *row]
+        conn.execute(f"INSERT INTO segments ({', '.join(cols)}) VALUES "
+                     f"({', '.join('?' for _ in cols)})", (serve_id, *row.values()))
+
+
+def result_summary(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any] | None:
+    r = conn.execute("SELECT * FROM results WHERE serve_id = ?", (serve_id,)).fetchone()
+    if r is None:
+        return None
+    segs = conn.execute("SELECT * FROM segments WHERE serve_id = ? ORDER BY phase DESC",
+                        (serve_id,)).fetchall()
+    out = {
+        "bounce": json.loads(r["bounce_json"]) if r["bounce_json"] else None,
+        "detection": json.loads(r["detection_json"]),
+        "warnings": json.loads(r["warnings_json"]),
+        "trigger_skew_ms": r["trigger_skew_ms"], "fps": r["fps"], "frames": r["frames"],
+        "segments": {},
+    }
+    for s in segs:
+        d = dict(s)
+        d.pop("serve_id")
+        ax = (d.pop("axis_x"), d.pop("axis_y"), d.pop("axis_z"))
+        d["axis"] = list(ax) if ax[0] is not None else None
+        d["flags"] = [f for f in d["flags"].split(",") if f]
+        d["confident"] = bool(d["confident"])
+        out["segments"][d.pop("phase")] = d
+    return out
+
+
+# -- serves --------------------------------------------------------------------
+
+SERVE_FILTERS = {
+    "player_id": "s.player_id = ?", "session_id": "s.session_id = ?",
+    "status": "s.status = ?", "top": "s.top = ?", "bottom": "s.bottom = ?",
+    "angle_deg": "s.angle_deg = ?", "date_from": "s.created_at >= ?",
+    "date_to": "s.created_at < ?", "label": "s.label = ?",
+    "machine_id": "ps.machine_id = ?",
+    "spin_type": "EXISTS (SELECT 1 FROM segments g WHERE g.serve_id = s.id AND "
+                 "g.phase = 'pre_bounce' AND g.spin_type = ?)",
+}
+
+
+def list_serves(conn: sqlite3.Connection, filters: dict[str, Any], limit: int, offset: int
+                ) -> tuple[list[dict[str, Any]], int]:
+    where, args = [], []
+    for k, v in filters.items():
+        if v is None:
+            continue
+        where.append(SERVE_FILTERS[k])
+        args.append(v)
+    sql_where = (" WHERE " + " AND ".join(where)) if where else ""
+    base = f"FROM serves s JOIN practice_sessions ps ON ps.id = s.session_id{sql_where}"
+    total = int(conn.execute(f"SELECT COUNT(*) {base}", args).fetchone()[0])
+    rows = conn.execute(f"SELECT s.* {base} ORDER BY s.created_at DESC, s.id DESC "
+                        f"LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
+    return [dict(r) for r in rows], total
+
+
+def serve_with_result(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any]:
+    s = get(conn, "serves", serve_id, "serve")
+    s["result"] = result_summary(conn, serve_id)
+    job = conn.execute("SELECT id, status, stage, done, total, attempts, error FROM jobs "
+                       "WHERE serve_id = ? ORDER BY id DESC LIMIT 1", (serve_id,)).fetchone()
+    s["job"] = dict(job) if job else None
+    return s
+
+
+def session_disk_use(conn: sqlite3.Connection, session_id: int) -> int:
+    return int(conn.execute("SELECT COALESCE(SUM(disk_bytes), 0) FROM serves "
+                            "WHERE session_id = ?", (session_id,)).fetchone()[0])

@@ -1,0 +1,183 @@
+"""Analysis workers: separate processes that take jobs from the queue.
+
+A job of kind ``capture`` records the serve with the configured camera rig
+and then analyses it; ``analyze`` analyses a capture folder already on disk.
+While it runs, a heartbeat thread renews the job's lease and the pipeline's
+progress (stage, frames done) is written to the job row, where the API's
+event stream reads it. The result, the serve's status and the job's
+completion are written in one transaction, and only while this worker still
+holds the lease, so a job taken over after a timeout never stores two
+results. Errors in the recording (bad capture, ball never found, wrong rig)
+fail the job at once with the pipeline's message; anything unexpected is
+retried up to ``max_attempts``. The recording is never deleted on failure.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from spinscope.capture import CaptureError, open_capture
+from spinscope.detect.onnx_models import ModelError
+from spinscope.pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
+from spinscope.pipeline.detection import make_detector
+from spinscope.rig import RigError
+
+from . import storage, store
+from .cameras import CameraError, CaptureRequest, make_camera_rig
+from .db import connect, migrate, now, transaction
+from .jobs import Job, LeaseLost, SQLiteJobQueue
+from .settings import Settings
+
+log = logging.getLogger("spinscope.worker")
+PERMANENT = (CaptureError, AnalysisError, RigError, ModelError, CameraError, ValueError)
+
+
+class _Heartbeat(threading.Thread):
+    """Renews the lease and publishes the latest progress every second."""
+
+    def __init__(self, db_path: Path, queue: SQLiteJobQueue, job: Job, worker: str):
+        super().__init__(daemon=True)
+        self.db_path = db_path
+        self.queue, self.job, self.worker = queue, job, worker
+        self.state = ("starting", 0, 0)
+        self.stop = threading.Event()
+        self.lost = False
+
+    def run(self) -> None:
+        conn = connect(self.db_path)
+        q = SQLiteJobQueue(conn, self.queue.lease_s, self.queue.max_attempts)
+        interval = min(1.0, self.queue.lease_s / 4)
+        while not self.stop.wait(interval):
+            try:
+                q.progress(self.job.id, self.worker, *self.state)
+            except LeaseLost:
+                self.lost = True
+                return
+            except Exception:  # a busy database: try again next beat
+                log.exception("heartbeat")
+        conn.close()
+
+
+def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:
+    conn = queue.conn
+    serve = store.get(conn, "serves", job.serve_id, "serve")
+    beat = _Heartbeat(settings.db_path, queue, job, worker)
+    beat.start()
+
+    def progress(stage: str, done: int, total: int) -> None:
+        beat.state = (stage, done, total)
+
+    try:
+        capture_dir = Path(serve["capture_dir"])
+        if job.kind == "capture":
+            store.update(conn, "serves", serve["id"], {"status": "capturing", "updated_at": now()})
+            req = CaptureRequest(**job.payload["request"])
+            make_camera_rig(settings).capture(req, capture_dir, progress)
+        store.update(conn, "serves", serve["id"], {"status": "analyzing", "updated_at": now(),
+                                                   "disk_bytes": storage.disk_bytes(capture_dir)})
+        options = AnalysisOptions(detector=settings.detector)
+        det_opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
+        detector = make_detector(settings.detector, **det_opts)
+        analysis = analyze_capture(open_capture(capture_dir), options, detector=detector,
+                                   progress=progress)
+        result = analysis.result()
+        result_path = capture_dir / "result.json"
+        tmp = result_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(result, indent=1) + "\n")
+        tmp.replace(result_path)
+        beat.stop.set()
+        beat.join()
+        if beat.lost:
+            raise LeaseLost(f"job {job.id} was taken over while analysing")
+        with transaction(conn):
+            queue.complete(job.id, worker, conn=conn)
+            store.store_result(conn, serve["id"], result, result_path)
+            conn.execute("UPDATE serves SET status = 'done', error = NULL, updated_at = ? "
+                         "WHERE id = ?", (now(), serve["id"]))
+    finally:
+        beat.stop.set()
+    # After success only: trim / crop the recording as configured.
+    try:
+        kept, size = storage.prune_after_success(capture_dir, result, settings)
+        store.update(conn, "serves", serve["id"], {"frames_kept": kept, "disk_bytes": size})
+    except Exception:
+        log.exception("pruning %s failed; the full recording is kept", capture_dir)
+
+
+def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:
+    """Process one job and record how it ended."""
+    try:
+        process(job, settings, queue, worker)
+        log.info("job %s done", job.id)
+    except LeaseLost as exc:
+        log.warning("%s", exc)
+    except PERMANENT as exc:
+        _failed(queue, job, worker, f"{type(exc).__name__}: {exc}", retry=False)
+    except Exception as exc:
+        log.error("job %s crashed:\n%s", job.id, traceback.format_exc())
+        _failed(queue, job, worker, f"unexpected {type(exc).__name__}: {exc}", retry=True)
+
+
+def _failed(queue: SQLiteJobQueue, job: Job, worker: str, error: str, retry: bool) -> None:
+    try:
+        final = queue.fail(job.id, worker, error, retry)
+    except LeaseLost:
+        return
+    status = "failed" if final else "queued"
+    store.update(queue.conn, "serves", job.serve_id,
+                 {"status": status, "error": error, "updated_at": now()})
+    log.warning("job %s %s: %s", job.id, "failed" if final else "will be retried", error)
+
+
+def worker_main(settings: Settings, stop: threading.Event | None = None,
+                poll_s: float = 0.5, max_jobs: int | None = None) -> int:
+    """Take and run jobs until stopped (SIGTERM / SIGINT, ``stop`` or ``max_jobs``)."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    conn = connect(settings.db_path)
+    migrate(conn)
+    queue = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    done = 0
+    while not stop.is_set():
+        job = queue.claim(worker)
+        if job is None:
+            stop.wait(poll_s)
+            continue
+        log.info("job %s (%s, serve %s) claimed by %s, attempt %s", job.id, job.kind,
+                 job.serve_id, worker, job.attempts)
+        run_job(job, settings, queue, worker)
+        done += 1
+        if max_jobs is not None and done >= max_jobs:
+            break
+    conn.close()
+    return done
+
+
+def spawn_target(settings_dict: dict[str, Any]) -> None:
+    """Entry point of a worker process started by ``spinscope serve``."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s worker %(message)s")
+    settings = Settings(**settings_dict)
+    worker_main(settings)
+
+
+def wait_for(conn: Any, job_id: int, timeout_s: float) -> dict[str, Any]:
+    """Poll a job until it is done or failed (tests and scripts)."""
+    t_end = time.time() + timeout_s
+    while time.time() < t_end:
+        row = conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is not None and row["status"] in ("done", "failed"):
+            return dict(row)
+        time.sleep(0.2)
+    raise TimeoutError(f"job {job_id} not finished after {timeout_s} s")

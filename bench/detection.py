@@ -1,0 +1,183 @@
+"""2D detection quality and speed: the learned detector beside the classical one.
+
+    python bench/detection.py [--detectors learned,classical] [--frames 200] [--json]
+
+Renders a fixed, seeded set of serves in memory (strong flicker and noise, long
+exposure blur with Bayer + JPEG, a walking person and an orange box, a white
+ball on a far rig, small markers) and runs each detector over every frame
+pair, exactly as the pipeline does (``prepare`` on the background samples,
+then ``detect`` frame by frame). Over the frames where the ball is in view it
+prints per detector, in one table: ball found per view (%), ball centre error
+(median / p95 px), false balls per 100 frame-views, dot and X found where they
+face the camera (%), marker centre error (median / p95 px), and frame-views
+per second for the whole detector on this machine. The truth comes from the
+simulator's flight and true rig, never from a detector.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from spinscope.pipeline.analyze import AnalysisOptions
+from spinscope.pipeline.detection import make_detector
+from spinscope.sim.physics import FlightParams
+from spinscope.sim.render import Appearance
+from spinscope.sim.scene import RigPlacement
+from spinscope.sim.simulate import SimConfig, image_truth, plan_flight, render_frames, true_rig
+
+FACING_COS = 0.2  # a marker "faces the camera" above this cosine
+
+SERVES: list[tuple[str, dict[str, Any]]] = [
+    ("flicker-noise-person", dict(top=7, bottom=3, seed=901, appearance=dict(
+        flicker=0.35, noise_sigma=4.0, distractor=True, orange_object=True))),
+    ("blur-bayer-jpeg", dict(top=9, bottom=3, seed=902, spin_scale=1.4, appearance=dict(
+        exposure_s=3e-3, bayer=True, jpeg_quality=85, dot_diameter_m=0.007,
+        x_size_m=0.0077, x_line_m=0.00175))),
+    ("white-far", dict(top=3, bottom=8, seed=903, far=True, appearance=dict(
+        ball_colour="white", brightness=0.8, distractor=True))),
+    ("side-dim-orange-box", dict(top=7, bottom=4, angle_deg=35, seed=904, appearance=dict(
+        brightness=0.65, orange_object=True, flicker=0.2, dot_diameter_m=0.008))),
+]
+
+
+def config_for(spec: dict[str, Any], frames: int) -> SimConfig:
+    spec = dict(spec)
+    app = replace(Appearance(), **spec.pop("appearance", {}))
+    far = spec.pop("far", False)
+    placement = RigPlacement(behind_m=4.5, height_m=1.0, aim_x_m=1.0) if far else \
+        RigPlacement()
+    flight = replace(FlightParams(), k_drag=0.13, k_magnus=0.0062)  # not the pipeline's
+    return SimConfig(frames=frames, appearance=app, placement=placement, flight=flight, **spec)
+
+
+def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
+                 truth: list[dict[str, Any]]) -> dict[str, Any]:
+    det = make_detector(name)
+    n = len(frames)
+    idx = np.unique(np.linspace(0, n - 1, min(n, AnalysisOptions().background_samples))
+                    .round().astype(int))
+    det.prepare([frames[i][0] for i in idx], [frames[i][1] for i in idx])
+    t0 = time.perf_counter()
+    out = [det.detect(i, left, right) for i, (left, right) in enumerate(frames)]
+    seconds = time.perf_counter() - t0
+    stats: dict[str, Any] = {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [],
+                             "dot": [0, 0], "x": [0, 0], "views_all": 2 * n,
+                             "seconds": seconds}
+    for i, pair in enumerate(out):
+        for k, view in enumerate(("left", "right")):
+            lab = truth[i][view]
+            d = pair[k]
+            if lab is None:
+                stats["false"] += d.ball is not None
+                continue
+            stats["views"] += 1
+            if d.ball is None:
+                continue
+            e = math.hypot(d.ball.u - lab["u"], d.ball.v - lab["v"])
+            if e > max(lab["r"], 3.0):
+                stats["false"] += 1
+                continue
+            stats["found"] += 1
+            stats["err"].append(e)
+            for kind in ("dot", "x"):
+                mu, mv, cos = lab[kind]
+                if cos <= FACING_COS:
+                    continue
+                stats[kind][1] += 1
+                m = d.best(kind)  # type: ignore[arg-type]
+                if m is None:
+                    continue
+                em = math.hypot(m.u - mu, m.v - mv)
+                if em <= 0.5 * lab["r"]:
+                    stats[kind][0] += 1
+                    stats["mk_err"].append(em)
+    return stats
+
+
+def summarise(s: dict[str, Any]) -> dict[str, float]:
+    def q(a: list[float], p: float) -> float:
+        return float(np.percentile(a, p)) if a else math.nan
+
+    return {
+        "ball_found_pct": 100 * s["found"] / max(s["views"], 1),
+        "centre_median_px": q(s["err"], 50), "centre_p95_px": q(s["err"], 95),
+        "false_per_100": 100 * s["false"] / max(s["views_all"], 1),
+        "dot_found_pct": 100 * s["dot"][0] / max(s["dot"][1], 1),
+        "x_found_pct": 100 * s["x"][0] / max(s["x"][1], 1),
+        "marker_median_px": q(s["mk_err"], 50), "marker_p95_px": q(s["mk_err"], 95),
+        "views_per_s": s["views_all"] / max(s["seconds"], 1e-9),
+    }
+
+
+def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [],
+                           "dot": [0, 0], "x": [0, 0], "views_all": 0, "seconds": 0.0}
+    for s in stats:
+        for k in ("views", "found", "false", "views_all", "seconds"):
+            out[k] += s[k]
+        out["err"] += s["err"]
+        out["mk_err"] += s["mk_err"]
+        for k in ("dot", "x"):
+            out[k] = [out[k][0] + s[k][0], out[k][1] + s[k][1]]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--detectors", default="learned,classical")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--only", default=None, help="run only serves whose name contains this")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    args = ap.parse_args(argv)
+    names = args.detectors.split(",")
+    per: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
+    print(f"{os.cpu_count()} CPUs; {args.frames} frames per serve", file=sys.stderr)
+    for serve, spec in SERVES:
+        if args.only and args.only not in serve:
+            continue
+        config = config_for(spec, args.frames)
+        rig = true_rig(config)
+        _launch, flight, _ = plan_flight(config, rig)
+        frames = [(left, right) for _i, left, right in render_frames(config)]
+        truth = [{v: image_truth(config, rig, flight, v, i) for v in ("left", "right")}
+                 for i in range(len(frames))]
+        for n in names:
+            s = run_detector(n, frames, truth)
+            per[n].append(s)
+            f = summarise(s)
+            print(f"  {serve:<22} {n:<10} ball {f['ball_found_pct']:5.1f} %  centre "
+                  f"{f['centre_median_px']:.2f}/{f['centre_p95_px']:.2f} px  false "
+                  f"{f['false_per_100']:.2f}  dot {f['dot_found_pct']:5.1f} %  X "
+                  f"{f['x_found_pct']:5.1f} %  marker {f['marker_median_px']:.2f}/"
+                  f"{f['marker_p95_px']:.2f} px  {f['views_per_s']:.0f} views/s",
+                  file=sys.stderr, flush=True)
+    table = {n: summarise(merge(per[n])) for n in names}
+    rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", "≥ 97"),
+            ("ball centre median (px)", "centre_median_px", "{:.2f}", "≤ 0.7"),
+            ("ball centre p95 (px)", "centre_p95_px", "{:.2f}", ""),
+            ("false balls / 100 views", "false_per_100", "{:.2f}", "≤ 0.5"),
+            ("dot found, facing (%)", "dot_found_pct", "{:.1f}", "≥ 90"),
+            ("X found, facing (%)", "x_found_pct", "{:.1f}", "≥ 90"),
+            ("marker centre median (px)", "marker_median_px", "{:.2f}", "≤ 1"),
+            ("marker centre p95 (px)", "marker_p95_px", "{:.2f}", ""),
+            ("frame-views per second", "views_per_s", "{:.0f}", "≥ 300")]
+    print(f"\n{'':<27}" + "".join(f"{n:>12}" for n in names) + f"{'target':>10}")
+    for label, key, spec, target in rows:
+        print(f"{label:<27}" + "".join(f"{spec.format(table[n][key]):>12}" for n in names)
+              + f"{target:>10}")
+    if args.json:
+        print(json.dumps(table, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,203 @@
+"""Labelled training samples for the learned detector, rendered by the simulator.
+
+Each simulated serve draws its own hall: ball colour, marker size, exposure
+(blur), flicker, noise, Bayer, JPEG, a walking person, an orange box,
+brightness and the rig placement (near and far). Per view it renders the
+background samples the runtime uses, frames with the ball and frames
+without, and turns them into
+
+* stage-1 samples: the shrunk frame, the view's background and the ball's
+  centre and radius in frame pixels (or none);
+* stage-2 samples: 128 × 128 crops around a jittered ball position (the error
+  stage 1 or tracking makes), with the ball's mid-exposure centre and radius
+  and the dot / X centres in crop pixels, or empty crops.
+
+Labels come from the simulator's flight and the true rig, never from a
+detector. Crops and inputs go through ``spinscope.detect.learned``'s own
+preprocessing so training and runtime cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spinscope.detect.learned import ViewBackground, extract_crop, shrink
+from spinscope.sim import machine
+from spinscope.sim.physics import FlightParams
+from spinscope.sim.render import Appearance
+from spinscope.sim.scene import RigPlacement
+from spinscope.sim.simulate import SimConfig, ViewRenderer, image_truth, plan_flight, true_rig
+
+DOWNSCALE = 4
+CROP_SIZE = 128
+CROP_SCALE = 2.0
+N_BACKGROUND = 11  # as AnalysisOptions.background_samples
+GRAZING_COS = 0.2  # markers seen more edge-on than this are "don't care" in the loss
+
+
+def random_config(seed: int, frames: int = 200) -> SimConfig:
+    """A random serve in a random hall (seeded)."""
+    rng = np.random.default_rng(50_000 + seed)
+    kind = rng.choice(["top", "back", "side", "flat"], p=[0.4, 0.3, 0.2, 0.1])
+    if kind == "top":
+        top, bottom = rng.uniform(5, 9.9), rng.uniform(0, 4)
+    elif kind == "back":
+        top, bottom = rng.uniform(1, 4), rng.uniform(5, 9.9)
+    else:
+        top = bottom = rng.uniform(3, 7)
+        top += rng.uniform(0, 3) if kind == "side" else 0.0
+    angle = float(rng.uniform(-45, 45)) if kind == "side" else float(rng.uniform(-10, 10))
+    marker = float(rng.uniform(0.006, 0.012))
+    app = Appearance(
+        exposure_s=float(rng.choice([0.5e-3, 1e-3, 1e-3, 2e-3, 3e-3, 3.5e-3])),
+        ball_colour="white" if rng.random() < 0.25 else "orange",
+        dot_diameter_m=marker, x_size_m=marker * rng.uniform(1.0, 1.2),
+        x_line_m=marker * rng.uniform(0.2, 0.3),
+        flicker=float(rng.uniform(0.0, 0.4)), noise_sigma=float(rng.uniform(0.8, 5.0)),
+        shot_gain=float(rng.uniform(0.02, 0.08)), bayer=bool(rng.random() < 0.35),
+        jpeg_quality=int(rng.uniform(70, 95)) if rng.random() < 0.3 else None,
+        distractor=bool(rng.random() < 0.4), orange_object=bool(rng.random() < 0.4),
+        brightness=float(rng.uniform(0.55, 1.35)))
+    far = rng.random() < 0.3
+    placement = (RigPlacement(behind_m=float(rng.uniform(3.5, 5.0)),
+                              height_m=float(rng.uniform(0.8, 1.2)), aim_x_m=1.0,
+                              lateral_m=float(rng.uniform(-0.4, 0.4))) if far else
+                 RigPlacement(behind_m=float(rng.uniform(1.3, 2.0)),
+                              height_m=float(rng.uniform(0.5, 0.8)),
+                              aim_x_m=float(rng.uniform(1.0, 1.3)),
+                              lateral_m=float(rng.uniform(-0.3, 0.3))))
+    base = FlightParams()
+    flight = replace(base, k_drag=base.k_drag * rng.uniform(0.85, 1.15),
+                     k_magnus=base.k_magnus * rng.uniform(0.8, 1.25))
+    target = float(rng.uniform(5, 200))
+    scale = target / max(abs(machine.wheel_model().spin_rps(top, bottom)), 1.0)
+    return SimConfig(top=round(float(top), 1), bottom=round(float(bottom), 1),
+                     angle_deg=angle, bounce_x=float(rng.uniform(0.4, 1.0)) if
+                     rng.random() > 0.1 else -0.3, spin_scale=float(np.clip(scale, 0.05, 4)),
+                     frames=frames, seed=seed, placement=placement, flight=flight,
+                     appearance=app)
+
+
+def _crop_label(lab: dict[str, Any] | None, M: np.ndarray) -> np.ndarray:
+    """[has_ball, u, v, r, dot_state, du, dv, x_state, xu, xv] in crop pixels;
+    marker state 1 = visible, 0 = hidden, -1 = don't care (grazing)."""
+    out = np.zeros(10, np.float32)
+    if lab is None:
+        return out
+    s = M[0, 0]
+    out[:4] = (1.0, s * lab["u"] + M[0, 2], s * lab["v"] + M[1, 2], s * lab["r"])
+    for k, name in ((4, "dot"), (7, "x")):
+        mu, mv, cos = lab[name]
+        state = 1.0 if cos > GRAZING_COS else (-1.0 if cos > -0.05 else 0.0)
+        out[k:k + 3] = (state, s * mu + M[0, 2], s * mv + M[1, 2])
+    return out
+
+
+def crops_for(frame: np.ndarray, lab: dict[str, Any] | None, rng: np.random.Generator,
+              n_ball: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Stage-2 samples of one labelled frame: ``n_ball`` crops around a jittered
+    ball position (the error stage 1 or tracking makes; 12 % far off, as at a
+    bounce) and one ball-sized crop elsewhere."""
+    out = []
+    H, W = frame.shape[:2]
+    if lab is not None:
+        for _ in range(n_ball):
+            far = rng.random() < 0.12
+            jitter = rng.normal(0, 0.25, 2) if not far else rng.uniform(-1.4, 1.4, 2)
+            r_est = lab["r"] * math.exp(rng.normal(0, 0.15))
+            cu, cv = lab["u"] + jitter[0] * lab["r"], lab["v"] + jitter[1] * lab["r"]
+            crop, M = extract_crop(frame, cu, cv, max(CROP_SCALE * 2 * r_est, 16.0), CROP_SIZE)
+            out.append((crop, _crop_label(lab, M)))
+    r_est = float(rng.uniform(4, 16))
+    for _ in range(10):
+        cu, cv = rng.uniform(0, W), rng.uniform(0, H)
+        if lab is None or math.hypot(cu - lab["u"], cv - lab["v"]) > \
+                lab["r"] + 2 * CROP_SCALE * r_est:
+            crop, M = extract_crop(frame, cu, cv, max(CROP_SCALE * 2 * r_est, 16.0), CROP_SIZE)
+            out.append((crop, _crop_label(None, M)))
+            break
+    return out
+
+
+def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
+                 crops_per_ball: int = 3) -> dict[str, np.ndarray] | None:
+    """All training samples of one random serve (both views)."""
+    config = random_config(seed)
+    rig = true_rig(config)
+    try:
+        _launch, flight, _ = plan_flight(config, rig)
+    except ValueError:
+        return None
+    rng = np.random.default_rng(seed)
+    s1_small, s1_bg, s1_mean, s1_lab = [], [], [], []
+    s2_crop, s2_lab = [], []
+    for view in ("left", "right"):
+        ren = ViewRenderer(config, rig, view, flight)
+        n = config.frames
+        bg_idx = np.unique(np.linspace(0, n - 1, N_BACKGROUND).round().astype(int))
+        bg = ViewBackground.from_samples([shrink(ren.frame(int(i)), DOWNSCALE) for i in bg_idx])
+        labels = {i: image_truth(config, rig, flight, view, i) for i in range(n)}
+        with_ball = [i for i, lab in labels.items() if lab is not None]
+        without = [i for i, lab in labels.items() if lab is None]
+        if not with_ball:
+            continue
+        pick = list(rng.choice(with_ball, min(ball_frames, len(with_ball)), replace=False))
+        pick += list(rng.choice(without, min(empty_frames, len(without)), replace=False))
+        for i in pick:
+            frame = ren.frame(int(i))
+            lab = labels[int(i)]
+            s1_small.append(shrink(frame, DOWNSCALE))
+            s1_bg.append(bg.small.astype(np.float16))
+            s1_mean.append(bg.mean)
+            s1_lab.append([1.0, lab["u"], lab["v"], lab["r"]] if lab else [0.0, 0, 0, 0])
+            for crop, clab in crops_for(frame, lab, rng, crops_per_ball):
+                s2_crop.append(crop)
+                s2_lab.append(clab)
+    if not s1_small:
+        return None
+    return {"s1_small": np.stack(s1_small), "s1_bg": np.stack(s1_bg),
+            "s1_mean": np.stack(s1_mean), "s1_lab": np.asarray(s1_lab, np.float32),
+            "s2_crop": np.stack(s2_crop), "s2_lab": np.stack(s2_lab)}
+
+
+def build_dataset(cache: Path, serves: int, workers: int = 2, first_seed: int = 0) -> None:
+    """Render ``serves`` serves into ``cache/serve-<seed>.npz`` (kept; reruns skip)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    cache.mkdir(parents=True, exist_ok=True)
+    todo = [s for s in range(first_seed, first_seed + serves)
+            if not (cache / f"serve-{s:05d}.npz").exists()]
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        for seed, data in zip(todo, pool.map(render_serve, todo), strict=True):
+            path = cache / f"serve-{seed:05d}.npz"
+            if data is None:
+                np.savez(path, empty=np.zeros(0))
+                continue
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **data)
+            tmp.replace(path)
+            print(f"  serve {seed}: {len(data['s1_lab'])} frames, {len(data['s2_lab'])} crops",
+                  flush=True)
+
+
+def load_dataset(cache: Path, seeds: range | None = None) -> dict[str, np.ndarray]:
+    parts: dict[str, list[np.ndarray]] = {}
+    files = sorted(cache.glob("serve-*.npz"))
+    for f in files:
+        seed = int(f.stem.split("-")[1].split(".")[0])
+        if seeds is not None and seed not in seeds:
+            continue
+        with np.load(f) as z:
+            if "empty" in z.files:
+                continue
+            for k in z.files:
+                parts.setdefault(k, []).append(z[k])
+    if not parts:
+        raise SystemExit(f"no training data in {cache}")
+    return {k: np.concatenate(v) for k, v in parts.items()}
