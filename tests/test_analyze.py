@@ -14,11 +14,8 @@ from spinscope.sim.simulate import SimConfig, simulate_capture
 
 
 @pytest.fixture(scope="module")
-def serve(tmp_path_factory):
-    root = tmp_path_factory.mktemp("e2e")
-    res = simulate_capture(root / "serve", SimConfig(top=7, bottom=4, frames=110, seed=11,
-                                                     t_launch=0.02), workers=2)
-    return root / "serve", res.truth
+def serve(short_capture):
+    return short_capture
 
 
 @pytest.fixture(scope="module")

@@ -25,6 +25,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -201,7 +202,8 @@ def train_stage2(data: dict[str, np.ndarray], minutes: float, init: Path | None,
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
     net.eval()
     return net, {"steps": steps, "batch": batch, "samples": n,
-                 "seconds": round(time.perf_counter() - t0, 1)}
+                 "seconds": round(time.perf_counter() - t0, 1),
+                 "initialised_from": str(init) if init else None}
 
 
 def train_stage1(data: dict[str, np.ndarray], minutes: float, init: Path | None,
@@ -288,6 +290,8 @@ def validate_stage2(net: MarkerNet, data: dict[str, np.ndarray]) -> dict[str, fl
     mk_found = {"dot": [0, 0], "x": [0, 0]}
     for o, lab in zip(out_np, labs, strict=True):
         f = decode_stage2(o, ident, simdata.CROP_SIZE)
+        if f.ball is not None and f.ball[3] < 0.3:  # the runtime's acceptance (conf)
+            f = replace(f, ball=None)
         if lab[0] == 0:
             false_ball += f.ball is not None
             continue

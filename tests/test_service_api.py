@@ -1,0 +1,333 @@
+"""The service API on a temporary data directory: auth, validation, uploads, curves, CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+import zipfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from spinscope.curve import curve_report, reference_samples
+from spinscope.derived import breakdown
+from spinscope.machine import allowed
+from spinscope.service import auth
+from spinscope.service.api import create_app
+from spinscope.service.db import connect
+from spinscope.service.server import prepare_data
+from spinscope.service.settings import SettingsError, load_settings
+from spinscope.service.worker import worker_main
+
+PASSWORD = "coach-pass-1"
+
+
+@pytest.fixture
+def settings(tmp_path: Path):
+    s = load_settings({"data": tmp_path / "data", "admin_password": PASSWORD, "lease_s": 3},
+                      env={})
+    prepare_data(s)
+    return s
+
+
+@pytest.fixture
+def client(settings) -> TestClient:
+    return TestClient(create_app(settings))
+
+
+def login(client: TestClient, user: str = "admin", password: str = PASSWORD) -> dict[str, str]:
+    r = client.post("/api/auth/login", json={"username": user, "password": password})
+    assert r.status_code == 200, r.text
+    return {"Authorization": f"Bearer {r.json()['token']}"}
+
+
+@pytest.fixture
+def coach(client: TestClient) -> dict[str, str]:
+    return login(client)
+
+
+def make_session(client: TestClient, h: dict[str, str]) -> int:
+    r = client.post("/api/sessions", json={"machine_id": 1, "notes": "test"}, headers=h)
+    assert r.status_code == 201, r.text
+    return int(r.json()["id"])
+
+
+def zip_dir(folder: Path, prefix: str = "") -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                zf.write(p, prefix + str(p.relative_to(folder)))
+    return buf.getvalue()
+
+
+# -- auth ------------------------------------------------------------------------
+
+
+def test_unauthenticated_is_401_and_wrong_password_too(client: TestClient) -> None:
+    assert client.get("/api/serves").status_code == 401
+    assert client.get("/api/serves", headers={"Authorization": "Bearer nope"}).status_code == 401
+    r = client.post("/api/auth/login", json={"username": "admin", "password": "wrong-one"})
+    assert r.status_code == 401
+    assert client.get("/api/health").status_code == 200  # the health check needs no login
+
+
+def test_password_is_hashed_with_a_kdf(settings) -> None:
+    conn = connect(settings.db_path)
+    stored = conn.execute("SELECT password_hash FROM users").fetchone()[0]
+    assert stored.startswith("scrypt$") and PASSWORD not in stored
+    assert auth.verify_password(PASSWORD, stored) and not auth.verify_password("x", stored)
+
+
+def test_first_admin_password_is_printed_once(tmp_path: Path, capsys) -> None:
+    s = load_settings({"data": tmp_path / "d2"}, env={})
+    prepare_data(s)
+    out = capsys.readouterr().out
+    assert "created user 'admin' with password" in out
+    password = out.split("password ")[1].split()[0]
+    prepare_data(s)
+    assert "created user" not in capsys.readouterr().out
+    assert login(TestClient(create_app(s)), "admin", password)
+
+
+def test_player_reads_own_serves_only(client: TestClient, coach, settings) -> None:
+    ann = client.post("/api/players", json={"name": "Ann"}, headers=coach).json()["id"]
+    bob = client.post("/api/players", json={"name": "Bob"}, headers=coach).json()["id"]
+    r = client.post("/api/users", json={"username": "ann", "password": "ann-pass-1",
+                                        "role": "player", "player_id": ann}, headers=coach)
+    assert r.status_code == 201, r.text
+    sid = make_session(client, coach)
+    ids = {}
+    for who in (ann, bob):
+        r = client.post("/api/serves/capture", json={"session_id": sid, "player_id": who,
+                                                     "top": 8, "bottom": 2}, headers=coach)
+        assert r.status_code == 202, r.text
+        ids[who] = r.json()["serve"]["id"]
+    ph = login(client, "ann", "ann-pass-1")
+    mine = client.get("/api/serves", headers=ph).json()
+    assert [s["id"] for s in mine["items"]] == [ids[ann]]
+    assert client.get(f"/api/serves/{ids[bob]}", headers=ph).status_code == 403
+    assert client.get(f"/api/serves?player_id={bob}", headers=ph).status_code == 403
+    assert client.post("/api/players", json={"name": "Eve"}, headers=ph).status_code == 403
+    assert client.post("/api/serves/capture", json={"session_id": sid, "top": 8, "bottom": 2},
+                       headers=ph).status_code == 403
+    rows = list(csv.reader(io.StringIO(client.get("/api/serves/export.csv", headers=ph).text)))
+    assert len(rows) == 2 and rows[1][0] == str(ids[ann])
+
+
+# -- validation ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"top": 10.5, "bottom": 2}, "top"),
+    ({"top": 8, "bottom": -1}, "bottom"),
+    ({"top": 8, "bottom": 8}, "bottom"),  # allowed levels, forbidden combination
+    ({"top": 8, "bottom": 2, "angle_deg": 60}, "angle_deg"),
+    ({"top": "fast", "bottom": 2}, "top"),
+])
+def test_bad_settings_are_422_naming_the_field(client, coach, body, field) -> None:
+    sid = make_session(client, coach)
+    r = client.post("/api/serves/capture", json={"session_id": sid, **body}, headers=coach)
+    assert r.status_code == 422
+    assert any(d["loc"][-1] == field for d in r.json()["detail"]), r.json()
+
+
+def test_unknown_ids_are_404(client, coach) -> None:
+    assert client.get("/api/serves/999", headers=coach).status_code == 404
+    assert client.get("/api/jobs/999", headers=coach).status_code == 404
+    assert client.get("/api/players/999", headers=coach).status_code == 404
+    r = client.post("/api/serves/capture", json={"session_id": 999, "top": 8, "bottom": 2},
+                    headers=coach)
+    assert r.status_code == 404 and "session 999" in r.json()["detail"]
+
+
+def test_rigs_are_versioned_and_validated(client, coach, short_capture) -> None:
+    cap, _truth = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    r1 = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()
+    again = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()
+    assert again["id"] == r1["id"] and r1["version"] == 1
+    rig["T"][0] += 0.01
+    r2 = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()
+    assert r2["version"] == 2
+    del rig["left"]["K"]
+    bad = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach)
+    assert bad.status_code == 422 and "K" in json.dumps(bad.json())
+
+
+# -- uploads -----------------------------------------------------------------------
+
+
+def _outside(settings) -> set[Path]:
+    return set(settings.data.parent.rglob("*")) - set(settings.data.rglob("*"))
+
+
+def test_bad_uploads_are_4xx_and_write_nothing(client, coach, settings, short_capture) -> None:
+    cap, _ = short_capture
+    sid = make_session(client, coach)
+    before = _outside(settings)
+    url = f"/api/serves/upload?session_id={sid}"
+    hz = {**coach, "Content-Type": "application/zip"}
+    assert client.post(url, content=b"not a zip", headers=hz).status_code == 400
+    evil = io.BytesIO()
+    with zipfile.ZipFile(evil, "w") as zf:
+        zf.writestr("capture.json", "{}")
+        zf.writestr("../../escaped.txt", "gotcha")
+    r = client.post(url, content=evil.getvalue(), headers=hz)
+    assert r.status_code == 400 and "outside" in r.json()["detail"]
+    empty = io.BytesIO()
+    with zipfile.ZipFile(empty, "w") as zf:
+        zf.writestr("notes.txt", "hello")
+    r = client.post(url, content=empty.getvalue(), headers=hz)
+    assert r.status_code == 400 and "capture.json" in r.json()["detail"]
+    broken = io.BytesIO()
+    with zipfile.ZipFile(broken, "w") as zf:
+        zf.writestr("capture.json", json.dumps({"format": "spinscope-capture/1", "fps": 226,
+                                                 "frame_count": 3}))
+    r = client.post(url, content=broken.getvalue(), headers=hz)
+    assert r.status_code == 400 and "not a usable capture" in r.json()["detail"]
+    small = TestClient(create_app(replace(settings, max_upload_mb=1)))
+    r = small.post(url, content=b"0" * (2 * 1024 * 1024), headers=hz)
+    assert r.status_code == 413 and "max_upload_mb" in r.json()["detail"]
+    assert _outside(settings) == before
+    assert not list(settings.sessions_dir.rglob("capture.json"))
+    assert client.get("/api/serves", headers=coach).json()["total"] == 0
+
+
+def test_import_only_from_the_imports_folder(client, coach, settings, tmp_path) -> None:
+    sid = make_session(client, coach)
+    r = client.post("/api/serves/import", json={"session_id": sid, "path": "../../etc"},
+                    headers=coach)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "path"
+
+
+def test_upload_then_analysis_then_csv(client, coach, settings, short_capture) -> None:
+    cap, truth = short_capture
+    sid = make_session(client, coach)
+    pid = client.post("/api/players", json={"name": "Ann"}, headers=coach).json()["id"]
+    r = client.post(f"/api/serves/upload?session_id={sid}&player_id={pid}&label=drill-1",
+                    content=zip_dir(cap, "serve/"),
+                    headers={**coach, "Content-Type": "application/zip"})
+    assert r.status_code == 202, r.text
+    serve_id, job_id = r.json()["serve"]["id"], r.json()["job"]["id"]
+    assert worker_main(settings, max_jobs=1) == 1
+    job = client.get(f"/api/jobs/{job_id}", headers=coach).json()
+    assert job["status"] == "done", job
+    s = client.get(f"/api/serves/{serve_id}", headers=coach).json()
+    pre = s["result"]["segments"]["pre_bounce"]
+    true_pre = truth["segments"][0]
+    assert pre["spin_rps"] == pytest.approx(true_pre["spin_rps"], rel=0.02)
+    assert pre["spin_type"] == "topspin" and pre["clock"].startswith(("8:", "9:"))
+    assert pre["rpm"] == pytest.approx(60 * pre["spin_rps"])
+    result = client.get(f"/api/serves/{serve_id}/result.json", headers=coach).json()
+    assert result["format"] == "spinscope-result/1"
+    # After success the recording is cut down to ball crops + a few full frames.
+    assert s["frames_kept"] == "crops"
+    capdir = Path(s["capture_dir"])
+    assert not (capdir / "left").exists() and (capdir / "review" / "index.json").is_file()
+    index = json.loads((capdir / "review" / "index.json").read_text())
+    assert len(index["full"]) == settings.keep_full_frames and len(index["crops"]) > 30
+    text = client.get("/api/serves/export.csv", headers=coach).text
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert rows[0]["pre spin (rps)"] and rows[0]["player"] == "Ann"
+    assert rows[0]["label"] == "drill-1"
+    assert "post speed (m/s)" in rows[0]
+    listed = client.get("/api/serves?spin_type=topspin", headers=coach).json()
+    assert listed["total"] == 1
+    assert client.get("/api/serves?spin_type=backspin", headers=coach).json()["total"] == 0
+    sess = client.get(f"/api/sessions/{sid}", headers=coach).json()
+    assert sess["disk_bytes"] == s["disk_bytes"] > 0
+
+
+def test_corrupt_capture_fails_with_its_reason_and_keeps_the_recording(
+        client, coach, settings, short_capture) -> None:
+    cap, _ = short_capture
+    src = settings.import_dir / "broken"
+    shutil.copytree(cap, src)
+    (src / "left" / "000050.png").write_bytes(b"garbage")
+    sid = make_session(client, coach)
+    r = client.post("/api/serves/import", json={"session_id": sid, "path": "broken"},
+                    headers=coach)
+    assert r.status_code == 202, r.text
+    worker_main(settings, max_jobs=1)
+    s = client.get(f"/api/serves/{r.json()['serve']['id']}", headers=coach).json()
+    assert s["status"] == "failed" and "000050" in s["error"]
+    assert s["job"]["attempts"] == 1  # a bad recording is not retried
+    assert len(list((Path(s["capture_dir"]) / "left").glob("*.png"))) == 110
+
+
+# -- curves --------------------------------------------------------------------------
+
+
+def test_reference_curve_and_planner(client, coach) -> None:
+    r = client.get("/api/curves?machine_id=1&phase=pre", headers=coach).json()
+    cli = curve_report(reference_samples(), "pre")
+    assert r["quadratic"]["coefficients"] == cli["coefficients"] and r["n"] == 30
+    p = client.post("/api/curves/plan", json={"machine_id": 1, "spin_type": "backspin",
+                                             "rps": 40}, headers=coach).json()
+    assert len(p["plans"]) == 5
+    for plan in p["plans"]:
+        assert plan["bottom"] > plan["top"] and allowed(plan["top"], plan["bottom"])
+        assert abs(plan["rps"] - 40) < 2 * plan["rps_std"]
+    r = client.post("/api/curves/plan", json={"machine_id": 1, "spin_type": "curl",
+                                             "rps": 40}, headers=coach)
+    assert r.status_code == 422
+
+
+def test_curve_needs_enough_serves(client, coach) -> None:
+    m = client.post("/api/machines", json={"name": "hall machine"}, headers=coach).json()
+    r = client.get(f"/api/curves?machine_id={m['id']}", headers=coach).json()
+    assert "at least 3" in r["quadratic"]["error"] and r["n"] == 0
+    r = client.post("/api/curves/plan", json={"machine_id": m["id"], "spin_type": "topspin",
+                                             "rps": 50}, headers=coach)
+    assert r.status_code == 409
+
+
+# -- derived values and settings ----------------------------------------------------------
+
+
+def test_breakdown_of_known_spins() -> None:
+    d = [-1.0, 0.0, 0.0]  # served from the far end towards x = 0
+    top = breakdown([0.0, -50.0, 0.0], d, speed_mps=8.0)
+    assert top.spin_type == "topspin" and top.topspin_rps == pytest.approx(50)
+    assert top.clock == "9:00" and top.rpm == pytest.approx(3000)
+    assert top.spin_ratio == pytest.approx(2 * np.pi * 50 * 0.02 / 8.0)
+    back = breakdown([0.0, 30.0, 0.0], d)
+    assert back.spin_type == "backspin" and back.clock == "3:00"
+    side = breakdown([0.0, 0.0, 40.0], d)
+    assert side.spin_type == "sidespin" and side.sidespin_rps == pytest.approx(40)
+    assert side.clock == "12:00"
+    mixed = breakdown([0.0, -30.0, 30.0], d)
+    assert mixed.spin_type == "mixed" and mixed.clock == "10:30"
+    gyro = breakdown([-20.0, 0.0, 0.0], d)
+    assert gyro.gyro_rps == pytest.approx(20) and gyro.spin_type == "mixed"
+    assert breakdown([0.1, 0.0, 0.0], d).spin_type == "none"
+
+
+def test_settings_sources_and_errors(tmp_path: Path) -> None:
+    cfg = tmp_path / "spinscope.toml"
+    cfg.write_text('port = 9000\nworkers = 3\nkeep_frames = "all"\n')
+    s = load_settings({}, env={"SPINSCOPE_CONFIG": str(cfg), "SPINSCOPE_WORKERS": "2"})
+    assert (s.port, s.workers, s.keep_frames) == (9000, 2, "all")
+    s = load_settings({"workers": 5}, env={"SPINSCOPE_WORKERS": "2"})
+    assert s.workers == 5
+    with pytest.raises(SettingsError, match="keep_frames"):
+        load_settings({}, env={"SPINSCOPE_KEEP_FRAMES": "some"})
+    with pytest.raises(SettingsError, match="port"):
+        load_settings({}, env={"SPINSCOPE_PORT": "eighty"})
+    cfg.write_text("colour = 'red'\n")
+    with pytest.raises(SettingsError, match="unknown setting"):
+        load_settings({}, env={}, config_file=cfg)
+
+
+def test_openapi_lists_the_resources(client) -> None:
+    paths = client.get("/api/openapi.json").json()["paths"]
+    for p in ("/api/serves", "/api/serves/capture", "/api/serves/upload", "/api/jobs/{job_id}",
+              "/api/jobs/{job_id}/events", "/api/curves", "/api/curves/plan", "/api/rigs",
+              "/api/players", "/api/sessions", "/api/serves/export.csv"):
+        assert p in paths

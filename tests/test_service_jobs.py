@@ -1,0 +1,125 @@
+"""The durable job queue: atomic claims, leases, retries, lost leases, schema migrations."""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from spinscope.service import db
+from spinscope.service.db import connect, migrate, now, transaction
+from spinscope.service.jobs import LeaseLost, SQLiteJobQueue
+
+
+def _setup(path: Path, n_serves: int = 1) -> sqlite3.Connection:
+    conn = connect(path)
+    migrate(conn)
+    with transaction(conn):
+        conn.execute("INSERT INTO practice_sessions (date, created_at) VALUES ('2026-12-13', 0)")
+        for _ in range(n_serves):
+            conn.execute("INSERT INTO serves (session_id, source, status, created_at, "
+                         "updated_at) VALUES (1, 'test', 'queued', 0, 0)")
+    return conn
+
+
+def test_no_double_claims_with_many_workers(tmp_path: Path) -> None:
+    path = tmp_path / "q.db"
+    conn = _setup(path)
+    q = SQLiteJobQueue(conn)
+    for _ in range(300):
+        q.enqueue(1, "analyze")
+    claimed: list[int] = []
+    lock = threading.Lock()
+
+    def work(k: int) -> None:
+        c = connect(path)
+        qq = SQLiteJobQueue(c)
+        while (job := qq.claim(f"w{k}")) is not None:
+            qq.complete(job.id, f"w{k}")
+            with lock:
+                claimed.append(job.id)
+        c.close()
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(claimed) == list(range(1, 301))
+    assert conn.execute("SELECT COUNT(*) FROM jobs WHERE status = 'done'").fetchone()[0] == 300
+
+
+def test_a_dead_workers_job_is_requeued_then_given_up(tmp_path: Path) -> None:
+    conn = _setup(tmp_path / "q.db")
+    q = SQLiteJobQueue(conn, lease_s=0.2, max_attempts=2)
+    jid = q.enqueue(1, "analyze")
+    first = q.claim("dies")
+    assert first is not None and first.attempts == 1
+    assert q.claim("other") is None  # leased
+    time.sleep(0.3)  # the worker was killed: no heartbeat
+    second = q.claim("other")
+    assert second is not None and second.id == jid and second.attempts == 2
+    assert "stopped" in (second.error or "")
+    with pytest.raises(LeaseLost):
+        q.complete(jid, "dies")  # the dead worker's late result is refused
+    time.sleep(0.3)
+    assert q.claim("third") is None
+    job = q.get(jid)
+    assert job is not None and job.status == "failed" and "giving up" in (job.error or "")
+    serve = conn.execute("SELECT status, error FROM serves WHERE id = 1").fetchone()
+    assert serve["status"] == "failed" and "giving up" in serve["error"]
+
+
+def test_heartbeat_keeps_the_lease(tmp_path: Path) -> None:
+    conn = _setup(tmp_path / "q.db")
+    q = SQLiteJobQueue(conn, lease_s=0.3)
+    q.enqueue(1, "analyze")
+    job = q.claim("w")
+    assert job is not None
+    for k in range(5):
+        time.sleep(0.1)
+        q.progress(job.id, "w", "detect", k, 5)
+    assert q.claim("thief") is None
+    got = q.get(job.id)
+    assert got is not None and (got.stage, got.done, got.total) == ("detect", 4, 5)
+
+
+def test_failures_retry_until_attempts_run_out(tmp_path: Path) -> None:
+    conn = _setup(tmp_path / "q.db")
+    q = SQLiteJobQueue(conn, max_attempts=2)
+    jid = q.enqueue(1, "analyze")
+    job = q.claim("w")
+    assert job is not None and not q.fail(jid, "w", "flaky", retry=True)
+    assert q.get(jid).status == "queued"  # type: ignore[union-attr]
+    job = q.claim("w")
+    assert job is not None and q.fail(jid, "w", "flaky again", retry=True)
+    failed = q.get(jid)
+    assert failed is not None and failed.status == "failed" and failed.error == "flaky again"
+    assert q.retry(jid) and q.get(jid).status == "queued"  # type: ignore[union-attr]
+    jid2 = q.enqueue(1, "analyze")
+    q.claim("w")
+    q.claim("w")
+    assert q.fail(jid2, "w", "bad recording", retry=False)  # permanent: no retry
+
+
+def test_migrations_are_versioned_and_refuse_a_newer_db(tmp_path: Path) -> None:
+    conn = connect(tmp_path / "m.db")
+    assert migrate(conn) == len(db.MIGRATIONS)
+    assert migrate(conn) == len(db.MIGRATIONS)  # idempotent
+    assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+    conn.execute(f"PRAGMA user_version={len(db.MIGRATIONS) + 1}")
+    with pytest.raises(db.SchemaError, match="newer"):
+        migrate(conn)
+
+
+def test_a_failed_write_leaves_nothing(tmp_path: Path) -> None:
+    conn = _setup(tmp_path / "q.db")
+    with pytest.raises(sqlite3.IntegrityError), transaction(conn):
+        conn.execute("INSERT INTO players (name, created_at) VALUES ('Ann', ?)", (now(),))
+        conn.execute("INSERT INTO serves (session_id, source, status, created_at, updated_at) "
+                     "VALUES (99, 'x', 'queued', 0, 0)")  # no session 99: foreign key
+    assert conn.execute("SELECT COUNT(*) FROM players").fetchone()[0] == 0

@@ -1,0 +1,164 @@
+"""The real server process: capture → result over HTTP, kill -9 of a worker, two APIs."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from spinscope.service.db import connect
+
+PASSWORD = "server-pass-1"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    def __init__(self, data: Path, workers: int = 1):
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        env = {**os.environ, "SPINSCOPE_ADMIN_PASSWORD": PASSWORD, "SPINSCOPE_LEASE_S": "3"}
+        self.log = (data.parent / f"server-{self.port}.log").open("w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "spinscope", "serve", "--data", str(data), "--port",
+             str(self.port), "--workers", str(workers), "--sim-frames", "170"],
+            env=env, stdout=self.log, stderr=subprocess.STDOUT)
+        t_end = time.time() + 60
+        while time.time() < t_end:
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        else:
+            raise RuntimeError("server did not start: " + Path(self.log.name).read_text())
+        r = httpx.post(f"{self.url}/api/auth/login",
+                       json={"username": "admin", "password": PASSWORD})
+        self.h = {"Authorization": f"Bearer {r.json()['token']}"}
+
+    def get(self, path: str) -> httpx.Response:
+        return httpx.get(self.url + path, headers=self.h, timeout=30)
+
+    def post(self, path: str, body: dict) -> httpx.Response:
+        return httpx.post(self.url + path, json=body, headers=self.h, timeout=30)
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    return tmp_path / "data"
+
+
+@pytest.fixture
+def server(data: Path) -> Iterator[Server]:
+    s = Server(data)
+    yield s
+    s.stop()
+
+
+def wait_done(s: Server, job_id: int, timeout: float = 240) -> dict:
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        job = s.get(f"/api/jobs/{job_id}").json()
+        if job["status"] in ("done", "failed"):
+            return job
+        time.sleep(0.5)
+    raise TimeoutError(f"job {job_id}: {job}")
+
+
+def test_capture_to_result_over_http_with_progress_events(server: Server) -> None:
+    sid = server.post("/api/sessions", {"machine_id": 1}).json()["id"]
+    t0 = time.time()
+    r = server.post("/api/serves/capture", {"session_id": sid, "top": 8, "bottom": 2,
+                                            "seed": 3})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["job"]["id"]
+    stages = []
+    with httpx.stream("GET", f"{server.url}/api/jobs/{job_id}/events", headers=server.h,
+                      timeout=300) as resp:
+        event = ""
+        for line in resp.iter_lines():
+            if line.startswith("event: "):
+                event = line[7:]
+            elif line.startswith("data: "):
+                stages.append(json.loads(line[6:])["stage"])
+                if event == "end":
+                    break
+    assert {"capture", "detect"} <= set(stages) and stages[-1] == "done", stages
+    serve = server.get(f"/api/serves/{r.json()['serve']['id']}").json()
+    assert serve["status"] == "done", serve
+    truth = json.loads(Path(serve["capture_dir"] + ".truth.json").read_text())
+    pre = serve["result"]["segments"]["pre_bounce"]
+    assert pre["spin_rps"] == pytest.approx(truth["segments"][0]["spin_rps"], rel=0.03)
+    print(f"capture request → stored result: {time.time() - t0:.1f} s")
+
+
+def _import(s: Server, data: Path, src: Path, name: str, sid: int) -> dict:
+    shutil.copytree(src, data / "imports" / name)
+    r = s.post("/api/serves/import", {"session_id": sid, "path": name})
+    assert r.status_code == 202, r.text
+    return r.json()
+
+
+def test_kill_9_of_a_worker_mid_job_loses_nothing(server: Server, data: Path,
+                                                  short_capture) -> None:
+    cap, _truth = short_capture
+    sid = server.post("/api/sessions", {}).json()["id"]
+    queued = _import(server, data, cap, "k9", sid)
+    job_id = queued["job"]["id"]
+    t_end = time.time() + 120
+    while time.time() < t_end:
+        job = server.get(f"/api/jobs/{job_id}").json()
+        if job["status"] == "running" and job["stage"] == "detect" and (job["done"] or 0) > 10:
+            break
+        time.sleep(0.2)
+    pid = int(job["worker"].rsplit(":", 1)[1])
+    os.kill(pid, signal.SIGKILL)
+    done = wait_done(server, job_id)
+    assert done["status"] == "done" and done["attempts"] == 2, done
+    conn = connect(data / "spinscope.db")
+    assert conn.execute("SELECT COUNT(*) FROM results").fetchone()[0] == 1
+    serve = server.get(f"/api/serves/{queued['serve']['id']}").json()
+    assert serve["status"] == "done" and serve["result"]["segments"]["pre_bounce"]["spin_rps"]
+
+
+def test_two_api_processes_share_one_queue_without_duplicates(server: Server, data: Path,
+                                                              short_capture) -> None:
+    cap, _ = short_capture
+    other = Server(data)
+    try:
+        sid = server.post("/api/sessions", {}).json()["id"]
+        jobs = [_import(s, data, cap, f"two-{k}", sid)["job"]["id"]
+                for k, s in enumerate([server, other, server, other])]
+        for j in jobs:
+            assert wait_done(other, j)["status"] == "done"
+        conn = connect(data / "spinscope.db")
+        rows = conn.execute("SELECT serve_id, COUNT(*) FROM results GROUP BY serve_id").fetchall()
+        assert len(rows) == 4 and all(n == 1 for _sid, n in rows)
+        workers = {r[0] for r in conn.execute("SELECT DISTINCT worker FROM jobs")}
+        assert conn.execute("SELECT COUNT(*) FROM jobs").fetchone()[0] == 4
+        segs = conn.execute("SELECT COUNT(*) FROM segments").fetchone()[0]
+        assert segs == 8, workers
+    finally:
+        other.stop()
