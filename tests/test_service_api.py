@@ -167,8 +167,7 @@ def _outside(settings) -> set[Path]:
     return set(settings.data.parent.rglob("*")) - set(settings.data.rglob("*"))
 
 
-def test_bad_uploads_are_4xx_and_write_nothing(client, coach, settings, short_capture) -> None:
-    cap, _ = short_capture
+def test_bad_uploads_are_4xx_and_write_nothing(client, coach, settings) -> None:
     sid = make_session(client, coach)
     before = _outside(settings)
     url = f"/api/serves/upload?session_id={sid}"

@@ -42,8 +42,9 @@ def to_bgr(img: np.ndarray, pixel_format: str) -> np.ndarray:
         shift = {"10": 2, "12": 4, "16": 8}.get(next((b for b in ("10", "12", "16") if b in pf),
                                                      ""), 0)
         img = (img >> shift).astype(np.uint8)
-    if img.ndim == 3 and img.shape[2] == 3:
-        return np.ascontiguousarray(img[..., ::-1]) if pf.startswith("rgb") else img
+    if img.ndim == 3 and img.shape[2] in (3, 4):  # RGB8, BGR8, RGBa8, BGRa8
+        img = img[..., :3]
+        return np.ascontiguousarray(img[..., ::-1] if pf.startswith("rgb") else img)
     if img.ndim == 3:
         img = img[..., 0]
     # OpenCV names a Bayer pattern by its second row: the camera's RG is OpenCV's BG.
@@ -65,9 +66,44 @@ def _rig(request_rig: dict[str, Any] | None) -> Rig:
         raise CameraError(f"the session's rig is not usable: {exc}") from exc
 
 
+class _Writer:
+    """Writes frames on background threads (cv2.imwrite releases the GIL) so the
+    trigger loop is not held up by PNG encoding; checks the frame size."""
+
+    def __init__(self, out_dir: Path, size: tuple[int, int]):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.out_dir, self.size = out_dir, size
+        self.pool = ThreadPoolExecutor(max_workers=2)
+        self.futures: list[Any] = []
+        for view in VIEWS:
+            (out_dir / view).mkdir(parents=True, exist_ok=True)
+
+    def put(self, view: str, i: int, img: np.ndarray) -> None:
+        if (img.shape[1], img.shape[0]) != self.size:
+            raise CameraError(f"{view} camera delivers {img.shape[1]}×{img.shape[0]} frames but "
+                              f"rig.json is calibrated for {self.size[0]}×{self.size[1]}")
+        self.futures.append(self.pool.submit(cv2.imwrite, str(frame_path(self.out_dir, view, i)),
+                                             img, FAST_PNG))
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
+        for f in self.futures:
+            if not f.result():
+                raise CameraError(f"could not write frames into {self.out_dir}")
+
+
 def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, list[float]],
             extra: dict[str, Any]) -> Path:
     t0 = stamps["left"][0] if stamps["left"] else 0.0
+    if len(stamps["left"]) > 1:
+        achieved = (len(stamps["left"]) - 1) / (stamps["left"][-1] - t0)
+        extra["achieved_fps"] = round(achieved, 2)
+        if achieved < 0.95 * request.fps:
+            extra["warning"] = (f"triggered at {achieved:.1f} FPS, below the requested "
+                                f"{request.fps:g}: the host could not keep up; the recorded "
+                                f"timestamps are the real ones")
+            log.warning("%s", extra["warning"])
     meta = CaptureMeta(
         fps=request.fps, frame_count=len(stamps["left"]), rig="rig.json",
         timestamps={v: np.asarray(stamps[v]) - t0 for v in VIEWS},
@@ -108,13 +144,13 @@ class PylonCameraRig:
         cams = pylon.InstantCameraArray(2)
         for cam, dev in zip(cams, devices[:2], strict=False):
             cam.Attach(tlf.CreateDevice(dev))
-        out_dir.mkdir(parents=True, exist_ok=True)
         stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
+        writer = _Writer(out_dir, rig.image_size)
         fmt = ""
         try:
             cams.Open()
             for k, cam in enumerate(cams):
-                self._configure(cam, request, k)
+                self._configure(cam, request, k, rig.image_size)
             fmt = str(cams[0].PixelFormat.Value)
             cams.StartGrabbing(pylon.GrabStrategy_OneByOne)
             t_start = time.perf_counter()
@@ -136,9 +172,7 @@ class PylonCameraRig:
                         img = to_bgr(np.asarray(res.Array), fmt)
                     finally:
                         res.Release()
-                    path = frame_path(out_dir, view, i)
-                    path.parent.mkdir(exist_ok=True)
-                    cv2.imwrite(str(path), img, FAST_PNG)
+                    writer.put(view, i, img)
                     stamps[view].append(t)
                 if progress and i % 10 == 0:
                     progress("capture", i + 1, request.frames)
@@ -148,10 +182,17 @@ class PylonCameraRig:
             if cams.IsGrabbing():
                 cams.StopGrabbing()
             cams.Close()
+            writer.close()
         return _finish(out_dir, request, rig, stamps, {"backend": "pylon", "pixel_format": fmt,
                                                        "trigger": "software"})
 
-    def _configure(self, cam: Any, request: CaptureRequest, k: int) -> None:
+    def _configure(self, cam: Any, request: CaptureRequest, k: int,
+                   size: tuple[int, int]) -> None:
+        try:
+            cam.Width.Value, cam.Height.Value = size
+        except Exception as exc:
+            raise CameraError(f"pylon: camera {k} cannot deliver {size[0]}×{size[1]} frames, "
+                              f"the image size in rig.json ({exc})") from exc
         cam.TriggerSelector.Value = "FrameStart"
         cam.TriggerMode.Value = "On"
         cam.TriggerSource.Value = "Software"
@@ -227,7 +268,7 @@ class GenicamCameraRig:
         ias = [h.create(k) for k in order]
         triggered = [self._configure(ia.remote_device.node_map, request) for ia in ias]
         stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
-        out_dir.mkdir(parents=True, exist_ok=True)
+        writer = _Writer(out_dir, rig.image_size)
         fmt = ""
         try:
             for ia in ias:
@@ -250,9 +291,7 @@ class GenicamCameraRig:
                         shape = (comp.height, comp.width, ch) if ch > 1 else \
                             (comp.height, comp.width)
                         img = to_bgr(data.reshape(shape), fmt)
-                    path = frame_path(out_dir, view, i)
-                    path.parent.mkdir(exist_ok=True)
-                    cv2.imwrite(str(path), img, FAST_PNG)
+                    writer.put(view, i, img)
                     stamps[view].append(t)
                 if progress and i % 10 == 0:
                     progress("capture", i + 1, request.frames)
@@ -261,6 +300,7 @@ class GenicamCameraRig:
                 ia.stop()
                 ia.destroy()
             h.reset()
+            writer.close()
         return _finish(out_dir, request, rig, stamps, {
             "backend": "genicam", "pixel_format": fmt,
             "trigger": "software" if all(triggered) else "free-running (no TriggerSoftware)"})

@@ -1,0 +1,100 @@
+"""Real camera SDK paths, without hardware: pylon's emulator and GenICam's simulator producer.
+
+pypylon's two emulated cameras replay the simulator's frames from a folder under
+software trigger, so the frames go through the real SDK; harvesters drives the
+``viky.cti`` GenTL producer shipped in the ``genicam`` wheel (no trigger there,
+so the backend must notice and say the frames were free-running).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+os.environ.setdefault("PYLON_CAMEMU", "2")
+
+from spinscope.capture import open_capture
+from spinscope.service.cameras import CameraError, CaptureRequest
+
+pylon = pytest.importorskip("pypylon.pylon")
+from spinscope.service.sdk_cameras import GenicamCameraRig, PylonCameraRig, to_bgr  # noqa: E402
+
+
+def test_pylon_emulator_replays_simulator_frames_under_software_trigger(short_capture, tmp_path):
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    out = tmp_path / "pylon"
+    req = CaptureRequest(7, 4, 0, frames=24, fps=226.0, exposure_s=1e-3, rig=rig)
+    PylonCameraRig(image_dirs=(cap / "left", cap / "right")).capture(req, out)
+    c = open_capture(out)
+    assert c.frame_count == 24
+    meta = json.loads((out / "capture.json").read_text())
+    assert meta["camera"]["backend"] == "pylon" and meta["camera"]["trigger"] == "software"
+    t = np.asarray(meta["timestamps"]["left"])
+    assert t[0] == 0 and np.all(np.diff(t) > 0)
+    for i in (0, 11, 23):
+        for view in ("left", "right"):
+            src = cv2.imread(str(cap / view / f"{i:06d}.png"))
+            assert np.array_equal(c.stream(view).read(i), src), (view, i)
+
+
+def test_pylon_refuses_a_rig_of_another_size_and_no_rig(short_capture, tmp_path):
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = [5000, 5000]
+    with pytest.raises(CameraError, match="5000"):
+        PylonCameraRig().capture(CaptureRequest(7, 4, 0, frames=3, rig=rig), tmp_path / "a")
+    with pytest.raises(CameraError, match="POST /api/rigs"):
+        PylonCameraRig().capture(CaptureRequest(7, 4, 0, frames=3), tmp_path / "b")
+    with pytest.raises(CameraError, match="not found"):
+        PylonCameraRig(serials=("nope", "0815-0001")).capture(
+            CaptureRequest(7, 4, 0, frames=3, rig=json.loads((cap / "rig.json").read_text())),
+            tmp_path / "c")
+
+
+def _viky_cti() -> Path:
+    import genicam
+
+    cti = Path(genicam.__file__).parent / "viky.cti"
+    if not cti.is_file():
+        pytest.skip("genicam wheel without viky.cti")
+    return cti
+
+
+def test_harvesters_records_from_the_genicam_simulator_producer(short_capture, tmp_path):
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = [400, 400]  # what the simulator producer delivers
+    for k in ("left", "right"):
+        rig[k]["K"][0][2], rig[k]["K"][1][2] = 200.0, 200.0
+    out = tmp_path / "genicam"
+    GenicamCameraRig(cti=_viky_cti()).capture(CaptureRequest(7, 4, 0, frames=8, rig=rig), out)
+    c = open_capture(out)
+    assert c.frame_count == 8 and c.stream("left").read(0).shape == (400, 400, 3)
+    meta = json.loads((out / "capture.json").read_text())
+    assert meta["camera"]["backend"] == "genicam"
+    assert meta["camera"]["trigger"].startswith("free-running")  # viky has no trigger
+    rig["image_size"] = [1440, 1080]
+    with pytest.raises(CameraError, match="400×400"):
+        GenicamCameraRig(cti=_viky_cti()).capture(CaptureRequest(7, 4, 0, frames=2, rig=rig),
+                                                 tmp_path / "bad")
+    with pytest.raises(CameraError, match="does not exist"):
+        GenicamCameraRig(cti=tmp_path / "none.cti").capture(
+            CaptureRequest(7, 4, 0, frames=2, rig=rig), tmp_path / "x")
+
+
+def test_pixel_formats_to_bgr() -> None:
+    rgb = np.zeros((2, 2, 3), np.uint8)
+    rgb[..., 0] = 200  # red
+    assert to_bgr(rgb, "RGB8")[0, 0].tolist() == [0, 0, 200]
+    assert to_bgr(np.dstack([rgb, np.full((2, 2), 255, np.uint8)]), "RGBa8")[0, 0, 2] == 200
+    assert to_bgr(np.full((4, 4), 77, np.uint8), "Mono8").shape == (4, 4, 3)
+    assert to_bgr(np.full((4, 4), 4000, np.uint16), "Mono12")[0, 0, 0] == 250
+    bayer = np.zeros((4, 4), np.uint8)
+    bayer[0::2, 0::2] = 255  # R sites of an RG pattern
+    assert to_bgr(bayer, "BayerRG8")[1, 1].tolist()[2] > 100  # red comes out red
