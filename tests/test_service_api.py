@@ -10,6 +10,7 @@ import zipfile
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -330,3 +331,32 @@ def test_openapi_lists_the_resources(client) -> None:
               "/api/jobs/{job_id}/events", "/api/curves", "/api/curves/plan", "/api/rigs",
               "/api/players", "/api/sessions", "/api/serves/export.csv"):
         assert p in paths
+
+
+def test_two_videos_and_a_rig_import_as_one_capture(client, coach, settings, short_capture):
+    cap, _ = short_capture
+    for view in ("left", "right"):
+        vw = cv2.VideoWriter(str(settings.import_dir / f"{view}.avi"),
+                             cv2.VideoWriter_fourcc(*"MJPG"), 226.0, (1440, 1080))
+        for i in range(20):
+            vw.write(cv2.imread(str(cap / view / f"{i:06d}.png")))
+        vw.release()
+    sid = make_session(client, coach)
+    body = {"session_id": sid, "left_video": "left.avi", "right_video": "right.avi",
+            "top": 7, "bottom": 4}
+    r = client.post("/api/serves/import", json=body, headers=coach)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "rig_id"
+    rig = json.loads((cap / "rig.json").read_text())
+    rid = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()["id"]
+    r = client.post("/api/serves/import", json={**body, "rig_id": rid}, headers=coach)
+    assert r.status_code == 202, r.text
+    serve = r.json()["serve"]
+    assert (serve["top"], serve["bottom"]) == (7.0, 4.0) and serve["source"] == "import-video"
+    from spinscope.capture import open_capture
+
+    c = open_capture(Path(serve["capture_dir"]))
+    assert c.frame_count == 20 and c.meta.fps == pytest.approx(226.0)
+    assert c.stream("right").read(5).shape == (1080, 1440, 3)
+    r = client.post("/api/serves/import", json={**body, "rig_id": rid,
+                                                "right_video": "../../x.avi"}, headers=coach)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "right_video"

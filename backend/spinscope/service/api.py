@@ -110,7 +110,18 @@ class CaptureIn(BaseModel):
 class ImportIn(BaseModel):
     session_id: int
     player_id: int | None = None
-    path: str = Field(description="capture folder, relative to DATA/imports")
+    path: str | None = Field(default=None, description="a capture folder, relative to "
+                             "DATA/imports")
+    left_video: str | None = Field(default=None, description="or: the left camera's video "
+                                   "file, relative to DATA/imports")
+    right_video: str | None = Field(default=None, description="… and the right one's")
+    rig_id: int | None = Field(default=None, description="the rig of the two videos "
+                               "(default: the session's)")
+    fps: float | None = Field(default=None, gt=0, le=10000, description="the videos' frame "
+                              "rate (default: read from the files)")
+    top: Level | None = None
+    bottom: Level | None = None
+    angle_deg: Angle | None = None
     label: str = ""
 
 
@@ -339,8 +350,10 @@ def create_app(settings: Settings) -> FastAPI:
         return serve_id, cap
 
     def _queued(conn: sqlite3.Connection, serve_id: int, job_id: int) -> dict[str, Any]:
+        disk = storage.disk_status(settings)
         return {"serve": store.serve_with_result(conn, serve_id),
-                "job": queue(conn).get(job_id).to_dict()}  # type: ignore[union-attr]
+                "job": queue(conn).get(job_id).to_dict(),  # type: ignore[union-attr]
+                "warnings": [disk["message"]] if disk["warn"] else []}
 
     @app.post("/api/serves/capture", tags=["serves"], status_code=202)
     def capture(body: CaptureIn, conn: Db, _c: Coach) -> dict[str, Any]:
@@ -392,13 +405,41 @@ def create_app(settings: Settings) -> FastAPI:
     def import_folder(body: ImportIn, conn: Db, _c: Coach) -> dict[str, Any]:
         """Copy a capture folder from ``DATA/imports`` and queue its analysis."""
         root = settings.import_dir.resolve()
-        src = (root / body.path).resolve()
-        if not src.is_relative_to(root):
-            raise _field_error("path", f"only folders under {root} can be imported")
-        if not src.is_dir():
-            raise _field_error("path", f"{body.path} is not a folder under {root}")
-        return _queue_capture_folder(conn, src, body.session_id, body.player_id, body.label,
-                                     "import", move=False)
+
+        def inside(field: str, rel: str) -> Path:
+            p = (root / rel).resolve()
+            if not p.is_relative_to(root):
+                raise _field_error(field, f"only files under {root} can be imported")
+            if not p.exists():
+                raise _field_error(field, f"{rel} does not exist under {root}")
+            return p
+
+        if body.path is not None:
+            src = inside("path", body.path)
+            if not src.is_dir():
+                raise _field_error("path", f"{body.path} is not a folder under {root}")
+            return _queue_capture_folder(conn, src, body.session_id, body.player_id,
+                                         body.label, "import", move=False)
+        if body.left_video is None or body.right_video is None:
+            raise _field_error("path", "give a capture folder (path) or two videos "
+                                       "(left_video and right_video)")
+        left, right = inside("left_video", body.left_video), inside("right_video",
+                                                                    body.right_video)
+        sess = store.get(conn, "practice_sessions", body.session_id, "session")
+        rig_id = body.rig_id if body.rig_id is not None else sess["rig_id"]
+        if rig_id is None:
+            raise _field_error("rig_id", "two videos need their rig: pass rig_id or set one "
+                                         "on the session")
+        rig = json.loads(store.get(conn, "rigs", rig_id, "rig")["rig_json"])
+        with tempfile.TemporaryDirectory(dir=settings.data) as tmp:
+            folder = Path(tmp) / "capture"
+            try:
+                build_video_capture(folder, left, right, rig, body.fps,
+                                    (body.top, body.bottom, body.angle_deg))
+            except (CaptureError, ValueError) as exc:
+                raise HTTPException(400, f"not a usable capture: {exc}") from exc
+            return _queue_capture_folder(conn, folder, body.session_id, body.player_id,
+                                         body.label, "import-video", move=True)
 
     @app.post("/api/serves/upload", tags=["serves"], status_code=202,
               openapi_extra={"requestBody": {"content": {"application/zip": {
@@ -657,6 +698,38 @@ def csv_row(s: dict[str, Any], res: dict[str, Any] | None, player: str) -> list[
     row += [round(b["xyz"][0], 4) if b else "", round(b["xyz"][1], 4) if b else "",
             b["frame"] if b else "", " | ".join((res or {}).get("warnings", []))]
     return row
+
+
+def build_video_capture(folder: Path, left: Path, right: Path, rig: dict[str, Any],
+                        fps: float | None, serve: tuple[float | None, ...]) -> None:
+    """A capture folder (FORMATS.md) around two video files and a rig."""
+    import cv2
+
+    from spinscope.capture import CaptureMeta, ServeInfo, write_capture_json
+    from spinscope.rig import rig_from_dict
+
+    folder.mkdir(parents=True)
+    counts, rates = [], []
+    for view, src in (("left", left), ("right", right)):
+        dest = folder / f"{view}{src.suffix.lower()}"
+        shutil.copyfile(src, dest)
+        vc = cv2.VideoCapture(str(dest))
+        if not vc.isOpened():
+            raise CaptureError(f"{src.name}: OpenCV cannot open it as a video")
+        counts.append(int(vc.get(cv2.CAP_PROP_FRAME_COUNT)))
+        rates.append(float(vc.get(cv2.CAP_PROP_FPS)))
+        vc.release()
+    if counts[0] != counts[1]:
+        raise CaptureError(f"the left video has {counts[0]} frames, the right {counts[1]}")
+    rate = fps or rates[0]
+    if not rate or rate <= 0:
+        raise CaptureError("the videos do not say their frame rate: pass fps")
+    top, bottom, angle = serve
+    info = ServeInfo(top, bottom, angle or 0.0) if top is not None and bottom is not None \
+        else None
+    meta = CaptureMeta(fps=rate, frame_count=counts[0], left=f"left{left.suffix.lower()}",
+                       right=f"right{right.suffix.lower()}", rig="rig.json", serve=info)
+    write_capture_json(folder, meta, rig_from_dict(rig))
 
 
 def _safe_extract(zpath: Path, dest: Path, max_bytes: int) -> Path:

@@ -29,7 +29,7 @@ from spinscope.capture import CaptureError, open_capture
 from spinscope.detect.onnx_models import ModelError
 from spinscope.pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
 from spinscope.pipeline.detection import make_detector
-from spinscope.rig import RigError
+from spinscope.rig import RigError, rig_to_dict
 
 from . import storage, store
 from .cameras import CameraError, CaptureRequest, make_camera_rig
@@ -87,8 +87,9 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         options = AnalysisOptions(detector=settings.detector)
         det_opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
         detector = make_detector(settings.detector, **det_opts)
-        analysis = analyze_capture(open_capture(capture_dir), options, detector=detector,
-                                   progress=progress)
+        cap = open_capture(capture_dir)
+        analysis_rig = cap.rig
+        analysis = analyze_capture(cap, options, detector=detector, progress=progress)
         result = analysis.result()
         result_path = capture_dir / "result.json"
         tmp = result_path.with_suffix(".json.tmp")
@@ -98,11 +99,13 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         beat.join()
         if beat.lost:
             raise LeaseLost(f"job {job.id} was taken over while analysing")
+        # The serve keeps the rig it was measured with, as a stored rig version.
+        rig_row = store.add_rig(conn, _rig_name(conn, serve), rig_to_dict(analysis_rig))
         with transaction(conn):
             queue.complete(job.id, worker, conn=conn)
             store.store_result(conn, serve["id"], result, result_path)
-            conn.execute("UPDATE serves SET status = 'done', error = NULL, updated_at = ? "
-                         "WHERE id = ?", (now(), serve["id"]))
+            conn.execute("UPDATE serves SET status = 'done', error = NULL, updated_at = ?, "
+                         "rig_id = ? WHERE id = ?", (now(), rig_row["id"], serve["id"]))
     finally:
         beat.stop.set()
     # After success only: trim / crop the recording as configured.
@@ -111,6 +114,13 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         store.update(conn, "serves", serve["id"], {"frames_kept": kept, "disk_bytes": size})
     except Exception:
         log.exception("pruning %s failed; the full recording is kept", capture_dir)
+
+
+def _rig_name(conn: Any, serve: dict[str, Any]) -> str:
+    """Name a capture's rig after the session's rig, so its versions line up."""
+    row = conn.execute("SELECT r.name FROM practice_sessions ps JOIN rigs r ON r.id = ps.rig_id "
+                       "WHERE ps.id = ?", (serve["session_id"],)).fetchone()
+    return str(row["name"]) if row else "capture rig"
 
 
 def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:

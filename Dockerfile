@@ -1,0 +1,15 @@
+# spinscope server image: the API, the workers and the trained models.
+FROM python:3.11-slim
+RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 \
+    && rm -rf /var/lib/apt/lists/*
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY backend ./backend
+COPY models ./models
+COPY frontend ./frontend
+# Editable, so the default model folder (models/spinscope) resolves inside /app.
+RUN pip install --no-cache-dir -e '.[cameras]'
+ENV SPINSCOPE_DATA=/data
+VOLUME /data
+EXPOSE 8000
+CMD ["spinscope", "serve", "--host", "0.0.0.0", "--port", "8000"]

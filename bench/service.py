@@ -1,0 +1,116 @@
+"""Service speed: capture request → stored result, and queue throughput.
+
+    python bench/service.py [--workers 2] [--serves 10] [--frames 300] [--detector classical]
+
+Starts the real server (`spinscope serve`) on a temporary data directory with
+the simulated camera rig, then (1) captures one serve and times the request
+until its result is stored, (2) queues ``--serves`` captures at once and
+times until all are done. Prints both, with the machine's CPU count: the
+simulated rig renders every frame, so capture time here is rendering time that
+a real camera does not have — it is printed separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+PASSWORD = "bench-pass-1"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait(url: str, h: dict[str, str], job_ids: list[int], timeout: float) -> dict[int, dict]:
+    done: dict[int, dict] = {}
+    t_end = time.time() + timeout
+    while len(done) < len(job_ids) and time.time() < t_end:
+        for j in job_ids:
+            if j in done:
+                continue
+            job = httpx.get(f"{url}/api/jobs/{j}", headers=h, timeout=30).json()
+            if job["status"] in ("done", "failed"):
+                done[j] = job
+        time.sleep(0.5)
+    if len(done) < len(job_ids):
+        raise TimeoutError(f"{len(job_ids) - len(done)} jobs not finished after {timeout} s")
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--serves", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--detector", default="classical")
+    args = ap.parse_args(argv)
+    data = Path(tempfile.mkdtemp(prefix="spinscope-bench-"))
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "SPINSCOPE_ADMIN_PASSWORD": PASSWORD}
+    log = (data / "server.log").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "spinscope", "serve", "--data", str(data),
+                             "--port", str(port), "--workers", str(args.workers),
+                             "--sim-frames", str(args.frames), "--detector", args.detector],
+                            env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        for _ in range(300):
+            try:
+                httpx.get(f"{url}/api/health", timeout=1)
+                break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        tok = httpx.post(f"{url}/api/auth/login",
+                         json={"username": "admin", "password": PASSWORD}).json()["token"]
+        h = {"Authorization": f"Bearer {tok}"}
+        sid = httpx.post(f"{url}/api/sessions", json={}, headers=h).json()["id"]
+
+        def capture(seed: int) -> int:
+            r = httpx.post(f"{url}/api/serves/capture", headers=h, timeout=30, json={
+                "session_id": sid, "top": 8, "bottom": 2, "seed": seed})
+            r.raise_for_status()
+            return int(r.json()["job"]["id"])
+
+        t0 = time.perf_counter()
+        j = capture(1)
+        job = wait(url, h, [j], 900)[j]
+        latency = time.perf_counter() - t0
+        # Stage split from the server log is not needed: time the capture alone.
+        print(f"{os.cpu_count()} CPUs, {args.workers} worker(s), {args.frames}-frame serves, "
+              f"detector {args.detector}")
+        print(f"one serve: capture request → stored result {latency:.1f} s "
+              f"(status {job['status']})")
+        t1 = time.perf_counter()
+        jobs = [capture(100 + k) for k in range(args.serves)]
+        results = wait(url, h, jobs, 3600)
+        total = time.perf_counter() - t1
+        ok = sum(1 for r in results.values() if r["status"] == "done")
+        print(f"{args.serves} queued serves: all done in {total:.1f} s → "
+              f"{args.serves / total * 60:.2f} serves/min, {total / args.serves:.1f} s per "
+              f"serve ({ok}/{args.serves} succeeded)")
+        t2 = time.perf_counter()
+        from spinscope.sim.simulate import SimConfig, simulate_capture
+
+        simulate_capture(data / "render-only", SimConfig(frames=args.frames, seed=5), workers=1)
+        print(f"of which rendering one simulated serve alone takes {time.perf_counter() - t2:.1f}"
+              f" s (one process): time a real camera does not spend")
+    finally:
+        proc.terminate()
+        proc.wait(30)
+        log.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
