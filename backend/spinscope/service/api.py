@@ -24,7 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
+from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
@@ -125,6 +125,16 @@ class ImportIn(BaseModel):
     label: str = ""
 
 
+class CornersIn(BaseModel):
+    left: list[list[float]] = Field(min_length=4, max_length=4,
+                                    description="[u, v] of c0..c3 in the raw left image")
+    right: list[list[float]] = Field(min_length=4, max_length=4)
+
+
+class ViewIn(BaseModel):
+    serve_ids: list[int] = Field(max_length=8, description="serves to show, overlaid")
+
+
 class PlanIn(BaseModel):
     machine_id: int
     spin_type: Literal["topspin", "backspin", "no-spin"]
@@ -184,7 +194,12 @@ def _field_error(field: str, msg: str) -> HTTPException:
                          detail=[{"loc": ["body", field], "msg": msg, "type": "value_error"}])
 
 
-def create_app(settings: Settings) -> FastAPI:
+FRONTEND = Path(__file__).resolve().parents[3] / "frontend"
+
+
+def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
+    """The app for one data directory. ``viewer`` (a :class:`~.viewer.Viewer`) is
+    started on first use when not given; pass one to share it."""
     settings.data.mkdir(parents=True, exist_ok=True)
     settings.sessions_dir.mkdir(parents=True, exist_ok=True)
     boot = connect(settings.db_path)
@@ -196,6 +211,7 @@ def create_app(settings: Settings) -> FastAPI:
                   openapi_url="/api/openapi.json", redoc_url=None,
                   description=__doc__)
     app.state.settings = settings
+    app.state.viewer = viewer
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
                            allow_methods=["*"], allow_headers=["*"])
@@ -648,6 +664,183 @@ def create_app(settings: Settings) -> FastAPI:
             raise HTTPException(409, f"cannot plan for machine {body.machine_id}: {exc}") from exc
         return {"fit": fit.to_dict(), "plans": [p.to_dict() for p in plans]}
 
+    # -- machine limits, rig set-up --------------------------------------------------------
+
+    @app.get("/api/machine/limits", tags=["machines"])
+    def machine_limits(_u: User) -> dict[str, Any]:
+        """What the serve machine accepts (the dashboard checks as the user types)."""
+        from spinscope.machine import ANGLE_MAX_DEG, LEVEL_LIMITS, LEVEL_MAX, LEVEL_MIN
+
+        return {"level_min": LEVEL_MIN, "level_max": LEVEL_MAX, "angle_max_deg": ANGLE_MAX_DEG,
+                "limits": {k: {"top_max": t, "bottom_max": b}
+                           for k, (t, b) in LEVEL_LIMITS.items()}}
+
+    @app.get("/api/serves/{serve_id}/frame/{view}.png", tags=["rigs"],
+             response_class=Response)
+    def serve_frame(serve_id: int, view: Literal["left", "right"], conn: Db, user: User,
+                    index: int | None = None) -> Response:
+        """A full frame of a serve (for clicking table corners, or review)."""
+        import cv2
+
+        s = _serve_for(conn, serve_id, user)
+        cap_dir = Path(s["capture_dir"] or "")
+        img = None
+        full = sorted((cap_dir / "review" / "full" / view).glob("*.png"))
+        if index is None and full:
+            img = cv2.imread(str(full[0]))
+        else:
+            try:
+                img = open_capture(cap_dir).stream(view).read(index or 0)
+            except (CaptureError, RigError, IndexError, ValueError) as exc:
+                if full:
+                    img = cv2.imread(str(full[0]))
+                else:
+                    raise HTTPException(404, f"serve {serve_id} keeps no full frames: {exc}"
+                                        ) from exc
+        if img is None:
+            raise HTTPException(404, f"serve {serve_id}: the kept frame cannot be read")
+        _ok, png = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        return Response(png.tobytes(), media_type="image/png")
+
+    @app.post("/api/rigs/{rig_id}/corners", tags=["rigs"], status_code=201)
+    def rig_corners(rig_id: int, body: CornersIn, conn: Db, _c: Coach) -> dict[str, Any]:
+        """World frame from the four clicked table corners: a new version of the rig."""
+        from spinscope.rig import rig_to_dict, with_world_from_left, world_from_corners
+
+        row = store.get(conn, "rigs", rig_id, "rig")
+        from spinscope.rig import rig_from_dict
+
+        rig = rig_from_dict(json.loads(row["rig_json"]))
+        try:
+            fit = world_from_corners(rig, body.left, body.right)
+        except RigError as exc:
+            raise _field_error("left", str(exc)) from exc
+        obj = rig_to_dict(with_world_from_left(rig, fit.world_from_left))
+        obj["table_corners_px"] = {"left": body.left, "right": body.right}
+        new = store.add_rig(conn, row["name"], obj)
+        return {"rig": {k: v for k, v in new.items() if k != "rig_json"},
+                "residual_mm": [round(float(r), 2) for r in fit.residual_mm],
+                "rms_mm": round(fit.rms_mm, 2),
+                "reprojection_px": [round(float(r), 2) for r in fit.reprojection_px]}
+
+    @app.post("/api/rigs/calibrate", tags=["rigs"], status_code=201,
+              openapi_extra={"requestBody": {"content": {"application/zip": {
+                  "schema": {"type": "string", "format": "binary"}}}, "required": True}})
+    async def rig_calibrate(request: Request, conn: Db, _c: Coach, name: str,
+                            board: str = "9x6", square_mm: float = 25.0) -> dict[str, Any]:
+        """Stereo calibration from a zip of chessboard pairs (``left/`` and ``right/``)."""
+        from spinscope.calibrate import CalibrationError, calibrate_folders, parse_board
+        from spinscope.rig import rig_to_dict
+
+        try:
+            cols_rows = parse_board(board)
+        except (CalibrationError, ValueError) as exc:
+            raise HTTPException(422, [{"loc": ["query", "board"], "msg": str(exc),
+                                       "type": "value_error"}]) from exc
+        body = await request.body()
+        if len(body) > settings.max_upload_mb * 1024 * 1024:
+            raise HTTPException(413, f"upload larger than {settings.max_upload_mb} MB")
+        (settings.data / "tmp").mkdir(exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=settings.data / "tmp") as tmp:
+            z = Path(tmp) / "boards.zip"
+            z.write_bytes(body)
+            root = _safe_extract_dir(z, Path(tmp) / "x", settings.max_upload_mb * 4 << 20)
+            left = next((p for p in root.rglob("left") if p.is_dir()), None)
+            right = next((p for p in root.rglob("right") if p.is_dir()), None)
+            if left is None or right is None:
+                raise HTTPException(400, "the zip needs a left/ and a right/ folder of "
+                                         "chessboard images, paired by file name")
+            try:
+                rep = await run_in_threadpool(calibrate_folders, left, right, cols_rows,
+                                              square_mm / 1000)
+            except CalibrationError as exc:
+                raise HTTPException(400, str(exc)) from exc
+        row = store.add_rig(conn, name, rig_to_dict(rep.rig))
+        return {"rig": {k: v for k, v in row.items() if k != "rig_json"},
+                "rms_left_px": rep.rms_left_px, "rms_right_px": rep.rms_right_px,
+                "rms_stereo_px": rep.rms_stereo_px, "used": rep.used,
+                "rejected": [{"name": n, "why": w} for n, w in rep.rejected],
+                "summary": rep.summary()}
+
+    # -- 3D views (viser, proxied) ---------------------------------------------------------
+
+    def get_viewer() -> Any:
+        if app.state.viewer is None:
+            from .viewer import Viewer
+
+            app.state.viewer = Viewer(settings.viewer_port)
+        return app.state.viewer
+
+    @app.post("/api/views", tags=["views"], status_code=201)
+    def new_view(user: User) -> dict[str, Any]:
+        """A 3D view of one's own: embed ``url`` in a frame, then PUT serves into it."""
+        token = get_viewer().new_view(user.id)
+        return {"token": token, "url": f"/viser/v/{token}/"}
+
+    @app.put("/api/views/{token}", tags=["views"])
+    def set_view(token: str, body: ViewIn, conn: Db, user: User) -> dict[str, Any]:
+        v = get_viewer().view(token)
+        if v is None or v.user_id != user.id:
+            raise HTTPException(404, f"view {token} does not exist (create one: POST /api/views)")
+        serves = []
+        for sid in body.serve_ids:
+            s = _serve_for(conn, sid, user)
+            path = Path(s["capture_dir"] or "") / "result.json"
+            if s["result"] is None or not path.is_file():
+                raise _field_error("serve_ids", f"serve {sid} has no result yet")
+            rig = None
+            if s["rig_id"] is not None:
+                rig = json.loads(store.get(conn, "rigs", s["rig_id"], "rig")["rig_json"])
+            serves.append({"id": sid, "result": json.loads(path.read_text()), "rig": rig})
+        get_viewer().show(token, serves)
+        return {"token": token, "serve_ids": body.serve_ids, "clients": len(v.clients)}
+
+    @app.get("/viser/v/{token}/", include_in_schema=False)
+    def viser_page(token: str) -> FileResponse:
+        if get_viewer().view(token) is None:
+            raise HTTPException(404, "no such view")
+        import viser
+
+        return FileResponse(Path(viser.__file__).parent / "client" / "build" / "index.html")
+
+    @app.websocket("/viser/v/{token}")
+    async def viser_socket(ws: WebSocket, token: str) -> None:
+        """Relay a view's websocket to the loopback viser server."""
+        import websockets
+
+        viewer = get_viewer()
+        if viewer.view(token) is None:
+            await ws.close(code=4404)
+            return
+        proto = ws.headers.get("sec-websocket-protocol")
+        protos = [p.strip() for p in proto.split(",")] if proto else None
+        async with websockets.connect(f"ws://127.0.0.1:{viewer.port}/{token}",
+                                      subprotocols=protos,  # type: ignore[arg-type]
+                                      max_size=None, compression=None) as up:
+            await ws.accept(subprotocol=up.subprotocol)
+
+            async def down() -> None:
+                async for m in up:
+                    if isinstance(m, bytes):
+                        await ws.send_bytes(m)
+                    else:
+                        await ws.send_text(m)
+
+            async def upward() -> None:
+                while True:
+                    msg = await ws.receive()
+                    if msg["type"] == "websocket.disconnect":
+                        return
+                    if msg.get("bytes") is not None:
+                        await up.send(msg["bytes"])
+                    elif msg.get("text") is not None:
+                        await up.send(msg["text"])
+
+            tasks = [asyncio.create_task(down()), asyncio.create_task(upward())]
+            _done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in pending:
+                t.cancel()
+
     # -- storage -----------------------------------------------------------------------------
 
     @app.get("/api/storage", tags=["service"])
@@ -657,7 +850,19 @@ def create_app(settings: Settings) -> FastAPI:
             "FROM serves GROUP BY session_id ORDER BY session_id")]
         return {**storage.disk_status(settings), "sessions": per}
 
+    mount_frontend(app)
     return app
+
+
+def mount_frontend(app: FastAPI) -> None:
+    """The dashboard (static files) at ``/`` and its charting library at ``/vendor``."""
+    from fastapi.staticfiles import StaticFiles
+
+    vendor = FRONTEND / "node_modules" / "chart.js" / "dist"
+    if vendor.is_dir():
+        app.mount("/vendor/chart.js", StaticFiles(directory=vendor), name="vendor-chartjs")
+    if (FRONTEND / "src" / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=FRONTEND / "src", html=True), name="dashboard")
 
 
 # ---------------------------------------------------------------------------
@@ -733,7 +938,19 @@ def build_video_capture(folder: Path, left: Path, right: Path, rig: dict[str, An
 
 
 def _safe_extract(zpath: Path, dest: Path, max_bytes: int) -> Path:
-    """Extract a capture zip, refusing anything that could escape ``dest``."""
+    """Extract a capture zip; returns the folder holding capture.json."""
+    _safe_extract_dir(zpath, dest, max_bytes)
+    if (dest / "capture.json").is_file():
+        return dest
+    subs = [p for p in dest.iterdir() if p.is_dir() and (p / "capture.json").is_file()]
+    if len(subs) == 1:
+        return subs[0]
+    raise HTTPException(400, "the zip holds no capture.json (at its root or in one folder): "
+                             "zip the capture folder itself")
+
+
+def _safe_extract_dir(zpath: Path, dest: Path, max_bytes: int) -> Path:
+    """Extract a zip, refusing anything that could escape ``dest``."""
     try:
         zf = zipfile.ZipFile(zpath)
     except zipfile.BadZipFile as exc:
@@ -753,10 +970,4 @@ def _safe_extract(zpath: Path, dest: Path, max_bytes: int) -> Path:
                 raise HTTPException(413, "the zip unpacks to more than the upload limit allows")
         dest.mkdir(parents=True)
         zf.extractall(dest)
-    if (dest / "capture.json").is_file():
-        return dest
-    subs = [p for p in dest.iterdir() if p.is_dir() and (p / "capture.json").is_file()]
-    if len(subs) == 1:
-        return subs[0]
-    raise HTTPException(400, "the zip holds no capture.json (at its root or in one folder): "
-                             "zip the capture folder itself")
+    return dest

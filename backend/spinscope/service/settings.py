@@ -41,6 +41,7 @@ class Settings:
     disk_warn_gb: float = 5.0
     token_hours: float = 12.0
     sim_frames: int = 300
+    viewer_port: int = 0  # loopback port of the viser server (0: 8099 or the next free)
     cors_origins: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -76,6 +77,7 @@ HELP = {
     "disk_warn_gb": "warn when less disk than this is free",
     "token_hours": "login token lifetime",
     "sim_frames": "frames per simulated capture",
+    "viewer_port": "loopback port of the 3D viewer (viser); never exposed, the API proxies it",
     "cors_origins": "comma-separated browser origins allowed to call the API",
 }
 
@@ -85,7 +87,7 @@ def _convert(name: str, typ: Any, value: Any) -> Any:
         return None
     try:
         if name in ("port", "workers", "max_attempts", "keep_full_frames", "max_upload_mb",
-                    "sim_frames"):
+                    "sim_frames", "viewer_port"):
             return int(value)
         if name in ("lease_s", "crop_margin", "disk_warn_gb", "token_hours"):
             return float(value)

@@ -1,0 +1,207 @@
+"""The 3D view (viser), one scene per browser, behind the service's login.
+
+viser runs inside the API process on a loopback port that nothing outside
+reaches: its websocket takes any origin and has no authentication (see
+ECOSYSTEM.md). The dashboard asks the API for a *view* (``POST
+/api/views``: a random token bound to the logged-in user), then embeds
+``/viser/v/<token>/``; the service serves viser's client page there and
+proxies its websocket, connecting upstream to ``ws://127.0.0.1:<port>/<token>``.
+When viser sees that connection, the path tells which view it belongs to, and
+the client gets its own scene (``client.scene``) holding the serves of that
+view — so two coaches looking at different serves never overwrite each
+other. ``PUT /api/views/<token>`` changes what a view shows (one serve, or
+several overlaid for comparison).
+
+The scene: the table (playing surface, white lines, net), both cameras as
+frustums, per serve the smoothed trajectory coloured by phase (pre-bounce,
+post-bounce), the raw triangulated points (outliers red), the marker cloud
+around the ball, and each segment's signed spin axis as an arrow through the
+ball at the segment's middle, its length growing with the rate.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from spinscope.rig import TABLE_LENGTH_M, TABLE_WIDTH_M, rig_from_dict
+
+log = logging.getLogger("spinscope.viewer")
+PHASE_COLOURS = {"pre_bounce": (255, 140, 0), "post_bounce": (0, 160, 255)}
+OVERLAY = [(255, 140, 0), (0, 160, 255), (40, 200, 90), (220, 50, 160), (240, 220, 40)]
+NET_HEIGHT_M = 0.1525
+
+
+@dataclass
+class View:
+    token: str
+    user_id: int
+    serves: list[dict[str, Any]] = field(default_factory=list)  # {id, result, rig}
+    clients: list[Any] = field(default_factory=list)
+    created: float = field(default_factory=time.time)
+
+
+class Viewer:
+    """One viser server; views keyed by token; a scene per connected client."""
+
+    def __init__(self, port: int = 0):
+        import viser
+
+        self.server = viser.ViserServer(host="127.0.0.1", port=port or 8099, verbose=False)
+        self.port = int(self.server.get_port())  # viser moves to a free port if taken
+        self.views: dict[str, View] = {}
+        self.lock = threading.Lock()
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+
+    def close(self) -> None:
+        self.server.stop()
+
+    # -- views ---------------------------------------------------------------
+
+    def new_view(self, user_id: int) -> str:
+        token = secrets.token_urlsafe(18)
+        with self.lock:
+            # Views of clients long gone are dropped after a day.
+            old = [k for k, v in self.views.items() if not v.clients and
+                   time.time() - v.created > 86400]
+            for k in old:
+                self.views.pop(k)
+            self.views[token] = View(token, user_id)
+        return token
+
+    def view(self, token: str) -> View | None:
+        return self.views.get(token)
+
+    def show(self, token: str, serves: list[dict[str, Any]]) -> None:
+        v = self.views[token]
+        v.serves = serves
+        for client in list(v.clients):
+            self._build(client, v)
+
+    # -- viser callbacks -----------------------------------------------------
+
+    def _token_of(self, client: Any) -> str | None:
+        conn = self.server._websock_server._live_connections.get(client.client_id)
+        path = getattr(getattr(conn, "request", None), "path", "") or ""
+        return path.strip("/").split("?")[0] or None
+
+    def _connect(self, client: Any) -> None:
+        token = self._token_of(client)
+        v = self.views.get(token or "")
+        if v is None:  # not through the service's proxy: show nothing
+            log.warning("viser client %s without a view; ignored", client.client_id)
+            return
+        v.clients.append(client)
+        client.scene.set_up_direction("+z")
+        self._build(client, v)
+
+    def _disconnect(self, client: Any) -> None:
+        for v in self.views.values():
+            if client in v.clients:
+                v.clients.remove(client)
+
+    # -- the scene -----------------------------------------------------------
+
+    def _build(self, client: Any, v: View) -> None:
+        scene = client.scene
+        with client.atomic():
+            scene.remove_by_name("/spinscope")
+            add_table(scene)
+            for k, s in enumerate(v.serves):
+                add_serve(scene, f"/spinscope/serve-{s['id']}", s["result"], s.get("rig"),
+                          overlay=OVERLAY[k % len(OVERLAY)] if len(v.serves) > 1 else None,
+                          cameras=k == 0)
+            if v.serves:
+                traj = np.array([p["xyz"] for p in v.serves[0]["result"].get("trajectory", [])])
+                centre = traj.mean(axis=0) if len(traj) else np.array([1.37, 0.76, 0.2])
+                client.camera.look_at = tuple(centre)
+                client.camera.position = (float(centre[0]) - 2.2, float(centre[1]) - 2.4, 1.6)
+
+
+def add_table(scene: Any) -> None:
+    L, W = TABLE_LENGTH_M, TABLE_WIDTH_M
+    scene.add_box("/spinscope/table", color=(20, 50, 110), dimensions=(L, W, 0.02),
+                  position=(L / 2, W / 2, -0.01))
+    z = 0.001
+    lines = [
+        [(0, 0, z), (L, 0, z)], [(L, 0, z), (L, W, z)], [(L, W, z), (0, W, z)],
+        [(0, W, z), (0, 0, z)], [(0, W / 2, z), (L, W / 2, z)],
+    ]
+    scene.add_line_segments("/spinscope/table/lines", points=np.array(lines, np.float32),
+                            colors=(240, 240, 240), thickness=0.012)
+    scene.add_box("/spinscope/table/net", color=(230, 230, 230), opacity=0.35,
+                  dimensions=(0.004, W + 0.3, NET_HEIGHT_M),
+                  position=(L / 2, W / 2, NET_HEIGHT_M / 2))
+
+
+def add_serve(scene: Any, name: str, result: dict[str, Any], rig: dict[str, Any] | None,
+              overlay: tuple[int, int, int] | None = None, cameras: bool = True) -> None:
+    traj = result.get("trajectory", [])
+    bounce = result.get("bounce")
+    b_frame = bounce["frame"] if bounce else None
+    for phase, sel in (("pre_bounce", lambda f: b_frame is None or f <= b_frame),
+                       ("post_bounce", lambda f: b_frame is not None and f >= b_frame)):
+        pts = np.array([p["xyz"] for p in traj if sel(p["frame"])], np.float32)
+        if len(pts) >= 2:
+            scene.add_spline_catmull_rom(f"{name}/trajectory/{phase}", points=pts,
+                                         color=overlay or PHASE_COLOURS[phase], thickness=0.006)
+    raw = result.get("raw_points", [])
+    if raw:
+        pts = np.array([p["xyz"] for p in raw], np.float32)
+        cols = np.array([(170, 170, 170) if p.get("inlier", True) else (230, 40, 40)
+                         for p in raw], np.uint8)
+        scene.add_point_cloud(f"{name}/raw", points=pts, colors=cols, point_size=0.006)
+    markers = result.get("markers", [])
+    if markers:
+        pts = np.array([m["xyz"] for m in markers], np.float32)
+        cols = np.array([(30, 90, 255) if m.get("kind") == "dot" else (255, 200, 0)
+                         for m in markers], np.uint8)
+        scene.add_point_cloud(f"{name}/markers", points=pts, colors=cols, point_size=0.004)
+    if bounce:
+        scene.add_icosphere(f"{name}/bounce", radius=0.012, color=(255, 255, 255),
+                            position=tuple(bounce["xyz"]))
+    by_frame = {p["frame"]: np.asarray(p["xyz"]) for p in traj}
+    for seg in result.get("segments", []):
+        if seg.get("axis") is None or not seg.get("frames"):
+            continue
+        mid = (seg["frames"][0] + seg["frames"][1]) // 2
+        near = min(by_frame, key=lambda f: abs(f - mid)) if by_frame else None
+        if near is None:
+            continue
+        c = by_frame[near]
+        length = 0.06 + 0.0006 * float(seg["spin_rps"])
+        a = np.asarray(seg["axis"]) * length
+        scene.add_arrows(f"{name}/axis/{seg['phase']}",
+                         points=np.array([[c - a, c + a]], np.float32),
+                         colors=overlay or PHASE_COLOURS.get(seg["phase"], (255, 255, 255)),
+                         shaft_radius=0.003, head_radius=0.008, head_length=0.02)
+        scene.add_icosphere(f"{name}/ball/{seg['phase']}", radius=0.02, opacity=0.5,
+                            color=(255, 150, 40), position=tuple(c))
+    if cameras and rig is not None:
+        add_cameras(scene, rig)
+
+
+def add_cameras(scene: Any, rig_obj: dict[str, Any]) -> None:
+    from scipy.spatial.transform import Rotation
+
+    try:
+        rig = rig_from_dict(rig_obj)
+    except Exception:  # a rig that does not parse is simply not drawn
+        return
+    W, H = rig.image_size
+    for view in ("left", "right"):
+        cam = rig.camera(view)
+        world_from_cam = rig.cam_from_world(view).inverse()
+        R_wc, c = world_from_cam.R, world_from_cam.t
+        fov = 2 * np.arctan(H / (2 * cam.K[1, 1]))
+        q = Rotation.from_matrix(R_wc).as_quat()  # x, y, z, w
+        scene.add_camera_frustum(f"/spinscope/cameras/{view}", fov=float(fov), aspect=W / H,
+                                 scale=0.15, color=(200, 200, 200),
+                                 wxyz=(q[3], q[0], q[1], q[2]), position=tuple(c))

@@ -1,0 +1,194 @@
+"""The dashboard in a real browser: Debian's Chromium, headless, driven by Playwright.
+
+One real server process; the tests run in order on it (capture first, the other
+pages use that serve). Screenshots of every page go to test-artifacts/dashboard/.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from server_process import PASSWORD, Server
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+CHROMIUM = Path("/usr/bin/chromium")
+if not CHROMIUM.exists():
+    pytest.skip("Debian's chromium is not installed (apt-get install chromium)",
+                allow_module_level=True)
+
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "dashboard"
+TIMEOUT_MS = 240_000
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    data = tmp_path_factory.mktemp("dash") / "data"
+    s = Server(data)
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with playwright_sync.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=[
+            "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+            "--no-sandbox"])
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def coach_page(server, browser):
+    ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+    page = ctx.new_page()
+    page.goto(server.url + "/")
+    page.fill("input[name=username]", "admin")
+    page.fill("input[name=password]", PASSWORD)
+    page.click("button[type=submit]")
+    page.wait_for_selector("text=Capture a serve")
+    yield page
+    ctx.close()
+
+
+def shot(page, name: str) -> None:
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+@pytest.fixture(scope="module")
+def captured(coach_page, server):
+    """Capture one simulated serve from the Capture page and wait for its spin."""
+    page = coach_page
+    page.fill("#new-player-name", "Ann")
+    page.click("#add-player")
+    page.wait_for_function("document.querySelector('#player').value !== ''")
+    page.click("#new-session")
+    page.wait_for_function("document.querySelector('#session').value !== ''")
+    # Limits are enforced while typing.
+    page.fill("#top", "8")
+    page.fill("#bottom", "8")
+    assert "does not allow" in page.inner_text("#limit-err")
+    assert page.is_disabled("#capture")
+    page.fill("#bottom", "2")
+    assert page.inner_text("#limit-err") == "" and page.is_enabled("#capture")
+    page.click("#capture")
+    page.wait_for_selector("[data-testid=pre_bounce-rps]", timeout=TIMEOUT_MS)
+    shot(page, "capture")
+    rps = float(page.inner_text("[data-testid=pre_bounce-rps]").split()[0])
+    serves = httpx.get(server.url + "/api/serves", headers=server.h).json()["items"]
+    return {"rps": rps, "serve": serves[0]}
+
+
+def test_capture_shows_the_spin(captured) -> None:
+    truth = json.loads(Path(captured["serve"]["capture_dir"] + ".truth.json").read_text())
+    assert captured["rps"] == pytest.approx(truth["segments"][0]["spin_rps"], rel=0.03)
+
+
+def test_serve_detail_loads_the_3d_view(coach_page, captured, server) -> None:
+    page = coach_page
+    page.click("text=details and 3D view")
+    page.wait_for_selector("#viewer", timeout=60_000)
+    frame = page.frame_locator("#viewer")
+    frame.locator("canvas").first.wait_for(timeout=60_000)
+    page.wait_for_timeout(3000)  # let the scene arrive and render
+    token = page.evaluate("document.querySelector('#viewer').src").rstrip("/").split("/")[-1]
+    r = httpx.put(f"{server.url}/api/views/{token}", headers=server.h,
+                  json={"serve_ids": [captured["serve"]["id"]]})
+    assert r.status_code == 200 and r.json()["clients"] >= 1, r.text  # the frame connected
+    shot(page, "serve-detail")
+
+
+def test_history_filter_and_csv_export(coach_page, captured, tmp_path) -> None:
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/history")
+    page.wait_for_selector("#serves tbody tr")
+    page.select_option("select[name=spin_type]", "backspin")
+    page.click("#filters button[type=submit]")
+    page.wait_for_function("document.querySelectorAll('#serves tbody tr').length === 0")
+    page.select_option("select[name=spin_type]", "topspin")
+    page.click("#filters button[type=submit]")
+    page.wait_for_function("document.querySelectorAll('#serves tbody tr').length === 1")
+    with page.expect_download() as dl:
+        page.click("#export")
+    path = tmp_path / "export.csv"
+    dl.value.save_as(path)
+    rows = list(csv.DictReader(io.StringIO(path.read_text())))
+    assert len(rows) == 1 and rows[0]["serve id"] == str(captured["serve"]["id"])
+    assert float(rows[0]["pre spin (rps)"]) == pytest.approx(captured["rps"], abs=0.06)
+    shot(page, "history")
+
+
+def test_rig_page_corner_clicks_give_the_residual(coach_page, captured, server) -> None:
+    from spinscope.rig import TABLE_CORNERS_WORLD, project, rig_from_dict
+
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/rig")
+    page.wait_for_selector("#load-frames")
+    page.click("#load-frames")
+    page.wait_for_function("document.querySelector('#cv-left').width > 300 && "
+                           "document.querySelector('#cv-right').width > 300")
+    rig_id = captured["serve"]["rig_id"] or 1
+    rig = rig_from_dict(httpx.get(f"{server.url}/api/rigs/{rig_id}",
+                                  headers=server.h).json()["rig_json"])
+    for view in ("left", "right"):
+        canvas = page.locator(f"#cv-{view}")
+        canvas.scroll_into_view_if_needed()
+        box = canvas.bounding_box()
+        W, H = rig.image_size
+        for u, v in project(rig, TABLE_CORNERS_WORLD, view):
+            assert np.isfinite(u) and 0 <= u < W and 0 <= v < H
+            canvas.click(position={"x": u * box["width"] / W, "y": v * box["height"] / H})
+        assert page.inner_text(f"#n-{view}") == "4/4"
+    page.click("#fit-corners")
+    page.wait_for_selector("[data-testid=corner-residual]")
+    text = page.inner_text("[data-testid=corner-residual]")
+    assert "RMS residual" in text, text
+    rms = float(text.split("RMS residual ")[1].split()[0])
+    # A screen pixel is ~2.4 image pixels here; at the far corners (4.3 m, 0.74 m
+    # baseline) that is ~2 cm of depth: the exact corners, clicked, stay under it.
+    assert rms < 20.0
+    shot(page, "rig")
+
+
+def test_calibration_page_draws_the_reference_curves(coach_page) -> None:
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/calibration")
+    page.wait_for_selector("#fit-pre:has-text('R²')")
+    assert "30 serves" in page.inner_text("#fit-pre")
+    page.click("#plan button[type=submit]")
+    page.wait_for_selector("#plans table")
+    shot(page, "calibration")
+
+
+def test_a_player_cannot_open_another_players_serve(browser, captured, server) -> None:
+    h = server.h
+    bob = httpx.post(server.url + "/api/players", headers=h, json={"name": "Bob"}).json()
+    httpx.post(server.url + "/api/users", headers=h, json={
+        "username": "bob", "password": "bob-pass-1", "role": "player", "player_id": bob["id"]})
+    ctx = browser.new_context(viewport={"width": 1024, "height": 768})
+    page = ctx.new_page()
+    page.goto(server.url + "/")
+    page.fill("input[name=username]", "bob")
+    page.fill("input[name=password]", "bob-pass-1")
+    page.click("button[type=submit]")
+    page.wait_for_selector("text=Serve history")
+    assert page.locator("#serves tbody tr").count() == 0
+    assert not page.is_visible("nav a[href='#/capture']")
+    page.goto(server.url + f"/#/serve/{captured['serve']['id']}")
+    page.wait_for_selector(".panel.err")
+    assert "own serves only" in page.inner_text(".panel.err")
+    shot(page, "player-forbidden")
+    ctx.close()
+
+
+def teardown_module() -> None:
+    for p in ARTIFACTS.glob("*.tmp"):
+        shutil.rmtree(p, ignore_errors=True)
