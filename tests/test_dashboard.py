@@ -15,6 +15,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+
 from server_process import PASSWORD, Server
 
 playwright_sync = pytest.importorskip("playwright.sync_api")

@@ -500,7 +500,7 @@ async function pageRig() {
     <div class="row"><label>Rig <select id="corner-rig">${rigs.map((r) => `<option value="${r.id}">${esc(r.name)} v${r.version}</option>`).join("")}</select></label>
     <label>Frames of serve <select id="corner-serve">${serves.items.map((s) => `<option value="${s.id}">#${s.id} ${when(s.created_at)}</option>`).join("")}</select></label>
     <button class="secondary" id="load-frames">Load frames</button><button class="secondary" id="reset-corners">Clear clicks</button></div>
-    <p class="muted">Click the four table corners in each view in order: c0 (near left), c1 (far left), c2 (far right), c3 (near right) — as in FORMATS.md: c0 (0,0), c1 (2.74,0), c2 (2.74,1.525), c3 (0,1.525). Hold the mouse still to see the magnifier.</p>
+    <p class="muted">Click the four table corners in each view in the order of FORMATS.md: c0 = world (0, 0), c1 = (2.74, 0) along the long side, c2 = (2.74, 1.525) diagonally opposite c0, c3 = (0, 1.525). The magnifier follows the mouse.</p>
     <div class="frames"><div><b>left</b> <span id="n-left">0/4</span><canvas id="cv-left"></canvas></div><div><b>right</b> <span id="n-right">0/4</span><canvas id="cv-right"></canvas></div></div>
     <button id="fit-corners" disabled>Compute world frame</button><div id="corner-out" aria-live="polite"></div></div>
   <canvas class="lens" id="lens" width="160" height="160"></canvas>`;
