@@ -363,8 +363,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="where rendered training serves are kept (reruns reuse them)")
     ap.add_argument("--serves", type=int, default=56, help="simulated serves to render")
     ap.add_argument("--val-serves", type=int, default=6, help="of those, held out")
-    ap.add_argument("--minutes1", type=float, default=7.0, help="stage-1 training budget")
-    ap.add_argument("--minutes2", type=float, default=8.0, help="stage-2 training budget")
+    ap.add_argument("--minutes1", type=float, default=6.0, help="stage-1 training budget")
+    ap.add_argument("--minutes2", type=float, default=17.0, help="stage-2 training budget")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--init", type=Path, default=None,
                     help="start from the *.pt weights in this model folder (fine-tuning)")

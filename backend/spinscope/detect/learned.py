@@ -293,7 +293,8 @@ class LearnedDetector:
     name = "learned"
 
     def __init__(self, model_dir: str | Path | None = None, conf: float = 0.3,
-                 max_candidates: int = 3, tracking: bool = True, threads: int = 2):
+                 max_candidates: int = 3, tracking: bool = True, threads: int = 2,
+                 redetect_every: int = 4, min_radius_px: float = 2.5):
         d = Path(model_dir) if model_dir is not None else DEFAULT_MODEL_DIR
         self.card = read_card(d)
         self.downscale = int(self.card["downscale"])
@@ -305,6 +306,8 @@ class LearnedDetector:
         self.conf = conf
         self.max_candidates = max_candidates
         self.tracking = tracking
+        self.redetect_every = max(1, redetect_every)
+        self.min_radius_px = min_radius_px
         self.backgrounds: dict[str, ViewBackground] = {}
         self.tracks: dict[str, _Track | None] = {"left": None, "right": None}
         self.stats = {"stage1_views": 0, "stage2_crops": 0, "tracked_views": 0}
@@ -336,29 +339,31 @@ class LearnedDetector:
         if not self.backgrounds:
             raise RuntimeError("learned detector: prepare() was not called")
         frames = {"left": left, "right": right}
-        found: dict[str, list[CropFinding]] = {}
+        found: dict[str, list[CropFinding]] = {"left": [], "right": []}
         # 1) tracked views: one stage-2 window each, batched.
-        tracked = [v for v in ("left", "right") if self._predict(v, index) is not None]
+        preds = {v: self._predict(v, index) for v in ("left", "right")}
+        tracked = [v for v in ("left", "right") if preds[v] is not None]
         if tracked:
-            jobs = []
-            for v in tracked:
-                u, vv, r = self._predict(v, index)  # type: ignore[misc]
-                jobs.append((v, u, vv, r))
-            for v, f in zip(tracked, self._stage2(frames, jobs), strict=True):
+            jobs = [(v, *preds[v]) for v in tracked]  # type: ignore[misc]
+            for job, f in zip(jobs, self._stage2(frames, jobs), strict=True):
                 if f.ball is not None and f.touches_border:
-                    f = self._stage2(frames, [(v, f.ball[0], f.ball[1], f.ball[2])])[0]
-                if f.ball is not None and f.ball[3] >= self.conf:
-                    found[v] = [f]
+                    f = self._stage2(frames, [(job[0], f.ball[0], f.ball[1], job[3])])[0]
+                if self._plausible(f, job[3]):
+                    found[job[0]] = [f]
                     self.stats["tracked_views"] += 1
-        # 2) the rest: stage 1 on the whole frame, stage 2 on its candidates.
-        rest = [v for v in ("left", "right") if v not in found]
-        if rest:
-            cands = self._stage1(frames, rest)
-            jobs = [(v, u, vv, r) for v in rest for (u, vv, r, _s) in cands[v]]
+        # 2) stage 1 on the whole frame where nothing is tracked — and every
+        #    few frames anyway, so a track on the wrong thing cannot hide the ball.
+        search = [v for v in ("left", "right") if not found[v] or
+                  index % self.redetect_every == 0]
+        if search:
+            cands = self._stage1(frames, search)
+            jobs = [(v, u, vv, r) for v in search for (u, vv, r, _s) in cands[v]
+                    if not any(math.hypot(u - f.ball[0], vv - f.ball[1]) < 2 * f.ball[2]
+                               for f in found[v] if f.ball is not None)]
             results = self._stage2(frames, jobs) if jobs else []
-            for v in rest:
-                found[v] = [f for (jv, *_), f in zip(jobs, results, strict=True)
-                            if jv == v and f.ball is not None and f.ball[3] >= self.conf]
+            for job, f in zip(jobs, results, strict=True):
+                if self._plausible(f, job[3]):
+                    found[job[0]].append(f)
         out = {}
         for v in ("left", "right"):
             views = self._dedupe([self._to_view(f) for f in found[v]])
@@ -367,6 +372,12 @@ class LearnedDetector:
             out[v] = ViewDetection(views[0].ball, views[0].markers, tuple(views[1:])) \
                 if views else ViewDetection()
         return out["left"], out["right"]
+
+    def _plausible(self, f: CropFinding, r_expected: float) -> bool:
+        """A ball of the size the crop was made for, confidently segmented."""
+        if f.ball is None or f.ball[3] < self.conf or f.ball[2] < self.min_radius_px:
+            return False
+        return 0.4 <= f.ball[2] / max(r_expected, 1.0) <= 2.5
 
     def _predict(self, view: str, index: int) -> tuple[float, float, float] | None:
         t = self.tracks[view]
