@@ -123,3 +123,18 @@ def test_a_failed_write_leaves_nothing(tmp_path: Path) -> None:
         conn.execute("INSERT INTO serves (session_id, source, status, created_at, updated_at) "
                      "VALUES (99, 'x', 'queued', 0, 0)")  # no session 99: foreign key
     assert conn.execute("SELECT COUNT(*) FROM players").fetchone()[0] == 0
+
+
+def test_a_capture_retry_reuses_only_a_complete_recording(short_capture, tmp_path) -> None:
+    import shutil
+
+    from spinscope.service.worker import _complete_capture
+
+    cap, _ = short_capture
+    assert _complete_capture(cap)
+    partial = tmp_path / "partial"
+    shutil.copytree(cap, partial)
+    for p in sorted((partial / "right").glob("*.png"))[50:]:
+        p.unlink()  # the worker died while recording
+    assert not _complete_capture(partial)
+    assert not _complete_capture(tmp_path / "nothing")

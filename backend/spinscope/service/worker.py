@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import socket
 import threading
@@ -78,7 +79,10 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
 
     try:
         capture_dir = Path(serve["capture_dir"])
-        if job.kind == "capture":
+        if job.kind == "capture" and not _complete_capture(capture_dir):
+            # A retry after a crash mid-recording starts the recording again.
+            if capture_dir.exists():
+                shutil.rmtree(capture_dir)
             store.update(conn, "serves", serve["id"], {"status": "capturing", "updated_at": now()})
             req = CaptureRequest(**job.payload["request"])
             make_camera_rig(settings).capture(req, capture_dir, progress)
@@ -114,6 +118,17 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         store.update(conn, "serves", serve["id"], {"frames_kept": kept, "disk_bytes": size})
     except Exception:
         log.exception("pruning %s failed; the full recording is kept", capture_dir)
+
+
+def _complete_capture(capture_dir: Path) -> bool:
+    """True when an earlier attempt already recorded the whole capture."""
+    if not (capture_dir / "capture.json").is_file():
+        return False
+    try:
+        open_capture(capture_dir)
+    except (CaptureError, RigError):
+        return False
+    return True
 
 
 def _rig_name(conn: Any, serve: dict[str, Any]) -> str:
