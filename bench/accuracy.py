@@ -1,6 +1,6 @@
 """Accuracy of `spinscope analyze` against the simulator's truth.
 
-    python bench/accuracy.py [--tier clean|hard|all] [--detector classical] [--only NAME]
+    python bench/accuracy.py [--tier clean|hard|all] [--detector learned|classical|yolo11] [--only NAME]
 
 Simulates a fixed, seeded set of serves, runs the pipeline on each capture
 folder (the same code path as `spinscope analyze`) and prints, per segment, the
@@ -213,7 +213,7 @@ def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tier", choices=["clean", "hard", "all"], default="all")
-    ap.add_argument("--detector", default="classical")
+    ap.add_argument("--detector", default="learned")
     ap.add_argument("--frames", type=int, default=260)
     ap.add_argument("--only", help="run only cases whose name contains this")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")

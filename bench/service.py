@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--serves", type=int, default=10)
     ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--detector", default="classical")
+    ap.add_argument("--detector", default="learned")
     args = ap.parse_args(argv)
     data = Path(tempfile.mkdtemp(prefix="spinscope-bench-"))
     port = free_port()

@@ -216,10 +216,11 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
     p.add_argument("capture", type=Path, help="capture folder (with capture.json)")
     p.add_argument("--out", type=Path, help="result.json to write (default: "
                    "CAPTURE/result.json)")
-    p.add_argument("--detector", default="classical", choices=available_detectors(),
+    p.add_argument("--detector", default="learned", choices=available_detectors(),
                    help="detector backend")
-    p.add_argument("--model-dir", type=Path, help="folder of a learned detector's models "
-                   "(yolo11: detect.onnx, segment.onnx, classes.json)")
+    p.add_argument("--model-dir", type=Path, help="folder of the detector's models (learned: "
+                   "ball.onnx, markers.onnx, model.json — default models/spinscope; yolo11: "
+                   "detect.onnx, segment.onnx, classes.json)")
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
     p.set_defaults(func=_cmd_analyze)
 

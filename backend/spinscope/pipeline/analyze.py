@@ -89,7 +89,7 @@ class MemoryPairs:
 class AnalysisOptions:
     """Knobs of the pipeline (all have defaults that work on the reference rig)."""
 
-    detector: str = "classical"
+    detector: str = "learned"
     max_reproj_px: float = 3.0
     flight: FlightModel = field(default_factory=FlightModel)
     max_rate_rps: float = 240.0

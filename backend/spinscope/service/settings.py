@@ -27,7 +27,7 @@ class Settings:
     data: Path = Path(".")
     workers: int = 1
     admin_password: str | None = None
-    detector: str = "classical"
+    detector: str = "learned"
     model_dir: Path | None = None
     camera: str = "simulated"  # simulated | pylon | genicam
     camera_serials: tuple[str, ...] = field(default_factory=tuple)  # left, right
