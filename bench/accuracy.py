@@ -1,6 +1,6 @@
 """Accuracy of `spinscope analyze` against the simulator's truth.
 
-    python bench/accuracy.py [--tier clean|hard|all] [--detector learned|classical|yolo11] [--only NAME]
+    python bench/accuracy.py [--tier clean|hard|all] [--detector NAME] [--only NAME]
 
 Simulates a fixed, seeded set of serves, runs the pipeline on each capture
 folder (the same code path as `spinscope analyze`) and prints, per segment, the
