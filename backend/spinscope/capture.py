@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -257,3 +258,33 @@ def write_capture_json(folder: str | Path, meta: CaptureMeta, rig: Rig | None = 
     if rig is not None and isinstance(meta.rig, str):
         (base / meta.rig).write_text(json.dumps(rig_to_dict(rig), indent=2) + "\n")
     (base / "capture.json").write_text(json.dumps(meta.to_dict(), indent=2) + "\n")
+
+
+def write_video_capture(folder: Path, left: Path, right: Path, rig: Rig, fps: float | None,
+                        serve: tuple[float | None, ...]) -> None:
+    """Make ``folder`` a capture (FORMATS.md) of two video files (copied in) and a rig.
+
+    ``fps`` defaults to the videos' own; ``serve`` is (top, bottom, angle_deg).
+    """
+    folder.mkdir(parents=True)
+    counts, rates = [], []
+    for view, src in (("left", left), ("right", right)):
+        dest = folder / f"{view}{src.suffix.lower()}"
+        shutil.copyfile(src, dest)
+        vc = cv2.VideoCapture(str(dest))
+        if not vc.isOpened():
+            raise CaptureError(f"{src.name}: OpenCV cannot open it as a video")
+        counts.append(int(vc.get(cv2.CAP_PROP_FRAME_COUNT)))
+        rates.append(float(vc.get(cv2.CAP_PROP_FPS)))
+        vc.release()
+    if counts[0] != counts[1]:
+        raise CaptureError(f"the left video has {counts[0]} frames, the right {counts[1]}")
+    rate = fps or rates[0]
+    if not rate or rate <= 0:
+        raise CaptureError("the videos do not say their frame rate: pass fps")
+    top, bottom, angle = serve
+    info = ServeInfo(top, bottom, angle or 0.0) if top is not None and bottom is not None \
+        else None
+    meta = CaptureMeta(fps=rate, frame_count=counts[0], left=f"left{left.suffix.lower()}",
+                       right=f"right{right.suffix.lower()}", rig="rig.json", serve=info)
+    write_capture_json(folder, meta, rig)

@@ -31,12 +31,12 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from pydantic import BaseModel, Field
 
 from spinscope import __version__
-from spinscope.capture import CaptureError, open_capture
+from spinscope.capture import CaptureError, open_capture, write_video_capture
 from spinscope.curve import CurveError, Sample, fit_joint, fit_quadratic, plan
 from spinscope.curve import reference_samples as thesis_samples
 from spinscope.curve import select as select_samples
 from spinscope.machine import SettingsError, validate_settings
-from spinscope.rig import RigError
+from spinscope.rig import RigError, rig_from_dict
 
 from . import auth, storage, store
 from .cameras import CaptureRequest
@@ -450,7 +450,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         with tempfile.TemporaryDirectory(dir=settings.data) as tmp:
             folder = Path(tmp) / "capture"
             try:
-                build_video_capture(folder, left, right, rig, body.fps,
+                write_video_capture(folder, left, right, rig_from_dict(rig), body.fps,
                                     (body.top, body.bottom, body.angle_deg))
             except (CaptureError, ValueError) as exc:
                 raise HTTPException(400, f"not a usable capture: {exc}") from exc
@@ -903,38 +903,6 @@ def csv_row(s: dict[str, Any], res: dict[str, Any] | None, player: str) -> list[
     row += [round(b["xyz"][0], 4) if b else "", round(b["xyz"][1], 4) if b else "",
             b["frame"] if b else "", " | ".join((res or {}).get("warnings", []))]
     return row
-
-
-def build_video_capture(folder: Path, left: Path, right: Path, rig: dict[str, Any],
-                        fps: float | None, serve: tuple[float | None, ...]) -> None:
-    """A capture folder (FORMATS.md) around two video files and a rig."""
-    import cv2
-
-    from spinscope.capture import CaptureMeta, ServeInfo, write_capture_json
-    from spinscope.rig import rig_from_dict
-
-    folder.mkdir(parents=True)
-    counts, rates = [], []
-    for view, src in (("left", left), ("right", right)):
-        dest = folder / f"{view}{src.suffix.lower()}"
-        shutil.copyfile(src, dest)
-        vc = cv2.VideoCapture(str(dest))
-        if not vc.isOpened():
-            raise CaptureError(f"{src.name}: OpenCV cannot open it as a video")
-        counts.append(int(vc.get(cv2.CAP_PROP_FRAME_COUNT)))
-        rates.append(float(vc.get(cv2.CAP_PROP_FPS)))
-        vc.release()
-    if counts[0] != counts[1]:
-        raise CaptureError(f"the left video has {counts[0]} frames, the right {counts[1]}")
-    rate = fps or rates[0]
-    if not rate or rate <= 0:
-        raise CaptureError("the videos do not say their frame rate: pass fps")
-    top, bottom, angle = serve
-    info = ServeInfo(top, bottom, angle or 0.0) if top is not None and bottom is not None \
-        else None
-    meta = CaptureMeta(fps=rate, frame_count=counts[0], left=f"left{left.suffix.lower()}",
-                       right=f"right{right.suffix.lower()}", rig="rig.json", serve=info)
-    write_capture_json(folder, meta, rig_from_dict(rig))
 
 
 def _safe_extract(zpath: Path, dest: Path, max_bytes: int) -> Path:
