@@ -158,6 +158,27 @@ def augment_crops(x: np.ndarray, lab: np.ndarray, rng: np.random.Generator
 # Training
 
 
+def run_budget(net: torch.nn.Module, opt: torch.optim.Optimizer, step: Any, minutes: float,
+               name: str, lr: float = 3e-3) -> tuple[int, float]:
+    """Train with ``step()`` (one batch, returns its loss) for ``minutes`` of wall
+    clock, the learning rate on a cosine from ``lr`` to 0; returns (steps, seconds)."""
+    def scheduled(frac: float) -> float:
+        for g in opt.param_groups:
+            g["lr"] = lr * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+        return float(step())
+
+    net.train()
+    steps = budget_steps(scheduled, minutes)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        loss = scheduled(k / steps)
+        if k % 100 == 0:
+            print(f"  {name} step {k}/{steps} loss {loss:.4f} "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    net.eval()
+    return steps, round(time.perf_counter() - t0, 1)
+
+
 def budget_steps(step: Any, minutes: float, probe: int = 6) -> int:
     """Steps that fit ``minutes`` of wall clock, from a few timed steps."""
     t0 = time.perf_counter()
@@ -177,9 +198,7 @@ def train_stage2(data: dict[str, np.ndarray], minutes: float, init: Path | None,
     crops, labs = data["s2_crop"], data["s2_lab"]
     n = len(labs)
 
-    def step(frac: float) -> float:
-        for g in opt.param_groups:
-            g["lr"] = 3e-3 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+    def step() -> float:
         idx = rng.integers(0, n, batch)
         x, lab = augment_crops(crops[idx], labs[idx], rng)
         xt, lt = torch.from_numpy(x), torch.from_numpy(lab)
@@ -192,17 +211,8 @@ def train_stage2(data: dict[str, np.ndarray], minutes: float, init: Path | None,
         opt.step()
         return float(loss.detach())
 
-    net.train()
-    steps = budget_steps(step, minutes)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        loss = step(k / steps)
-        if k % 100 == 0:
-            print(f"  stage 2 step {k}/{steps} loss {loss:.4f} "
-                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    net.eval()
-    return net, {"steps": steps, "batch": batch, "samples": n,
-                 "seconds": round(time.perf_counter() - t0, 1),
+    steps, seconds = run_budget(net, opt, step, minutes, "stage 2")
+    return net, {"steps": steps, "batch": batch, "samples": n, "seconds": seconds,
                  "initialised_from": str(init) if init else None}
 
 
@@ -219,9 +229,7 @@ def train_stage1(data: dict[str, np.ndarray], minutes: float, init: Path | None,
     h2, w2 = H8 // 2, W8 // 2
     targets = [stage1_targets(data["s1_lab"][i], (h2, w2)) for i in range(n)]
 
-    def step(frac: float) -> float:
-        for g in opt.param_groups:
-            g["lr"] = 3e-3 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+    def step() -> float:
         idx = rng.integers(0, n, batch)
         x = inputs[idx].astype(np.float32)
         heat = np.stack([targets[i]["heat"] for i in idx])
@@ -254,17 +262,8 @@ def train_stage1(data: dict[str, np.ndarray], minutes: float, init: Path | None,
         opt.step()
         return float(loss.detach())
 
-    net.train()
-    steps = budget_steps(step, minutes)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        loss = step(k / steps)
-        if k % 100 == 0:
-            print(f"  stage 1 step {k}/{steps} loss {loss:.4f} "
-                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    net.eval()
-    return net, {"steps": steps, "batch": batch, "samples": n,
-                 "seconds": round(time.perf_counter() - t0, 1)}
+    steps, seconds = run_budget(net, opt, step, minutes, "stage 1")
+    return net, {"steps": steps, "batch": batch, "samples": n, "seconds": seconds}
 
 
 def build_stage1_inputs(data: dict[str, np.ndarray]) -> np.ndarray:

@@ -26,7 +26,6 @@ training and the runtime cannot drift apart.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -46,7 +45,7 @@ from spinscope.pipeline.detection import (
     register,
 )
 
-from .onnx_models import ModelError, OnnxModel
+from .onnx_models import ModelError, OnnxModel, read_model_json
 
 FloatArray = NDArray[np.float32]
 MODEL_FORMAT = "spinscope-detector/1"
@@ -260,14 +259,9 @@ def decode_stage2(out: FloatArray, M: NDArray[np.float64], in_size: int,
 
 def read_card(model_dir: Path) -> dict[str, Any]:
     path = model_dir / "model.json"
-    if not path.is_file():
-        raise ModelError(f"{path} does not exist: the learned detector needs model.json, "
-                         f"ball.onnx and markers.onnx in {model_dir} (train them with "
-                         f"`make models`, or pass --detector classical)")
-    try:
-        card = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"{path}: not valid JSON ({exc})") from exc
+    card = read_model_json(path, f"the learned detector needs model.json, ball.onnx and "
+                                 f"markers.onnx in {model_dir} (train them with `make "
+                                 f"models`, or pass --detector classical)")
     if card.get("format") != MODEL_FORMAT:
         raise ModelError(f"{path}: 'format' must be {MODEL_FORMAT!r}, got {card.get('format')!r}")
     for key in ("downscale", "crop_size", "crop_scale"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,17 @@ from numpy.typing import NDArray
 
 class ModelError(ValueError):
     """A model file that is missing, damaged or of the wrong shape."""
+
+
+def read_model_json(path: Path, missing_hint: str) -> Any:
+    """A model folder's JSON file; :class:`ModelError` when missing (with the hint)
+    or not valid JSON."""
+    if not path.is_file():
+        raise ModelError(f"{path} does not exist: {missing_hint}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"{path}: not valid JSON ({exc})") from exc
 
 
 class OnnxModel:

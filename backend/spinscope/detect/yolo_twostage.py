@@ -15,7 +15,6 @@ y = y1 + y_crop·h/s (thesis eqs. 3-1, 3-2).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,20 +31,14 @@ from spinscope.pipeline.detection import (
     register,
 )
 
-from .onnx_models import ModelError, OnnxModel
+from .onnx_models import ModelError, OnnxModel, read_model_json
 from .yolo import decode_detect, decode_segment, letterbox, mask_centre
 
 
 def read_classes(path: Path) -> dict[str, Any]:
     """Read and check ``classes.json``; raises :class:`ModelError` naming the field."""
-    if not path.is_file():
-        raise ModelError(f"{path} does not exist: it names the class ids of the two models, "
-                         f'e.g. {{"detect": {{"ball": 0}}, "segment": {{"ball": 0, "dot": 1, '
-                         f'"x": 2}}}}')
-    try:
-        obj = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"{path}: not valid JSON ({exc})") from exc
+    obj = read_model_json(path, 'it names the class ids of the two models, e.g. {"detect": '
+                                '{"ball": 0}, "segment": {"ball": 0, "dot": 1, "x": 2}}')
     for stage, names in (("detect", ("ball",)), ("segment", ("ball", "dot", "x"))):
         if not isinstance(obj.get(stage), dict):
             raise ModelError(f"{path}: missing object '{stage}' with class ids")

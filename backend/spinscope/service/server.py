@@ -103,18 +103,27 @@ def prepare_data(settings: Settings) -> None:
               f"it is shown only once (set SPINSCOPE_ADMIN_PASSWORD to choose it)", flush=True)
 
 
+def _start(a: argparse.Namespace) -> Settings | None:
+    """Settings from the command line, logging, and a ready data directory
+    (None after printing what is wrong with the settings)."""
+    try:
+        settings = settings_from_args(a)
+    except SettingsError as exc:
+        print(f"spinscope: error: {exc}", file=sys.stderr)
+        return None
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    prepare_data(settings)
+    return settings
+
+
 def cmd_serve(a: argparse.Namespace) -> int:
     import uvicorn
 
     from .api import create_app
 
-    try:
-        settings = settings_from_args(a)
-    except SettingsError as exc:
-        print(f"spinscope: error: {exc}", file=sys.stderr)
+    settings = _start(a)
+    if settings is None:
         return 2
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    prepare_data(settings)
     pool = WorkerPool(settings, settings.workers)
     pool.start()
     print(f"spinscope: API on http://{settings.host}:{settings.port}/ (docs /api/docs), "
@@ -128,13 +137,9 @@ def cmd_serve(a: argparse.Namespace) -> int:
 
 
 def cmd_worker(a: argparse.Namespace) -> int:
-    try:
-        settings = settings_from_args(a)
-    except SettingsError as exc:
-        print(f"spinscope: error: {exc}", file=sys.stderr)
+    settings = _start(a)
+    if settings is None:
         return 2
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    prepare_data(settings)
     if settings.workers <= 1:
         from .worker import worker_main
 
