@@ -10,7 +10,8 @@ without, and turns them into
   centre and radius in frame pixels (or none);
 * stage-2 samples: 128 × 128 crops around a jittered ball position (the error
   stage 1 or tracking makes), with the ball's mid-exposure centre and radius
-  and the dot / X centres in crop pixels, or empty crops.
+  and the dot / X centres in crop pixels, or empty crops — random ones and
+  hard negatives on the person's head, hands and feet and on the orange box.
 
 Labels come from the simulator's flight and the true rig, never from a
 detector. Crops and inputs go through ``spinscope.detect.learned``'s own
@@ -20,6 +21,7 @@ preprocessing so training and runtime cannot drift apart.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -27,9 +29,10 @@ from typing import Any
 import numpy as np
 
 from spinscope.detect.learned import ViewBackground, extract_crop, shrink
-from spinscope.sim import machine
+from spinscope.rig import project
+from spinscope.sim import machine, scene
 from spinscope.sim.physics import FlightParams
-from spinscope.sim.render import Appearance
+from spinscope.sim.render import Appearance, person_polygons
 from spinscope.sim.scene import RigPlacement
 from spinscope.sim.simulate import SimConfig, ViewRenderer, image_truth, plan_flight, true_rig
 
@@ -98,12 +101,51 @@ def _crop_label(lab: dict[str, Any] | None, M: np.ndarray) -> np.ndarray:
     return out
 
 
+def distractor_spots(config: SimConfig, rig: Any, view: str, i: int
+                     ) -> list[tuple[float, float, float]]:
+    """``(u, v, r_px)`` of the ball-like things in a frame that are not the
+    ball: the walking person's head, hands and feet, and the orange box —
+    where a detector's false balls come from (hard negatives for stage 2)."""
+    spots: list[tuple[float, float, float]] = []
+    if config.appearance.distractor:
+        for poly in person_polygons(i / config.fps, rig, view):
+            pts = poly.astype(float) / 16.0
+            if len(pts) == 4:  # a limb or the torso: its two ends, half its width
+                r = 0.5 * float(np.linalg.norm(pts[1] - pts[0]))
+                spots += [(*((pts[0] + pts[1]) / 2), r), (*((pts[2] + pts[3]) / 2), r)]
+            else:  # the head
+                r = 0.5 * float(np.ptp(pts, axis=0).min())
+                spots.append((*pts.mean(0), r))
+    spots = [(u, v, float(np.clip(r, 3.0, 40.0))) for u, v, r in spots]
+    if config.appearance.orange_object:
+        lo, hi = scene.ORANGE_BOX
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        px = project(rig, corners, view)  # type: ignore[arg-type]
+        if np.all(np.isfinite(px)):
+            ext = px.max(0) - px.min(0)
+            spots.append((*px.mean(0), float(np.clip(ext.min() / 2, 3.0, 40.0))))
+    W, H = rig.image_size
+    return [(float(u), float(v), r) for u, v, r in spots if 0 <= u < W and 0 <= v < H]
+
+
 def crops_for(frame: np.ndarray, lab: dict[str, Any] | None, rng: np.random.Generator,
-              n_ball: int) -> list[tuple[np.ndarray, np.ndarray]]:
+              n_ball: int, spots: Sequence[tuple[float, float, float]] = ()
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Stage-2 samples of one labelled frame: ``n_ball`` crops around a jittered
     ball position (the error stage 1 or tracking makes; 12 % far off, as at a
-    bounce) and one ball-sized crop elsewhere."""
+    bounce), one ball-sized crop elsewhere and, where there are distractor
+    ``spots`` away from the ball, one crop on one of them at the size stage 1
+    would propose (its own, or a ball's)."""
     out = []
+    away = [sp for sp in spots if lab is None or
+            math.hypot(sp[0] - lab["u"], sp[1] - lab["v"]) > lab["r"] + 2.5 * sp[2]]
+    if away:
+        u, v, r = away[int(rng.integers(len(away)))]
+        r_est = r * math.exp(rng.normal(0, 0.3)) if rng.random() < 0.6 else rng.uniform(4, 16)
+        u, v = u + rng.normal(0, 0.3) * r, v + rng.normal(0, 0.3) * r
+        crop, M = extract_crop(frame, u, v, max(CROP_SCALE * 2 * r_est, 16.0), CROP_SIZE)
+        out.append((crop, _crop_label(None, M)))
     H, W = frame.shape[:2]
     if lab is not None:
         for _ in range(n_ball):
@@ -155,7 +197,8 @@ def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
             s1_bg.append(bg.small.astype(np.float16))
             s1_mean.append(bg.mean)
             s1_lab.append([1.0, lab["u"], lab["v"], lab["r"]] if lab else [0.0, 0, 0, 0])
-            for crop, clab in crops_for(frame, lab, rng, crops_per_ball):
+            spots = distractor_spots(config, rig, view, int(i))
+            for crop, clab in crops_for(frame, lab, rng, crops_per_ball, spots):
                 s2_crop.append(crop)
                 s2_lab.append(clab)
     if not s1_small:

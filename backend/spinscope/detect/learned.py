@@ -17,8 +17,9 @@ mapped back to frame pixels by the crop's affine transform (thesis eqs.
 
 Tracking: where a view's ball was found in the previous frame, stage 2 runs
 on a window at the constant-velocity prediction and stage 1 is skipped; when
-that finds no ball, stage 1 searches the whole frame. Both views (and all of a
-view's stage-1 candidates) go through onnxruntime in one batch.
+that finds no ball, stage 1 searches the whole frame. The two views run in
+parallel on two threads (faster here than batching them into one run); all of
+a view's stage-1 candidates go through stage 2 in one batch.
 
 The preprocessing functions here are also what ``models/train`` uses, so the
 training and the runtime cannot drift apart.
@@ -27,7 +28,9 @@ training and the runtime cannot drift apart.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,28 +82,51 @@ class ViewBackground:
                          for s, m in zip(samples_small, means, strict=True)])
         return ViewBackground(np.median(norm, axis=0).astype(np.float32), target)
 
+    def chw_scaled(self) -> FloatArray:
+        """The background channel-first over ``DIFF_SCALE`` (computed once)."""
+        cached: FloatArray | None = self.__dict__.get("_chw")
+        if cached is None:
+            cached = np.ascontiguousarray(np.moveaxis(self.small, -1, 0),
+                                          np.float32) / np.float32(DIFF_SCALE)
+            object.__setattr__(self, "_chw", cached)
+        return cached
+
 
 def shrink(frame: NDArray[np.uint8], downscale: int) -> NDArray[np.uint8]:
+    """Area-average ``downscale`` × smaller. A power of two goes in 2× steps,
+    which OpenCV does ~6× faster than one 4× area resize (the mean of 2 × 2
+    means is the 4 × 4 mean, up to uint8 rounding in between)."""
     H, W = frame.shape[:2]
-    return np.asarray(cv2.resize(frame, (W // downscale, H // downscale),
-                                 interpolation=cv2.INTER_AREA), np.uint8)
+    out: NDArray[Any] = frame
+    f = downscale
+    while f % 2 == 0 and f > 1 and out.shape[0] % 2 == 0 and out.shape[1] % 2 == 0:
+        out = cv2.resize(out, (out.shape[1] // 2, out.shape[0] // 2),
+                         interpolation=cv2.INTER_AREA)
+        f //= 2
+    if f > 1 or out.shape[:2] != (H // downscale, W // downscale):
+        out = cv2.resize(frame, (W // downscale, H // downscale), interpolation=cv2.INTER_AREA)
+    return np.asarray(out, np.uint8)
 
 
 def padded_shape(h: int, w: int, multiple: int = 8) -> tuple[int, int]:
     return -(-h // multiple) * multiple, -(-w // multiple) * multiple
 
 
-def stage1_input(small: NDArray[np.uint8], bg: ViewBackground) -> FloatArray:
+def stage1_input(small: NDArray[np.uint8], bg: ViewBackground,
+                 out: FloatArray | None = None) -> FloatArray:
     """(6, H8, W8) network input: the shrunk frame and its flicker-normalised
-    difference from the background, zero-padded to a multiple of 8."""
+    difference from the background, zero-padded to a multiple of 8. Written
+    into ``out`` (zeros of that shape) when given."""
     gain = (bg.mean / channel_means(small)).astype(np.float32)
-    f = small.astype(np.float32)
-    diff = np.clip((f * gain - bg.small) / DIFF_SCALE, -3.0, 3.0)
     h, w = small.shape[:2]
     H8, W8 = padded_shape(h, w)
-    x = np.zeros((6, H8, W8), np.float32)
-    x[:3, :h, :w] = np.moveaxis(f / 255.0, -1, 0)
-    x[3:, :h, :w] = np.moveaxis(diff, -1, 0)
+    x = np.zeros((6, H8, W8), np.float32) if out is None else out
+    chw = np.moveaxis(small, -1, 0)
+    np.multiply(chw, np.float32(1.0 / 255.0), out=x[:3, :h, :w])
+    diff = x[3:, :h, :w]
+    np.multiply(chw, (gain / np.float32(DIFF_SCALE))[:, None, None], out=diff)
+    diff -= bg.chw_scaled()
+    np.clip(diff, -3.0, 3.0, out=diff)
     return x
 
 
@@ -270,6 +296,20 @@ def read_card(model_dir: Path) -> dict[str, Any]:
     return card
 
 
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _view_pool() -> ThreadPoolExecutor:
+    """One process-wide pair of threads for the two views (onnxruntime, OpenCV
+    and NumPy release the GIL in the heavy calls)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(2, thread_name_prefix="spinscope-view")
+        return _POOL
+
+
 @dataclass
 class _Track:
     index: int
@@ -294,8 +334,14 @@ class LearnedDetector:
         self.downscale = int(self.card["downscale"])
         self.crop_size = int(self.card["crop_size"])
         self.crop_scale = float(self.card["crop_scale"])
-        self.ball = OnnxModel(d / "ball.onnx", outputs=1, threads=threads)
-        self.markers = OnnxModel(d / "markers.onnx", outputs=1, threads=threads)
+        # Two views in parallel, each onnxruntime run on its own thread, beat
+        # both views batched into one run on two threads (7 vs 12 ms per
+        # ball-less frame pair, 2 cores): the stage-1 net is too small to keep
+        # two threads busy inside one run.
+        self.parallel = threads >= 2
+        per_run = 1 if self.parallel else max(threads, 1)
+        self.ball = OnnxModel(d / "ball.onnx", outputs=1, threads=per_run)
+        self.markers = OnnxModel(d / "markers.onnx", outputs=1, threads=per_run)
         self._check_shapes(d)
         self.conf = conf
         self.max_candidates = max_candidates
@@ -304,7 +350,8 @@ class LearnedDetector:
         self.min_radius_px = min_radius_px
         self.backgrounds: dict[str, ViewBackground] = {}
         self.tracks: dict[str, _Track | None] = {"left": None, "right": None}
-        self.stats = {"stage1_views": 0, "stage2_crops": 0, "tracked_views": 0}
+        self.stats_by_view = {v: {"stage1_views": 0, "stage2_crops": 0, "tracked_views": 0}
+                              for v in ("left", "right")}
 
     def _check_shapes(self, d: Path) -> None:
         ins1 = self.ball.input_shape
@@ -332,40 +379,48 @@ class LearnedDetector:
                ) -> tuple[ViewDetection, ViewDetection]:
         if not self.backgrounds:
             raise RuntimeError("learned detector: prepare() was not called")
-        frames = {"left": left, "right": right}
-        found: dict[str, list[CropFinding]] = {"left": [], "right": []}
-        # 1) tracked views: one stage-2 window each, batched.
-        preds = {v: self._predict(v, index) for v in ("left", "right")}
-        tracked = [v for v in ("left", "right") if preds[v] is not None]
-        if tracked:
-            jobs = [(v, *preds[v]) for v in tracked]  # type: ignore[misc]
-            for job, f in zip(jobs, self._stage2(frames, jobs), strict=True):
-                if f.ball is not None and f.touches_border:
-                    f = self._stage2(frames, [(job[0], f.ball[0], f.ball[1], job[3])])[0]
-                if self._plausible(f, job[3]):
-                    found[job[0]] = [f]
-                    self.stats["tracked_views"] += 1
-        # 2) stage 1 on the whole frame where nothing is tracked — and every
-        #    few frames anyway, so a track on the wrong thing cannot hide the ball.
-        search = [v for v in ("left", "right") if not found[v] or
-                  index % self.redetect_every == 0]
-        if search:
-            cands = self._stage1(frames, search)
-            jobs = [(v, u, vv, r) for v in search for (u, vv, r, _s) in cands[v]
-                    if not any(math.hypot(u - f.ball[0], vv - f.ball[1]) < 2 * f.ball[2]
-                               for f in found[v] if f.ball is not None)]
-            results = self._stage2(frames, jobs) if jobs else []
-            for job, f in zip(jobs, results, strict=True):
-                if self._plausible(f, job[3]):
-                    found[job[0]].append(f)
-        out = {}
-        for v in ("left", "right"):
-            views = self._dedupe([self._to_view(f) for f in found[v]])
-            views.sort(key=lambda d: -(d.ball.score if d.ball else 0.0))
-            self._update_track(v, index, views[0] if views else None)
-            out[v] = ViewDetection(views[0].ball, views[0].markers, tuple(views[1:])) \
-                if views else ViewDetection()
-        return out["left"], out["right"]
+        if self.parallel:
+            pool = _view_pool()
+            futures = [pool.submit(self._detect_view, v, index, f)
+                       for v, f in (("left", left), ("right", right))]
+            out = [f.result() for f in futures]
+            return out[0], out[1]
+        return self._detect_view("left", index, left), self._detect_view("right", index, right)
+
+    def _detect_view(self, view: str, index: int, frame: Image) -> ViewDetection:
+        """One view of one frame (views are independent: they run in parallel)."""
+        stats = self.stats_by_view[view]
+        found: list[CropFinding] = []
+        # 1) tracked: one stage-2 window at the predicted position.
+        pred = self._predict(view, index)
+        if pred is not None:
+            f = self._stage2(frame, [pred], stats)[0]
+            if f.ball is not None and f.touches_border:
+                f = self._stage2(frame, [(f.ball[0], f.ball[1], pred[2])], stats)[0]
+            if self._plausible(f, pred[2]):
+                found = [f]
+                stats["tracked_views"] += 1
+        # 2) stage 1 on the whole frame when nothing is tracked — and every few
+        #    frames anyway, so a track on the wrong thing cannot hide the ball.
+        if not found or index % self.redetect_every == 0:
+            jobs = [(u, v, r) for (u, v, r, _s) in self._stage1(view, frame, stats)
+                    if not any(math.hypot(u - f.ball[0], v - f.ball[1]) < 2 * f.ball[2]
+                               for f in found if f.ball is not None)]
+            for job, f in zip(jobs, self._stage2(frame, jobs, stats) if jobs else [],
+                              strict=True):
+                if self._plausible(f, job[2]):
+                    found.append(f)
+        views = self._dedupe([self._to_view(f) for f in found])
+        views.sort(key=lambda d: -(d.ball.score if d.ball else 0.0))
+        self._update_track(view, index, views[0] if views else None)
+        return ViewDetection(views[0].ball, views[0].markers, tuple(views[1:])) \
+            if views else ViewDetection()
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Work done so far, both views together."""
+        return {k: self.stats_by_view["left"][k] + self.stats_by_view["right"][k]
+                for k in self.stats_by_view["left"]}
 
     def _plausible(self, f: CropFinding, r_expected: float) -> bool:
         """A ball of the size the crop was made for, confidently segmented."""
@@ -390,26 +445,26 @@ class LearnedDetector:
             du, dv = b.u - prev.u, b.v - prev.v
         self.tracks[view] = _Track(index, b.u, b.v, b.radius_px, du, dv)
 
-    def _stage1(self, frames: dict[str, Image], views: list[str]
-                ) -> dict[str, list[tuple[float, float, float, float]]]:
-        smalls = [shrink(frames[v], self.downscale) for v in views]
-        x = np.stack([stage1_input(s, self.backgrounds[v]) for s, v in
-                      zip(smalls, views, strict=True)])
+    def _stage1(self, view: str, frame: Image, stats: dict[str, int]
+                ) -> list[tuple[float, float, float, float]]:
+        small = shrink(frame, self.downscale)
+        x = stage1_input(small, self.backgrounds[view])[None]
         (out,) = self.ball.run(x)
-        self.stats["stage1_views"] += len(views)
-        return {v: decode_stage1(out[k], self.downscale, self.conf, self.max_candidates,
-                                 smalls[k].shape[:2]) for k, v in enumerate(views)}
+        stats["stage1_views"] += 1
+        return decode_stage1(out[0], self.downscale, self.conf, self.max_candidates,
+                             small.shape[:2])
 
-    def _stage2(self, frames: dict[str, Image],
-                jobs: list[tuple[str, float, float, float]]) -> list[CropFinding]:
+    def _stage2(self, frame: Image, jobs: Sequence[tuple[float, float, float]],
+                stats: dict[str, int]) -> list[CropFinding]:
+        """All of a view's windows ``(u, v, r)`` in one onnxruntime call."""
         crops, Ms = [], []
-        for v, u, vv, r in jobs:
+        for u, v, r in jobs:
             side = max(self.crop_scale * 2.0 * max(r, 2.0), 16.0)
-            c, M = extract_crop(frames[v], u, vv, side, self.crop_size)
+            c, M = extract_crop(frame, u, v, side, self.crop_size)
             crops.append(c)
             Ms.append(M)
         (out,) = self.markers.run(stage2_input(crops))
-        self.stats["stage2_crops"] += len(jobs)
+        stats["stage2_crops"] += len(jobs)
         return [decode_stage2(out[k], Ms[k], self.crop_size) for k in range(len(jobs))]
 
     @staticmethod

@@ -42,6 +42,10 @@ class OnnxModel:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
+        # The detector alternates between two sessions; threads that spin-wait
+        # after a run steal the cores from the other session (measured: the
+        # stage-1 run took 2× as long with spinning on).
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3
         try:
             self.session = ort.InferenceSession(str(self.path), opts,
