@@ -1,6 +1,7 @@
 """Accuracy of `spinscope analyze` against the simulator's truth.
 
     python bench/accuracy.py [--tier clean|hard|all] [--detector NAME] [--only NAME]
+                             [--keep DIR]
 
 Simulates a fixed, seeded set of serves, runs the pipeline on each capture
 folder (the same code path as `spinscope analyze`) and prints, per segment, the
@@ -120,18 +121,35 @@ def axis_error_deg(a: list[float] | None, b: list[float] | None) -> float:
     return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(np.dot(a, b))))
 
 
-def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
-             single_view: bool = True) -> list[dict]:
+def simulated(case: Case, seed: int, frames: int, root: Path, keep: bool
+              ) -> dict | None:
+    """The case's truth, simulating its capture into ``root`` unless ``keep``
+    finds one there made from the same configuration."""
     cap_dir = root / case.name
     config = config_for(case, seed, frames)
-    t0 = time.perf_counter()
+    stamp = root / f"{case.name}.config"
+    truth_path = root / f"{case.name}.truth.json"
+    if keep and stamp.is_file() and stamp.read_text() == repr(config) and \
+            truth_path.is_file() and (cap_dir / "capture.json").is_file():
+        return dict(json.loads(truth_path.read_text()))
     try:
         sim = simulate_capture(cap_dir, config, workers=2)
     except ValueError as exc:  # the machine cannot serve it: say so, do not crash
         print(f"  {case.name}: cannot simulate ({exc})", file=sys.stderr)
+        return None
+    if keep:  # simulate_capture wrote the truth beside the capture
+        stamp.write_text(repr(config))
+    return dict(sim.truth)
+
+
+def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
+             single_view: bool = True, keep: bool = False) -> list[dict]:
+    cap_dir = root / case.name
+    t0 = time.perf_counter()
+    truth = simulated(case, seed, frames, root, keep)
+    if truth is None:
         return []
     t_sim = time.perf_counter() - t0
-    truth = sim.truth
     rows = []
     t1 = time.perf_counter()
     try:
@@ -165,8 +183,9 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
             "markers_used": ms.get("markers_used"), "residual_deg": ms.get("residual_deg"),
             "warnings": res.get("warnings", []),
         })
-    shutil.rmtree(cap_dir, ignore_errors=True)
-    (root / f"{case.name}.truth.json").unlink(missing_ok=True)
+    if not keep:
+        shutil.rmtree(cap_dir, ignore_errors=True)
+        (root / f"{case.name}.truth.json").unlink(missing_ok=True)
     return rows
 
 
@@ -219,8 +238,13 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     ap.add_argument("--both-views-only", action="store_true",
                     help="use only markers seen by both cameras (the thesis's rule)")
+    ap.add_argument("--keep", type=Path, metavar="DIR",
+                    help="keep the simulated captures in DIR and reuse them on later runs "
+                         "(~1 GB per case; for comparing detectors or models)")
     a = ap.parse_args()
-    root = Path(tempfile.mkdtemp(prefix="spinscope-acc-"))
+    keep = a.keep is not None
+    root = a.keep if keep else Path(tempfile.mkdtemp(prefix="spinscope-acc-"))
+    root.mkdir(parents=True, exist_ok=True)
     tiers = []
     if a.tier in ("clean", "all"):
         tiers.append(("clean tier", CLEAN, {"rate_med": 0.1, "rate_p90": 0.5, "axis_med": 1,
@@ -236,7 +260,7 @@ def main() -> None:
                 if a.only and a.only not in case.name:
                     continue
                 got = run_case(case, seed, a.frames, root, a.detector,
-                               single_view=not a.both_views_only)
+                               single_view=not a.both_views_only, keep=keep)
                 rows.extend(got)
                 print(f"  {case.name}: sim {got[0]['t_sim']:.0f} s, analyze "
                       f"{got[0]['t_an']:.1f} s" if got else f"  {case.name}: no segments",
@@ -245,7 +269,8 @@ def main() -> None:
                 report(f"{title} ({a.detector} detector)", rows, targets)
                 everything[title] = rows
     finally:
-        shutil.rmtree(root, ignore_errors=True)
+        if not keep:
+            shutil.rmtree(root, ignore_errors=True)
     if a.json:
         a.json.write_text(json.dumps(everything, indent=1, default=str))
 
