@@ -193,3 +193,39 @@ def test_shrink_and_frame_mapping() -> None:
     sx, sy = (small * xs).sum() / small.sum(), (small * ys).sum() / small.sum()
     u, v = small_to_frame(sx, sy, 4)
     assert math.hypot(u - 801.0, v - 333.0) < 0.05
+
+
+@pytest.mark.skipif(not (DEFAULT_MODEL_DIR / "model.json").exists(),
+                    reason="no trained models in models/spinscope")
+def test_ball_centre_outside_the_frame_is_not_a_ball() -> None:
+    from spinscope.detect.learned import CropFinding
+
+    det = LearnedDetector()
+    frame = np.zeros((1080, 1440, 3), np.uint8)
+    inside = CropFinding((700.0, 1075.0, 10.0, 0.9), (), False)
+    below = CropFinding((700.0, 1090.0, 10.0, 0.9), (), False)
+    left = CropFinding((-3.0, 500.0, 10.0, 0.9), (), False)
+    assert det._plausible(inside, 10.0, frame)
+    assert not det._plausible(below, 10.0, frame)
+    assert not det._plausible(left, 10.0, frame)
+    assert not det._plausible(inside, 40.0, frame)  # not the size the crop was made for
+
+
+def test_views_in_parallel_match_views_one_after_the_other() -> None:
+    if not (DEFAULT_MODEL_DIR / "model.json").exists():
+        pytest.skip("no trained models in models/spinscope")
+    from spinscope.sim.simulate import SimConfig, render_frames
+
+    frames = [(a, b) for _i, a, b in render_frames(SimConfig(top=7, bottom=3, frames=60,
+                                                                seed=5))]
+    out = []
+    for threads in (2, 1):
+        det = LearnedDetector(threads=threads)
+        det.prepare([f[0] for f in frames[::5]], [f[1] for f in frames[::5]])
+        out.append([det.detect(i, a, b) for i, (a, b) in enumerate(frames)])
+    assert sum(d.ball is not None for pair in out[0] for d in pair) >= 40
+    for p, s in zip(out[0], out[1], strict=True):
+        for dp, ds in zip(p, s, strict=True):
+            assert (dp.ball is None) == (ds.ball is None)
+            if dp.ball is not None and ds.ball is not None:
+                assert abs(dp.ball.u - ds.ball.u) < 1e-3 and abs(dp.ball.v - ds.ball.v) < 1e-3

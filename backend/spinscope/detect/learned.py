@@ -397,7 +397,7 @@ class LearnedDetector:
             f = self._stage2(frame, [pred], stats)[0]
             if f.ball is not None and f.touches_border:
                 f = self._stage2(frame, [(f.ball[0], f.ball[1], pred[2])], stats)[0]
-            if self._plausible(f, pred[2]):
+            if self._plausible(f, pred[2], frame):
                 found = [f]
                 stats["tracked_views"] += 1
         # 2) stage 1 on the whole frame when nothing is tracked — and every few
@@ -408,7 +408,7 @@ class LearnedDetector:
                                for f in found if f.ball is not None)]
             for job, f in zip(jobs, self._stage2(frame, jobs, stats) if jobs else [],
                               strict=True):
-                if self._plausible(f, job[2]):
+                if self._plausible(f, job[2], frame):
                     found.append(f)
         views = self._dedupe([self._to_view(f) for f in found])
         views.sort(key=lambda d: -(d.ball.score if d.ball else 0.0))
@@ -422,9 +422,14 @@ class LearnedDetector:
         return {k: self.stats_by_view["left"][k] + self.stats_by_view["right"][k]
                 for k in self.stats_by_view["left"]}
 
-    def _plausible(self, f: CropFinding, r_expected: float) -> bool:
-        """A ball of the size the crop was made for, confidently segmented."""
+    def _plausible(self, f: CropFinding, r_expected: float, frame: Image) -> bool:
+        """A ball of the size the crop was made for, confidently segmented, with
+        its centre inside the frame (a ball half out of the picture has no
+        centre worth measuring)."""
         if f.ball is None or f.ball[3] < self.conf or f.ball[2] < self.min_radius_px:
+            return False
+        u, v = f.ball[0], f.ball[1]
+        if not (-0.5 <= u <= frame.shape[1] - 0.5 and -0.5 <= v <= frame.shape[0] - 0.5):
             return False
         return 0.4 <= f.ball[2] / max(r_expected, 1.0) <= 2.5
 
