@@ -229,3 +229,25 @@ def test_views_in_parallel_match_views_one_after_the_other() -> None:
             assert (dp.ball is None) == (ds.ball is None)
             if dp.ball is not None and ds.ball is not None:
                 assert abs(dp.ball.u - ds.ball.u) < 1e-3 and abs(dp.ball.v - ds.ball.v) < 1e-3
+
+
+def test_training_data_has_hard_negatives_on_the_person_and_the_box() -> None:
+    sys.path.insert(0, str(REPO / "models" / "train"))
+    import simdata
+
+    from spinscope.sim.render import Appearance
+    from spinscope.sim.simulate import SimConfig, true_rig
+
+    config = SimConfig(frames=200, appearance=Appearance(distractor=True, orange_object=True))
+    rig = true_rig(config)
+    spots = simdata.distractor_spots(config, rig, "left", 100)
+    W, H = rig.image_size
+    assert len(spots) >= 2  # the person's parts and the box are in view
+    assert all(0 <= u < W and 0 <= v < H and 3 <= r <= 40 for u, v, r in spots)
+    assert simdata.distractor_spots(SimConfig(frames=200), rig, "left", 100) == []
+    frame = np.zeros((H, W, 3), np.uint8)
+    rng = np.random.default_rng(0)
+    lab = {"u": 100.0, "v": 100.0, "r": 8.0, "dot": (100.0, 98.0, 0.9), "x": (0, 0, -0.9)}
+    out = simdata.crops_for(frame, lab, rng, 2, spots)
+    assert len(out) == 4  # a hard negative, two on the ball, one random empty crop
+    assert out[0][1][0] == 0 and out[1][1][0] == 1 and out[-1][1][0] == 0
