@@ -132,6 +132,8 @@ def simulated(case: Case, seed: int, frames: int, root: Path, keep: bool
     if keep and stamp.is_file() and stamp.read_text() == repr(config) and \
             truth_path.is_file() and (cap_dir / "capture.json").is_file():
         return dict(json.loads(truth_path.read_text()))
+    shutil.rmtree(cap_dir, ignore_errors=True)  # a stale or half-written one
+    stamp.unlink(missing_ok=True)
     try:
         sim = simulate_capture(cap_dir, config, workers=2)
     except ValueError as exc:  # the machine cannot serve it: say so, do not crash
