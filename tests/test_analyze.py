@@ -131,3 +131,56 @@ def test_missing_learned_model_is_a_clear_error(serve, tmp_path, capsys):
     cap, _ = serve
     _fails_cleanly(capsys, ["analyze", str(cap), "--detector", "yolo11", "--model-dir",
                             str(tmp_path / "nowhere")], "classes.json does not exist")
+
+
+def test_markers_only_near_the_silhouette_are_used_as_a_last_resort(serve):
+    """When every marker of a segment is near the ball's silhouette (weight 0
+    normally), the segment is still measured from them, weakly, and says so."""
+    from dataclasses import replace
+
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture, analyze_frames
+    from spinscope.pipeline.detection import FrameDetections
+
+    cap = open_capture(serve[0])
+    base = analyze_capture(cap)
+
+    def at_limb(d):
+        return replace(d, markers=tuple(replace(m, radial=0.9) for m in d.markers))
+
+    limb = FrameDetections([at_limb(d) for d in base.detections.left],
+                           [at_limb(d) for d in base.detections.right])
+
+    class Replay:
+        name = "replay"
+
+        def prepare(self, left, right):
+            pass
+
+        def detect(self, i, left, right):
+            return limb.left[i], limb.right[i]
+
+    W, H = cap.rig.image_size
+    blank = np.zeros((H, W, 3), np.uint8)
+
+    class Blank:
+        def __len__(self):
+            return cap.frame_count
+
+        def read(self, i):
+            return blank, blank
+
+    times = cap.meta.frame_times("left")
+    never = analyze_frames(Blank(), cap.rig, cap.meta.fps, times,
+                           AnalysisOptions(limb_weight=0.0), detector=Replay())
+    assert all(sp.omega_rad_s is None and "few_markers" in sp.flags for _, sp in never.spins)
+    got = analyze_frames(Blank(), cap.rig, cap.meta.fps, times, detector=Replay())
+    t_pre = serve[1]["segments"][0]
+    pre = dict(got.spins)["pre_bounce"]
+    assert pre.omega_rad_s is not None
+    rps = np.linalg.norm(pre.omega_rad_s) / (2 * math.pi)
+    assert rps == pytest.approx(t_pre["spin_rps"], rel=0.01)
+    axis = pre.omega_rad_s / np.linalg.norm(pre.omega_rad_s)
+    assert math.degrees(math.acos(np.clip(axis @ t_pre["axis"], -1, 1))) < 3.0
+    assert any("near it" in w for w in got.warnings)
+    assert np.all(got.sightings.weights <= 0.15 + 1e-9)

@@ -145,3 +145,20 @@ def test_markers_on_a_great_circle_with_unknown_kinds(rps):
                        FlightModel(), "pre_bounce")
     assert res.omega_rad_s is not None, res.warnings
     assert np.linalg.norm(res.omega_rad_s - omega) / np.linalg.norm(omega) < 0.01
+
+
+def test_markers_close_to_the_axis_are_flagged_when_their_phase_scatters():
+    # 8° from the axis a 5° direction error is a ~35° phase error: flagged.
+    # The same direction noise on markers 60° from the axis is not.
+    axis = np.array([0.0, 1.0, 0.0])
+    omega = 2 * math.pi * 45 * axis
+    t_f, xyz = _flight(omega)
+    flags = {}
+    for lat in (82.0, 30.0):
+        t_s, u_s = _sightings(omega, latitude_deg=lat, noise_deg=5.0, seed=4, visible_frac=0.8)
+        res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                           FlightModel(), "pre_bounce")
+        assert res.phase_residual_deg is not None
+        flags[lat] = (res.flags, res.phase_residual_deg)
+    assert "markers_near_axis" in flags[82.0][0], flags
+    assert "markers_near_axis" not in flags[30.0][0] and flags[30.0][1] < 15, flags

@@ -98,6 +98,9 @@ class AnalysisOptions:
     # Beyond the thesis: a marker seen by one camera only still gives a direction
     # (its ray meets the ball sphere). False keeps only markers seen in both.
     single_view_markers: bool = True
+    # Weight of markers near the silhouette (radial 0.85–1), used only for a
+    # segment that has too few others; 0 never uses them.
+    limb_weight: float = 0.15
 
 
 @dataclass
@@ -233,27 +236,44 @@ def analyze_frames(
         if arcs else np.zeros((0, 3))
     centres_r = np.concatenate([arc.at(times[fr] + skew_s) for _, arc, fr in arcs]) \
         if arcs else np.zeros((0, 3))
-    sightings = marker_sightings(rig, dets, frames_all, centres, centres_r)
-    if not opt.single_view_markers:
-        sightings = sightings.subset(seen_in_both_views(sightings))
+
+    def sightings_with(limb_weight: float) -> Sightings:
+        s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight)
+        return s if opt.single_view_markers else s.subset(seen_in_both_views(s))
+
+    sightings = sightings_with(0.0)
+    limb: Sightings | None = None
     timing["reconstruct"] = time.perf_counter() - t1
     if progress:
         progress("spin", 0, 1)
     t2 = time.perf_counter()
     spins: list[tuple[str, SpinResult]] = []
-    for phase, _arc, fr in arcs:
-        sel_s = np.isin(sightings.frames, fr)
+
+    def spin_from(s: Sightings, phase: str, fr: NDArray[np.int64]) -> SpinResult:
         mask = seg_masks[phase]
         w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
-        w_traj = w_traj / w_traj.mean()
-        t_s = times[sightings.frames[sel_s]] + np.where(sightings.views[sel_s] == "right",
-                                                         skew_s, 0.0)
-        sp = measure_spin(t_s, sightings.dirs_world[sel_s],
-                          sightings.weights[sel_s], t_b[mask], balls.xyz_world[mask], w_traj,
-                          fps, opt.flight, phase, max_rate_rps=opt.max_rate_rps,
-                          min_markers=opt.min_markers)
+        sel = np.isin(s.frames, fr)
+        t_s = times[s.frames[sel]] + np.where(s.views[sel] == "right", skew_s, 0.0)
+        return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], t_b[mask],
+                            balls.xyz_world[mask], w_traj / w_traj.mean(), fps, opt.flight,
+                            phase, max_rate_rps=opt.max_rate_rps, min_markers=opt.min_markers)
+
+    limb_used = False
+    for phase, _arc, fr in arcs:
+        sp = spin_from(sightings, phase, fr)
+        if sp.omega_rad_s is None and "few_markers" in sp.flags and opt.limb_weight > 0:
+            # Markers that never leave the silhouette (near the spin axis, the
+            # axis across the view): use them, weakly, rather than measure nothing.
+            limb = limb if limb is not None else sightings_with(opt.limb_weight)
+            sp_limb = spin_from(limb, phase, fr)
+            if sp_limb.omega_rad_s is not None:
+                sp_limb.warnings.insert(0, f"{phase}: too few markers away from the ball's "
+                                           f"silhouette; measured from markers near it")
+                sp, limb_used = sp_limb, True
         spins.append((phase, sp))
         warnings.extend(sp.warnings)
+    if limb_used and limb is not None:
+        sightings = limb
     timing["spin"] = time.perf_counter() - t2
     if progress:
         progress("done", 1, 1)

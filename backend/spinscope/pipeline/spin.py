@@ -28,6 +28,9 @@ from .flight import FlightModel, fit_flight
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
+# Above this RMS scatter of the markers' phase about the axis the rate fit
+# cannot be trusted (well-placed markers scatter by 2–10°).
+MAX_PHASE_RESIDUAL_DEG = 35.0
 
 
 @dataclass(frozen=True)
@@ -306,6 +309,7 @@ class SpinResult:
     candidates: list[Candidate] = field(default_factory=list)
     kinds_flipped: int = 0
     coverage_deg: float = 0.0
+    phase_residual_deg: float | None = None  # residual_deg as an angle about the axis
 
 
 @dataclass(frozen=True)
@@ -477,6 +481,17 @@ def measure_spin(
             f"for {best.spin_rps:.1f} rps; the sense of rotation is uncertain")
     if res.residual_deg is not None and res.residual_deg > 10.0:
         res.flags.append("high_marker_residual")
+    # Markers close to the axis turn on a small circle: the same direction
+    # error is a larger error of phase, and the rate comes from the phase.
+    rate_axis = best.omega_rad_s / max(float(np.linalg.norm(best.omega_rad_s)), 1e-12)
+    colat = math.acos(min(abs(float(h.fit.u_ref @ rate_axis)), 1.0))
+    res.phase_residual_deg = (res.residual_deg or 0.0) / max(math.sin(colat), 1e-3)
+    if res.phase_residual_deg > MAX_PHASE_RESIDUAL_DEG:
+        res.flags.append("markers_near_axis")
+        res.warnings.append(
+            f"{phase}: the markers sit {math.degrees(colat):.0f}° from the spin axis, so "
+            f"their phase scatters by {res.phase_residual_deg:.0f}° (over "
+            f"{MAX_PHASE_RESIDUAL_DEG:.0f}°); the rate is uncertain")
     if res.markers_used < 2 * min_markers:
         res.flags.append("low_marker_support")
     return res

@@ -266,20 +266,26 @@ def ray_sphere_front(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
     return origin + t[:, None] * dirs, hit
 
 
-def marker_weight(radial: float) -> float:
-    """Full weight inside 0.5 ball radii, none beyond 0.85 (METHOD.md pitfalls)."""
+def marker_weight(radial: float, limb_weight: float = 0.0) -> float:
+    """Full weight inside 0.5 ball radii, none beyond 0.85 (METHOD.md pitfalls)
+    — or ``limb_weight`` out to the silhouette, for segments whose markers
+    never leave the limb."""
+    if radial > 0.85:
+        return limb_weight if radial <= 1.0 else 0.0
     return float(np.clip((0.85 - radial) / 0.35, 0.0, 1.0))
 
 
 def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
                      centres_world: FloatArray,
-                     centres_right_world: FloatArray | None = None) -> Sightings:
+                     centres_right_world: FloatArray | None = None,
+                     limb_weight: float = 0.0) -> Sightings:
     """Intersect every marker ray with the ball sphere at the given centres.
 
     ``frames`` (T,) and ``centres_world`` (T,3) give the ball centre of each frame
     with a trustworthy centre; markers of other frames are ignored.
     ``centres_right_world`` gives the centres at the right camera's own exposure
     times when it triggers late (default: the same as the left).
+    ``limb_weight`` > 0 keeps markers near the silhouette at that weight.
     """
     r = rig.ball_radius_m
     centre_of = {int(f): c for f, c in zip(frames, centres_world, strict=True)}
@@ -292,7 +298,7 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
             if i not in centre_of or d.ball is None:
                 continue
             for m in d.markers:
-                w = marker_weight(m.radial) * m.score
+                w = marker_weight(m.radial, limb_weight) * m.score
                 if w > 0:
                     rows.append((i, view, m.kind, m.u, m.v, w))
     if not rows:
