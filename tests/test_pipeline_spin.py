@@ -10,6 +10,7 @@ import pytest
 from spinscope.pipeline.flight import FlightModel
 from spinscope.pipeline.spin import (
     alias_rates,
+    axis_candidates,
     fit_axis_unsigned,
     fit_plane,
     measure_spin,
@@ -162,3 +163,22 @@ def test_markers_close_to_the_axis_are_flagged_when_their_phase_scatters():
         flags[lat] = (res.flags, res.phase_residual_deg)
     assert "markers_near_axis" in flags[82.0][0], flags
     assert "markers_near_axis" not in flags[30.0][0] and flags[30.0][1] < 15, flags
+
+
+def test_quarter_turn_per_frame_is_not_read_as_half_a_turn():
+    # At fps/4 a marker near the equator shows four phases 90° apart (±a, ±b),
+    # which also fit 45° circles about (a + b)/√2 at a half turn per frame.
+    # Both readings must reach the flight model, which keeps the true one.
+    axis = np.array([0.0, -1.0, 0.0])
+    rps = FPS / 4
+    omega = 2 * math.pi * rps * axis
+    t_s, u_s = _sightings(omega, latitude_deg=10, noise_deg=1.5, mislabel=0.2, seed=11,
+                          visible_frac=0.7)
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce")
+    assert res.omega_rad_s is not None, res.warnings
+    assert np.linalg.norm(res.omega_rad_s) / (2 * math.pi) == pytest.approx(rps, rel=0.01)
+    got = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
+    assert math.degrees(math.acos(np.clip(got @ axis, -1, 1))) < 3.0
+    assert len(axis_candidates(u_s, np.ones(len(u_s)))) >= 2

@@ -94,24 +94,14 @@ def _fibonacci_hemisphere(n: int) -> FloatArray:
 _GRID = _fibonacci_hemisphere(4000)
 
 
-def fit_axis_unsigned(u: FloatArray, w: FloatArray) -> tuple[FloatArray, float]:
-    """Spin-plane normal when dot and X cannot be told apart.
+def _axis_cost(u: FloatArray, ww: FloatArray, normals: FloatArray) -> FloatArray:
+    """Weighted variance of |n·u| for each normal (K,3): the same for both kinds."""
+    a = np.abs(u @ normals.T)  # (N, K)
+    m = ww @ a
+    return np.asarray(ww @ (a - m) ** 2)
 
-    A sighting of the wrong kind is the antipode, on the mirror plane
-    n·u = −d; so minimise the weighted variance of |n·u|, which is the same
-    for both kinds (grid over the hemisphere, then a local refinement).
-    Returns the normal and the mean |n·u| (sine of the circle's latitude).
-    """
-    ww = w / w.sum()
 
-    def cost(n: FloatArray) -> FloatArray:
-        a = np.abs(u @ n.T)  # (N, K)
-        m = ww @ a
-        return np.asarray(ww @ (a - m) ** 2)
-
-    c = cost(_GRID)
-    n = _GRID[int(np.argmin(c))]
-
+def _refine_axis(u: FloatArray, ww: FloatArray, n: FloatArray) -> tuple[FloatArray, float]:
     def resid(p: FloatArray) -> FloatArray:
         e1, e2 = _basis(n)
         nn = n + p[0] * e1 + p[1] * e2
@@ -124,6 +114,47 @@ def fit_axis_unsigned(u: FloatArray, w: FloatArray) -> tuple[FloatArray, float]:
     nn = n + sol.x[0] * e1 + sol.x[1] * e2
     nn /= np.linalg.norm(nn)
     return nn, float(ww @ np.abs(u @ nn))
+
+
+def fit_axis_unsigned(u: FloatArray, w: FloatArray) -> tuple[FloatArray, float]:
+    """Spin-plane normal when dot and X cannot be told apart.
+
+    A sighting of the wrong kind is the antipode, on the mirror plane
+    n·u = −d; so minimise the weighted variance of |n·u|, which is the same
+    for both kinds (grid over the hemisphere, then a local refinement).
+    Returns the normal and the mean |n·u| (sine of the circle's latitude).
+    """
+    return axis_candidates(u, w, k=1)[0]
+
+
+def axis_candidates(u: FloatArray, w: FloatArray, k: int = 3, min_sep_deg: float = 20.0
+                    ) -> list[tuple[FloatArray, float]]:
+    """The best ``k`` distinct minima of :func:`fit_axis_unsigned`'s cost.
+
+    Sightings can fit more than one circle: at a quarter turn per frame a
+    marker near the equator shows only four phases 90° apart, ±a and ±b, which
+    lie on the great circle about a×b *and* on the two 45° circles about
+    (a + b)/√2 (a half turn per frame, kinds alternating). Every minimum that
+    fits nearly as well as the best is kept; the flight model decides.
+    """
+    ww = w / w.sum()
+    c = _axis_cost(u, ww, _GRID)
+    order = np.argsort(c)
+    best = float(c[order[0]])
+    limit = max(3.0 * best, best + 0.03**2)
+    cos_sep = math.cos(math.radians(min_sep_deg))
+    picked: list[FloatArray] = []
+    for i in order:
+        if c[i] > limit or len(picked) >= k:
+            break
+        if all(abs(float(_GRID[i] @ p)) < cos_sep for p in picked):
+            picked.append(_GRID[i])
+    out: list[tuple[FloatArray, float]] = []
+    for n in picked:
+        nn, lat = _refine_axis(u, ww, n)
+        if all(abs(float(nn @ o)) < cos_sep for o, _ in out):
+            out.append((nn, lat))
+    return out
 
 
 def wrap(a: FloatArray | float) -> FloatArray:
@@ -421,21 +452,23 @@ def measure_spin(
         res.residual_deg = spread
         return res
     max_rate = TWO_PI * max_rate_rps
-    normal_u, lat_sin = fit_axis_unsigned(u, w)
-    hyps = (_hypotheses_by_side(t, u, w, fps, max_rate, normal_u) if lat_sin > 0.3
-            else _hypotheses_by_phase(t, u, w, fps, max_rate, normal_u))
+    hyps: list[_Hypothesis] = []
+    for normal_u, lat_sin in axis_candidates(u, w):
+        hyps += (_hypotheses_by_side(t, u, w, fps, max_rate, normal_u) if lat_sin > 0.3
+                 else _hypotheses_by_phase(t, u, w, fps, max_rate, normal_u))
     if not hyps:
         res.flags.append("rate_not_found")
         res.warnings.append(f"{phase}: no constant spin rate agrees with the sightings")
         return res
-    plane = fit_plane(u * hyps[0].signs[:, None], w)
-    res.coverage_deg = plane.coverage_deg
-    if not plane.well_conditioned:
+    planes = [fit_plane(u * h.signs[:, None], w) for h in hyps]
+    res.coverage_deg = max(p.coverage_deg for p in planes)
+    if not any(p.well_conditioned for p in planes):
         res.flags.append("ill_conditioned_plane")
         res.warnings.append(
-            f"{phase}: marker sightings cover only {plane.coverage_deg:.0f}° of the spin "
+            f"{phase}: marker sightings cover only {res.coverage_deg:.0f}° of the spin "
             f"circle (need ≥ 100°); axis not trustworthy, spin not reported")
         return res
+    hyps = [h for h, p in zip(hyps, planes, strict=True) if p.well_conditioned]
     # Every hypothesis and alias goes to the flight model; the plausible one wins.
     pool: list[tuple[Candidate, _Hypothesis]] = []
     for h in hyps:
