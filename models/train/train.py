@@ -193,6 +193,22 @@ def augment_crops(x: np.ndarray, lab: np.ndarray, rng: np.random.Generator
 # Training
 
 
+def apply(net: torch.nn.Module, opt: torch.optim.Optimizer, loss: torch.Tensor) -> float:
+    """One optimiser step with the gradient norm clipped; a batch whose loss or
+    gradients are not finite is skipped, so one bad batch cannot turn the
+    weights into NaN (it did once, in bf16, late in a stage-1 run)."""
+    opt.zero_grad()
+    if not torch.isfinite(loss):
+        return math.nan
+    loss.backward()
+    norm = torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+    if not torch.isfinite(norm):
+        opt.zero_grad()
+        return math.nan
+    opt.step()
+    return float(loss.detach())
+
+
 def run_budget(net: torch.nn.Module, opt: torch.optim.Optimizer, step: Any, minutes: float,
                name: str, lr: float = 3e-3) -> tuple[int, float]:
     """Train with ``step()`` (one batch, returns its loss) for ``minutes`` of wall
@@ -205,11 +221,18 @@ def run_budget(net: torch.nn.Module, opt: torch.optim.Optimizer, step: Any, minu
     net.train()
     steps = budget_steps(scheduled, minutes)
     t0 = time.perf_counter()
+    skipped = 0
     for k in range(steps):
         loss = scheduled(k / steps)
+        skipped += not math.isfinite(loss)
         if k % 100 == 0:
             print(f"  {name} step {k}/{steps} loss {loss:.4f} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    if skipped:
+        print(f"  {name}: {skipped} batches skipped (non-finite loss or gradient)", flush=True)
+    if not all(torch.isfinite(p).all() for p in net.parameters()):
+        raise SystemExit(f"{name}: the weights are no longer finite; train again with "
+                         f"--precision fp32")
     net.eval()
     return steps, round(time.perf_counter() - t0, 1)
 
@@ -245,10 +268,7 @@ def train_stage2(data: dict[str, np.ndarray], minutes: float, init: Path | None,
         mask, heat, w = stage2_targets(lt)
         loss = F.binary_cross_entropy_with_logits(out[:, :1], mask) * 4.0 + \
             focal_loss(out[:, 1:], heat, w.expand_as(heat))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        return float(loss.detach())
+        return apply(net, opt, loss)
 
     steps, seconds = run_budget(net, opt, step, minutes, "stage 2")
     return to_cpu(net), {"steps": steps, "batch": batch, "samples": n, "seconds": seconds,
@@ -300,10 +320,7 @@ def train_stage1(data: dict[str, np.ndarray], minutes: float, init: Path | None,
             loss = loss + F.l1_loss(o[:, 1], engine.tensor(reg[sel, 2])) + \
                 F.l1_loss(o[:, 2], engine.tensor(reg[sel, 3])) + \
                 F.l1_loss(o[:, 3], engine.tensor(logr[sel]))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        return float(loss.detach())
+        return apply(net, opt, loss)
 
     steps, seconds = run_budget(net, opt, step, minutes, "stage 1")
     return to_cpu(net), {"steps": steps, "batch": batch, "samples": n, "seconds": seconds,
