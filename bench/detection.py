@@ -9,7 +9,9 @@ pair, exactly as the pipeline does (``prepare`` on the background samples,
 then ``detect`` frame by frame). Over the frames where the ball is in view it
 prints per detector, in one table: ball found per view (%), ball centre error
 (median / p95 px), false balls per 100 frame-views, dot and X found where they
-face the camera (%), marker centre error (median / p95 px), and frame-views
+face the camera (%), marker centre error (median / p95 px), false markers
+(reported where that marker is clearly hidden or over half a radius away) per
+100 balls found, and frame-views
 per second for the whole detector on this machine. The truth comes from the
 simulator's flight and true rig, never from a detector.
 """
@@ -35,6 +37,7 @@ from spinscope.sim.scene import RigPlacement
 from spinscope.sim.simulate import SimConfig, image_truth, plan_flight, render_frames, true_rig
 
 FACING_COS = 0.2  # a marker "faces the camera" above this cosine
+HIDDEN_COS = -0.2  # and is clearly hidden below this one
 
 SERVES: list[tuple[str, dict[str, Any]]] = [
     ("flicker-noise-person", dict(top=7, bottom=3, seed=901, appearance=dict(
@@ -71,7 +74,7 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
     seconds = time.perf_counter() - t0
     stats: dict[str, Any] = {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [],
                              "dot": [0, 0], "x": [0, 0], "views_all": 2 * n,
-                             "seconds": seconds}
+                             "seconds": seconds, "mk_false": 0}
     for i, pair in enumerate(out):
         for k, view in enumerate(("left", "right")):
             lab = truth[i][view]
@@ -90,13 +93,16 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
             stats["err"].append(e)
             for kind in ("dot", "x"):
                 mu, mv, cos = lab[kind]
+                m = d.best(kind)  # type: ignore[arg-type]
+                em = math.hypot(m.u - mu, m.v - mv) if m is not None else math.inf
+                # A marker reported where this one is clearly hidden (a blurred
+                # marker just behind the limb shows for part of the exposure),
+                # or far from where it is.
+                stats["mk_false"] += m is not None and (cos <= HIDDEN_COS or
+                                                        em > 0.5 * lab["r"])
                 if cos <= FACING_COS:
                     continue
                 stats[kind][1] += 1
-                m = d.best(kind)  # type: ignore[arg-type]
-                if m is None:
-                    continue
-                em = math.hypot(m.u - mu, m.v - mv)
                 if em <= 0.5 * lab["r"]:
                     stats[kind][0] += 1
                     stats["mk_err"].append(em)
@@ -114,15 +120,17 @@ def summarise(s: dict[str, Any]) -> dict[str, float]:
         "dot_found_pct": 100 * s["dot"][0] / max(s["dot"][1], 1),
         "x_found_pct": 100 * s["x"][0] / max(s["x"][1], 1),
         "marker_median_px": q(s["mk_err"], 50), "marker_p95_px": q(s["mk_err"], 95),
+        "false_markers_per_100": 100 * s["mk_false"] / max(s["found"], 1),
         "views_per_s": s["views_all"] / max(s["seconds"], 1e-9),
     }
 
 
 def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [],
-                           "dot": [0, 0], "x": [0, 0], "views_all": 0, "seconds": 0.0}
+                           "dot": [0, 0], "x": [0, 0], "views_all": 0, "seconds": 0.0,
+                           "mk_false": 0}
     for s in stats:
-        for k in ("views", "found", "false", "views_all", "seconds"):
+        for k in ("views", "found", "false", "views_all", "seconds", "mk_false"):
             out[k] += s[k]
         out["err"] += s["err"]
         out["mk_err"] += s["mk_err"]
@@ -158,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{f['centre_median_px']:.2f}/{f['centre_p95_px']:.2f} px  false "
                   f"{f['false_per_100']:.2f}  dot {f['dot_found_pct']:5.1f} %  X "
                   f"{f['x_found_pct']:5.1f} %  marker {f['marker_median_px']:.2f}/"
-                  f"{f['marker_p95_px']:.2f} px  {f['views_per_s']:.0f} views/s",
+                  f"{f['marker_p95_px']:.2f} px  false markers "
+                  f"{f['false_markers_per_100']:.1f}  {f['views_per_s']:.0f} views/s",
                   file=sys.stderr, flush=True)
     table = {n: summarise(merge(per[n])) for n in names}
     rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", "≥ 97"),
@@ -169,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
             ("X found, facing (%)", "x_found_pct", "{:.1f}", "≥ 90"),
             ("marker centre median (px)", "marker_median_px", "{:.2f}", "≤ 1"),
             ("marker centre p95 (px)", "marker_p95_px", "{:.2f}", ""),
+            ("false markers / 100 balls", "false_markers_per_100", "{:.1f}", ""),
             ("frame-views per second", "views_per_s", "{:.0f}", "≥ 300")]
     print(f"\n{'':<27}" + "".join(f"{n:>12}" for n in names) + f"{'target':>10}")
     for label, key, spec, target in rows:

@@ -328,7 +328,8 @@ class LearnedDetector:
 
     def __init__(self, model_dir: str | Path | None = None, conf: float = 0.3,
                  max_candidates: int = 3, tracking: bool = True, threads: int = 2,
-                 redetect_every: int = 4, min_radius_px: float = 2.5):
+                 redetect_every: int = 4, min_radius_px: float = 2.5,
+                 marker_conf: float = 0.3):
         d = Path(model_dir) if model_dir is not None else DEFAULT_MODEL_DIR
         self.card = read_card(d)
         self.downscale = int(self.card["downscale"])
@@ -348,6 +349,7 @@ class LearnedDetector:
         self.tracking = tracking
         self.redetect_every = max(1, redetect_every)
         self.min_radius_px = min_radius_px
+        self.marker_conf = marker_conf
         self.backgrounds: dict[str, ViewBackground] = {}
         self.tracks: dict[str, _Track | None] = {"left": None, "right": None}
         self.stats_by_view = {v: {"stage1_views": 0, "stage2_crops": 0, "tracked_views": 0}
@@ -470,7 +472,8 @@ class LearnedDetector:
             Ms.append(M)
         (out,) = self.markers.run(stage2_input(crops))
         stats["stage2_crops"] += len(jobs)
-        return [decode_stage2(out[k], Ms[k], self.crop_size) for k in range(len(jobs))]
+        return [decode_stage2(out[k], Ms[k], self.crop_size, marker_conf=self.marker_conf)
+                for k in range(len(jobs))]
 
     @staticmethod
     def _to_view(f: CropFinding) -> ViewDetection:
