@@ -121,9 +121,10 @@ def test_single_view_markers_add_sightings(serve):
     from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture
 
     cap = open_capture(serve[0])
-    both = analyze_capture(cap, AnalysisOptions(single_view_markers=False))
+    # Without the silhouette fallback, which would swap in the limb markers.
+    both = analyze_capture(cap, AnalysisOptions(single_view_markers=False, limb_weight=0.0))
     assert len(both.sightings) > 0
-    one = analyze_capture(cap)
+    one = analyze_capture(cap, AnalysisOptions(limb_weight=0.0))
     assert len(one.sightings) > len(both.sightings)
 
 

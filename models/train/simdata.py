@@ -43,8 +43,14 @@ N_BACKGROUND = 11  # as AnalysisOptions.background_samples
 GRAZING_COS = 0.2  # markers seen more edge-on than this are "don't care" in the loss
 
 
+LONG_SEED0 = 100_000  # seeds from here on: long exposure at high spin
+
+
 def random_config(seed: int, frames: int = 200) -> SimConfig:
-    """A random serve in a random hall (seeded)."""
+    """A random serve in a random hall (seeded). Seeds from ``LONG_SEED0`` on
+    are the hardest case for the markers: 2.5–3.5 ms exposure at 80–200 rps,
+    where a marker smears over a third to a whole turn."""
+    long_exposure = seed >= LONG_SEED0
     rng = np.random.default_rng(50_000 + seed)
     kind = rng.choice(["top", "back", "side", "flat"], p=[0.4, 0.3, 0.2, 0.1])
     if kind == "top":
@@ -57,7 +63,8 @@ def random_config(seed: int, frames: int = 200) -> SimConfig:
     angle = float(rng.uniform(-45, 45)) if kind == "side" else float(rng.uniform(-10, 10))
     marker = float(rng.uniform(0.006, 0.012))
     app = Appearance(
-        exposure_s=float(rng.choice([0.5e-3, 1e-3, 1e-3, 2e-3, 3e-3, 3.5e-3])),
+        exposure_s=float(rng.choice([2.5e-3, 3e-3, 3.5e-3] if long_exposure else
+                                    [0.5e-3, 1e-3, 1e-3, 2e-3, 3e-3, 3.5e-3])),
         ball_colour="white" if rng.random() < 0.25 else "orange",
         dot_diameter_m=marker, x_size_m=marker * rng.uniform(1.0, 1.2),
         x_line_m=marker * rng.uniform(0.2, 0.3),
@@ -77,7 +84,7 @@ def random_config(seed: int, frames: int = 200) -> SimConfig:
     base = FlightParams()
     flight = replace(base, k_drag=base.k_drag * rng.uniform(0.85, 1.15),
                      k_magnus=base.k_magnus * rng.uniform(0.8, 1.25))
-    target = float(rng.uniform(5, 200))
+    target = float(rng.uniform(80, 200) if long_exposure else rng.uniform(5, 200))
     scale = target / max(abs(machine.wheel_model().spin_rps(top, bottom)), 1.0)
     return SimConfig(top=round(float(top), 1), bottom=round(float(bottom), 1),
                      angle_deg=angle, bounce_x=float(rng.uniform(0.4, 1.0)) if

@@ -423,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="where rendered training serves are kept (reruns reuse them)")
     ap.add_argument("--serves", type=int, default=56, help="simulated serves to render")
     ap.add_argument("--val-serves", type=int, default=6, help="of those, held out")
+    ap.add_argument("--long-serves", type=int, default=0,
+                    help="extra serves at 2.5–3.5 ms exposure and 80–200 rps (the markers' "
+                         "hardest case); one in eight held out")
     ap.add_argument("--minutes1", type=float, default=6.0, help="stage-1 training budget")
     ap.add_argument("--minutes2", type=float, default=17.0, help="stage-2 training budget")
     ap.add_argument("--workers", type=int, default=2)
@@ -448,6 +451,16 @@ def main(argv: list[str] | None = None) -> int:
     n_train = args.serves - args.val_serves
     train = simdata.load_dataset(args.cache, range(0, n_train))
     val = simdata.load_dataset(args.cache, range(n_train, args.serves))
+    if args.long_serves:
+        first = simdata.LONG_SEED0
+        print(f"rendering {args.long_serves} long-exposure serves …", flush=True)
+        simdata.build_dataset(args.cache, args.long_serves, workers=args.workers,
+                              first_seed=first)
+        n_long = args.long_serves - max(1, args.long_serves // 8)
+        train = yolo_dataset.merge(train, simdata.load_dataset(args.cache,
+                                                               range(first, first + n_long)))
+        val = yolo_dataset.merge(val, simdata.load_dataset(
+            args.cache, range(first + n_long, first + args.long_serves)))
     for folder in args.yolo_detect:
         train = yolo_dataset.merge(train, yolo_dataset.load_detect(folder))
     for folder in args.yolo_segment:
@@ -490,6 +503,7 @@ def main(argv: list[str] | None = None) -> int:
         "crop_size": simdata.CROP_SIZE, "crop_scale": simdata.CROP_SCALE,
         "trained": time.strftime("%Y-%m-%d"), "torch": torch.__version__,
         "data": {"simulated_serves": args.serves, "held_out_serves": args.val_serves,
+                 "long_exposure_serves": args.long_serves,
                  "yolo_detect": [str(p) for p in args.yolo_detect],
                  "yolo_segment": [str(p) for p in args.yolo_segment],
                  "train_frames": int(len(train["s1_lab"])),
