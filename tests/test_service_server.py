@@ -114,3 +114,38 @@ def test_two_api_processes_share_one_queue_without_duplicates(server: Server, da
         assert segs == 8, workers
     finally:
         other.stop()
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+def _gone(pids: set[int], timeout: float = 20) -> bool:
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        if not any(Path(f"/proc/{p}").exists() for p in pids):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_workers_do_not_outlive_the_server(data: Path, how: signal.Signals) -> None:
+    # SIGTERM: the server shuts its workers down; kill -9: they notice the
+    # parent is gone and stop (after a job in hand, none here).
+    s = Server(data, workers=2)
+    workers = _children(s.proc.pid)
+    assert len(workers) >= 2
+    os.kill(s.proc.pid, how)
+    s.proc.wait(20)
+    s.log.close()
+    assert _gone(workers), f"workers {workers} still running after {how.name}"

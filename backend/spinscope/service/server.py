@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import logging
 import multiprocessing as mp
+import os
+import signal
 import sys
 import threading
 from dataclasses import asdict, fields
@@ -58,8 +60,8 @@ class WorkerPool:
     def _start_one(self) -> Any:
         from .worker import spawn_target
 
-        p = self.ctx.Process(target=spawn_target, args=(asdict(self.settings),), daemon=True,
-                             name="spinscope-worker")
+        p = self.ctx.Process(target=spawn_target, args=(asdict(self.settings), os.getpid()),
+                             daemon=True, name="spinscope-worker")
         p.start()
         return p
 
@@ -128,12 +130,20 @@ def cmd_serve(a: argparse.Namespace) -> int:
     pool.start()
     print(f"spinscope: API on http://{settings.host}:{settings.port}/ (docs /api/docs), "
           f"{settings.workers} worker(s), data in {settings.data.resolve()}", flush=True)
+    # uvicorn shuts down on SIGTERM and then re-raises the signal with the
+    # handler it found; with the default one the process died there and left
+    # its workers running. This one unwinds through the finally instead.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
                     log_level="warning")
     finally:
         pool.shutdown()
     return 0
+
+
+def _exit_on_sigterm(signum: int, _frame: Any) -> None:
+    raise SystemExit(0)
 
 
 def cmd_worker(a: argparse.Namespace) -> int:
@@ -147,6 +157,7 @@ def cmd_worker(a: argparse.Namespace) -> int:
         return 0
     pool = WorkerPool(settings, settings.workers)
     pool.start()
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         threading.Event().wait()
     except KeyboardInterrupt:

@@ -190,11 +190,25 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     return done
 
 
-def spawn_target(settings_dict: dict[str, Any]) -> None:
-    """Entry point of a worker process started by ``spinscope serve``."""
+def spawn_target(settings_dict: dict[str, Any], parent: int | None = None) -> None:
+    """Entry point of a worker process started by ``spinscope serve`` (process
+    ``parent``). It stops (after the job in hand) when its parent goes, even
+    by ``kill -9`` — also when that happened while it was still starting."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s worker %(message)s")
     settings = Settings(**settings_dict)
-    worker_main(settings)
+    stop = threading.Event()
+    parent = os.getppid() if parent is None else parent
+
+    def watch_parent() -> None:
+        while True:
+            if os.getppid() != parent:
+                log.warning("parent %s is gone; stopping after the current job", parent)
+                stop.set()
+            if stop.wait(1.0):
+                return
+
+    threading.Thread(target=watch_parent, daemon=True, name="parent-watch").start()
+    worker_main(settings, stop=stop)
 
 
 def wait_for(conn: Any, job_id: int, timeout_s: float) -> dict[str, Any]:
