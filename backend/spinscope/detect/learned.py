@@ -112,15 +112,13 @@ def padded_shape(h: int, w: int, multiple: int = 8) -> tuple[int, int]:
     return -(-h // multiple) * multiple, -(-w // multiple) * multiple
 
 
-def stage1_input(small: NDArray[np.uint8], bg: ViewBackground,
-                 out: FloatArray | None = None) -> FloatArray:
+def stage1_input(small: NDArray[np.uint8], bg: ViewBackground) -> FloatArray:
     """(6, H8, W8) network input: the shrunk frame and its flicker-normalised
-    difference from the background, zero-padded to a multiple of 8. Written
-    into ``out`` (zeros of that shape) when given."""
+    difference from the background, zero-padded to a multiple of 8."""
     gain = (bg.mean / channel_means(small)).astype(np.float32)
     h, w = small.shape[:2]
     H8, W8 = padded_shape(h, w)
-    x = np.zeros((6, H8, W8), np.float32) if out is None else out
+    x = np.zeros((6, H8, W8), np.float32)
     chw = np.moveaxis(small, -1, 0)
     np.multiply(chw, np.float32(1.0 / 255.0), out=x[:3, :h, :w])
     diff = x[3:, :h, :w]
