@@ -62,6 +62,12 @@ def config_for(spec: dict[str, Any], frames: int) -> SimConfig:
     return SimConfig(frames=frames, appearance=app, placement=placement, flight=flight, **spec)
 
 
+def new_stats() -> dict[str, Any]:
+    """Empty counters of one detector's run (``merge`` adds runs up)."""
+    return {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [], "dot": [0, 0],
+            "x": [0, 0], "views_all": 0, "seconds": 0.0, "mk_false": 0}
+
+
 def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
                  truth: list[dict[str, Any]]) -> dict[str, Any]:
     det = make_detector(name)
@@ -72,9 +78,8 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
     t0 = time.perf_counter()
     out = [det.detect(i, left, right) for i, (left, right) in enumerate(frames)]
     seconds = time.perf_counter() - t0
-    stats: dict[str, Any] = {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [],
-                             "dot": [0, 0], "x": [0, 0], "views_all": 2 * n,
-                             "seconds": seconds, "mk_false": 0}
+    stats = new_stats()
+    stats["views_all"], stats["seconds"] = 2 * n, seconds
     for i, pair in enumerate(out):
         for k, view in enumerate(("left", "right")):
             lab = truth[i][view]
@@ -126,9 +131,7 @@ def summarise(s: dict[str, Any]) -> dict[str, float]:
 
 
 def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [],
-                           "dot": [0, 0], "x": [0, 0], "views_all": 0, "seconds": 0.0,
-                           "mk_false": 0}
+    out = new_stats()
     for s in stats:
         for k in ("views", "found", "false", "views_all", "seconds", "mk_false"):
             out[k] += s[k]
