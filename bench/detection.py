@@ -14,6 +14,14 @@ face the camera (%), marker centre error (median / p95 px), false markers
 100 balls found, and frame-views
 per second for the whole detector on this machine. The truth comes from the
 simulator's flight and true rig, never from a detector.
+
+A facing marker is not always in the picture: a long exposure smears it over
+its circle of latitude. So each serve is also rendered without noise, with and
+without markers, and a facing marker counts as *visible* where its darkening
+(3 × 3 mean, within half a radius of its mid-exposure centre) is at least
+three times the noise of that mean over the ball (Bayer and JPEG artefacts
+included); "found where visible" separates the detector's misses from the
+physics'. ``--no-visibility`` skips those two extra renders.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
+import cv2
 import numpy as np
 
 from spinscope.pipeline.analyze import AnalysisOptions
@@ -38,6 +47,7 @@ from spinscope.sim.simulate import SimConfig, image_truth, plan_flight, render_f
 
 FACING_COS = 0.2  # a marker "faces the camera" above this cosine
 HIDDEN_COS = -0.2  # and is clearly hidden below this one
+VISIBLE_SNR = 3.0  # a facing marker is visible when it darkens the image this many noise σ
 
 SERVES: list[tuple[str, dict[str, Any]]] = [
     ("flicker-noise-person", dict(top=7, bottom=3, seed=901, appearance=dict(
@@ -65,11 +75,52 @@ def config_for(spec: dict[str, Any], frames: int) -> SimConfig:
 def new_stats() -> dict[str, Any]:
     """Empty counters of one detector's run (``merge`` adds runs up)."""
     return {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [], "dot": [0, 0],
-            "x": [0, 0], "views_all": 0, "seconds": 0.0, "mk_false": 0}
+            "x": [0, 0], "dot_vis": [0, 0], "x_vis": [0, 0], "views_all": 0, "seconds": 0.0,
+            "mk_false": 0}
+
+
+Visibility = dict[tuple[int, str, str], bool]
+
+
+def marker_visibility(config: SimConfig, frames: list[tuple[np.ndarray, np.ndarray]],
+                      truth: list[dict[str, Any]]) -> Visibility:
+    """``(frame, view, kind) -> visible`` for every facing marker (see the module text)."""
+    app = replace(config.appearance, noise_sigma=0.0, shot_gain=0.0, jpeg_quality=None,
+                  bayer=False)
+    bare = replace(app, dot_diameter_m=1e-5, x_size_m=1e-5, x_line_m=1e-6)
+    out: Visibility = {}
+    renders = zip(render_frames(replace(config, appearance=app)),
+                  render_frames(replace(config, appearance=bare)), strict=True)
+    for (i, *clean), (_, *no_ink) in renders:
+        for k, view in enumerate(("left", "right")):
+            lab = truth[i][view]
+            if lab is None:
+                continue
+            u, v, r = lab["u"], lab["v"], lab["r"]
+            y0, x0 = int(v - r), int(u - r)
+            y1, x1 = int(v + r) + 1, int(u + r) + 1
+            H, W = frames[i][k].shape[:2]
+            if y0 < 0 or x0 < 0 or y1 > H or x1 > W:
+                continue
+            c = clean[k][y0:y1, x0:x1].astype(np.float32).mean(axis=2)
+            ink = cv2.blur(no_ink[k][y0:y1, x0:x1].astype(np.float32).mean(axis=2) - c, (3, 3))
+            noise = cv2.blur(frames[i][k][y0:y1, x0:x1].astype(np.float32).mean(axis=2) - c,
+                             (3, 3))
+            yy, xx = np.mgrid[y0:y1, x0:x1]
+            disc = np.hypot(xx - u, yy - v) < 0.8 * r
+            sigma = max(float(np.std(noise[disc])), 0.5)
+            for kind in ("dot", "x"):
+                mu, mv, cos = lab[kind]
+                near = np.hypot(xx - mu, yy - mv) < 0.5 * r
+                if cos > FACING_COS:
+                    peak = float(ink[near].max()) if near.any() else 0.0
+                    out[(i, view, kind)] = peak >= VISIBLE_SNR * sigma
+    return out
 
 
 def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
-                 truth: list[dict[str, Any]]) -> dict[str, Any]:
+                 truth: list[dict[str, Any]], visible: Visibility | None = None
+                 ) -> dict[str, Any]:
     det = make_detector(name)
     n = len(frames)
     idx = np.unique(np.linspace(0, n - 1, min(n, AnalysisOptions().background_samples))
@@ -107,10 +158,14 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
                                                         em > 0.5 * lab["r"])
                 if cos <= FACING_COS:
                     continue
+                hit = em <= 0.5 * lab["r"]
                 stats[kind][1] += 1
-                if em <= 0.5 * lab["r"]:
-                    stats[kind][0] += 1
+                stats[kind][0] += hit
+                if hit:
                     stats["mk_err"].append(em)
+                if visible is not None and visible.get((i, view, kind), False):
+                    stats[f"{kind}_vis"][1] += 1
+                    stats[f"{kind}_vis"][0] += hit
     return stats
 
 
@@ -124,6 +179,10 @@ def summarise(s: dict[str, Any]) -> dict[str, float]:
         "false_per_100": 100 * s["false"] / max(s["views_all"], 1),
         "dot_found_pct": 100 * s["dot"][0] / max(s["dot"][1], 1),
         "x_found_pct": 100 * s["x"][0] / max(s["x"][1], 1),
+        "dot_visible_pct": 100 * s["dot_vis"][1] / max(s["dot"][1], 1),
+        "x_visible_pct": 100 * s["x_vis"][1] / max(s["x"][1], 1),
+        "dot_found_visible_pct": 100 * s["dot_vis"][0] / max(s["dot_vis"][1], 1),
+        "x_found_visible_pct": 100 * s["x_vis"][0] / max(s["x_vis"][1], 1),
         "marker_median_px": q(s["mk_err"], 50), "marker_p95_px": q(s["mk_err"], 95),
         "false_markers_per_100": 100 * s["mk_false"] / max(s["found"], 1),
         "views_per_s": s["views_all"] / max(s["seconds"], 1e-9),
@@ -137,7 +196,7 @@ def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
             out[k] += s[k]
         out["err"] += s["err"]
         out["mk_err"] += s["mk_err"]
-        for k in ("dot", "x"):
+        for k in ("dot", "x", "dot_vis", "x_vis"):
             out[k] = [out[k][0] + s[k][0], out[k][1] + s[k][1]]
     return out
 
@@ -148,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--only", default=None, help="run only serves whose name contains this")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    ap.add_argument("--no-visibility", action="store_true",
+                    help="skip the noise-free renders that tell which facing markers are visible")
     args = ap.parse_args(argv)
     names = args.detectors.split(",")
     per: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
@@ -161,14 +222,16 @@ def main(argv: list[str] | None = None) -> int:
         frames = [(left, right) for _i, left, right in render_frames(config)]
         truth = [{v: image_truth(config, rig, flight, v, i) for v in ("left", "right")}
                  for i in range(len(frames))]
+        visible = None if args.no_visibility else marker_visibility(config, frames, truth)
         for n in names:
-            s = run_detector(n, frames, truth)
+            s = run_detector(n, frames, truth, visible)
             per[n].append(s)
             f = summarise(s)
             print(f"  {serve:<22} {n:<10} ball {f['ball_found_pct']:5.1f} %  centre "
                   f"{f['centre_median_px']:.2f}/{f['centre_p95_px']:.2f} px  false "
                   f"{f['false_per_100']:.2f}  dot {f['dot_found_pct']:5.1f} %  X "
-                  f"{f['x_found_pct']:5.1f} %  marker {f['marker_median_px']:.2f}/"
+                  f"{f['x_found_pct']:5.1f} %  (of visible {f['dot_found_visible_pct']:5.1f} / "
+                  f"{f['x_found_visible_pct']:5.1f} %)  marker {f['marker_median_px']:.2f}/"
                   f"{f['marker_p95_px']:.2f} px  false markers "
                   f"{f['false_markers_per_100']:.1f}  {f['views_per_s']:.0f} views/s",
                   file=sys.stderr, flush=True)
@@ -179,6 +242,10 @@ def main(argv: list[str] | None = None) -> int:
             ("false balls / 100 views", "false_per_100", "{:.2f}", "≤ 0.5"),
             ("dot found, facing (%)", "dot_found_pct", "{:.1f}", "≥ 90"),
             ("X found, facing (%)", "x_found_pct", "{:.1f}", "≥ 90"),
+            ("  facing dot visible (%)", "dot_visible_pct", "{:.1f}", ""),
+            ("  facing X visible (%)", "x_visible_pct", "{:.1f}", ""),
+            ("  dot found, visible (%)", "dot_found_visible_pct", "{:.1f}", ""),
+            ("  X found, visible (%)", "x_found_visible_pct", "{:.1f}", ""),
             ("marker centre median (px)", "marker_median_px", "{:.2f}", "≤ 1"),
             ("marker centre p95 (px)", "marker_p95_px", "{:.2f}", ""),
             ("false markers / 100 balls", "false_markers_per_100", "{:.1f}", ""),

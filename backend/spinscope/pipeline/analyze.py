@@ -200,8 +200,9 @@ def analyze_frames(
         warnings.append(f"trigger skew: the right camera exposed {skew_s * 1000:.3f} ms "
                         f"(± {skew.stderr_s * 1000:.3f}) after the left; compensated")
     if balls.rejected_reproj:
-        warnings.append(f"{balls.rejected_reproj} frames dropped: ball pair reprojection "
-                        f"above {opt.max_reproj_px} px")
+        n_rej = balls.rejected_reproj
+        warnings.append(f"{n_rej} frame{'s' if n_rej != 1 else ''} dropped: ball pair "
+                        f"reprojection above {opt.max_reproj_px} px")
     t_b = times[balls.frames]
     inlier = track.copy()
     bounce = find_bounce(t_b[inlier], balls.xyz_world[inlier], rig.ball_radius_m)
