@@ -11,7 +11,6 @@ from spinscope.pipeline.flight import FlightModel
 from spinscope.pipeline.spin import (
     alias_rates,
     axis_candidates,
-    fit_axis_unsigned,
     fit_plane,
     measure_spin,
     plane_angles,
@@ -74,7 +73,7 @@ def test_sightings_on_one_side_are_ill_conditioned():
 def test_unsigned_axis_survives_mislabelled_kinds():
     axis = np.array([0.6, -0.8, 0.0])
     _t, u = _sightings(axis * 300.0, latitude_deg=40, mislabel=0.5, visible_frac=1.0, seed=3)
-    n, lat_sin = fit_axis_unsigned(u, np.ones(len(u)))
+    n, lat_sin = axis_candidates(u, np.ones(len(u)), k=1)[0]
     assert abs(abs(n @ axis) - 1) < 1e-6
     assert lat_sin == pytest.approx(math.sin(math.radians(40)), abs=1e-6)
 

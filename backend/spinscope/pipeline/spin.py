@@ -116,20 +116,15 @@ def _refine_axis(u: FloatArray, ww: FloatArray, n: FloatArray) -> tuple[FloatArr
     return nn, float(ww @ np.abs(u @ nn))
 
 
-def fit_axis_unsigned(u: FloatArray, w: FloatArray) -> tuple[FloatArray, float]:
-    """Spin-plane normal when dot and X cannot be told apart.
+def axis_candidates(u: FloatArray, w: FloatArray, k: int = 3, min_sep_deg: float = 20.0
+                    ) -> list[tuple[FloatArray, float]]:
+    """Spin-plane normals when dot and X cannot be told apart: the best ``k``
+    distinct minima, each as (normal, mean |n·u| — the sine of the circle's
+    latitude).
 
     A sighting of the wrong kind is the antipode, on the mirror plane
     n·u = −d; so minimise the weighted variance of |n·u|, which is the same
     for both kinds (grid over the hemisphere, then a local refinement).
-    Returns the normal and the mean |n·u| (sine of the circle's latitude).
-    """
-    return axis_candidates(u, w, k=1)[0]
-
-
-def axis_candidates(u: FloatArray, w: FloatArray, k: int = 3, min_sep_deg: float = 20.0
-                    ) -> list[tuple[FloatArray, float]]:
-    """The best ``k`` distinct minima of :func:`fit_axis_unsigned`'s cost.
 
     Sightings can fit more than one circle: at a quarter turn per frame a
     marker near the equator shows only four phases 90° apart, ±a and ±b, which
