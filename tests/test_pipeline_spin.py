@@ -78,6 +78,28 @@ def test_unsigned_axis_survives_mislabelled_kinds():
     assert lat_sin == pytest.approx(math.sin(math.radians(40)), abs=1e-6)
 
 
+def test_two_strays_do_not_tilt_a_small_circle_near_the_axis():
+    # Markers 13° from the axis (backspin seen along it) turn on a small circle;
+    # two faint blobs read as markers far off it tilted a plain fit by 20°.
+    axis = np.array([0.0, 1.0, 0.0])
+    omega = 2 * math.pi * 90 * axis
+    t_s, u_s = _sightings(omega, n_frames=100, latitude_deg=77, noise_deg=0.7, seed=5,
+                          mislabel=0.4, visible_frac=1.0)
+    rng = np.random.default_rng(6)
+    strays = rng.normal(size=(2, 3))
+    u = np.vstack([u_s, strays / np.linalg.norm(strays, axis=1, keepdims=True)])
+    n, lat_sin = axis_candidates(u, np.ones(len(u)), k=1)[0]
+    assert math.degrees(math.acos(min(abs(float(n @ axis)), 1.0))) < 1.0
+    assert lat_sin == pytest.approx(math.sin(math.radians(77)), abs=0.01)
+    t_f, xyz = _flight(omega)
+    res = measure_spin(np.r_[t_s, t_s[:2] + 0.5 / FPS], u, np.ones(len(u)), t_f, xyz,
+                       np.ones(len(t_f)), FPS, FlightModel(), "pre_bounce")
+    assert res.omega_rad_s is not None, res.warnings
+    got = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
+    assert math.degrees(math.acos(np.clip(got @ axis, -1, 1))) < 2.0
+    assert np.linalg.norm(res.omega_rad_s) / (2 * math.pi) == pytest.approx(90, rel=0.01)
+
+
 def test_alias_rates_include_the_opposite_sense():
     w = 2 * math.pi * 80
     rates = alias_rates(w, FPS, 2 * math.pi * 240)

@@ -116,6 +116,27 @@ def _refine_axis(u: FloatArray, ww: FloatArray, n: FloatArray) -> tuple[FloatArr
     return nn, float(ww @ np.abs(u @ nn))
 
 
+def _robust_axis(u: FloatArray, ww: FloatArray, n: FloatArray, max_iter: int = 8
+                 ) -> tuple[FloatArray, float]:
+    """Refine a normal, leaving out sightings far off its circle, until the set
+    that agrees with it stops changing. Near the spin axis the circle is small
+    and two stray sightings in a hundred (a faint blob read as a marker) tilt a
+    plain fit by 20°; 4 MADs of the latitude residual (at least 0.02, ≈ 1° of
+    arc) keeps the scatter of real markers."""
+    nn, lat = _refine_axis(u, ww, n)
+    inl = np.ones(len(u), bool)
+    for _ in range(max_iter):
+        res = np.abs(u @ nn) - lat
+        mad = 1.4826 * float(np.median(np.abs(res[inl] - np.median(res[inl]))))
+        new = np.abs(res) < max(4.0 * mad, 0.02)
+        if new.sum() < max(3, len(u) // 2) or np.array_equal(new, inl):
+            break
+        inl = new
+        w_in = ww * inl
+        nn, lat = _refine_axis(u, w_in / w_in.sum(), nn)
+    return nn, lat
+
+
 def axis_candidates(u: FloatArray, w: FloatArray, k: int = 3, min_sep_deg: float = 20.0
                     ) -> list[tuple[FloatArray, float]]:
     """Spin-plane normals when dot and X cannot be told apart: the best ``k``
@@ -146,7 +167,7 @@ def axis_candidates(u: FloatArray, w: FloatArray, k: int = 3, min_sep_deg: float
             picked.append(_GRID[i])
     out: list[tuple[FloatArray, float]] = []
     for n in picked:
-        nn, lat = _refine_axis(u, ww, n)
+        nn, lat = _robust_axis(u, ww, n)
         if all(abs(float(nn @ o)) < cos_sep for o, _ in out):
             out.append((nn, lat))
     return out
@@ -367,13 +388,14 @@ def _hypotheses_by_side(t: FloatArray, u: FloatArray, w: FloatArray, fps: float,
     if float(np.sum(w * signs)) < 0:
         signs = -signs  # keep the polarity most detector labels agree with
     uu = u * signs[:, None]
-    plane = fit_plane(uu, w)
-    rate = ransac_rate(t, plane_angles(uu, plane.normal), max_rate, max_gap_s=4.5 / fps)
+    # The normal as found (robust to stray sightings), not an SVD refit of the
+    # signed set: on a small circle near the axis two strays tilt that by 60°.
+    rate = ransac_rate(t, plane_angles(uu, normal), max_rate, max_gap_s=4.5 / fps)
     if rate is None:
         return []
-    lat = math.asin(float(np.clip(plane.offset, -1, 1)))
+    lat = math.asin(float(np.clip(np.average(uu @ normal, weights=w), -1, 1)))
     keep = rate.inliers
-    fit = refine_rotation(t[keep], uu[keep], w[keep], plane.normal, rate, lat)
+    fit = refine_rotation(t[keep], uu[keep], w[keep], normal, rate, lat)
     used, resid = _score(t, u, signs, fit)
     return [_Hypothesis(signs, fit, used, resid, aliases=True)]
 
@@ -464,6 +486,11 @@ def measure_spin(
             f"circle (need ≥ 100°); axis not trustworthy, spin not reported")
         return res
     hyps = [h for h, p in zip(hyps, planes, strict=True) if p.well_conditioned]
+    # A reading that explains well under half the sightings another one explains
+    # is not a reading of them (a slow spin fits any flight; it must not win on
+    # Magnus plausibility alone).
+    most = max(h.markers_used for h in hyps)
+    hyps = [h for h in hyps if h.markers_used >= 0.5 * most]
     # Every hypothesis and alias goes to the flight model; the plausible one wins.
     pool: list[tuple[Candidate, _Hypothesis]] = []
     for h in hyps:
