@@ -247,7 +247,7 @@ def budget_steps(step: Any, minutes: float, probe: int = 6) -> int:
 
 
 def train_stage2(data: dict[str, np.ndarray], minutes: float, init: Path | None,
-                 engine: Engine, batch: int = 48, seed: int = 0
+                 engine: Engine, batch: int = 48, seed: int = 0, lr: float = 3e-3
                  ) -> tuple[MarkerNet, dict[str, Any]]:
     rng = np.random.default_rng(seed)
     net = MarkerNet()
@@ -270,14 +270,14 @@ def train_stage2(data: dict[str, np.ndarray], minutes: float, init: Path | None,
             focal_loss(out[:, 1:], heat, w.expand_as(heat))
         return apply(net, opt, loss)
 
-    steps, seconds = run_budget(net, opt, step, minutes, "stage 2")
+    steps, seconds = run_budget(net, opt, step, minutes, "stage 2", lr)
     return to_cpu(net), {"steps": steps, "batch": batch, "samples": n, "seconds": seconds,
-                         "initialised_from": str(init) if init else None,
+                         "lr": lr, "initialised_from": str(init) if init else None,
                          "engine": engine.label}
 
 
 def train_stage1(data: dict[str, np.ndarray], minutes: float, init: Path | None,
-                 engine: Engine, batch: int = 8, seed: int = 1
+                 engine: Engine, batch: int = 8, seed: int = 1, lr: float = 3e-3
                  ) -> tuple[BallNet, dict[str, Any]]:
     rng = np.random.default_rng(seed)
     net = BallNet()
@@ -322,9 +322,9 @@ def train_stage1(data: dict[str, np.ndarray], minutes: float, init: Path | None,
                 F.l1_loss(o[:, 3], engine.tensor(logr[sel]))
         return apply(net, opt, loss)
 
-    steps, seconds = run_budget(net, opt, step, minutes, "stage 1")
+    steps, seconds = run_budget(net, opt, step, minutes, "stage 1", lr)
     return to_cpu(net), {"steps": steps, "batch": batch, "samples": n, "seconds": seconds,
-                         "engine": engine.label}
+                         "lr": lr, "engine": engine.label}
 
 
 def build_stage1_inputs(data: dict[str, np.ndarray]) -> np.ndarray:
@@ -428,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
                          "hardest case); one in eight held out")
     ap.add_argument("--minutes1", type=float, default=6.0, help="stage-1 training budget")
     ap.add_argument("--minutes2", type=float, default=17.0, help="stage-2 training budget")
+    ap.add_argument("--lr", type=float, default=3e-3,
+                    help="peak learning rate (cosine to 0); ~1e-3 suits fine-tuning with --init")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--precision", choices=["auto", "fp32", "bf16"], default="auto",
                     help="auto: bfloat16 autocast where the GPU/CPU does it natively")
@@ -473,7 +475,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only and not args.init:
         ap.error("--only needs --init (where the other stage comes from)")
     if args.only != "1":
-        net2, info2 = train_stage2(train, args.minutes2, args.init, engine)
+        net2, info2 = train_stage2(train, args.minutes2, args.init, engine, lr=args.lr)
     else:
         net2 = MarkerNet()
         net2.load_state_dict(torch.load(args.init / "markers.pt"))
@@ -482,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     v2 = validate_stage2(net2, val)
     print(f"stage 2 held out: {v2}", flush=True)
     if args.only != "2":
-        net1, info1 = train_stage1(train, args.minutes1, args.init, engine)
+        net1, info1 = train_stage1(train, args.minutes1, args.init, engine, lr=args.lr)
     else:
         net1 = BallNet()
         net1.load_state_dict(torch.load(args.init / "ball.pt"))
