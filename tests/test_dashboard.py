@@ -151,7 +151,7 @@ def test_rig_page_corner_clicks_give_the_residual(coach_page, captured, server) 
     page.click("#fit-corners")
     page.wait_for_selector("[data-testid=corner-residual]")
     text = page.inner_text("[data-testid=corner-residual]")
-    assert "RMS residual" in text, text
+    assert "RMS residual" in text and "% of its size" in text, text
     rms = float(text.split("RMS residual ")[1].split()[0])
     # A screen pixel is ~2.4 image pixels here; at the far corners (4.3 m, 0.74 m
     # baseline) that is ~2 cm of depth: the exact corners, clicked, stay under it.

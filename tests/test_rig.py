@@ -23,6 +23,7 @@ from spinscope.rig import (
     project,
     rig_from_dict,
     rig_to_dict,
+    rig_warnings,
     rotation_angle_deg,
     save_rig,
     triangulate,
@@ -93,6 +94,28 @@ def test_swapped_corners_are_refused_with_a_large_residual(rig, order):
 def test_corners_clicked_on_the_wrong_images_are_refused(rig):
     with pytest.raises(RigError, match="residual"):
         world_from_corners(rig, rig.table_corners_px["right"], rig.table_corners_px["left"])
+
+
+def test_a_consistent_rig_has_no_warnings_and_its_table_is_to_scale(rig):
+    assert rig_warnings(rig) == []
+    fit = world_from_corners(rig, rig.table_corners_px["left"], rig.table_corners_px["right"])
+    assert fit.scale == pytest.approx(1.0, abs=1e-6)
+
+
+def test_a_baseline_off_by_2_percent_shows_in_the_table_scale(rig):
+    obj = _good(rig)
+    obj["T"] = (np.asarray(obj["T"]) * 1.02).tolist()  # the corners were clicked on the true rig
+    warnings = rig_warnings(rig_from_dict(obj))
+    assert len(warnings) == 1
+    assert "2.0 % larger" in warnings[0] and "recalibrate" in warnings[0]
+
+
+def test_a_given_world_frame_that_misses_the_clicked_corners_is_reported(rig):
+    obj = _good(rig)
+    moved = Pose(Rotation.from_euler("z", 2, degrees=True).as_matrix(), rig.world_from_left.t)
+    obj["world_from_left"] = {"R": moved.R.tolist(), "t": moved.t.tolist()}
+    warnings = rig_warnings(rig_from_dict(obj))
+    assert len(warnings) == 1 and "moved" in warnings[0] and "spinscope corners" in warnings[0]
 
 
 def test_fit_rigid_is_exact_for_a_rigid_motion(rng):

@@ -9,7 +9,14 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from .rig import RigError, load_rig, save_rig, with_world_from_left, world_from_corners
+from .rig import (
+    RigError,
+    load_rig,
+    rig_warnings,
+    save_rig,
+    with_world_from_left,
+    world_from_corners,
+)
 
 
 def _err(msg: str) -> int:
@@ -196,7 +203,10 @@ def _cmd_corners(a: argparse.Namespace) -> int:
     placed = Rig(**{**placed.__dict__, "table_corners_px": {"left": cl, "right": cr}})
     save_rig(placed, a.out or a.rig)
     res = ", ".join(f"c{i} {r:.1f}" for i, r in enumerate(fit.residual_mm))
-    print(f"world frame fitted: rms residual {fit.rms_mm:.1f} mm ({res} mm)")
+    print(f"world frame fitted: rms residual {fit.rms_mm:.1f} mm ({res} mm); the corners "
+          f"triangulate to a table at {100 * fit.scale:.2f} % of its size")
+    for w in rig_warnings(placed):
+        print(f"warning: {w}")
     print(f"wrote {a.out or a.rig}")
     return 0
 

@@ -290,12 +290,42 @@ def fit_rigid(src: ArrayLike, dst: ArrayLike) -> tuple[Pose, FloatArray]:
 
 @dataclass(frozen=True)
 class CornerFit:
-    """World frame from clicked corners: the pose, per-corner residual (mm), rms (mm)."""
+    """World frame from clicked corners: the pose, per-corner residual (mm), rms (mm),
+    and the triangulated table's size relative to the real one (1.0 = right size;
+    0.97 = the calibration's scale is 3 % short)."""
 
     world_from_left: Pose
     residual_mm: FloatArray
     rms_mm: float
     reprojection_px: FloatArray
+    scale: float
+    corners_rig: FloatArray  # (4,3) triangulated c0..c3, left-camera frame
+
+
+def fit_corners(rig: Rig, corners_left_px: ArrayLike, corners_right_px: ArrayLike
+                ) -> CornerFit:
+    """Triangulate clicked c0..c3 and fit the rigid transform onto the table,
+    without judging the fit (see :func:`world_from_corners`)."""
+    cl = np.asarray(corners_left_px, dtype=float).reshape(-1, 2)
+    cr = np.asarray(corners_right_px, dtype=float).reshape(-1, 2)
+    if cl.shape != (4, 2) or cr.shape != (4, 2):
+        raise RigError(
+            f"table_corners_px: need 4 [u, v] clicks per view (c0..c3), "
+            f"got {cl.shape[0]} left and {cr.shape[0]} right"
+        )
+    # Triangulate in the rig frame (identity world), then fit onto the table.
+    rig_frame = _replace_world(rig, Pose(np.eye(3), np.zeros(3)))
+    tri = triangulate(rig_frame, cl, cr)
+    if not np.all(np.isfinite(tri.points_world)):
+        raise RigError("table_corners_px: corners could not be triangulated (rays parallel)")
+    pts = tri.points_world
+    pose, resid = fit_rigid(pts, TABLE_CORNERS_WORLD)
+    resid_mm = resid * 1000.0
+    spread = pts - pts.mean(axis=0)
+    true_spread = TABLE_CORNERS_WORLD - TABLE_CORNERS_WORLD.mean(axis=0)
+    scale = float(np.sqrt((spread**2).sum() / (true_spread**2).sum()))
+    return CornerFit(pose, resid_mm, float(np.sqrt(np.mean(resid_mm**2))),
+                     np.maximum(tri.error_left_px, tri.error_right_px), scale, pts)
 
 
 def world_from_corners(
@@ -310,22 +340,8 @@ def world_from_corners(
     (residual above ``limit_mm``): typically clicked in the wrong order, or the
     left and right clicks were swapped.
     """
-    cl = np.asarray(corners_left_px, dtype=float).reshape(-1, 2)
-    cr = np.asarray(corners_right_px, dtype=float).reshape(-1, 2)
-    if cl.shape != (4, 2) or cr.shape != (4, 2):
-        raise RigError(
-            f"table_corners_px: need 4 [u, v] clicks per view (c0..c3), "
-            f"got {cl.shape[0]} left and {cr.shape[0]} right"
-        )
-    # Triangulate in the rig frame (identity world), then fit onto the table.
-    rig_frame = _replace_world(rig, Pose(np.eye(3), np.zeros(3)))
-    tri = triangulate(rig_frame, cl, cr)
-    if not np.all(np.isfinite(tri.points_world)):
-        raise RigError("table_corners_px: corners could not be triangulated (rays parallel)")
-    pose, resid = fit_rigid(tri.points_world, TABLE_CORNERS_WORLD)
-    resid_mm = resid * 1000.0
-    rms = float(np.sqrt(np.mean(resid_mm**2)))
-    reproj = np.maximum(tri.error_left_px, tri.error_right_px)
+    fit = fit_corners(rig, corners_left_px, corners_right_px)
+    pose, resid_mm, rms = fit.world_from_left, fit.residual_mm, fit.rms_mm
     # A mirrored order (c3, c2, c1, c0) fits as well but puts the table upside
     # down, with the cameras below it.
     cams_z = [pose.apply(np.zeros(3))[2], pose.apply(-rig.R.T @ rig.T)[2]]
@@ -335,7 +351,7 @@ def world_from_corners(
             "cameras below it). Click c0..c3 in order going round the table: c0 (0,0), c1 "
             "along the long side, c2 diagonally opposite c0, c3 along the short side."
         )
-    if rms > limit_mm or not np.all(tri.points_world[:, 2] > 0):
+    if rms > limit_mm or not np.all(fit.corners_rig[:, 2] > 0):
         worst = int(np.argmax(resid_mm))
         raise RigError(
             f"table_corners_px: the clicked corners do not form the "
@@ -345,7 +361,43 @@ def world_from_corners(
             f"opposite c0, c3 along the short side — and check that the left clicks "
             f"are on the left image."
         )
-    return CornerFit(pose, resid_mm, rms, reproj)
+    return fit
+
+
+# Clicks good to a pixel size the table to ~0.1 % at 3 m; beyond this the
+# calibration itself (focal lengths, baseline) is off.
+TABLE_SCALE_LIMIT = 0.01
+
+
+def rig_warnings(rig: Rig) -> list[str]:
+    """What a rig's own table corners say about it, when it has them: the
+    calibration's scale (the corners triangulate to a table of the wrong size)
+    and, when ``world_from_left`` was given too, whether that frame still puts
+    the clicked corners on the table (a camera knocked since)."""
+    if rig.table_corners_px is None:
+        return []
+    try:
+        fit = fit_corners(rig, rig.table_corners_px["left"], rig.table_corners_px["right"])
+    except RigError as exc:
+        return [f"rig.json: {exc}"]
+    if abs(fit.scale - 1.0) > TABLE_SCALE_LIMIT:
+        # (a frame fitted to a table of the wrong size cannot fit it well either)
+        return [
+            f"rig.json: the table corners triangulate to a table "
+            f"{100 * abs(fit.scale - 1):.1f} % {'smaller' if fit.scale < 1 else 'larger'} than "
+            f"2.74 × 1.525 m, so the calibration's scale (focal lengths or baseline T) is off "
+            f"by about that much, and with it 3D positions and speeds; recalibrate "
+            f"(`spinscope calibrate`) or check the corner clicks"]
+    out = []
+    if rig.world_from_left_given:
+        on_table = rig.world_from_left.apply(fit.corners_rig)
+        rms = 1000 * float(np.sqrt(np.mean(np.sum((on_table - TABLE_CORNERS_WORLD) ** 2, 1))))
+        if rms > CORNER_RESIDUAL_LIMIT_MM:
+            out.append(
+                f"rig.json: world_from_left puts the clicked table corners {rms:.0f} mm (rms) "
+                f"from the table (limit {CORNER_RESIDUAL_LIMIT_MM:.0f} mm): a camera may have "
+                f"moved since the rig was placed; set the corners again (`spinscope corners`)")
+    return out
 
 
 def _replace_world(rig: Rig, pose: Pose, given: bool = True) -> Rig:

@@ -572,7 +572,8 @@ async function pageRig() {
     const out = document.getElementById("corner-out");
     try {
       const r = await api(`/api/rigs/${document.getElementById("corner-rig").value}/corners`, { method: "POST", body: clicks });
-      out.innerHTML = `<p class="ok" data-testid="corner-residual">World frame fitted: RMS residual ${fmt(r.rms_mm, 1)} mm (per corner ${r.residual_mm.map((x) => fmt(x, 1)).join(", ")} mm). Stored as ${esc(r.rig.name)} v${r.rig.version}.</p>`;
+      out.innerHTML = `<p class="ok" data-testid="corner-residual">World frame fitted: RMS residual ${fmt(r.rms_mm, 1)} mm (per corner ${r.residual_mm.map((x) => fmt(x, 1)).join(", ")} mm); the corners make a table at ${fmt(100 * r.table_scale, 2)} % of its size. Stored as ${esc(r.rig.name)} v${r.rig.version}.</p>` +
+        r.warnings.map((w) => `<p class="err" data-testid="rig-warning">${esc(w)}</p>`).join("");
     } catch (err) { out.innerHTML = `<p class="err" data-testid="corner-residual">${esc(err.message)}</p>`; }
   };
 }

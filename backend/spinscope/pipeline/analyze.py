@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinscope.capture import Capture, CaptureError
-from spinscope.rig import Rig
+from spinscope.rig import Rig, rig_warnings
 
 from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
 from .flight import FlightModel
@@ -179,7 +179,7 @@ def analyze_frames(
     if progress:
         progress("reconstruct", 0, 1)
     t1 = time.perf_counter()
-    warnings: list[str] = []
+    warnings = rig_warnings(rig)
     balls = triangulate_balls(rig, dets, max_reproj_px=opt.max_reproj_px)
     if len(balls.frames) < 8:
         seen_l = sum(d.ball is not None for d in dets.left)

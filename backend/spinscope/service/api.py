@@ -36,7 +36,7 @@ from spinscope.curve import CurveError, Sample, fit_joint, fit_quadratic, plan
 from spinscope.curve import reference_samples as thesis_samples
 from spinscope.curve import select as select_samples
 from spinscope.machine import SettingsError, validate_settings
-from spinscope.rig import RigError, rig_from_dict
+from spinscope.rig import RigError, rig_from_dict, rig_warnings
 
 from . import auth, storage, store
 from .cameras import CaptureRequest
@@ -189,6 +189,12 @@ Status = Literal["queued", "capturing", "analyzing", "done", "failed"]
 JobStatus = Literal["queued", "running", "done", "failed"]
 
 
+def _rig_out(row: Any) -> dict[str, Any]:
+    """A stored rig with its JSON and what its table corners say about it."""
+    obj = json.loads(row["rig_json"])
+    return {**row, "rig_json": obj, "warnings": rig_warnings(rig_from_dict(obj))}
+
+
 def _field_error(field: str, msg: str) -> HTTPException:
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                          detail=[{"loc": ["body", field], "msg": msg, "type": "value_error"}])
@@ -313,12 +319,11 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
             row = store.add_rig(conn, body.name, body.rig)
         except RigError as exc:
             raise _field_error("rig", str(exc)) from exc
-        return {**row, "rig_json": json.loads(row["rig_json"])}
+        return _rig_out(row)
 
     @app.get("/api/rigs/{rig_id}", tags=["rigs"])
     def get_rig(rig_id: int, conn: Db, _u: User) -> dict[str, Any]:
-        row = store.get(conn, "rigs", rig_id, "rig")
-        return {**row, "rig_json": json.loads(row["rig_json"])}
+        return _rig_out(store.get(conn, "rigs", rig_id, "rig"))
 
     @app.get("/api/sessions", tags=["sessions"])
     def sessions(conn: Db, _c: Coach) -> list[dict[str, Any]]:
@@ -708,8 +713,6 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         from spinscope.rig import rig_to_dict, with_world_from_left, world_from_corners
 
         row = store.get(conn, "rigs", rig_id, "rig")
-        from spinscope.rig import rig_from_dict
-
         rig = rig_from_dict(json.loads(row["rig_json"]))
         try:
             fit = world_from_corners(rig, body.left, body.right)
@@ -721,7 +724,9 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         return {"rig": {k: v for k, v in new.items() if k != "rig_json"},
                 "residual_mm": [round(float(r), 2) for r in fit.residual_mm],
                 "rms_mm": round(fit.rms_mm, 2),
-                "reprojection_px": [round(float(r), 2) for r in fit.reprojection_px]}
+                "reprojection_px": [round(float(r), 2) for r in fit.reprojection_px],
+                "table_scale": round(fit.scale, 5),
+                "warnings": rig_warnings(rig_from_dict(obj))}
 
     @app.post("/api/rigs/calibrate", tags=["rigs"], status_code=201,
               openapi_extra={"requestBody": {"content": {"application/zip": {
