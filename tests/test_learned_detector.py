@@ -118,6 +118,15 @@ def test_missing_and_wrong_models_are_named(tmp_path: Path) -> None:
     (bad / "model.json").write_text(json.dumps(card))
     with pytest.raises(ModelError, match=r"\[B, 3, 96, 96\]"):
         LearnedDetector(bad)
+    card["crop_size"] = 128
+    card["marker_conf"] = "low"
+    (bad / "model.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="'marker_conf' must be a number between 0 and 1"):
+        LearnedDetector(bad)
+    card["marker_conf"] = 0.4
+    (bad / "model.json").write_text(json.dumps(card))
+    assert LearnedDetector(bad).marker_conf == 0.4  # the model's own operating point
+    assert LearnedDetector(bad, marker_conf=0.2).marker_conf == 0.2
 
 
 @pytest.mark.skipif(not (DEFAULT_MODEL_DIR / "model.json").exists(),

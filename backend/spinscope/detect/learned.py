@@ -54,6 +54,13 @@ FloatArray = NDArray[np.float32]
 MODEL_FORMAT = "spinscope-detector/1"
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parents[3] / "models" / "spinscope"
 DIFF_SCALE = 48.0  # DN per unit of the difference channels
+# Marker heat-map peak a dot / X is reported at, unless model.json says
+# otherwise ("marker_conf"). A smeared or faint marker peaks at 0.15–0.4, so
+# 0.3 missed half of them (held out: X 60 % → 82 % at 0.15). The extra reports
+# are mostly the other channel firing on the one visible marker (dot and X look
+# alike when blurred); the spin stage re-decides every sighting's kind and
+# drops strays, so they cost the pipeline nothing it can measure (MODEL_CARD.md).
+MARKER_CONF = 0.15
 
 
 # ---------------------------------------------------------------------------
@@ -232,7 +239,7 @@ class CropFinding:
 
 
 def decode_stage2(out: FloatArray, M: NDArray[np.float64], in_size: int,
-                  ball_conf: float = 0.5, marker_conf: float = 0.3) -> CropFinding:
+                  ball_conf: float = 0.5, marker_conf: float = MARKER_CONF) -> CropFinding:
     """Ball and marker centres (frame pixels) from one (3, s, s) stage-2 output."""
     s = out.shape[-1]
     stride = in_size / s
@@ -291,6 +298,11 @@ def read_card(model_dir: Path) -> dict[str, Any]:
     for key in ("downscale", "crop_size", "crop_scale"):
         if not isinstance(card.get(key), (int, float)) or card[key] <= 0:
             raise ModelError(f"{path}: '{key}' must be a positive number")
+    conf = card.get("marker_conf", MARKER_CONF)
+    if not isinstance(conf, (int, float)) or not 0 < conf < 1:
+        raise ModelError(f"{path}: 'marker_conf' must be a number between 0 and 1 (the "
+                         f"marker heat-map peak to report at; leave it out for "
+                         f"{MARKER_CONF}), got {conf!r}")
     return card
 
 
@@ -327,7 +339,7 @@ class LearnedDetector:
     def __init__(self, model_dir: str | Path | None = None, conf: float = 0.3,
                  max_candidates: int = 3, tracking: bool = True, threads: int = 2,
                  redetect_every: int = 4, min_radius_px: float = 2.5,
-                 marker_conf: float = 0.3):
+                 marker_conf: float | None = None):
         d = Path(model_dir) if model_dir is not None else DEFAULT_MODEL_DIR
         self.card = read_card(d)
         self.downscale = int(self.card["downscale"])
@@ -347,7 +359,8 @@ class LearnedDetector:
         self.tracking = tracking
         self.redetect_every = max(1, redetect_every)
         self.min_radius_px = min_radius_px
-        self.marker_conf = marker_conf
+        self.marker_conf = float(self.card.get("marker_conf", MARKER_CONF)) \
+            if marker_conf is None else marker_conf
         self.backgrounds: dict[str, ViewBackground] = {}
         self.tracks: dict[str, _Track | None] = {"left": None, "right": None}
         self.stats_by_view = {v: {"stage1_views": 0, "stage2_crops": 0, "tracked_views": 0}
