@@ -42,6 +42,7 @@ import yolo_dataset
 from nets import BallNet, MarkerNet
 
 from spinscope.detect.learned import (
+    MARKER_CONF,
     MODEL_FORMAT,
     ViewBackground,
     decode_stage1,
@@ -364,9 +365,10 @@ def validate_stage2(net: MarkerNet, data: dict[str, np.ndarray]) -> dict[str, fl
             if lab[k] > 0:
                 mk_found[kind][1] += 1
                 m = [mm for mm in f.markers if mm[0] == kind]
-                if m:
+                e = math.hypot(m[0][1] - lab[k + 1], m[0][2] - lab[k + 2]) if m else math.inf
+                if e <= 0.5 * lab[3]:  # as bench/detection.py: within half a ball radius
                     mk_found[kind][0] += 1
-                    mk_err[kind].append(math.hypot(m[0][1] - lab[k + 1], m[0][2] - lab[k + 2]))
+                    mk_err[kind].append(e)
     pos = int((labs[:, 0] > 0).sum())
     neg = len(labs) - pos
     all_mk = mk_err["dot"] + mk_err["x"]
@@ -503,6 +505,7 @@ def main(argv: list[str] | None = None) -> int:
     card = {
         "format": MODEL_FORMAT, "downscale": simdata.DOWNSCALE,
         "crop_size": simdata.CROP_SIZE, "crop_scale": simdata.CROP_SCALE,
+        "marker_conf": MARKER_CONF,
         "trained": time.strftime("%Y-%m-%d"), "torch": torch.__version__,
         "data": {"simulated_serves": args.serves, "held_out_serves": args.val_serves,
                  "long_exposure_serves": args.long_serves,
@@ -550,7 +553,8 @@ false candidates per frame (stage 2 rejects most of them).
 Held out (crop pixels): ball found {v2['ball_found_pct']:.1f} %, false ball
 {v2['false_ball_pct']:.1f} % of empty crops, centre error median
 {v2['ball_err_crop_px_median']:.2f}; dot found {v2['dot_found_pct']:.1f} %, X found
-{v2['x_found_pct']:.1f} % where facing the camera, marker error median
+{v2['x_found_pct']:.1f} % where facing the camera (within half a ball radius, at the
+marker threshold {c['marker_conf']}), marker error median
 {v2['marker_err_crop_px_median']:.2f}.
 
 Frame-level figures (both stages, tracking): `python bench/detection.py`.
