@@ -49,6 +49,24 @@ def test_spin_and_axis_match_the_truth(analysed):
     assert m_pre["markers_used"] >= 8 and m_pre["residual_deg"] < 15
 
 
+def test_markers_sit_on_the_true_dot_with_their_kinds_redecided(analysed):
+    # result.json's markers are dot positions (an X turned into its antipode)
+    # after the fitted rotation re-decided which marker each sighting was.
+    res, truth = analysed
+    tf = {f["frame"]: f for f in truth["frames"]}
+    seg = {s["phase"]: s["frames"] for s in res["segments"] if s["spin_rps"] is not None}
+    err = []
+    for m in res["markers"]:
+        if not any(lo <= m["frame"] <= hi for lo, hi in seg.values()):
+            continue
+        f = tf[m["frame"]]
+        d = np.array(m["xyz"]) - np.array(f["xyz"])
+        err.append(math.degrees(math.acos(np.clip(d @ f["dot"] / np.linalg.norm(d), -1, 1))))
+    assert len(err) > 20
+    assert np.mean(np.array(err) < 20) > 0.9, np.percentile(err, [50, 90])
+    assert all(m["detected_kind"] in ("dot", "x") for m in res["markers"])
+
+
 def test_bounce_and_trajectory_match_the_truth(analysed):
     res, truth = analysed
     assert abs(res["bounce"]["frame"] - truth["bounce"]["frame"]) <= 1

@@ -14,6 +14,7 @@ from spinscope.pipeline.spin import (
     fit_plane,
     measure_spin,
     plane_angles,
+    pole_signs,
     rotate_about,
     wrap,
 )
@@ -98,6 +99,22 @@ def test_two_strays_do_not_tilt_a_small_circle_near_the_axis():
     got = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
     assert math.degrees(math.acos(np.clip(got @ axis, -1, 1))) < 2.0
     assert np.linalg.norm(res.omega_rad_s) / (2 * math.pi) == pytest.approx(90, rel=0.01)
+
+
+def test_the_fitted_rotation_tells_each_sighting_s_kind_again():
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 80 * axis
+    t_s, u_true = _sightings(omega, latitude_deg=25, seed=9)
+    _t, u_seen = _sightings(omega, latitude_deg=25, seed=9, mislabel=0.3)
+    flipped = np.einsum("ij,ij->i", u_true, u_seen) < 0
+    assert 3 < flipped.sum() < len(t_s) - 3
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_seen, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce")
+    assert res.rotation is not None
+    signs = pole_signs(res.rotation, t_s, u_seen)
+    assert np.array_equal(signs < 0, flipped)
+    assert res.kinds_flipped == int(flipped.sum())
 
 
 def test_alias_rates_include_the_opposite_sense():

@@ -121,6 +121,10 @@ class Analysis:
     detector_name: str
     rig: Rig
     trigger_skew_s: float = 0.0
+    times: FloatArray | None = None  # exposure time of every frame (s); None: i / fps
+
+    def frame_times(self) -> FloatArray:
+        return np.arange(self.frame_count) / self.fps if self.times is None else self.times
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -279,7 +283,7 @@ def analyze_frames(
     if progress:
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig, skew_s)
+                    timing, det.name, rig, skew_s, times)
 
 
 def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,

@@ -6,8 +6,11 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from spinscope.rig import project
+
+from .spin import pole_signs
 
 if TYPE_CHECKING:
     from .analyze import Analysis
@@ -87,9 +90,24 @@ def _marker_reprojection(a: Analysis) -> float:
     return float(np.mean(errs)) if errs else math.nan
 
 
+def _redecided_signs(a: Analysis, times: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per sighting, +1 where its segment's fitted rotation agrees with the
+    detector's kind and −1 where the sighting was the other marker (a blurred
+    dot and X look alike); +1 outside a measured segment."""
+    s = a.sightings
+    signs = np.ones(len(s))
+    fits = {phase: sp.rotation for phase, sp in a.spins if sp.rotation is not None}
+    t = times[s.frames] + np.where(s.views == "right", a.trigger_skew_s, 0.0)
+    for phase, _arc, frames in a.arcs:
+        if phase in fits:
+            sel = np.isin(s.frames, frames)
+            signs[sel] = pole_signs(fits[phase], t[sel], s.dirs_world[sel])
+    return signs
+
+
 def build_result(a: Analysis) -> dict[str, Any]:
     """The result.json object for an :class:`Analysis`."""
-    times = np.arange(a.frame_count) / a.fps
+    times = a.frame_times()
     trajectory = []
     speeds: dict[str, float] = {}
     seg_frames: dict[str, list[int]] = {}
@@ -104,12 +122,16 @@ def build_result(a: Analysis) -> dict[str, Any]:
     markers = []
     r = a.rig.ball_radius_m
     s = a.sightings
+    signs = _redecided_signs(a, times)
     for i in range(len(s)):
         c = centre_of.get(int(s.frames[i]))
         if c is None:
             continue
-        markers.append({"frame": int(s.frames[i]), "xyz": _vec(c + r * s.dirs_world[i], 5),
-                        "kind": str(s.kinds[i]), "view": str(s.views[i]),
+        seen = str(s.kinds[i])
+        kind = seen if signs[i] > 0 else ("x" if seen == "dot" else "dot")
+        markers.append({"frame": int(s.frames[i]),
+                        "xyz": _vec(c + r * signs[i] * s.dirs_world[i], 5),
+                        "kind": kind, "detected_kind": seen, "view": str(s.views[i]),
                         "weight": _r(s.weights[i], 3)})
     warnings = list(a.warnings)
     flags_all: list[str] = []

@@ -261,6 +261,16 @@ class RotationFit:
     residual_deg: FloatArray  # per sighting
 
 
+def pole_signs(fit: RotationFit, t: FloatArray, u: FloatArray) -> FloatArray:
+    """+1 where a dot direction (N,3) seen at ``t`` agrees with the fitted
+    rotation's dot, −1 where it is the other pole (the sighting was the other
+    marker): each sighting's kind decided again, as METHOD.md suggests."""
+    rate = float(np.linalg.norm(fit.omega_rad_s))
+    axis = fit.omega_rad_s / max(rate, 1e-12)
+    pred = rotate_about(fit.u_ref, axis, rate * (np.asarray(t, float) - fit.t_ref))
+    return np.where(np.einsum("ij,ij->i", pred, u) >= 0, 1.0, -1.0)
+
+
 def _params_to_model(p: FloatArray, n0: FloatArray) -> tuple[FloatArray, float, float, float]:
     e1, e2 = _basis(n0)
     n = n0 + p[0] * e1 + p[1] * e2
@@ -357,6 +367,7 @@ class SpinResult:
     kinds_flipped: int = 0
     coverage_deg: float = 0.0
     phase_residual_deg: float | None = None  # residual_deg as an angle about the axis
+    rotation: RotationFit | None = None  # the fit to the sightings (any alias of omega)
 
 
 @dataclass(frozen=True)
@@ -518,6 +529,7 @@ def measure_spin(
     res.markers_used = h.markers_used
     res.residual_deg = h.residual_deg
     res.kinds_flipped = int(np.sum(h.signs < 0))
+    res.rotation = h.fit
     km_ratio = best.k_magnus_fit / model.k_magnus
     # Real balls: lift saturates at high spin, so the linear constant a flight
     # needs falls to ~0.2× at 150+ rps; anything in 0.12–4× is a ball.
