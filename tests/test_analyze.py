@@ -111,6 +111,15 @@ def test_rig_of_another_camera(serve, tmp_path, capsys):
     _fails_cleanly(capsys, ["analyze", str(cap)], "image_size is 1280×720")
 
 
+@pytest.mark.parametrize("exposure", [0.0, 0.01, "1 ms", True])
+def test_impossible_exposure_is_named(serve, tmp_path, capsys, exposure):
+    cap = _copy(serve, tmp_path)
+    meta = json.loads((cap / "capture.json").read_text())
+    meta["exposure_s"] = exposure
+    (cap / "capture.json").write_text(json.dumps(meta))
+    _fails_cleanly(capsys, ["analyze", str(cap)], "exposure_s must be the exposure time")
+
+
 def test_not_a_capture(tmp_path, capsys):
     _fails_cleanly(capsys, ["analyze", str(tmp_path)], "no capture.json")
 

@@ -26,7 +26,7 @@ def test_simulate_writes_capture_and_truth(tmp_path, capsys):
     assert (out / "capture.json").is_file() and (tmp_path / "serve.truth.json").is_file()
     meta = json.loads((out / "capture.json").read_text())
     assert meta["format"] == "spinscope-capture/1" and meta["frame_count"] == 36
-    assert meta["serve"]["bottom"] == 9.0
+    assert meta["serve"]["bottom"] == 9.0 and meta["exposure_s"] == 1e-3
     assert len(list((out / "left").glob("*.png"))) == 36
     truth = json.loads((tmp_path / "serve.truth.json").read_text())
     # Backspin towards −x spins about +y.

@@ -9,9 +9,11 @@ import pytest
 
 from spinscope.pipeline.flight import FlightModel
 from spinscope.pipeline.spin import (
+    SpinResult,
     alias_rates,
     axis_candidates,
     fit_plane,
+    flag_marker_smear,
     measure_spin,
     plane_angles,
     pole_signs,
@@ -115,6 +117,20 @@ def test_the_fitted_rotation_tells_each_sighting_s_kind_again():
     signs = pole_signs(res.rotation, t_s, u_seen)
     assert np.array_equal(signs < 0, flipped)
     assert res.kinds_flipped == int(flipped.sum())
+
+
+@pytest.mark.parametrize("rps, exposure_s, smeared", [
+    (150.0, 3e-3, True),     # 162° per exposure: the hard tier
+    (140.0, 1e-3, False),    # 50°: the clean tier's fastest serve
+    (60.0, 3e-3, False),     # 65°
+    (150.0, None, False),    # exposure not recorded: nothing to say
+])
+def test_markers_smeared_by_a_long_exposure_are_flagged(rps, exposure_s, smeared):
+    res = SpinResult(np.array([0.0, -2 * math.pi * rps, 0.0]), 40, 3.0)
+    flag_marker_smear(res, exposure_s, "pre_bounce")
+    assert ("marker_smear" in res.flags) == smeared
+    if smeared:
+        assert "at most 1.7 ms" in res.warnings[0] and "162°" in res.warnings[0]
 
 
 def test_alias_rates_include_the_opposite_sense():

@@ -77,7 +77,7 @@ def test_harvesters_records_from_the_genicam_simulator_producer(short_capture, t
     c = open_capture(out)
     assert c.frame_count == 8 and c.stream("left").read(0).shape == (400, 400, 3)
     meta = json.loads((out / "capture.json").read_text())
-    assert meta["camera"]["backend"] == "genicam"
+    assert meta["camera"]["backend"] == "genicam" and meta["exposure_s"] == 1e-3
     assert meta["camera"]["trigger"].startswith("free-running")  # viky has no trigger
     rig["image_size"] = [1440, 1080]
     with pytest.raises(CameraError, match="400×400"):

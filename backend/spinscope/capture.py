@@ -61,6 +61,7 @@ class CaptureMeta:
     timestamps: dict[str, NDArray[np.float64]] | None = None
     serve: ServeInfo | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
+    exposure_s: float | None = None  # the cameras' exposure (s), where the recorder knew it
 
     def frame_times(self, view: str = "left") -> NDArray[np.float64]:
         if self.timestamps is not None and view in self.timestamps:
@@ -75,6 +76,8 @@ class CaptureMeta:
             out["timestamps"] = {k: np.round(v, 9).tolist() for k, v in self.timestamps.items()}
         if self.serve is not None:
             out["serve"] = self.serve.to_dict()
+        if self.exposure_s is not None:
+            out["exposure_s"] = self.exposure_s
         out.update(self.extra)
         return out
 
@@ -127,10 +130,19 @@ def parse_capture_meta(obj: Any) -> CaptureMeta:
     rig = obj.get("rig", "rig.json")
     if not isinstance(rig, str | Mapping):
         raise CaptureError("capture.json: rig must be a path or an inline rig object")
-    known_top = {"format", "fps", "frame_count", "left", "right", "rig", "timestamps", "serve"}
+    exposure = obj.get("exposure_s")
+    if exposure is not None and (isinstance(exposure, bool) or
+                                 not isinstance(exposure, int | float) or
+                                 not 0 < exposure <= 1.0 / fps):
+        raise CaptureError(f"capture.json: exposure_s must be the exposure time in seconds, "
+                           f"above 0 and at most one frame (1/fps = {1.0 / fps:.6f} s), got "
+                           f"{exposure!r}; leave it out if it is not known")
+    known_top = {"format", "fps", "frame_count", "left", "right", "rig", "timestamps", "serve",
+                 "exposure_s"}
     return CaptureMeta(fps=fps, frame_count=count, left=str(obj.get("left", "left")),
                        right=str(obj.get("right", "right")), rig=rig, timestamps=ts,
-                       serve=serve, extra={k: v for k, v in obj.items() if k not in known_top})
+                       serve=serve, extra={k: v for k, v in obj.items() if k not in known_top},
+                       exposure_s=None if exposure is None else float(exposure))
 
 
 class FrameStream(Protocol):

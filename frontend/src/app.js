@@ -51,6 +51,8 @@ const FLAG_WORDS = {
   magnus_ambiguous: "The flight does not tell the spin direction apart: it may be reversed.",
   high_marker_residual: "The markers scatter widely around the fitted rotation.",
   low_marker_support: "Few markers agree with the fitted rotation.",
+  markers_near_axis: "The markers sit close to the spin axis: the rate is uncertain.",
+  marker_smear: "The markers smear during the exposure at this spin: record with a shorter exposure.",
   bounce_not_found: "No bounce was found on the table.",
   high_reprojection_error: "The two cameras disagree more than usual (check the rig calibration).",
 };

@@ -23,7 +23,7 @@ from spinscope.rig import Rig, rig_warnings
 from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
 from .flight import FlightModel
 from .result import build_result
-from .spin import SpinResult, measure_spin
+from .spin import SpinResult, flag_marker_smear, measure_spin
 from .stereo import (
     BallPoints,
     Sightings,
@@ -162,10 +162,13 @@ def analyze_frames(
     options: AnalysisOptions | None = None,
     detector: Detector | None = None,
     progress: Progress | None = None,
+    exposure_s: float | None = None,
 ) -> Analysis:
     """Run the whole pipeline on synchronised frame pairs.
 
-    Raises :class:`AnalysisError` when the ball is not found often enough.
+    ``exposure_s``, where known, flags segments whose spin smears the markers
+    (``marker_smear``). Raises :class:`AnalysisError` when the ball is not found
+    often enough.
     """
     opt = options or AnalysisOptions()
     det = detector or make_detector(opt.detector)
@@ -275,6 +278,7 @@ def analyze_frames(
                 sp_limb.warnings.insert(0, f"{phase}: too few markers away from the ball's "
                                            f"silhouette; measured from markers near it")
                 sp, limb_used = sp_limb, True
+        flag_marker_smear(sp, exposure_s, phase)
         spins.append((phase, sp))
         warnings.extend(sp.warnings)
     if limb_used and limb is not None:
@@ -292,6 +296,7 @@ def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,
     """Run the pipeline on an opened capture folder."""
     try:
         return analyze_frames(CapturePairs(capture), capture.rig, capture.meta.fps,
-                              capture.meta.frame_times("left"), options, detector, progress)
+                              capture.meta.frame_times("left"), options, detector, progress,
+                              exposure_s=capture.meta.exposure_s)
     except CaptureError as exc:
         raise AnalysisError(str(exc)) from exc

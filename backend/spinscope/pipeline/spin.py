@@ -370,6 +370,28 @@ class SpinResult:
     rotation: RotationFit | None = None  # the fit to the sightings (any alias of omega)
 
 
+# A marker that turns more than this during one exposure is a smeared arc, not
+# a mark: its mid-exposure centre is not where the ink is (METHOD.md's 7 mm
+# marker covers ~20° of the ball; at 3 ms and 150 rps it sweeps 162°).
+MAX_SMEAR_DEG = 90.0
+
+
+def flag_marker_smear(res: SpinResult, exposure_s: float | None, phase: str) -> None:
+    """Flag a segment whose measured spin smears the markers over more than
+    :data:`MAX_SMEAR_DEG` in one exposure, saying which exposure would not."""
+    if exposure_s is None or res.omega_rad_s is None:
+        return
+    rps = float(np.linalg.norm(res.omega_rad_s)) / TWO_PI
+    sweep = 360.0 * rps * exposure_s
+    if sweep > MAX_SMEAR_DEG:
+        res.flags.append("marker_smear")
+        res.warnings.append(
+            f"{phase}: at {rps:.0f} rps a marker turns {sweep:.0f}° during the "
+            f"{exposure_s * 1000:.2g} ms exposure, a smeared arc rather than a mark; the "
+            f"spin is not trustworthy — record with an exposure of at most "
+            f"{MAX_SMEAR_DEG / (360.0 * rps) * 1000:.2g} ms (more light, or a higher gain)")
+
+
 @dataclass(frozen=True)
 class _Hypothesis:
     """One consistent reading of the sightings: kinds (signs), rotation, support."""

@@ -108,7 +108,8 @@ def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, 
         fps=request.fps, frame_count=len(stamps["left"]), rig="rig.json",
         timestamps={v: np.asarray(stamps[v]) - t0 for v in VIEWS},
         serve=ServeInfo(request.top, request.bottom, request.angle_deg, request.player,
-                        request.note), extra={"camera": extra})
+                        request.note), extra={"camera": extra},
+        exposure_s=request.exposure_s)  # as set (a camera that refuses it logs a warning)
     write_capture_json(out_dir, meta, rig)
     return out_dir
 

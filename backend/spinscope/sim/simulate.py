@@ -367,6 +367,7 @@ def simulate_capture(
         timestamps={"left": np.arange(config.frames) / config.fps,
                     "right": np.arange(config.frames) / config.fps},
         serve=ServeInfo(config.top, config.bottom, config.angle_deg, config.player, config.note),
+        exposure_s=config.appearance.exposure_s,
     )
     write_capture_json(out, meta, rig_file)
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
