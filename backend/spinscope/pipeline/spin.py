@@ -261,14 +261,18 @@ class RotationFit:
     residual_deg: FloatArray  # per sighting
 
 
+def predicted_dots(fit: RotationFit, t: FloatArray) -> FloatArray:
+    """The fitted rotation's dot direction (N,3) at times ``t``."""
+    rate = float(np.linalg.norm(fit.omega_rad_s))
+    axis = fit.omega_rad_s / max(rate, 1e-12)
+    return rotate_about(fit.u_ref, axis, rate * (np.asarray(t, float) - fit.t_ref))
+
+
 def pole_signs(fit: RotationFit, t: FloatArray, u: FloatArray) -> FloatArray:
     """+1 where a dot direction (N,3) seen at ``t`` agrees with the fitted
     rotation's dot, −1 where it is the other pole (the sighting was the other
     marker): each sighting's kind decided again, as METHOD.md suggests."""
-    rate = float(np.linalg.norm(fit.omega_rad_s))
-    axis = fit.omega_rad_s / max(rate, 1e-12)
-    pred = rotate_about(fit.u_ref, axis, rate * (np.asarray(t, float) - fit.t_ref))
-    return np.where(np.einsum("ij,ij->i", pred, u) >= 0, 1.0, -1.0)
+    return np.where(np.einsum("ij,ij->i", predicted_dots(fit, t), u) >= 0, 1.0, -1.0)
 
 
 def _params_to_model(p: FloatArray, n0: FloatArray) -> tuple[FloatArray, float, float, float]:
@@ -405,9 +409,7 @@ class _Hypothesis:
 
 def _score(t: FloatArray, u: FloatArray, signs: FloatArray, fit: RotationFit
            ) -> tuple[int, float]:
-    rate_mag = float(np.linalg.norm(fit.omega_rad_s))
-    axis = fit.omega_rad_s / max(rate_mag, 1e-12)
-    pred = rotate_about(fit.u_ref, axis, rate_mag * (t - fit.t_ref))
+    pred = predicted_dots(fit, t)
     err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, u * signs[:, None]), -1, 1)))
     inl = err < 25.0
     return int(inl.sum()), float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else 180.0
