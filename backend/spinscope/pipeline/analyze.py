@@ -120,11 +120,8 @@ class Analysis:
     timing_s: dict[str, float]
     detector_name: str
     rig: Rig
-    trigger_skew_s: float = 0.0
-    times: FloatArray | None = None  # exposure time of every frame (s); None: i / fps
-
-    def frame_times(self) -> FloatArray:
-        return np.arange(self.frame_count) / self.fps if self.times is None else self.times
+    trigger_skew_s: float
+    times: FloatArray  # exposure time of every frame (s), left camera
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -261,7 +258,7 @@ def analyze_frames(
         mask = seg_masks[phase]
         w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
         sel = np.isin(s.frames, fr)
-        t_s = times[s.frames[sel]] + np.where(s.views[sel] == "right", skew_s, 0.0)
+        t_s = s.times(times, skew_s)[sel]
         return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], t_b[mask],
                             balls.xyz_world[mask], w_traj / w_traj.mean(), fps, opt.flight,
                             phase, max_rate_rps=opt.max_rate_rps, min_markers=opt.min_markers)

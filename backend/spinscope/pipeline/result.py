@@ -90,14 +90,14 @@ def _marker_reprojection(a: Analysis) -> float:
     return float(np.mean(errs)) if errs else math.nan
 
 
-def _redecided_signs(a: Analysis, times: NDArray[np.float64]) -> NDArray[np.float64]:
+def _redecided_signs(a: Analysis) -> NDArray[np.float64]:
     """Per sighting, +1 where its segment's fitted rotation agrees with the
     detector's kind and −1 where the sighting was the other marker (a blurred
     dot and X look alike); +1 outside a measured segment."""
     s = a.sightings
     signs = np.ones(len(s))
     fits = {phase: sp.rotation for phase, sp in a.spins if sp.rotation is not None}
-    t = times[s.frames] + np.where(s.views == "right", a.trigger_skew_s, 0.0)
+    t = s.times(a.times, a.trigger_skew_s)
     for phase, _arc, frames in a.arcs:
         if phase in fits:
             sel = np.isin(s.frames, frames)
@@ -107,7 +107,7 @@ def _redecided_signs(a: Analysis, times: NDArray[np.float64]) -> NDArray[np.floa
 
 def build_result(a: Analysis) -> dict[str, Any]:
     """The result.json object for an :class:`Analysis`."""
-    times = a.frame_times()
+    times = a.times
     trajectory = []
     speeds: dict[str, float] = {}
     seg_frames: dict[str, list[int]] = {}
@@ -122,7 +122,7 @@ def build_result(a: Analysis) -> dict[str, Any]:
     markers = []
     r = a.rig.ball_radius_m
     s = a.sightings
-    signs = _redecided_signs(a, times)
+    signs = _redecided_signs(a)
     for i in range(len(s)):
         c = centre_of.get(int(s.frames[i]))
         if c is None:

@@ -252,6 +252,12 @@ class Sightings:
         return Sightings(self.frames[mask], self.views[mask], self.kinds[mask],
                          self.dirs_world[mask], self.weights[mask], self.surface_world[mask])
 
+    def times(self, frame_times: FloatArray, right_delay_s: float = 0.0) -> FloatArray:
+        """When each sighting was exposed: its frame's time, plus the right
+        camera's trigger delay for the right view's."""
+        return np.asarray(frame_times[self.frames] +
+                          np.where(self.views == "right", right_delay_s, 0.0))
+
 
 def ray_sphere_front(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
                      radius: float) -> tuple[FloatArray, NDArray[np.bool_]]:
