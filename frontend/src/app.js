@@ -53,6 +53,7 @@ const FLAG_WORDS = {
   low_marker_support: "Few markers agree with the fitted rotation.",
   markers_near_axis: "The markers sit close to the spin axis: the rate is uncertain.",
   marker_smear: "The markers smear during the exposure at this spin: record with a shorter exposure.",
+  smear_ambiguous: "Another spin explains the smeared markers almost as well: record with a shorter exposure.",
   bounce_not_found: "No bounce was found on the table.",
   high_reprojection_error: "The two cameras disagree more than usual (check the rig calibration).",
 };

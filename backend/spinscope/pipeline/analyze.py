@@ -23,7 +23,8 @@ from spinscope.rig import Rig, rig_warnings
 from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
 from .flight import FlightModel
 from .result import build_result
-from .spin import SpinResult, flag_marker_smear, measure_spin
+from .smear import measure_smear, sample_ball_views, smear_axes, spin_from_smear
+from .spin import MAX_SMEAR_DEG, SpinResult, flag_marker_smear, measure_spin
 from .stereo import (
     BallPoints,
     Sightings,
@@ -101,6 +102,9 @@ class AnalysisOptions:
     # Weight of markers near the silhouette (radial 0.85–1), used only for a
     # segment that has too few others; 0 never uses them.
     limb_weight: float = 0.15
+    # Fit the spin to the smeared marker images where the exposure is long
+    # enough to smear them and the marker centres gave no confident answer.
+    smear_fit: bool = True
 
 
 @dataclass
@@ -263,8 +267,30 @@ def analyze_frames(
                             balls.xyz_world[mask], w_traj / w_traj.mean(), fps, opt.flight,
                             phase, max_rate_rps=opt.max_rate_rps, min_markers=opt.min_markers)
 
+    def _spin_from_images(sp: SpinResult, phase: str, arc: SmoothedArc,
+                          fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
+        if progress:
+            progress(f"smear {phase}", 0, 1)
+        views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s)
+        sel = np.isin(sightings.frames, fr)
+        m = measure_smear(views, smear_axes(sightings.dirs_world[sel], sightings.weights[sel],
+                                            sp), opt.max_rate_rps)
+        if m is None:
+            return sp
+        mask = seg_masks[phase]
+        w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
+        sm = spin_from_smear(m, t_b[mask], balls.xyz_world[mask], w_traj / w_traj.mean(),
+                             opt.flight, phase, opt.min_markers)
+        # The images' reading replaces the markers' where it is confident, or
+        # where the markers are known to be smeared beyond use.
+        if not sm.flags or sp.omega_rad_s is None or "marker_smear" in sp.flags:
+            return sm
+        sp.warnings.append(f"{phase}: the smeared images read {m.fit.spin_rps:.1f} rps "
+                           f"({', '.join(sm.flags)}); the markers' reading is kept")
+        return sp
+
     limb_used = False
-    for phase, _arc, fr in arcs:
+    for phase, arc, fr in arcs:
         sp = spin_from(sightings, phase, fr)
         if sp.omega_rad_s is None and "few_markers" in sp.flags and opt.limb_weight > 0:
             # Markers that never leave the silhouette (near the spin axis, the
@@ -276,6 +302,9 @@ def analyze_frames(
                                            f"silhouette; measured from markers near it")
                 sp, limb_used = sp_limb, True
         flag_marker_smear(sp, exposure_s, phase)
+        if exposure_s is not None and opt.smear_fit and \
+                _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
+            sp = _spin_from_images(sp, phase, arc, fr, exposure_s)
         spins.append((phase, sp))
         warnings.extend(sp.warnings)
     if limb_used and limb is not None:
@@ -285,6 +314,14 @@ def analyze_frames(
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
                     timing, det.name, rig, skew_s, times)
+
+
+def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float) -> bool:
+    """Whether the exposure can smear a marker at some spin in range and the
+    marker centres gave no confident answer."""
+    if 360.0 * max_rate_rps * exposure_s <= MAX_SMEAR_DEG:
+        return False
+    return sp.omega_rad_s is None or bool(set(sp.flags) - {"no_rotation"})
 
 
 def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,

@@ -162,6 +162,7 @@ def build_result(a: Analysis) -> dict[str, Any]:
                                 "k_magnus_fit": _r(c.k_magnus_fit, 6)}
                                for c in sp.candidates]
         entry["kinds_redecided"] = sp.kinds_flipped
+        entry["method"] = sp.method
         flags_all.extend(flags)
         segments.append(entry)
     present = {p for p, _ in a.spins}
@@ -210,7 +211,9 @@ def summary(result: dict[str, Any]) -> str:
         flag = "" if not s.get("flags") else "  [" + ", ".join(s["flags"]) + "]"
         lines.append(f"{s['phase']:<12} {s['spin_rps']:7.2f} rps {s['spin_rps'] * 60:8.0f} rpm  "
                      f"axis {axs}  speed {s.get('speed_mps') or 0:.2f} m/s  "
-                     f"markers {s['markers_used']}{flag}")
+                     + (f"frames {s['markers_used']} (from the smeared images)"
+                        if s.get("method") == "smear" else f"markers {s['markers_used']}")
+                     + flag)
     b = result.get("bounce")
     lines.append(f"bounce       frame {b['frame']} at {b['xyz']}" if b else "bounce       none")
     d = result["detection"]

@@ -372,6 +372,7 @@ class SpinResult:
     coverage_deg: float = 0.0
     phase_residual_deg: float | None = None  # residual_deg as an angle about the axis
     rotation: RotationFit | None = None  # the fit to the sightings (any alias of omega)
+    method: str = "markers"  # "markers": marker centres; "smear": the smeared images
 
 
 # A marker that turns more than this during one exposure is a smeared arc, not

@@ -1,0 +1,635 @@
+"""Spin from the smeared marker images themselves (analysis by synthesis).
+
+At a long exposure a marker is not a mark: at 3 ms and 150 rps it turns 160°
+while the shutter is open, and what the camera records is a faint arc (a
+7 mm dot covers ~20° of the ball, so any one pixel of the arc is dark for
+about an eighth of the exposure). The detector's mid-exposure marker centres
+then scatter by 10–20° and the dot's arc and the X's arc, on opposite poles,
+together look much the same in every frame: the marker fit reads a half or a
+whole turn per frame. This module instead predicts what each frame's ball
+should look like for a given spin — the dot and, opposite it, the X, each
+swept across the exposure while the ball also flies — and fits the spin to
+the pixels. The length of each arc gives |ω|·exposure, which no alias shares
+(ω ± fps/2 changes it by 120° at 3 ms), and the arcs' advance from frame to
+frame gives the rate and its sign to a fraction of a percent.
+
+Stages, each a pure function of arrays:
+
+1. :func:`darkening` — each frame's ball on a grid in ball-radius units,
+   divided by the median of its neighbours (the ball without the markers,
+   which move on) and with what stays put across the segment removed.
+2. :func:`surface_normals` — the ball surface under each grid point at
+   several instants through the exposure (the ball's own flight included).
+3. :func:`coarse_search` — for one axis, every rate (0.1 rps steps) and
+   phase at once: per frame, the darkening mapped to the ball's latitude and
+   longitude (turned back by the smear) and correlated with a marker over
+   longitude by FFT; across frames, a coherent sum over ω as a matrix product
+   on the phase harmonics.
+4. :func:`refine` — least squares on axis, rate, dot direction and marker
+   size, the markers' darkness solved linearly at every step.
+5. :func:`measure_smear` — the candidates of every axis refined; the best,
+   with how much better it explains the images than the best other rate.
+
+Nothing here assumes the marker size, the ball's colour or the lighting: the
+marker's angular radius is fitted, its darkness solved, the background taken
+from the footage.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from spinscope.rig import Rig, View, project, rays_world
+
+from .detection import Image
+from .flight import FlightModel
+from .spin import (
+    TWO_PI,
+    RotationFit,
+    SpinResult,
+    _basis,
+    _fibonacci_hemisphere,
+    axis_candidates,
+    choose_direction,
+    magnus_implausibility,
+    rotate_about,
+)
+
+FloatArray = NDArray[np.float64]
+
+# Latitude × longitude cells of the search maps (5°).
+_N_LAT, _N_LON = 36, 72
+_LAT = (np.arange(_N_LAT) + 0.5) / _N_LAT * math.pi - math.pi / 2
+_LON = np.arange(_N_LON) / _N_LON * TWO_PI
+# Phase harmonics kept in the coherent sum (a ~20° marker has little above 24).
+_HARMONICS = 24
+# Marker angular radius assumed by the coarse search (refined afterwards).
+SEARCH_RHO_RAD = 0.2
+# Largest marker the fit may assume: 18 mm across on a 40 mm ball.
+MAX_RHO_RAD = 0.45
+# Softness of the modelled marker's edge, in units of its radius.
+_EDGE = 0.06
+
+
+@dataclass(frozen=True)
+class BallViews:
+    """What the cameras saw of the ball over one segment, one entry per frame-view.
+
+    ``t_s`` (K,) mid-exposure time of each frame-view; ``y[k]`` (P_k,) its
+    relative brightness minus one at the usable grid points (negative where
+    ink darkens the ball); ``normals[k]`` (J, P_k, 3) the unit surface normal
+    (world) seen through each of those points at the J instants
+    ``tau_s`` (J,) from mid-exposure; ``exposure_s`` the shutter time.
+    """
+
+    t_s: FloatArray
+    y: list[FloatArray]
+    normals: list[FloatArray]
+    tau_s: FloatArray
+    exposure_s: float
+    frames: NDArray[np.int64]
+    views: list[str]
+
+    def __post_init__(self) -> None:
+        k = len(self.t_s)
+        assert len(self.y) == len(self.normals) == len(self.frames) == len(self.views) == k, \
+            "BallViews: one entry per frame-view"
+        for y, n in zip(self.y, self.normals, strict=True):
+            assert n.shape == (len(self.tau_s), len(y), 3), \
+                f"BallViews: normals must be (J, P, 3), got {n.shape}"
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def t_ref(self) -> float:
+        return float(np.median(self.t_s))
+
+    @property
+    def samples(self) -> int:
+        return int(sum(len(y) for y in self.y))
+
+    def thinned(self, frame_step: int = 2, instant_step: int = 2) -> BallViews:
+        """Every ``frame_step``-th frame-view at every ``instant_step``-th instant
+        (a cheaper, coarser picture for ranking axes)."""
+        keep = range(0, len(self), frame_step)
+        return BallViews(self.t_s[::frame_step], [self.y[k] for k in keep],
+                         [self.normals[k][::instant_step] for k in keep],
+                         self.tau_s[::instant_step], self.exposure_s,
+                         self.frames[::frame_step], [self.views[k] for k in keep])
+
+
+def exposure_instants(exposure_s: float, n: int = 10) -> FloatArray:
+    """``n`` instants (s) spread evenly over an exposure, relative to its middle."""
+    return np.asarray(exposure_s * ((np.arange(n) + 0.5) / n - 0.5))
+
+
+def darkening(crops: FloatArray, inner: NDArray[np.bool_], half_window: int = 6) -> FloatArray:
+    """Relative brightness minus one of each crop (K, P) of one view's ball.
+
+    ``crops`` are the ball's grey levels on the same grid in ball-radius units,
+    frame after frame; ``inner`` (P,) marks grid points well inside the ball.
+    Each crop is scaled to its inner median (flicker, auto gain), divided by
+    the median of its neighbours within ``half_window`` frames — the ball
+    without its markers, which move on between frames — and what then still
+    stays put across the segment (shading the neighbours do not share) is
+    removed.
+    """
+    crops = np.asarray(crops, float)
+    gain = np.median(crops[:, inner], axis=1)
+    norm = crops / np.maximum(gain, 1e-6)[:, None]
+    k = len(norm)
+    y = np.empty_like(norm)
+    for i in range(k):
+        ref = np.median(norm[max(0, i - half_window):i + half_window + 1], axis=0)
+        y[i] = norm[i] / np.maximum(ref, 1e-6) - 1.0
+    return np.asarray(y - np.median(y, axis=0))
+
+
+def surface_normals(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
+                    radius_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Unit normals (J, P, 3) where rays (P,3) from ``origin`` (3,) first meet
+    the ball at each of J centres (J,3); ``hit`` (P,) where every ray meets
+    the ball at every instant."""
+    oc = origin[None, None, :] - centres[:, None, :]
+    b = np.einsum("pi,jpi->jp", dirs, oc)
+    c = np.einsum("jpi,jpi->jp", oc, oc) - radius_m ** 2
+    disc = b * b - c
+    hit = np.all(disc >= 0, axis=0)
+    t = -b - np.sqrt(np.clip(disc, 0, None))
+    pts = origin[None, None, :] + t[:, :, None] * dirs[None, :, :]
+    n = (pts - centres[:, None, :]) / radius_m
+    return n / np.linalg.norm(n, axis=2, keepdims=True), hit
+
+
+def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
+                      centre_at: Callable[[FloatArray], FloatArray],
+                      frames: NDArray[np.int64], frame_times_s: FloatArray,
+                      right_delay_s: float, exposure_s: float, grid: int = 25,
+                      instants: int = 10) -> BallViews:
+    """Read a segment's frames and sample its ball (the one function here that
+    touches images).
+
+    ``centre_at(t)`` gives the smoothed ball centre (N,3, world) at times
+    (N,); ``frame_times_s`` are the left camera's mid-exposure times of every
+    frame, the right camera exposing ``right_delay_s`` later.
+    """
+    r_m = rig.ball_radius_m
+    g = np.linspace(-1.0, 1.0, grid)
+    qx, qy = np.meshgrid(g, g)
+    q = np.stack([qx.ravel(), qy.ravel()], 1)
+    q_r = np.hypot(q[:, 0], q[:, 1])
+    tau = exposure_instants(exposure_s, instants)
+    images = [read_pair(int(f)) for f in frames]
+    t_all, ys, normals, frame_ids = [], [], [], []
+    view_ids: list[str] = []
+    sides: tuple[View, View] = ("left", "right")
+    for side, view in enumerate(sides):
+        t_mid = frame_times_s[frames] + (right_delay_s if view == "right" else 0.0)
+        centres = centre_at(t_mid)
+        cam = rig.camera_center_world(view)
+        centre_px = project(rig, centres, view)
+        radius_px = rig.camera(view).K[0, 0] * r_m / np.linalg.norm(centres - cam, axis=1)
+        crops, pixels = [], []
+        for k, pair in enumerate(images):
+            img = pair[side]
+            grey = img.astype(np.float32) if img.ndim == 2 else \
+                img.astype(np.float32).mean(axis=2)
+            px = centre_px[k] + q * radius_px[k]
+            pixels.append(px)
+            crops.append(cv2.remap(grey, px[:, 0].reshape(grid, grid).astype(np.float32),
+                                   px[:, 1].reshape(grid, grid).astype(np.float32),
+                                   cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel())
+        y_all = darkening(np.array(crops), q_r < 0.8)
+        for k, f in enumerate(frames):
+            origin, dirs = rays_world(rig, view, pixels[k])
+            n, hit = surface_normals(origin, dirs, centre_at(t_mid[k] + tau), r_m)
+            use = hit & (q_r < 0.92)
+            t_all.append(float(t_mid[k]))
+            ys.append(y_all[k][use])
+            normals.append(n[:, use])
+            frame_ids.append(int(f))
+            view_ids.append(view)
+    return BallViews(np.array(t_all), ys, normals, tau, exposure_s,
+                     np.array(frame_ids, np.int64), view_ids)
+
+
+# --- the forward model ----------------------------------------------------------
+
+
+def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: FloatArray,
+             rho_rad: float) -> tuple[FloatArray, FloatArray]:
+    """Fraction of each exposure (all samples concatenated) for which the dot,
+    and the X opposite it, covered each grid point, for a spin ``omega_rad_s``
+    (signed, right-hand about ``axis``) with the dot at ``dot_ref`` at
+    ``views.t_ref``, markers of angular radius ``rho_rad``."""
+    times = (views.t_s[:, None] + views.tau_s[None, :]).ravel() - views.t_ref
+    dots = rotate_about(dot_ref, axis, omega_rad_s * times).reshape(len(views), -1, 3)
+    cos_rho, width = math.cos(rho_rad), _EDGE * math.sin(rho_rad)
+    cd, cx = [], []
+    for n, d in zip(views.normals, dots, strict=True):
+        z = np.einsum("jpi,ji->jp", n, d)
+        cd.append((0.5 * (1 + np.tanh((z - cos_rho) / width))).mean(0))
+        cx.append((0.5 * (1 + np.tanh((-z - cos_rho) / width))).mean(0))
+    return np.asarray(np.concatenate(cd), float), np.asarray(np.concatenate(cx), float)
+
+
+def _solve_darkness(y: FloatArray, cd: FloatArray, cx: FloatArray
+                    ) -> tuple[FloatArray, FloatArray]:
+    """Darkness of dot and X (≥ 0: ink only darkens) and an offset, by linear
+    least squares; the coefficients and the residuals."""
+    cols = np.stack([-cd, -cx, np.ones_like(cd)], 1)
+    for keep in ([0, 1, 2], [0, 2], [1, 2], [2]):
+        coef = np.zeros(3)
+        coef[keep], *_ = np.linalg.lstsq(cols[:, keep], y, rcond=None)
+        if np.all(coef[:2] >= 0):
+            break
+    return coef, np.asarray(y - cols @ coef, np.float64)
+
+
+# --- coarse search --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SmearCandidate:
+    """A rate and phase the coarse search found for one axis, with its score."""
+
+    score: float
+    axis: FloatArray
+    omega_rad_s: float
+    dot_ref: FloatArray  # dot direction (world) at the views' t_ref
+
+
+def _templates(rho_rad: float) -> FloatArray:
+    """Marker discs on the latitude × longitude cells: (lat of marker, lat, lon)."""
+    sb, cb = np.sin(_LAT)[:, None, None], np.cos(_LAT)[:, None, None]
+    sl, cl = np.sin(_LAT)[None, :, None], np.cos(_LAT)[None, :, None]
+    lon = np.where(_LON > math.pi, _LON - TWO_PI, _LON)[None, None, :]
+    return np.asarray((sb * sl + cb * cl * np.cos(lon) > math.cos(rho_rad)).astype(float))
+
+
+def _sphere_coords(views: BallViews, axis: FloatArray
+                   ) -> tuple[list[NDArray[np.int64]], list[FloatArray]]:
+    e1, e2 = _basis(axis)
+    lat_cell, lon = [], []
+    for n in views.normals:
+        lat = np.arcsin(np.clip(n @ axis, -1, 1))
+        lat_cell.append(np.clip(((lat + math.pi / 2) / math.pi * _N_LAT).astype(np.int64),
+                                0, _N_LAT - 1))
+        lon.append(np.arctan2(n @ e2, n @ e1))
+    return lat_cell, lon
+
+
+def _frame_maps(views: BallViews, lat_cell: list[NDArray[np.int64]], lon: list[FloatArray],
+                omega_rad_s: float) -> tuple[FloatArray, FloatArray]:
+    """Ink (−y) and sample counts (K, lat, lon) in the frame turning with the ball."""
+    j = len(views.tau_s)
+    ink = np.zeros((len(views), _N_LAT * _N_LON))
+    count = np.zeros_like(ink)
+    for k in range(len(views)):
+        turned = lon[k] - omega_rad_s * views.tau_s[:, None]
+        cell = lat_cell[k] * _N_LON + np.floor(turned / TWO_PI * _N_LON).astype(np.int64) % _N_LON
+        flat = cell.ravel()
+        ink[k] = np.bincount(flat, np.broadcast_to(-views.y[k], cell.shape).ravel(),
+                             _N_LAT * _N_LON) / j
+        count[k] = np.bincount(flat, None, _N_LAT * _N_LON) / j
+    shape = (len(views), _N_LAT, _N_LON)
+    return ink.reshape(shape), count.reshape(shape)
+
+
+def _correlate(maps: FloatArray, templates_f: FloatArray) -> FloatArray:
+    """out[k, b, φ] = Σ_{l,λ} maps[k, l, λ] · template_b[l, λ − φ], by FFT over λ."""
+    mf = np.fft.rfft(maps, axis=2)
+    prod = np.matmul(np.ascontiguousarray(mf.transpose(2, 0, 1)), templates_f)
+    return np.asarray(np.fft.irfft(prod.transpose(1, 2, 0), n=_N_LON, axis=2))
+
+
+def coarse_search(views: BallViews, axis: FloatArray, max_rate_rps: float,
+                  min_rate_rps: float = 20.0, rho_rad: float = SEARCH_RHO_RAD,
+                  bucket_rps: float = 10.0, step_rps: float = 0.1, keep: int = 6
+                  ) -> list[SmearCandidate]:
+    """The best (rate, phase, latitude) readings for one spin axis, best first.
+
+    Rates from ``min_rate_rps`` to ``max_rate_rps`` of both senses, in
+    ``step_rps`` steps; the smear (the map turned back over the exposure) is
+    taken at the middle of each ``bucket_rps`` band. The score approximates the
+    drop in squared residual a dot and an X there would give.
+    """
+    axis = axis / np.linalg.norm(axis)
+    e1, e2 = _basis(axis)
+    templates = _templates(rho_rad)
+    templates_f = np.ascontiguousarray(np.conj(np.fft.rfft(templates, axis=2)).transpose(2, 1, 0))
+    t = views.t_s - views.t_ref
+    lat_cell, lon = _sphere_coords(views, axis)
+    harm = np.arange(_HARMONICS + 1)
+    found: list[tuple[float, float, int, int]] = []
+    for sense in (1.0, -1.0):
+        for lo in np.arange(min_rate_rps, max_rate_rps, bucket_rps):
+            smear = sense * TWO_PI * (lo + bucket_rps / 2)
+            ink, count = _frame_maps(views, lat_cell, lon, smear)
+            c_dot, n_dot = _correlate(ink, templates_f), _correlate(count, templates_f)
+            # The X sits at the antipode: latitude −β, longitude φ + π.
+            c_x = np.roll(c_dot[:, ::-1, :], -_N_LON // 2, axis=2)
+            n_x = np.roll(n_dot[:, ::-1, :], -_N_LON // 2, axis=2)
+            stack = np.fft.rfft(np.concatenate([c_dot, c_x, n_dot, n_x], axis=1),
+                                axis=2)[:, :, :_HARMONICS + 1]
+            rates = sense * TWO_PI * np.arange(lo, min(lo + bucket_rps, max_rate_rps), step_rps)
+            # Σ_k f_k(φ0 + ω t_k) = Σ_m e^{imφ0} Σ_k f̂_k[m] e^{imωt_k}
+            phasor = np.exp(1j * harm[:, None, None] * np.outer(rates, t)[None])
+            summed = np.matmul(phasor, np.ascontiguousarray(stack.transpose(2, 0, 1)))
+            spectrum = np.zeros((_N_LON // 2 + 1, *summed.shape[1:]), complex)
+            spectrum[:_HARMONICS + 1] = summed
+            sd, sx, nd, nx = np.split(np.fft.irfft(spectrum, n=_N_LON, axis=0), 4, axis=2)
+            # A point crossed by the smear is covered for only part of the
+            # exposure: the model's squared norm is that fraction of its count.
+            frac = np.minimum(1.0, (math.pi * rho_rad / 2) /
+                              (np.cos(_LAT) * abs(smear) * views.exposure_s + 1e-9))
+            nd, nx = nd * frac[None, None, :], nx * frac[None, None, ::-1]
+            positive = nd[nd > 0]
+            floor = 0.25 * float(np.median(positive)) if positive.size else 1e-9
+            score = (np.clip(sd, 0, None) ** 2 / np.maximum(nd, floor)
+                     + np.clip(sx, 0, None) ** 2 / np.maximum(nx, floor))
+            flat = np.argpartition(score, -keep, axis=None)[-keep:]
+            for p, w, b in zip(*np.unravel_index(flat, score.shape), strict=True):
+                found.append((float(score[p, w, b]), float(rates[w]), int(b), int(p)))
+    found.sort(reverse=True)
+    out: list[SmearCandidate] = []
+    for value, rate, b, p in found:
+        if any(abs(rate - c.omega_rad_s) < TWO_PI * 2.0 for c in out):
+            continue
+        lat, lon0 = _LAT[b], _LON[p]
+        dot = math.cos(lat) * (math.cos(lon0) * e1 + math.sin(lon0) * e2) + math.sin(lat) * axis
+        out.append(SmearCandidate(value, axis, rate, dot))
+        if len(out) == keep:
+            break
+    return out
+
+
+# --- refinement -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SmearFit:
+    """A spin fitted to the images: signed ω about ``axis``, the dot at t_ref."""
+
+    axis: FloatArray
+    omega_rad_s: float
+    dot_ref: FloatArray
+    t_ref: float
+    rho_rad: float
+    darkness: FloatArray  # dot, X (relative), offset
+    explained: float  # fraction of the images' variance the markers explain
+
+    @property
+    def omega_vec(self) -> FloatArray:
+        return np.asarray(self.omega_rad_s * self.axis)
+
+    @property
+    def spin_rps(self) -> float:
+        return abs(self.omega_rad_s) / TWO_PI
+
+
+def _tangent(v: FloatArray, p: FloatArray) -> FloatArray:
+    e1, e2 = _basis(v)
+    out = v + p[0] * e1 + p[1] * e2
+    return np.asarray(out / np.linalg.norm(out))
+
+
+def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_RAD,
+           max_evals: int = 60) -> SmearFit:
+    """Least squares on axis (2), rate, dot direction (2) and marker radius."""
+    y = np.concatenate(views.y)
+    total = float(np.sum((y - y.mean()) ** 2))
+    rate_scale = TWO_PI
+
+    def unpack(p: FloatArray) -> tuple[FloatArray, float, FloatArray, float]:
+        return _tangent(cand.axis, p[0:2]), p[2] * rate_scale, _tangent(cand.dot_ref, p[3:5]), \
+            float(p[5])
+
+    def resid(p: FloatArray) -> FloatArray:
+        axis, om, dot, rho = unpack(p)
+        return _solve_darkness(y, *coverage(views, om, axis, dot, rho))[1]
+
+    p0 = np.array([0.0, 0.0, cand.omega_rad_s / rate_scale, 0.0, 0.0, rho_rad])
+    sol = least_squares(resid, p0, x_scale=np.array([0.02, 0.02, 0.3, 0.05, 0.05, 0.03]),
+                        bounds=([-1, -1, -np.inf, -1, -1, 0.05], [1, 1, np.inf, 1, 1, MAX_RHO_RAD]),
+                        diff_step=1e-4, max_nfev=max_evals)
+    axis, om, dot, rho = unpack(sol.x)
+    coef, r = _solve_darkness(y, *coverage(views, om, axis, dot, rho))
+    return SmearFit(axis, om, dot, views.t_ref, rho, coef, 1.0 - float(r @ r) / max(total, 1e-12))
+
+
+def frame_phase_offsets(views: BallViews, fit: SmearFit, span_deg: float = 90.0,
+                        step_deg: float = 5.0) -> tuple[FloatArray, FloatArray]:
+    """Per frame-view: the phase shift (deg) about the axis that best explains
+    that image alone, and how much of its variance the markers then explain
+    (0 where they explain nothing): how far each smear sits from the fit."""
+    shifts = np.radians(np.arange(-span_deg, span_deg + step_deg / 2, step_deg))
+    best = np.zeros(len(views))
+    gain = np.zeros(len(views))
+    a_dot, a_x, offset = fit.darkness
+    for k in range(len(views)):
+        one = BallViews(views.t_s[k:k + 1], views.y[k:k + 1], views.normals[k:k + 1],
+                        views.tau_s, views.exposure_s, views.frames[k:k + 1], views.views[k:k + 1])
+        y = views.y[k] - offset
+        # ``one`` is its own reference instant: the fitted dot then, turned by each shift.
+        turn = fit.omega_rad_s * float(views.t_s[k] - fit.t_ref) + shifts
+        sse = []
+        for dot in rotate_about(fit.dot_ref, fit.axis, turn):
+            cd, cx = coverage(one, fit.omega_rad_s, fit.axis, dot, fit.rho_rad)
+            r = y + a_dot * cd + a_x * cx
+            sse.append(float(r @ r))
+        i = int(np.argmin(sse))
+        best[k] = math.degrees(shifts[i])
+        gain[k] = max(0.0, 1.0 - sse[i] / max(float(y @ y), 1e-12))
+    return best, gain
+
+
+# --- the measurement -------------------------------------------------------------
+
+# Below this ratio of explained variance another reading is as good as the best.
+MIN_MARGIN = 1.2
+# The smears of a good reading sit within this RMS phase of the fit (the
+# frame-by-frame phase of a faint arc scatters by 10–15°).
+MAX_SMEAR_PHASE_RESIDUAL_DEG = 20.0
+
+
+@dataclass(frozen=True)
+class SmearMeasurement:
+    """The images' reading of one segment's spin."""
+
+    fit: SmearFit
+    runner_up: SmearFit | None  # the best reading at another rate
+    phase_offsets_deg: FloatArray  # per frame-view (see frame_phase_offsets)
+    frame_gain: FloatArray
+
+    @property
+    def margin(self) -> float:
+        """How much more of the images' variance the best reading explains than
+        the best one at another rate (∞ with no other)."""
+        if self.runner_up is None or self.runner_up.explained <= 0:
+            return math.inf
+        return self.fit.explained / self.runner_up.explained
+
+    @property
+    def agreeing(self) -> NDArray[np.bool_]:
+        """Frame-views whose own smear sits within 25° of the fit."""
+        return np.asarray((self.frame_gain > 0) & (np.abs(self.phase_offsets_deg) <= 25.0))
+
+    @property
+    def phase_residual_deg(self) -> float:
+        ok = self.agreeing
+        return float(np.sqrt(np.mean(self.phase_offsets_deg[ok] ** 2))) if ok.any() else 180.0
+
+    @property
+    def convincing(self) -> bool:
+        """Clearly better than any other rate, and most frames agree with it."""
+        return self.margin >= MIN_MARGIN and float(self.agreeing.mean()) >= 0.5 and \
+            self.phase_residual_deg <= MAX_SMEAR_PHASE_RESIDUAL_DEG
+
+
+def distinct(a: FloatArray, b: FloatArray, rel: float = 0.03) -> bool:
+    """Whether two spin vectors (rad/s) are different readings, not one."""
+    return float(np.linalg.norm(a - b)) > rel * max(float(np.linalg.norm(a)),
+                                                     float(np.linalg.norm(b)), 1.0)
+
+
+def _refine_best(views: BallViews, cands: list[SmearCandidate], fits: list[SmearFit],
+                 refine_top: int) -> list[SmearFit]:
+    """Refine the best distinct candidates (and the best one at another rate)."""
+    cands = sorted(cands, key=lambda c: -c.score)
+
+    def same(f: SmearFit, c: SmearCandidate) -> bool:
+        # Within ~10° (or 20 % in rate) of a refined reading: refining it finds that one.
+        return float(np.linalg.norm(f.omega_vec - c.omega_rad_s * c.axis)) < \
+            0.2 * abs(f.omega_rad_s)
+
+    fits = list(fits)
+    new = 0
+    for c in cands:
+        if new >= refine_top:
+            break
+        if not any(same(f, c) for f in fits):
+            fits.append(refine(views, c))
+            new += 1
+    fits.sort(key=lambda f: -f.explained)
+    # The best reading must meet the best one at another rate, refined too.
+    if not any(distinct(f.omega_vec, fits[0].omega_vec) for f in fits[1:]):
+        other = [c for c in cands if distinct(c.omega_rad_s * c.axis, fits[0].omega_vec)]
+        if other:
+            fits.append(refine(views, other[0]))
+    return fits
+
+
+def _measurement(views: BallViews, fits: list[SmearFit]) -> SmearMeasurement:
+    best = fits[0]
+    others = sorted((f for f in fits[1:] if distinct(f.omega_vec, best.omega_vec)),
+                    key=lambda f: -f.explained)
+    offsets, gain = frame_phase_offsets(views, best)
+    return SmearMeasurement(best, others[0] if others else None, offsets, gain)
+
+
+def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: float,
+                  min_rate_rps: float = 20.0, grid_axes: int = 40, per_axis: int = 4,
+                  refine_top: int = 4) -> SmearMeasurement | None:
+    """The images' best reading of the spin, with the best reading at another rate.
+
+    The axes in ``axes`` (e.g. the marker fit's) are searched first; when their
+    best reading is not convincing, a coarser search over ``grid_axes`` axes
+    spread over the sphere adds the three best of those. None with no reading.
+    """
+    cands: list[SmearCandidate] = []
+    for axis in axes:
+        cands += coarse_search(views, np.asarray(axis, float), max_rate_rps, min_rate_rps,
+                               keep=per_axis)
+    fits = _refine_best(views, cands, [], refine_top) if cands else []
+    m = _measurement(views, fits) if fits else None
+    if grid_axes and (m is None or not m.convincing):
+        coarse = []
+        rough = views.thinned()
+        for axis in _fibonacci_hemisphere(grid_axes):
+            found = coarse_search(rough, axis, max_rate_rps, min_rate_rps, bucket_rps=20.0,
+                                  step_rps=0.25, keep=1)
+            if found:
+                coarse.append((found[0].score, axis))
+        coarse.sort(key=lambda sa: -sa[0])
+        for _, axis in coarse[:3]:
+            cands += coarse_search(views, axis, max_rate_rps, min_rate_rps, keep=per_axis)
+        if cands:
+            fits = _refine_best(views, cands, fits, refine_top)
+            m = _measurement(views, fits)
+    return m
+
+
+def smear_axes(u: FloatArray, w: FloatArray, marker_fit: SpinResult,
+               min_sep_deg: float = 8.0) -> list[FloatArray]:
+    """Axes to search: the sightings' plane fits, then the marker fit's readings."""
+    axes = [a for a, _ in axis_candidates(u, w, k=4)] if len(u) >= 3 else []
+    for c in marker_fit.candidates:
+        n = float(np.linalg.norm(c.omega_rad_s))
+        if n > 0:
+            axes.append(c.omega_rad_s / n)
+    out: list[FloatArray] = []
+    for a in axes:
+        if all(abs(float(a @ b)) < math.cos(math.radians(min_sep_deg)) for b in out):
+            out.append(np.asarray(a, float))
+    return out
+
+
+def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArray,
+                    w_traj: FloatArray, model: FlightModel, phase: str,
+                    min_markers: int = 8) -> SpinResult:
+    """The images' reading as a segment result, with its own confidence flags.
+
+    ``markers_used`` counts the frame-views whose smear agrees with the fit;
+    ``residual_deg`` is their RMS phase offset about the axis. The sense of
+    rotation comes from the images; the flight model is asked too, and a
+    disagreement is flagged.
+    """
+    fit = m.fit
+    omega = fit.omega_vec
+    agree = m.agreeing
+    res = SpinResult(omega, int(agree.sum()), m.phase_residual_deg)
+    res.phase_residual_deg = m.phase_residual_deg
+    res.method = "smear"
+    res.rotation = RotationFit(omega, fit.dot_ref, fit.t_ref, np.zeros(0))
+    readings = [omega, -omega] + ([m.runner_up.omega_vec] if m.runner_up is not None else [])
+    cands = []
+    for om in readings:
+        rate = float(np.linalg.norm(om))
+        cands += choose_direction(t_traj, xyz_traj, w_traj, om / rate, [rate], model)
+    res.candidates = cands
+    rps = fit.spin_rps
+    own, flipped = (magnus_implausibility(c, model) for c in cands[:2])
+    # Where the images cannot tell the sense (the runner-up is the same spin
+    # reversed), the flight decides it, as for marker readings (METHOD step 12).
+    reversed_second = m.runner_up is not None and \
+        not distinct(m.runner_up.omega_vec, -omega, rel=0.05)
+    if m.margin < MIN_MARGIN and m.runner_up is not None and \
+            not (reversed_second and flipped - own > math.log(2.0)):
+        res.flags.append("smear_ambiguous")
+        res.warnings.append(
+            f"{phase}: the smeared markers read {rps:.1f} rps, but "
+            f"{m.runner_up.spin_rps:.1f} rps explains the images almost as well "
+            f"({fit.explained:.3f} vs {m.runner_up.explained:.3f} of their variance)")
+    if own - flipped > math.log(2.0):
+        res.flags.append("magnus_ambiguous")
+        res.warnings.append(
+            f"{phase}: the smeared markers turn one way ({rps:.1f} rps) but the flight "
+            f"curves as if the ball spun the other way; the sense of rotation is uncertain")
+    if m.phase_residual_deg > MAX_SMEAR_PHASE_RESIDUAL_DEG:
+        res.flags.append("high_marker_residual")
+    if res.markers_used < 2 * min_markers or agree.mean() < 0.5:
+        res.flags.append("low_marker_support")
+    res.warnings.append(
+        f"{phase}: measured from the smeared marker arcs ({fit.spin_rps:.1f} rps; "
+        f"{res.markers_used} of {len(agree)} camera frames agree within 25°, RMS "
+        f"{m.phase_residual_deg:.0f}°), the exposure being too long for marker centres")
+    return res

@@ -1,0 +1,214 @@
+"""Spin from smeared marker images, on balls rendered here with a known spin.
+
+The renderer below is this test's own (a lit sphere with a dot and, opposite
+it, a second disc, averaged over sub-exposure instants while it flies): it
+shares nothing with the simulator or with the pipeline's forward model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from spinscope.pipeline.analyze import _smear_worth_fitting
+from spinscope.pipeline.flight import FlightModel
+from spinscope.pipeline.smear import (
+    MIN_MARGIN,
+    BallViews,
+    SmearFit,
+    SmearMeasurement,
+    _solve_darkness,
+    darkening,
+    measure_smear,
+    sample_ball_views,
+    spin_from_smear,
+    surface_normals,
+)
+from spinscope.pipeline.spin import SpinResult, rotate_about
+from spinscope.rig import project, rays_world
+from spinscope.sim.physics import FlightParams, simulate_flight
+
+FPS = 226.0
+P0 = np.array([1.2, 0.76, 0.40])
+V0 = np.array([-7.0, 0.05, 0.6])
+
+
+def _centre_at(t):
+    t = np.asarray(t, float)
+    return P0 + np.outer(t, V0) + np.outer(t ** 2, [0.0, 0.0, -4.9])
+
+
+def _render(rig, view, t_mid, omega, dot0, exposure_s, rho, rng, instants=24):
+    """Grey frame of the ball at ``t_mid``: sub-exposure instants averaged."""
+    w, h = rig.image_size
+    img = np.full((h, w), 45.0)
+    rate = float(np.linalg.norm(omega))
+    axis = omega / rate
+    c_mid = _centre_at([t_mid])
+    uv = project(rig, c_mid, view)[0]
+    r_px = rig.camera(view).K[0, 0] * rig.ball_radius_m / np.linalg.norm(
+        c_mid[0] - rig.camera_center_world(view))
+    half = int(2.0 * r_px) + 4
+    u0, v0 = int(uv[0]) - half, int(uv[1]) - half
+    us, vs = np.meshgrid(np.arange(u0, u0 + 2 * half), np.arange(v0, v0 + 2 * half))
+    px = np.stack([us.ravel(), vs.ravel()], 1).astype(float)
+    origin, dirs = rays_world(rig, view, px)
+    light = np.array([0.3, -0.2, 0.93])
+    acc = np.zeros(len(px))
+    for tau in exposure_s * ((np.arange(instants) + 0.5) / instants - 0.5):
+        t = t_mid + tau
+        c = _centre_at([t])[0]
+        oc = origin - c
+        b = dirs @ oc
+        disc = b * b - (oc @ oc - rig.ball_radius_m ** 2)
+        hit = disc > 0
+        n = origin + (-b - np.sqrt(np.clip(disc, 0, None)))[:, None] * dirs - c
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        d = rotate_about(dot0, axis, np.array([rate * t]))[0]
+        ink = (n @ d > math.cos(rho)) | (n @ -d > math.cos(rho))
+        ball = 190.0 * (0.55 + 0.45 * np.clip(n @ light, 0, None)) * np.where(ink, 0.25, 1.0)
+        acc += np.where(hit, ball, 45.0)
+    img[v0:v0 + 2 * half, u0:u0 + 2 * half] = (acc / instants).reshape(2 * half, 2 * half)
+    img += rng.normal(scale=1.5, size=img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _views(rig, omega, exposure_s, frames=40, rho=0.2, seed=0):
+    rng = np.random.default_rng(seed)
+    axis = omega / np.linalg.norm(omega)
+    e = np.cross(axis, [0.2, 0.9, 0.4])
+    dot0 = math.cos(0.3) * e / np.linalg.norm(e) + math.sin(0.3) * axis
+    dot0 /= np.linalg.norm(dot0)
+    times = np.arange(frames) / FPS
+    imgs = {f: (_render(rig, "left", times[f], omega, dot0, exposure_s, rho, rng),
+                _render(rig, "right", times[f], omega, dot0, exposure_s, rho, rng))
+            for f in range(frames)}
+    return sample_ball_views(imgs.__getitem__, rig, _centre_at, np.arange(frames), times,
+                             0.0, exposure_s)
+
+
+def _tilted(axis, deg):
+    e = np.cross(axis, [0.6, 0.0, 0.8])
+    e /= np.linalg.norm(e)
+    out = math.cos(math.radians(deg)) * axis + math.sin(math.radians(deg)) * e
+    return out / np.linalg.norm(out)
+
+
+def test_darkening_keeps_what_moves_and_drops_what_stays():
+    rng = np.random.default_rng(3)
+    k, p = 30, 200
+    shading = np.linspace(120, 200, p)
+    crops = np.tile(shading, (k, 1)) * rng.uniform(0.9, 1.1, size=(k, 1))  # flicker
+    spot = (np.arange(k) * 7) % p  # a dark mark moving on
+    crops[np.arange(k), spot] *= 0.5
+    y = darkening(crops, np.ones(p, bool))
+    assert np.allclose(y[np.arange(k), spot], -0.5, atol=0.05)
+    others = np.ones_like(y, bool)
+    others[np.arange(k), spot] = False
+    assert np.abs(y[others]).max() < 0.02
+
+
+def test_surface_normals_face_the_camera_and_follow_the_ball():
+    origin = np.zeros(3)
+    dirs = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    centres = np.array([[0.0, 0.0, 2.0], [0.01, 0.0, 2.0]])
+    n, hit = surface_normals(origin, dirs, centres, 0.02)
+    assert hit.tolist() == [True, False]  # the second ray misses the ball
+    assert np.allclose(n[0, 0], [0, 0, -1])
+    assert n[1, 0, 0] < 0  # the ball moved right: its left side is under the ray
+
+
+@pytest.mark.parametrize("rps, axis", [
+    (150.0, [0.0, -1.0, 0.0]),  # topspin: half a turn during 3 ms, alias −76 rps
+    (-185.0, [0.3, -0.7, 0.65]),  # the other sense, a tilted axis
+])
+def test_smeared_images_give_rate_axis_and_sense(rig, rps, axis):
+    axis = np.asarray(axis) / np.linalg.norm(axis)
+    omega = 2 * math.pi * rps * axis
+    views = _views(rig, omega, 3.0e-3)
+    m = measure_smear(views, [_tilted(axis, 6.0)], max_rate_rps=240.0)
+    assert m is not None
+    measured = m.fit.omega_vec
+    assert np.linalg.norm(measured) / np.linalg.norm(omega) == pytest.approx(1.0, abs=0.005)
+    assert math.degrees(math.acos(min(1.0, measured @ omega / np.linalg.norm(measured) /
+                                      np.linalg.norm(omega)))) < 2.0  # signed: sense too
+    assert m.margin > MIN_MARGIN
+    assert m.agreeing.mean() > 0.8
+
+
+def _measurement(margin, second_rps=-76.0):
+    axis = np.array([0.0, -1.0, 0.0])
+    fit = SmearFit(axis, 2 * math.pi * 150, np.array([1.0, 0, 0]), 0.1, 0.2,
+                   np.array([0.3, 0.2, 0.0]), 0.06)
+    other = SmearFit(axis, 2 * math.pi * second_rps, np.array([1.0, 0, 0]), 0.1, 0.2,
+                     np.array([0.3, 0.2, 0.0]), 0.06 / margin)
+    n = 40
+    return SmearMeasurement(fit, other, np.full(n, 5.0), np.full(n, 0.1))
+
+
+def _flight(omega):
+    """A flight curved by ω (the simulator's physics, a Magnus constant not the pipeline's)."""
+    p = FlightParams(k_magnus=FlightParams().k_magnus * 1.2)
+    fl = simulate_flight([2.9, 0.76, 0.35], [-8.0, 0.0, 1.2], omega, p, t_max=0.25,
+                         max_bounces=0)
+    t = np.arange(0, min(0.25, fl.segments[0].t1), 1 / FPS)
+    return t, np.array([fl.state(tt)[0] for tt in t]), np.ones(len(t))
+
+
+@pytest.mark.parametrize("margin, second_rps, ambiguous", [
+    (1.8, -76.0, False),
+    (1.05, -76.0, True),  # an alias explains the images as well
+    (1.05, -150.0, False),  # the same spin reversed: the flight tells the sense
+])
+def test_a_close_second_reading_is_flagged_unless_the_flight_decides(margin, second_rps,
+                                                                     ambiguous):
+    m = _measurement(margin, second_rps)
+    t, xyz, w = _flight(m.fit.omega_vec)
+    res = spin_from_smear(m, t, xyz, w, FlightModel(), "pre_bounce")
+    assert res.method == "smear"
+    assert ("smear_ambiguous" in res.flags) == ambiguous
+    assert "magnus_ambiguous" not in res.flags
+    assert res.markers_used == 40 and res.residual_deg == pytest.approx(5.0)
+
+
+def test_a_flight_curving_the_other_way_is_flagged():
+    m = _measurement(1.8)
+    t, xyz, w = _flight(-m.fit.omega_vec)
+    res = spin_from_smear(m, t, xyz, w, FlightModel(), "pre_bounce")
+    assert "magnus_ambiguous" in res.flags
+
+
+def test_ink_only_darkens():
+    rng = np.random.default_rng(5)
+    cd, cx = rng.random(500), rng.random(500)
+    coef, _ = _solve_darkness(0.2 * cd - 0.3 * cx, cd, cx)  # a bright "dot", a dark X
+    assert coef[0] == 0.0 and coef[1] > 0.2
+
+
+def test_thinned_views_keep_every_other_frame_and_instant():
+    n = np.zeros((10, 3, 3))
+    v = BallViews(np.arange(6.0), [np.zeros(3)] * 6, [n] * 6, np.arange(10.0), 3e-3,
+                  np.arange(6), ["left"] * 3 + ["right"] * 3)
+    t = v.thinned()
+    assert len(t) == 3 and t.tau_s.tolist() == [0, 2, 4, 6, 8] and t.normals[0].shape[0] == 5
+
+
+@pytest.mark.parametrize("exposure_s, flags, tried", [
+    (1.0e-3, ["high_marker_residual"], False),  # 240 rps turns a marker 86°: never smeared
+    (3.0e-3, ["high_marker_residual"], True),
+    (3.0e-3, [], False),  # the markers gave a confident answer
+    (3.0e-3, ["no_rotation"], False),
+])
+def test_the_images_are_fitted_only_where_smear_can_explain_a_doubtful_answer(
+        exposure_s, flags, tried):
+    sp = SpinResult(np.array([0.0, 100.0, 0.0]), 40, 12.0, flags=list(flags))
+    assert _smear_worth_fitting(sp, exposure_s, 240.0) == tried
+
+
+def test_views_are_checked():
+    with pytest.raises(AssertionError, match="one entry per frame-view"):
+        BallViews(np.zeros(2), [np.zeros(3)], [np.zeros((4, 3, 3))], np.zeros(4), 3e-3,
+                  np.zeros(1, np.int64), ["left"])
