@@ -285,8 +285,8 @@ def analyze_frames(
         # where the markers are known to be smeared beyond use.
         if not sm.flags or sp.omega_rad_s is None or "marker_smear" in sp.flags:
             return sm
-        sp.warnings.append(f"{phase}: the smeared images read {m.fit.spin_rps:.1f} rps "
-                           f"({', '.join(sm.flags)}); the markers' reading is kept")
+        sp.warnings.append(f"{phase}: fitting the smeared marker images gave no reading to "
+                           f"trust either ({', '.join(sm.flags)}); the markers' reading is kept")
         return sp
 
     limb_used = False
