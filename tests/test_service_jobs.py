@@ -12,6 +12,7 @@ import pytest
 from spinscope.service import db
 from spinscope.service.db import connect, migrate, now, transaction
 from spinscope.service.jobs import LeaseLost, SQLiteJobQueue
+from spinscope.service.store import result_summary, store_result
 
 
 def _setup(path: Path, n_serves: int = 1) -> sqlite3.Connection:
@@ -114,6 +115,40 @@ def test_migrations_are_versioned_and_refuse_a_newer_db(tmp_path: Path) -> None:
     conn.execute(f"PRAGMA user_version={len(db.MIGRATIONS) + 1}")
     with pytest.raises(db.SchemaError, match="newer"):
         migrate(conn)
+
+
+def test_a_version_1_database_keeps_its_segments_and_gains_their_method(tmp_path: Path
+                                                                        ) -> None:
+    conn = connect(tmp_path / "v1.db")
+    with transaction(conn):
+        for stmt in db._statements(db.MIGRATIONS[0]):
+            conn.execute(stmt)
+        conn.execute("PRAGMA user_version=1")
+        conn.execute("INSERT INTO practice_sessions (date, created_at) VALUES ('2026-12-14', 0)")
+        conn.execute("INSERT INTO serves (session_id, source, status, created_at, updated_at) "
+                     "VALUES (1, 'sim', 'done', 0, 0)")
+        conn.execute("INSERT INTO results (serve_id, result_path, detection_json, "
+                     "warnings_json, created_at) VALUES (1, 'r.json', '{}', '[]', 0)")
+        conn.execute("INSERT INTO segments (serve_id, phase, spin_rps) "
+                     "VALUES (1, 'pre_bounce', 80.5)")
+    assert migrate(conn) == len(db.MIGRATIONS)
+    row = conn.execute("SELECT spin_rps, method FROM segments").fetchone()
+    assert (row["spin_rps"], row["method"]) == (80.5, "markers")
+
+
+@pytest.mark.parametrize("method", ["markers", "smear", None])
+def test_the_method_of_each_segment_is_kept(tmp_path: Path, method: str | None) -> None:
+    conn = _setup(tmp_path / "r.db")
+    seg = {"phase": "pre_bounce", "frames": [10, 60], "spin_rps": 150.2,
+           "axis": [0.0, -1.0, 0.0], "flags": [], "confident": True}
+    if method is not None:
+        seg["method"] = method
+    with transaction(conn):
+        store_result(conn, 1, {"segments": [seg], "detection": {}, "warnings": []},
+                     tmp_path / "result.json")
+    out = result_summary(conn, 1)
+    assert out is not None
+    assert out["segments"]["pre_bounce"]["method"] == (method or "markers")
 
 
 def test_a_failed_write_leaves_nothing(tmp_path: Path) -> None:

@@ -111,7 +111,7 @@ function phaseCard(name, title, cls, seg) {
       <dt>gyro (about the flight)</dt><dd>${fmt(seg.gyro_rps, 1)} rps</dd>
       <dt>ball speed</dt><dd>${fmt(seg.speed_mps, 2)} m/s</dd>
       <dt>spin ratio ω·r/v</dt><dd>${fmt(seg.spin_ratio, 2)}</dd>
-      <dt>markers used</dt><dd>${seg.markers_used ?? "–"} (fit residual ${fmt(seg.residual_deg, 1)}°)</dd>
+      <dt>${seg.method === "smear" ? "frames agreeing (from the smeared images)" : "markers used"}</dt><dd>${seg.markers_used ?? "–"} (fit residual ${fmt(seg.residual_deg, 1)}°)</dd>
     </dl>${flags}</div>`;
 }
 

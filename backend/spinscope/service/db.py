@@ -117,6 +117,10 @@ MIGRATIONS: list[str] = [
     );
     CREATE INDEX jobs_status ON jobs(status, id);
     """,
+    # 2 — which method measured a segment: the marker centres or the smeared images
+    """
+    ALTER TABLE segments ADD COLUMN method TEXT NOT NULL DEFAULT 'markers';
+    """,
 ]
 
 

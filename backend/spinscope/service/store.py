@@ -123,6 +123,7 @@ def segment_rows(result: dict[str, Any], radius_m: float = 0.020) -> list[dict[s
             "residual_deg": seg.get("residual_deg"),
             "confident": int(bool(seg.get("confident", seg.get("spin_rps") is not None))),
             "flags": ",".join(seg.get("flags", [])),
+            "method": seg.get("method", "markers"),
         }
         axis, rps = seg.get("axis"), seg.get("spin_rps")
         if axis is not None and rps is not None:
