@@ -80,3 +80,11 @@ def test_demo_simulates_into_the_data_directory(tmp_path, capsys):
     out = capsys.readouterr().out
     caps = list((tmp_path / "sessions").glob("demo-*"))
     assert len([c for c in caps if c.is_dir()]) == 1 and "capture" in out and "true" in out
+
+
+def test_analyze_can_leave_smeared_images_alone():
+    from spinscope.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["analyze", "c"]).smear_fit is True
+    assert parser.parse_args(["analyze", "c", "--no-smear-fit"]).smear_fit is False

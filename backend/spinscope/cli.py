@@ -232,6 +232,9 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
                    "ball.onnx, markers.onnx, model.json — default models/spinscope; yolo11: "
                    "detect.onnx, segment.onnx, classes.json)")
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
+    p.add_argument("--no-smear-fit", dest="smear_fit", action="store_false",
+                   help="do not fit the spin to smeared marker images (faster; a long exposure "
+                   "then leaves flagged marker readings)")
     p.set_defaults(func=_cmd_analyze)
 
 
@@ -255,7 +258,9 @@ def _cmd_analyze(a: argparse.Namespace) -> int:
                                                      if a.model_dir else {}))
         except TypeError:
             return _err(f"the {a.detector} detector takes no --model-dir")
-        analysis = analyze_capture(cap, AnalysisOptions(detector=a.detector), detector=detector,
+        analysis = analyze_capture(cap, AnalysisOptions(detector=a.detector,
+                                                        smear_fit=a.smear_fit),
+                                   detector=detector,
                                    progress=progress if a.progress else None)
     except (CaptureError, AnalysisError, RigError, ModelError) as exc:
         return _err(str(exc))
