@@ -258,14 +258,18 @@ def analyze_frames(
     t2 = time.perf_counter()
     spins: list[tuple[str, SpinResult]] = []
 
-    def spin_from(s: Sightings, phase: str, fr: NDArray[np.int64]) -> SpinResult:
+    def flight_of(phase: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The segment's measured centres (times, xyz) and their relative weights."""
         mask = seg_masks[phase]
         w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
+        return t_b[mask], balls.xyz_world[mask], w_traj / w_traj.mean()
+
+    def spin_from(s: Sightings, phase: str, fr: NDArray[np.int64]) -> SpinResult:
         sel = np.isin(s.frames, fr)
         t_s = s.times(times, skew_s)[sel]
-        return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], t_b[mask],
-                            balls.xyz_world[mask], w_traj / w_traj.mean(), fps, opt.flight,
-                            phase, max_rate_rps=opt.max_rate_rps, min_markers=opt.min_markers)
+        return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], *flight_of(phase), fps,
+                            opt.flight, phase, max_rate_rps=opt.max_rate_rps,
+                            min_markers=opt.min_markers)
 
     def _spin_from_images(sp: SpinResult, phase: str, arc: SmoothedArc,
                           fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
@@ -277,10 +281,7 @@ def analyze_frames(
                                             sp), opt.max_rate_rps)
         if m is None:
             return sp
-        mask = seg_masks[phase]
-        w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
-        sm = spin_from_smear(m, t_b[mask], balls.xyz_world[mask], w_traj / w_traj.mean(),
-                             opt.flight, phase, opt.min_markers)
+        sm = spin_from_smear(m, *flight_of(phase), opt.flight, phase, opt.min_markers)
         # The images' reading replaces the markers' where it is confident, or
         # where the markers are known to be smeared beyond use.
         if not sm.flags or sp.omega_rad_s is None or "marker_smear" in sp.flags:

@@ -169,13 +169,29 @@ def surface_normals(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
     return n / np.linalg.norm(n, axis=2, keepdims=True), hit
 
 
+def _grey_at(img: Image, px: FloatArray) -> FloatArray:
+    """Grey level (channel mean) of ``img`` at pixels (P,2), bilinear; only the
+    window around them is converted."""
+    h, w = img.shape[:2]
+    x0 = int(np.clip(np.floor(px[:, 0].min()) - 1, 0, w - 1))
+    y0 = int(np.clip(np.floor(px[:, 1].min()) - 1, 0, h - 1))
+    x1 = int(np.clip(np.ceil(px[:, 0].max()) + 2, x0 + 1, w))
+    y1 = int(np.clip(np.ceil(px[:, 1].max()) + 2, y0 + 1, h))
+    win = img[y0:y1, x0:x1].astype(np.float32)
+    grey = win if win.ndim == 2 else win.mean(axis=2)
+    map_x = (px[:, 0] - x0).astype(np.float32).reshape(1, -1)
+    map_y = (px[:, 1] - y0).astype(np.float32).reshape(1, -1)
+    return np.asarray(cv2.remap(grey, map_x, map_y, cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE).ravel(), np.float64)
+
+
 def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
                       centre_at: Callable[[FloatArray], FloatArray],
                       frames: NDArray[np.int64], frame_times_s: FloatArray,
                       right_delay_s: float, exposure_s: float, grid: int = 25,
                       instants: int = 10) -> BallViews:
     """Read a segment's frames and sample its ball (the one function here that
-    touches images).
+    touches images; one frame pair in memory at a time).
 
     ``centre_at(t)`` gives the smoothed ball centre (N,3, world) at times
     (N,); ``frame_times_s`` are the left camera's mid-exposure times of every
@@ -187,32 +203,29 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
     q = np.stack([qx.ravel(), qy.ravel()], 1)
     q_r = np.hypot(q[:, 0], q[:, 1])
     tau = exposure_instants(exposure_s, instants)
-    images = [read_pair(int(f)) for f in frames]
+    sides: tuple[View, View] = ("left", "right")
+    t_mid, pixels = [], []
+    for view in sides:
+        t = frame_times_s[frames] + (right_delay_s if view == "right" else 0.0)
+        centres = centre_at(t)
+        radius_px = rig.camera(view).K[0, 0] * r_m / np.linalg.norm(
+            centres - rig.camera_center_world(view), axis=1)
+        t_mid.append(t)
+        pixels.append(project(rig, centres, view)[:, None, :] + q[None] * radius_px[:, None, None])
+    crops: list[list[FloatArray]] = [[], []]
+    for k, f in enumerate(frames):
+        pair = read_pair(int(f))
+        for side in (0, 1):
+            crops[side].append(_grey_at(pair[side], pixels[side][k]))
     t_all, ys, normals, frame_ids = [], [], [], []
     view_ids: list[str] = []
-    sides: tuple[View, View] = ("left", "right")
     for side, view in enumerate(sides):
-        t_mid = frame_times_s[frames] + (right_delay_s if view == "right" else 0.0)
-        centres = centre_at(t_mid)
-        cam = rig.camera_center_world(view)
-        centre_px = project(rig, centres, view)
-        radius_px = rig.camera(view).K[0, 0] * r_m / np.linalg.norm(centres - cam, axis=1)
-        crops, pixels = [], []
-        for k, pair in enumerate(images):
-            img = pair[side]
-            grey = img.astype(np.float32) if img.ndim == 2 else \
-                img.astype(np.float32).mean(axis=2)
-            px = centre_px[k] + q * radius_px[k]
-            pixels.append(px)
-            crops.append(cv2.remap(grey, px[:, 0].reshape(grid, grid).astype(np.float32),
-                                   px[:, 1].reshape(grid, grid).astype(np.float32),
-                                   cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel())
-        y_all = darkening(np.array(crops), q_r < 0.8)
+        y_all = darkening(np.array(crops[side]), q_r < 0.8)
         for k, f in enumerate(frames):
-            origin, dirs = rays_world(rig, view, pixels[k])
-            n, hit = surface_normals(origin, dirs, centre_at(t_mid[k] + tau), r_m)
+            origin, dirs = rays_world(rig, view, pixels[side][k])
+            n, hit = surface_normals(origin, dirs, centre_at(t_mid[side][k] + tau), r_m)
             use = hit & (q_r < 0.92)
-            t_all.append(float(t_mid[k]))
+            t_all.append(float(t_mid[side][k]))
             ys.append(y_all[k][use])
             normals.append(n[:, use])
             frame_ids.append(int(f))
