@@ -212,3 +212,24 @@ def test_markers_only_near_the_silhouette_are_used_as_a_last_resort(serve):
     assert math.degrees(math.acos(np.clip(axis @ t_pre["axis"], -1, 1))) < 3.0
     assert any("near it" in w for w in got.warnings)
     assert np.all(got.sightings.weights <= 0.15 + 1e-9)
+
+
+@pytest.mark.slow
+def test_a_long_exposure_is_measured_from_the_smeared_images(tmp_path):
+    """3 ms at ~150 rps: the markers are half-turn arcs; the spin still comes out."""
+    from spinscope.sim.render import Appearance
+
+    cfg = SimConfig(top=9, bottom=3, frames=120, seed=21, t_launch=0.02, spin_scale=1.9,
+                    appearance=Appearance(exposure_s=3.0e-3))
+    cap = tmp_path / "serve"
+    truth = simulate_capture(cap, cfg, workers=2).truth
+    out = tmp_path / "result.json"
+    assert main(["analyze", str(cap), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    t_pre = truth["segments"][0]
+    m_pre = next(s for s in res["segments"] if s["phase"] == "pre_bounce")
+    assert t_pre["spin_rps"] > 140
+    assert m_pre["method"] == "smear" and m_pre["confident"]
+    assert m_pre["spin_rps"] == pytest.approx(t_pre["spin_rps"], rel=0.01)
+    ang = math.degrees(math.acos(np.clip(np.dot(m_pre["axis"], t_pre["axis"]), -1, 1)))
+    assert ang < 3.0
