@@ -61,6 +61,7 @@ from .spin import (
     magnus_implausibility,
     rotate_about,
 )
+from .stereo import ray_sphere_front
 
 FloatArray = NDArray[np.float64]
 
@@ -158,15 +159,12 @@ def surface_normals(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
     """Unit normals (J, P, 3) where rays (P,3) from ``origin`` (3,) first meet
     the ball at each of J centres (J,3); ``hit`` (P,) where every ray meets
     the ball at every instant."""
-    oc = origin[None, None, :] - centres[:, None, :]
-    b = np.einsum("pi,jpi->jp", dirs, oc)
-    c = np.einsum("jpi,jpi->jp", oc, oc) - radius_m ** 2
-    disc = b * b - c
-    hit = np.all(disc >= 0, axis=0)
-    t = -b - np.sqrt(np.clip(disc, 0, None))
-    pts = origin[None, None, :] + t[:, :, None] * dirs[None, :, :]
-    n = (pts - centres[:, None, :]) / radius_m
-    return n / np.linalg.norm(n, axis=2, keepdims=True), hit
+    j, p = len(centres), len(dirs)
+    c = np.repeat(centres, p, axis=0)
+    pts, hit = ray_sphere_front(np.broadcast_to(origin, (j * p, 3)), np.tile(dirs, (j, 1)),
+                                c, radius_m)
+    n = (pts - c).reshape(j, p, 3)
+    return n / np.linalg.norm(n, axis=2, keepdims=True), np.all(hit.reshape(j, p), axis=0)
 
 
 def _grey_at(img: Image, px: FloatArray) -> FloatArray:
@@ -469,6 +467,10 @@ def frame_phase_offsets(views: BallViews, fit: SmearFit, span_deg: float = 90.0,
 
 # Below this ratio of explained variance another reading is as good as the best.
 MIN_MARGIN = 1.2
+# A frame-view agrees with a reading when its own smear sits within this phase
+# of it; a reading needs at least this share of agreeing frame-views.
+AGREE_DEG = 25.0
+MIN_AGREEING_SHARE = 0.5
 # The smears of a good reading sit within this RMS phase of the fit (the
 # frame-by-frame phase of a faint arc scatters by 10–15°).
 MAX_SMEAR_PHASE_RESIDUAL_DEG = 20.0
@@ -493,8 +495,8 @@ class SmearMeasurement:
 
     @property
     def agreeing(self) -> NDArray[np.bool_]:
-        """Frame-views whose own smear sits within 25° of the fit."""
-        return np.asarray((self.frame_gain > 0) & (np.abs(self.phase_offsets_deg) <= 25.0))
+        """Frame-views whose own smear sits within :data:`AGREE_DEG` of the fit."""
+        return np.asarray((self.frame_gain > 0) & (np.abs(self.phase_offsets_deg) <= AGREE_DEG))
 
     @property
     def phase_residual_deg(self) -> float:
@@ -504,7 +506,8 @@ class SmearMeasurement:
     @property
     def convincing(self) -> bool:
         """Clearly better than any other rate, and most frames agree with it."""
-        return self.margin >= MIN_MARGIN and float(self.agreeing.mean()) >= 0.5 and \
+        return self.margin >= MIN_MARGIN and \
+            float(self.agreeing.mean()) >= MIN_AGREEING_SHARE and \
             self.phase_residual_deg <= MAX_SMEAR_PHASE_RESIDUAL_DEG
 
 
@@ -639,10 +642,10 @@ def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArra
             f"curves as if the ball spun the other way; the sense of rotation is uncertain")
     if m.phase_residual_deg > MAX_SMEAR_PHASE_RESIDUAL_DEG:
         res.flags.append("high_marker_residual")
-    if res.markers_used < 2 * min_markers or agree.mean() < 0.5:
+    if res.markers_used < 2 * min_markers or agree.mean() < MIN_AGREEING_SHARE:
         res.flags.append("low_marker_support")
     res.warnings.append(
         f"{phase}: measured from the smeared marker arcs ({fit.spin_rps:.1f} rps; "
-        f"{res.markers_used} of {len(agree)} camera frames agree within 25°, RMS "
+        f"{res.markers_used} of {len(agree)} camera frames agree within {AGREE_DEG:.0f}°, RMS "
         f"{m.phase_residual_deg:.0f}°), the exposure being too long for marker centres")
     return res
