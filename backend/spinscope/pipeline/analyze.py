@@ -30,6 +30,7 @@ from .stereo import (
     Sightings,
     compensate_skew,
     estimate_trigger_skew,
+    image_offsets,
     marker_sightings,
     seen_in_both_views,
     triangulate_balls,
@@ -275,7 +276,11 @@ def analyze_frames(
                           fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
         if progress:
             progress(f"smear {phase}", 0, 1)
-        views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s)
+        t_fr = times[fr]
+        offsets = (image_offsets(rig, dets, "left", fr, arc.at(t_fr)),
+                   image_offsets(rig, dets, "right", fr, arc.at(t_fr + skew_s)))
+        views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s,
+                                  offsets)
         sel = np.isin(sightings.frames, fr)
         m = measure_smear(views, smear_axes(sightings.dirs_world[sel], sightings.weights[sel],
                                             sp), opt.max_rate_rps)

@@ -186,14 +186,18 @@ def _grey_at(img: Image, px: FloatArray) -> FloatArray:
 def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
                       centre_at: Callable[[FloatArray], FloatArray],
                       frames: NDArray[np.int64], frame_times_s: FloatArray,
-                      right_delay_s: float, exposure_s: float, grid: int = 25,
-                      instants: int = 10) -> BallViews:
+                      right_delay_s: float, exposure_s: float,
+                      offsets_px: tuple[FloatArray, FloatArray] | None = None,
+                      grid: int = 25, instants: int = 10) -> BallViews:
     """Read a segment's frames and sample its ball (the one function here that
     touches images; one frame pair in memory at a time).
 
     ``centre_at(t)`` gives the smoothed ball centre (N,3, world) at times
     (N,); ``frame_times_s`` are the left camera's mid-exposure times of every
-    frame, the right camera exposing ``right_delay_s`` later.
+    frame, the right camera exposing ``right_delay_s`` later. ``offsets_px``
+    (left, right; K×2 each) are where the ball is seen in each frame relative to
+    where its centre projects (:func:`~.stereo.image_offsets`): the grid is read
+    there, and its surface normals are those of the projected ball.
     """
     r_m = rig.ball_radius_m
     g = np.linspace(-1.0, 1.0, grid)
@@ -202,19 +206,20 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
     q_r = np.hypot(q[:, 0], q[:, 1])
     tau = exposure_instants(exposure_s, instants)
     sides: tuple[View, View] = ("left", "right")
-    t_mid, pixels = [], []
-    for view in sides:
+    t_mid, pixels, shifts = [], [], []
+    for side, view in enumerate(sides):
         t = frame_times_s[frames] + (right_delay_s if view == "right" else 0.0)
         centres = centre_at(t)
         radius_px = rig.camera(view).K[0, 0] * r_m / np.linalg.norm(
             centres - rig.camera_center_world(view), axis=1)
         t_mid.append(t)
         pixels.append(project(rig, centres, view)[:, None, :] + q[None] * radius_px[:, None, None])
+        shifts.append(np.zeros((len(frames), 2)) if offsets_px is None else offsets_px[side])
     crops: list[list[FloatArray]] = [[], []]
     for k, f in enumerate(frames):
         pair = read_pair(int(f))
         for side in (0, 1):
-            crops[side].append(_grey_at(pair[side], pixels[side][k]))
+            crops[side].append(_grey_at(pair[side], pixels[side][k] + shifts[side][k]))
     t_all, ys, normals, frame_ids = [], [], [], []
     view_ids: list[str] = []
     for side, view in enumerate(sides):

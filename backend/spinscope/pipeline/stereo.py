@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from spinscope.rig import VIEWS, Rig, rays_world, triangulate, undistort_px
+from spinscope.rig import VIEWS, Rig, View, project, rays_world, triangulate, undistort_px
 
 from .detection import FrameDetections, ViewDetection
 
@@ -179,8 +179,14 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
 
     A right frame exposed Δ late shows the ball where it is at t + Δ; moving the
     right point back by Δ·(image velocity) must put it on the epipolar line of
-    the left point. The signed epipolar distance is linear in Δ, so
-    Δ = Σ d·g / Σ g² (g = the distance's rate of change per second of shift).
+    the left point. The signed epipolar distance is linear in Δ, with slope g
+    (the distance's rate of change per second of shift).
+
+    A rig.json slightly off (a tenth of a degree, a pixel of principal point)
+    adds its own epipolar distance, which varies smoothly over the image and
+    would otherwise be read as skew wherever the ball moves one way. That part
+    is fitted alongside, as an affine function of the left image position; the
+    skew is what changes with the ball's motion (the bounce reverses it).
     """
     if len(balls.frames) < 10:
         return SkewEstimate(0.0, math.inf, 0)
@@ -202,18 +208,20 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     ok &= np.isfinite(g) & (np.abs(g) > 1e-9)
     if ok.sum() < 10:
         return SkewEstimate(0.0, math.inf, int(ok.sum()))
-    # Robust: two passes, dropping points beyond 3 MAD.
+    # Columns: skew, then the calibration's epipolar offset (1, x, y).
+    A = np.c_[g, np.ones(len(g)), xl]
+    # Robust: two passes, dropping points beyond 4 robust sigmas.
     sel = ok
-    skew = 0.0
+    coef = np.zeros(A.shape[1])
     for _ in range(2):
-        skew = float(-(d0[sel] * g[sel]).sum() / (g[sel] ** 2).sum())
-        r = d0 + skew * g
+        coef = np.linalg.lstsq(A[sel], -d0[sel], rcond=None)[0]
+        r = d0 + A @ coef
         mad = float(np.median(np.abs(r[ok]))) + 1e-12
         sel = ok & (np.abs(r) < 4 * 1.4826 * mad)
-    r = d0[sel] + skew * g[sel]
-    sigma = float(np.sqrt(np.mean(r**2)))
-    stderr = sigma / float(np.sqrt((g[sel] ** 2).sum()))
-    return SkewEstimate(skew, stderr, int(sel.sum()))
+    r = d0[sel] + A[sel] @ coef
+    sigma = float(np.sqrt(np.sum(r**2) / max(int(sel.sum()) - A.shape[1], 1)))
+    stderr = sigma * float(np.sqrt(np.linalg.pinv(A[sel].T @ A[sel])[0, 0]))
+    return SkewEstimate(float(coef[0]), stderr, int(sel.sum()))
 
 
 def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: float) -> BallPoints:
@@ -270,6 +278,39 @@ def ray_sphere_front(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
     hit = disc >= 0
     t = -b - np.sqrt(np.clip(disc, 0, None))
     return origin + t[:, None] * dirs, hit
+
+
+def image_offsets(rig: Rig, dets: FrameDetections, view: View, frames: NDArray[np.int64],
+                  centres_world: FloatArray, degree: int = 2) -> FloatArray:
+    """Where the ball is seen minus where the centre ``centres_world`` (K,3) of
+    each of ``frames`` (K,) projects (px, K×2), smoothed over the frames.
+
+    With a rig.json slightly off, the triangulated centre is a compromise
+    between two rays that do not meet, and it projects a pixel or two beside
+    the ball in each view, each its own way. What is fitted is a polynomial of
+    ``degree`` in frame number through the detections (outliers beyond 4
+    robust sigmas dropped); zeros where fewer than 3 × (degree + 1) frames saw
+    the ball.
+    """
+    seq = dets.left if view == "left" else dets.right
+    seen = np.array([seq[int(f)].ball is not None for f in frames], bool)
+    out = np.zeros((len(frames), 2))
+    if seen.sum() < 3 * (degree + 1):
+        return out
+    det = np.array([[seq[int(f)].ball.u, seq[int(f)].ball.v]  # type: ignore[union-attr]
+                    for f in frames[seen]])
+    d = det - project(rig, centres_world[seen], view)
+    x = (frames - frames[0]) / max(float(np.ptp(frames)), 1.0)
+    xs = x[seen]
+    for k in range(2):
+        keep = np.ones(len(xs), bool)
+        for _ in range(2):
+            coef = np.polyfit(xs[keep], d[keep, k], degree)
+            r = d[:, k] - np.polyval(coef, xs)
+            mad = float(np.median(np.abs(r[keep]))) + 1e-6
+            keep = np.abs(r) < 4 * 1.4826 * mad
+        out[:, k] = np.polyval(coef, x)
+    return out
 
 
 def marker_weight(radial: float, limb_weight: float = 0.0) -> float:
