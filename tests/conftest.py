@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
-from spinscope.rig import Rig
+from spinscope.rig import Camera, Rig
 from spinscope.sim.scene import reference_rig
 
 
@@ -29,3 +32,22 @@ def short_capture(tmp_path_factory):
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+def _miscalibrated(rig: Rig, rotation_deg: float = 0.1, principal_px: float = 2.0) -> Rig:
+    """The same rig as rig.json might have it: R off by a tenth of a degree,
+    the right principal point off by two pixels."""
+    a = math.radians(rotation_deg)
+    axis = np.array([0.6, 0.8, 0.0])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    turn = np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * k @ k
+    K = rig.right.K.copy()
+    K[0, 2] += principal_px
+    K[1, 2] -= principal_px
+    return dataclasses.replace(rig, R=turn @ rig.R, right=Camera(K, rig.right.dist))
+
+
+@pytest.fixture(scope="session")
+def miscalibrate():
+    """A function: the given rig as a rig.json a little off would have it."""
+    return _miscalibrated

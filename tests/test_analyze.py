@@ -143,6 +143,29 @@ def test_frames_from_memory_give_the_same_answer(serve, analysed):
         assert a["spin_rps"] == pytest.approx(b["spin_rps"], rel=1e-9)
 
 
+def test_a_rig_json_a_little_off_is_reported_and_allowed_for(serve, analysed, miscalibrate):
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import CapturePairs, analyze_frames
+
+    good, truth = analysed
+    assert good["reprojection_px"]["ball_rig_offset"] < 0.3
+    assert good["reprojection_px"]["ball_scatter"] < 0.3
+    assert not any("rig.json looks off" in w for w in good["warnings"])
+    cap = open_capture(serve[0])
+    off = analyze_frames(CapturePairs(cap), miscalibrate(cap.rig), cap.meta.fps).result()
+    assert any("rig.json looks off" in w for w in off["warnings"]), off["warnings"]
+    assert off["reprojection_px"]["ball_rig_offset"] > 1.0
+    # Not read as trigger skew (the cameras are in sync), not flagged as disagreement.
+    assert abs(off["trigger_skew_ms"]) < 0.1 or not any("trigger skew" in w
+                                                       for w in off["warnings"])
+    pre = next(s for s in off["segments"] if s["phase"] == "pre_bounce")
+    assert "high_reprojection_error" not in pre["flags"]
+    t_pre = truth["segments"][0]
+    assert pre["spin_rps"] == pytest.approx(t_pre["spin_rps"], rel=0.01)
+    ang = math.degrees(math.acos(np.clip(np.dot(pre["axis"], t_pre["axis"]), -1, 1)))
+    assert ang < 3.0
+
+
 def test_single_view_markers_add_sightings(serve):
     from spinscope.capture import open_capture
     from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture

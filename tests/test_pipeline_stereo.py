@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
-import dataclasses
-import math
-
 import numpy as np
 import pytest
 
-from spinscope.pipeline.detection import BallDetection, FrameDetections, ViewDetection
-from spinscope.pipeline.stereo import BallPoints, estimate_trigger_skew, image_offsets
-from spinscope.rig import Camera, Rig, project, triangulate
+from spinscope.pipeline.detection import (
+    BallDetection,
+    FrameDetections,
+    MarkerDetection,
+    ViewDetection,
+)
+from spinscope.pipeline.stereo import (
+    BallPoints,
+    estimate_trigger_skew,
+    image_offsets,
+    marker_sightings,
+)
+from spinscope.rig import Rig, project, triangulate
 
 FPS = 226.0
 
@@ -24,19 +31,6 @@ def _bouncing_track(t: np.ndarray) -> np.ndarray:
     s = np.abs(t - tb)
     z = 0.02 + np.where(t < tb, 2.4, 2.0) * s - 4.905 * s**2
     return np.stack([x, y, z], 1)
-
-
-def _miscalibrated(rig: Rig, rotation_deg: float = 0.1, principal_px: float = 2.0) -> Rig:
-    """The same rig as rig.json might have it: R off by a tenth of a degree,
-    the right principal point off by two pixels."""
-    a = math.radians(rotation_deg)
-    axis = np.array([0.6, 0.8, 0.0])
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    turn = np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * k @ k
-    K = rig.right.K.copy()
-    K[0, 2] += principal_px
-    K[1, 2] -= principal_px
-    return dataclasses.replace(rig, R=turn @ rig.R, right=Camera(K, rig.right.dist))
 
 
 def _seen(rig: Rig, skew_s: float, noise_px: float, seed: int = 0):
@@ -57,18 +51,18 @@ def _ball_points(rig: Rig, frames, left, right) -> BallPoints:
 
 
 @pytest.mark.parametrize("skew_ms", [0.0, 0.3, -0.5])
-def test_trigger_skew_is_not_confused_with_a_rig_that_is_off(rig, skew_ms):
+def test_trigger_skew_is_not_confused_with_a_rig_that_is_off(rig, miscalibrate, skew_ms):
     frames, t, left, right = _seen(rig, skew_ms / 1000, noise_px=0.15)
-    wrong = _miscalibrated(rig)
+    wrong = miscalibrate(rig)
     est = estimate_trigger_skew(wrong, _ball_points(wrong, frames, left, right), t)
     # The rig's own epipolar error is 2–3 px here, the skew's about 1.5 px per 0.3 ms.
     assert est.skew_s * 1000 == pytest.approx(skew_ms, abs=0.06)
     assert est.significant == (skew_ms != 0.0)
 
 
-def test_image_offsets_follow_the_ball_not_the_noise(rig):
+def test_image_offsets_follow_the_ball_not_the_noise(rig, miscalibrate):
     frames, _, left, right = _seen(rig, 0.0, noise_px=0.0)
-    wrong = _miscalibrated(rig)
+    wrong = miscalibrate(rig)
     centres = triangulate(wrong, left, right).points_world
     rng = np.random.default_rng(3)
 
@@ -84,4 +78,34 @@ def test_image_offsets_follow_the_ball_not_the_noise(rig):
         true_off = seen - project(wrong, centres, view)
         assert np.abs(true_off).max() > 0.3  # the compromise is visible at all
         off = image_offsets(wrong, d, view, frames, centres)
-        assert np.abs(off - true_off).max() < 0.15
+        assert np.abs(off.smooth - true_off).max() < 0.15
+        assert off.bias_px == pytest.approx(np.linalg.norm(true_off, axis=1).mean(), abs=0.05)
+        # 0.2 px of noise per coordinate: a mean distance of 0.25 px, plus the one outlier.
+        assert 0.2 < off.scatter_px < 0.45
+
+
+def test_markers_are_placed_by_where_they_sit_on_the_ball_seen(rig, miscalibrate):
+    frames, _, left, right = _seen(rig, 0.0, noise_px=0.0)
+    wrong = miscalibrate(rig)
+    centres = triangulate(wrong, left, right).points_world
+
+    def dets(px):  # a dot at the middle of the ball's image, every frame
+        return [ViewDetection(BallDetection(float(u), float(v), 8.0),
+                              (MarkerDetection(float(u), float(v), "dot"),)) for u, v in px]
+
+    d = FrameDetections(dets(left), dets(right))
+    offsets = (image_offsets(wrong, d, "left", frames, centres).smooth,
+               image_offsets(wrong, d, "right", frames, centres).smooth)
+
+    def worst_error_deg(s):
+        towards = np.array([wrong.camera_center_world(str(v)) for v in s.views]) - \
+            centres[s.frames]
+        towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        cos = np.clip(np.einsum("ij,ij->i", s.dirs_world, towards), -1, 1)
+        return float(np.degrees(np.arccos(cos)).max())
+
+    placed = marker_sightings(wrong, d, frames, centres, offsets_px=offsets)
+    assert len(placed) == 2 * len(frames)
+    assert worst_error_deg(placed) < 1.0
+    # Placed around where the compromise centre projects, the same dots are off.
+    assert worst_error_deg(marker_sightings(wrong, d, frames, centres)) > 4.0

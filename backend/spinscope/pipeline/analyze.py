@@ -27,6 +27,7 @@ from .smear import measure_smear, sample_ball_views, smear_axes, spin_from_smear
 from .spin import MAX_SMEAR_DEG, SpinResult, flag_marker_smear, measure_spin
 from .stereo import (
     BallPoints,
+    ImageOffsets,
     Sightings,
     compensate_skew,
     estimate_trigger_skew,
@@ -47,6 +48,11 @@ from .trajectory import (
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[str, int, int], None]
+
+
+# Above this mean offset (px) between the triangulated centre's projection and
+# the ball each camera sees, rig.json is reported as off.
+RIG_OFFSET_WARN_PX = 1.0
 
 
 class AnalysisError(ValueError):
@@ -127,6 +133,9 @@ class Analysis:
     rig: Rig
     trigger_skew_s: float
     times: FloatArray  # exposure time of every frame (s), left camera
+    # Per segment, where each view (left, right) sees the ball relative to
+    # where the smoothed centre projects.
+    offsets: dict[str, tuple[ImageOffsets, ImageOffsets]] = field(default_factory=dict)
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -246,9 +255,25 @@ def analyze_frames(
         if arcs else np.zeros((0, 3))
     centres_r = np.concatenate([arc.at(times[fr] + skew_s) for _, arc, fr in arcs]) \
         if arcs else np.zeros((0, 3))
+    # Where each view sees the ball relative to where the smoothed centre
+    # projects (a rig.json slightly off puts them a pixel or two apart).
+    offsets_of = {phase: (image_offsets(rig, dets, "left", fr, arc.at(times[fr])),
+                          image_offsets(rig, dets, "right", fr, arc.at(times[fr] + skew_s)))
+                  for phase, arc, fr in arcs}
+    rig_off = [v.bias_px for pair in offsets_of.values() for v in pair]
+    if rig_off and float(np.mean(rig_off)) > RIG_OFFSET_WARN_PX:
+        warnings.append(
+            f"rig.json looks off: the ball's centre, triangulated, projects a mean "
+            f"{np.mean(rig_off):.1f} px beside the ball each camera sees, smoothly across "
+            f"the image (a calibration error, not noise). Markers are placed and the trigger "
+            f"skew is estimated allowing for it, but 3D positions and speeds carry it; "
+            f"recalibrate the rig (spinscope calibrate)")
+    left_off, right_off = ([np.zeros((0, 2))] + [offsets_of[ph][side].smooth for ph, _, _ in arcs]
+                           for side in (0, 1))
+    offsets_all = (np.concatenate(left_off), np.concatenate(right_off))
 
     def sightings_with(limb_weight: float) -> Sightings:
-        s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight)
+        s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight, offsets_all)
         return s if opt.single_view_markers else s.subset(seen_in_both_views(s))
 
     sightings = sightings_with(0.0)
@@ -276,11 +301,8 @@ def analyze_frames(
                           fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
         if progress:
             progress(f"smear {phase}", 0, 1)
-        t_fr = times[fr]
-        offsets = (image_offsets(rig, dets, "left", fr, arc.at(t_fr)),
-                   image_offsets(rig, dets, "right", fr, arc.at(t_fr + skew_s)))
         views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s,
-                                  offsets)
+                                  (offsets_of[phase][0].smooth, offsets_of[phase][1].smooth))
         sel = np.isin(sightings.frames, fr)
         m = measure_smear(views, smear_axes(sightings.dirs_world[sel], sightings.weights[sel],
                                             sp), opt.max_rate_rps)
@@ -319,7 +341,7 @@ def analyze_frames(
     if progress:
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig, skew_s, times)
+                    timing, det.name, rig, skew_s, times, offsets_of)
 
 
 def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float) -> bool:

@@ -16,7 +16,9 @@ if TYPE_CHECKING:
     from .analyze import Analysis
 
 RESULT_FORMAT = "spinscope-result/1"
-HIGH_REPROJ_PX = 1.5
+# Mean scatter (px) of a segment's ball detections about the rig's smooth
+# offset: above it the two cameras disagree frame by frame, beyond noise.
+HIGH_SCATTER_PX = 1.0
 
 
 def _r(x: float | None, nd: int = 4) -> float | None:
@@ -25,6 +27,19 @@ def _r(x: float | None, nd: int = 4) -> float | None:
 
 def _vec(v: Any, nd: int = 4) -> list[float]:
     return [round(float(a), nd) for a in v]
+
+
+def _scatter_px(a: Analysis, phase: str) -> float:
+    """Mean scatter of the segment's ball detections about the smooth offset."""
+    views = a.offsets.get(phase)
+    if views is None:
+        return math.nan
+    return float(np.nanmean([v.scatter_px for v in views]))
+
+
+def _mean_over_views(a: Analysis, what: str) -> float:
+    vals = [getattr(v, what) for pair in a.offsets.values() for v in pair]
+    return float(np.nanmean(vals)) if vals and np.isfinite(vals).any() else math.nan
 
 
 def _detections(a: Analysis) -> list[dict[str, Any]]:
@@ -141,7 +156,7 @@ def build_result(a: Analysis) -> dict[str, Any]:
         flags = list(sp.flags)
         if a.bounce is None:
             flags.append("bounce_not_found")
-        if ball_reproj > HIGH_REPROJ_PX:
+        if _scatter_px(a, phase) > HIGH_SCATTER_PX:
             flags.append("high_reprojection_error")
         entry: dict[str, Any] = {"phase": phase, "frames": seg_frames.get(phase)}
         om = sp.omega_rad_s
@@ -181,7 +196,11 @@ def build_result(a: Analysis) -> dict[str, Any]:
         "frames": a.frame_count,
         "detection": _rates(a),
         "reprojection_px": {"ball_mean": _r(ball_reproj, 3),
-                            "marker_mean": _r(_marker_reprojection(a), 3)},
+                            "marker_mean": _r(_marker_reprojection(a), 3),
+                            # Beyond FORMATS.md: the ball's offset split into the
+                            # rig's smooth part and the scatter about it.
+                            "ball_rig_offset": _r(_mean_over_views(a, "bias_px"), 3),
+                            "ball_scatter": _r(_mean_over_views(a, "scatter_px"), 3)},
         "trajectory": trajectory,
         "markers": markers,
         "detections": _detections(a),

@@ -280,37 +280,62 @@ def ray_sphere_front(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
     return origin + t[:, None] * dirs, hit
 
 
-def image_offsets(rig: Rig, dets: FrameDetections, view: View, frames: NDArray[np.int64],
-                  centres_world: FloatArray, degree: int = 2) -> FloatArray:
-    """Where the ball is seen minus where the centre ``centres_world`` (K,3) of
-    each of ``frames`` (K,) projects (px, K×2), smoothed over the frames.
+@dataclass(frozen=True)
+class ImageOffsets:
+    """Where one view sees the ball relative to where the smoothed centre of
+    each frame of a segment projects (px).
 
     With a rig.json slightly off, the triangulated centre is a compromise
     between two rays that do not meet, and it projects a pixel or two beside
-    the ball in each view, each its own way. What is fitted is a polynomial of
-    ``degree`` in frame number through the detections (outliers beyond 4
-    robust sigmas dropped); zeros where fewer than 3 × (degree + 1) frames saw
-    the ball.
+    the ball in each view, each its own way. ``seen`` (K,2) is the detection's
+    offset (NaN where the view missed the ball); ``smooth`` (K,2) the rig's
+    smooth part of it (see :func:`image_offsets`).
+    """
+
+    seen: FloatArray
+    smooth: FloatArray
+
+    @property
+    def bias_px(self) -> float:
+        """Mean size of the smooth offset: how far off the rig is, here."""
+        return float(np.mean(np.linalg.norm(self.smooth, axis=1))) if len(self.smooth) else 0.0
+
+    @property
+    def scatter_px(self) -> float:
+        """Mean distance of the detections from the smooth offset (NaN with none)."""
+        d = np.linalg.norm(self.seen - self.smooth, axis=1)
+        return float(np.nanmean(d)) if np.isfinite(d).any() else math.nan
+
+
+def image_offsets(rig: Rig, dets: FrameDetections, view: View, frames: NDArray[np.int64],
+                  centres_world: FloatArray, degree: int = 2) -> ImageOffsets:
+    """The ball's offsets in one view over ``frames`` (K,) with centres (K,3).
+
+    The smooth part is a polynomial of ``degree`` in frame number through the
+    detections (outliers beyond 4 robust sigmas dropped), zero where fewer
+    than 3 × (degree + 1) frames saw the ball.
     """
     seq = dets.left if view == "left" else dets.right
-    seen = np.array([seq[int(f)].ball is not None for f in frames], bool)
-    out = np.zeros((len(frames), 2))
-    if seen.sum() < 3 * (degree + 1):
-        return out
-    det = np.array([[seq[int(f)].ball.u, seq[int(f)].ball.v]  # type: ignore[union-attr]
-                    for f in frames[seen]])
-    d = det - project(rig, centres_world[seen], view)
+    det = np.full((len(frames), 2), np.nan)
+    for k, f in enumerate(frames):
+        b = seq[int(f)].ball
+        if b is not None:
+            det[k] = b.u, b.v
+    seen_px = det - project(rig, centres_world, view)
+    smooth = np.zeros((len(frames), 2))
+    ok = np.isfinite(seen_px[:, 0])
+    if ok.sum() < 3 * (degree + 1):
+        return ImageOffsets(seen_px, smooth)
     x = (frames - frames[0]) / max(float(np.ptp(frames)), 1.0)
-    xs = x[seen]
     for k in range(2):
-        keep = np.ones(len(xs), bool)
+        keep = ok.copy()
         for _ in range(2):
-            coef = np.polyfit(xs[keep], d[keep, k], degree)
-            r = d[:, k] - np.polyval(coef, xs)
-            mad = float(np.median(np.abs(r[keep]))) + 1e-6
-            keep = np.abs(r) < 4 * 1.4826 * mad
-        out[:, k] = np.polyval(coef, x)
-    return out
+            coef = np.polyfit(x[keep], seen_px[keep, k], degree)
+            r = np.abs(seen_px[:, k] - np.polyval(coef, x))
+            mad = float(np.median(r[keep])) + 1e-6
+            keep = ok & (np.nan_to_num(r, nan=np.inf) < 4 * 1.4826 * mad)
+        smooth[:, k] = np.polyval(coef, x)
+    return ImageOffsets(seen_px, smooth)
 
 
 def marker_weight(radial: float, limb_weight: float = 0.0) -> float:
@@ -325,7 +350,8 @@ def marker_weight(radial: float, limb_weight: float = 0.0) -> float:
 def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
                      centres_world: FloatArray,
                      centres_right_world: FloatArray | None = None,
-                     limb_weight: float = 0.0) -> Sightings:
+                     limb_weight: float = 0.0,
+                     offsets_px: tuple[FloatArray, FloatArray] | None = None) -> Sightings:
     """Intersect every marker ray with the ball sphere at the given centres.
 
     ``frames`` (T,) and ``centres_world`` (T,3) give the ball centre of each frame
@@ -333,21 +359,27 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
     ``centres_right_world`` gives the centres at the right camera's own exposure
     times when it triggers late (default: the same as the left).
     ``limb_weight`` > 0 keeps markers near the silhouette at that weight.
+    ``offsets_px`` (left, right; T×2 each) are where the ball is seen relative to
+    where its centre projects (:func:`image_offsets`); each marker is placed on
+    the ball by where it sits relative to the ball seen.
     """
     r = rig.ball_radius_m
     centre_of = {int(f): c for f, c in zip(frames, centres_world, strict=True)}
     right_of = centre_of if centres_right_world is None else {
         int(f): c for f, c in zip(frames, centres_right_world, strict=True)}
     rows: list[tuple[int, str, str, float, float, float]] = []
-    for view in VIEWS:
+    for side, view in enumerate(VIEWS):
         seq = dets.left if view == "left" else dets.right
+        shift_of = {} if offsets_px is None else {
+            int(f): o for f, o in zip(frames, offsets_px[side], strict=True)}
         for i, d in enumerate(seq):
             if i not in centre_of or d.ball is None:
                 continue
+            du, dv = shift_of.get(i, (0.0, 0.0))
             for m in d.markers:
                 w = marker_weight(m.radial, limb_weight) * m.score
                 if w > 0:
-                    rows.append((i, view, m.kind, m.u, m.v, w))
+                    rows.append((i, view, m.kind, m.u - du, m.v - dv, w))
     if not rows:
         e = np.zeros((0, 3))
         return Sightings(np.zeros(0, np.int64), np.array([], str), np.array([], str), e,
