@@ -55,7 +55,7 @@ const FLAG_WORDS = {
   marker_smear: "The markers smear during the exposure at this spin: record with a shorter exposure.",
   smear_ambiguous: "Another spin explains the smeared markers almost as well: record with a shorter exposure.",
   bounce_not_found: "No bounce was found on the table.",
-  high_reprojection_error: "The two cameras disagree more than usual (check the rig calibration).",
+  high_reprojection_error: "The two cameras disagree about the ball frame by frame, beyond noise (check the detections and the camera sync).",
 };
 const flagWords = (f) => FLAG_WORDS[f] ?? f.replaceAll("_", " ");
 const PHASES = [["pre_bounce", "Before the bounce", "pre"], ["post_bounce", "After the bounce", "post"]];
