@@ -80,8 +80,8 @@ def test_image_offsets_follow_the_ball_not_the_noise(rig, miscalibrate):
         off = image_offsets(wrong, d, view, frames, centres)
         assert np.abs(off.smooth - true_off).max() < 0.15
         assert off.bias_px == pytest.approx(np.linalg.norm(true_off, axis=1).mean(), abs=0.05)
-        # 0.2 px of noise per coordinate: a mean distance of 0.25 px, plus the one outlier.
-        assert 0.2 < off.scatter_px < 0.45
+        # 0.2 px of noise per coordinate: a median distance of 0.24 px.
+        assert 0.18 < off.scatter_px < 0.3
 
 
 def test_markers_are_placed_by_where_they_sit_on_the_ball_seen(rig, miscalibrate):

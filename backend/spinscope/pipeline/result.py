@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from .analyze import Analysis
 
 RESULT_FORMAT = "spinscope-result/1"
-# Mean scatter (px) of a segment's ball detections about the rig's smooth
+# Median scatter (px) of a segment's ball detections about the rig's smooth
 # offset: above it the two cameras disagree frame by frame, beyond noise.
 HIGH_SCATTER_PX = 1.0
 
@@ -30,7 +30,8 @@ def _vec(v: Any, nd: int = 4) -> list[float]:
 
 
 def _scatter_px(a: Analysis, phase: str) -> float:
-    """Mean scatter of the segment's ball detections about the smooth offset."""
+    """Median scatter of the segment's ball detections about the smooth offset
+    (the mean over the two views)."""
     views = a.offsets.get(phase)
     if views is None:
         return math.nan

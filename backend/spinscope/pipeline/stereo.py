@@ -302,9 +302,10 @@ class ImageOffsets:
 
     @property
     def scatter_px(self) -> float:
-        """Mean distance of the detections from the smooth offset (NaN with none)."""
+        """Median distance of the detections from the smooth offset (NaN with
+        none): the frame-to-frame disagreement, blind to a stray detection."""
         d = np.linalg.norm(self.seen - self.smooth, axis=1)
-        return float(np.nanmean(d)) if np.isfinite(d).any() else math.nan
+        return float(np.nanmedian(d)) if np.isfinite(d).any() else math.nan
 
 
 def image_offsets(rig: Rig, dets: FrameDetections, view: View, frames: NDArray[np.int64],
