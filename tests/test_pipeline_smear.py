@@ -20,8 +20,11 @@ from spinscope.pipeline.smear import (
     SmearFit,
     SmearMeasurement,
     _solve_darkness,
+    _with_mirror,
+    coarse_search,
     darkening,
     measure_smear,
+    refine,
     sample_ball_views,
     spin_from_smear,
     surface_normals,
@@ -212,3 +215,20 @@ def test_views_are_checked():
     with pytest.raises(AssertionError, match="one entry per frame-view"):
         BallViews(np.zeros(2), [np.zeros(3)], [np.zeros((4, 3, 3))], np.zeros(4), 3e-3,
                   np.zeros(1, np.int64), ["left"])
+
+
+def test_a_reading_of_the_wrong_sense_gives_way_to_its_mirror(rig):
+    # An arc's length is blind to the sense; a search from an axis 15° off can
+    # settle on the right rate turning the wrong way. Its mirror is tried too.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 150.0 * axis
+    views = _views(rig, omega, 3.0e-3)
+    start = [c for c in coarse_search(views, _tilted(axis, 15.0), 155.0, 145.0, keep=4)
+             if c.omega_rad_s < 0]
+    wrong = refine(views, start[0])
+    assert wrong.omega_vec @ omega < 0
+    best = _with_mirror(views, [wrong])[0]
+    assert best.explained > wrong.explained
+    assert best.spin_rps == pytest.approx(150.0, rel=0.005)
+    assert math.degrees(math.acos(min(1.0, best.omega_vec @ omega / np.linalg.norm(
+        best.omega_vec) / np.linalg.norm(omega)))) < 2.0

@@ -549,6 +549,22 @@ def _refine_best(views: BallViews, cands: list[SmearCandidate], fits: list[Smear
     return fits
 
 
+def _with_mirror(views: BallViews, fits: list[SmearFit]) -> list[SmearFit]:
+    """Add the best reading's mirror, refined: the same rate the other way
+    round its axis. An arc's length cannot tell the two senses apart, and a
+    search that starts from axes 20° off can settle in the wrong one's basin."""
+    best = fits[0]
+    if any(not distinct(f.omega_vec, -best.omega_vec, rel=0.1) for f in fits[1:]):
+        return fits
+    rate = abs(best.spin_rps)
+    cands = coarse_search(views, best.axis, rate * 1.03, rate * 0.97, bucket_rps=0.06 * rate,
+                          keep=4)
+    mirror = [c for c in cands if c.omega_rad_s * best.omega_rad_s < 0]
+    if not mirror:
+        return fits
+    return sorted([*fits, refine(views, mirror[0])], key=lambda f: -f.explained)
+
+
 def _measurement(views: BallViews, fits: list[SmearFit]) -> SmearMeasurement:
     best = fits[0]
     others = sorted((f for f in fits[1:] if distinct(f.omega_vec, best.omega_vec)),
@@ -564,13 +580,15 @@ def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: fl
 
     The axes in ``axes`` (e.g. the marker fit's) are searched first; when their
     best reading is not convincing, a coarser search over ``grid_axes`` axes
-    spread over the sphere adds the three best of those. None with no reading.
+    spread over the sphere adds the three best of those. The best reading's
+    mirror (its rate the other way round its axis) is always refined too. None
+    with no reading.
     """
     cands: list[SmearCandidate] = []
     for axis in axes:
         cands += coarse_search(views, np.asarray(axis, float), max_rate_rps, min_rate_rps,
                                keep=per_axis)
-    fits = _refine_best(views, cands, [], refine_top) if cands else []
+    fits = _with_mirror(views, _refine_best(views, cands, [], refine_top)) if cands else []
     m = _measurement(views, fits) if fits else None
     if grid_axes and (m is None or not m.convincing):
         coarse = []
@@ -584,7 +602,7 @@ def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: fl
         for _, axis in coarse[:3]:
             cands += coarse_search(views, axis, max_rate_rps, min_rate_rps, keep=per_axis)
         if cands:
-            fits = _refine_best(views, cands, fits, refine_top)
+            fits = _with_mirror(views, _refine_best(views, cands, fits, refine_top))
             m = _measurement(views, fits)
     return m
 
