@@ -53,6 +53,11 @@ Progress = Callable[[str, int, int], None]
 # Above this mean offset (px) between the triangulated centre's projection and
 # the ball each camera sees, rig.json is reported as off.
 RIG_OFFSET_WARN_PX = 1.0
+# Below this offset, as a fraction of the ball's radius (2° on the sphere), it
+# is what detection alone gives on a rig that is right (0.2 px on a 15 px ball
+# in the clean benchmark), and the triangulated centre, which averages the two
+# views, is the better place to put markers around.
+RIG_OFFSET_MIN_REL = 0.03
 
 
 class AnalysisError(ValueError):
@@ -268,9 +273,13 @@ def analyze_frames(
             f"the image (a calibration error, not noise). Markers are placed and the trigger "
             f"skew is estimated allowing for it, but 3D positions and speeds carry it; "
             f"recalibrate the rig (spinscope calibrate)")
+    rel = [v.bias_px / v.radius_px for pair in offsets_of.values() for v in pair
+           if v.radius_px > 0]
+    allow_for_rig = bool(rel) and float(np.mean(rel)) >= RIG_OFFSET_MIN_REL
     left_off, right_off = ([np.zeros((0, 2))] + [offsets_of[ph][side].smooth for ph, _, _ in arcs]
                            for side in (0, 1))
-    offsets_all = (np.concatenate(left_off), np.concatenate(right_off))
+    offsets_all = (np.concatenate(left_off), np.concatenate(right_off)) \
+        if allow_for_rig else None
 
     def sightings_with(limb_weight: float) -> Sightings:
         s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight, offsets_all)
@@ -302,7 +311,8 @@ def analyze_frames(
         if progress:
             progress(f"smear {phase}", 0, 1)
         views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s,
-                                  (offsets_of[phase][0].smooth, offsets_of[phase][1].smooth))
+                                  (offsets_of[phase][0].smooth, offsets_of[phase][1].smooth)
+                                  if allow_for_rig else None)
         sel = np.isin(sightings.frames, fr)
         m = measure_smear(views, smear_axes(sightings.dirs_world[sel], sightings.weights[sel],
                                             sp), opt.max_rate_rps)

@@ -294,6 +294,7 @@ class ImageOffsets:
 
     seen: FloatArray
     smooth: FloatArray
+    radius_px: float = math.nan  # the ball's median radius as detected
 
     @property
     def bias_px(self) -> float:
@@ -317,16 +318,17 @@ def image_offsets(rig: Rig, dets: FrameDetections, view: View, frames: NDArray[n
     than 3 × (degree + 1) frames saw the ball.
     """
     seq = dets.left if view == "left" else dets.right
-    det = np.full((len(frames), 2), np.nan)
+    det = np.full((len(frames), 3), np.nan)
     for k, f in enumerate(frames):
         b = seq[int(f)].ball
         if b is not None:
-            det[k] = b.u, b.v
-    seen_px = det - project(rig, centres_world, view)
+            det[k] = b.u, b.v, b.radius_px
+    seen_px = det[:, :2] - project(rig, centres_world, view)
     smooth = np.zeros((len(frames), 2))
     ok = np.isfinite(seen_px[:, 0])
+    radius = float(np.median(det[ok, 2])) if ok.any() else math.nan
     if ok.sum() < 3 * (degree + 1):
-        return ImageOffsets(seen_px, smooth)
+        return ImageOffsets(seen_px, smooth, radius)
     x = (frames - frames[0]) / max(float(np.ptp(frames)), 1.0)
     for k in range(2):
         keep = ok.copy()
@@ -336,7 +338,7 @@ def image_offsets(rig: Rig, dets: FrameDetections, view: View, frames: NDArray[n
             mad = float(np.median(r[keep])) + 1e-6
             keep = ok & (np.nan_to_num(r, nan=np.inf) < 4 * 1.4826 * mad)
         smooth[:, k] = np.polyval(coef, x)
-    return ImageOffsets(seen_px, smooth)
+    return ImageOffsets(seen_px, smooth, radius)
 
 
 def marker_weight(radial: float, limb_weight: float = 0.0) -> float:
