@@ -265,17 +265,8 @@ def analyze_frames(
     offsets_of = {phase: (image_offsets(rig, dets, "left", fr, arc.at(times[fr])),
                           image_offsets(rig, dets, "right", fr, arc.at(times[fr] + skew_s)))
                   for phase, arc, fr in arcs}
-    rig_off = [v.bias_px for pair in offsets_of.values() for v in pair]
-    if rig_off and float(np.mean(rig_off)) > RIG_OFFSET_WARN_PX:
-        warnings.append(
-            f"rig.json looks off: the ball's centre, triangulated, projects a mean "
-            f"{np.mean(rig_off):.1f} px beside the ball each camera sees, smoothly across "
-            f"the image (a calibration error, not noise). Markers are placed and the trigger "
-            f"skew is estimated allowing for it, but 3D positions and speeds carry it; "
-            f"recalibrate the rig (spinscope calibrate)")
-    rel = [v.bias_px / v.radius_px for pair in offsets_of.values() for v in pair
-           if v.radius_px > 0]
-    allow_for_rig = bool(rel) and float(np.mean(rel)) >= RIG_OFFSET_MIN_REL
+    warnings.extend(_rig_offset_warnings(offsets_of))
+    allow_for_rig = _allow_for_rig(offsets_of)
     left_off, right_off = ([np.zeros((0, 2))] + [offsets_of[ph][side].smooth for ph, _, _ in arcs]
                            for side in (0, 1))
     offsets_all = (np.concatenate(left_off), np.concatenate(right_off)) \
@@ -352,6 +343,25 @@ def analyze_frames(
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
                     timing, det.name, rig, skew_s, times, offsets_of)
+
+
+def _rig_offset_warnings(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> list[str]:
+    """A warning when the smoothed centre projects well beside the ball seen."""
+    bias = [v.bias_px for pair in offsets.values() for v in pair]
+    if not bias or float(np.mean(bias)) <= RIG_OFFSET_WARN_PX:
+        return []
+    return [f"rig.json looks off: the ball's centre, triangulated, projects a mean "
+            f"{np.mean(bias):.1f} px beside the ball each camera sees, smoothly across the "
+            f"image (a calibration error, not noise). Markers are placed and the trigger skew "
+            f"is estimated allowing for it, but 3D positions and speeds carry it; recalibrate "
+            f"the rig (spinscope calibrate)"]
+
+
+def _allow_for_rig(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> bool:
+    """Whether the ball's image offsets are the rig's, not detection's own."""
+    rel = [v.bias_px / v.radius_px for pair in offsets.values() for v in pair
+           if v.radius_px > 0]
+    return bool(rel) and float(np.mean(rel)) >= RIG_OFFSET_MIN_REL
 
 
 def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float) -> bool:

@@ -29,18 +29,18 @@ def _vec(v: Any, nd: int = 4) -> list[float]:
     return [round(float(a), nd) for a in v]
 
 
+def _nanmean(vals: list[float]) -> float:
+    return float(np.nanmean(vals)) if vals and np.isfinite(vals).any() else math.nan
+
+
 def _scatter_px(a: Analysis, phase: str) -> float:
     """Median scatter of the segment's ball detections about the smooth offset
     (the mean over the two views)."""
-    views = a.offsets.get(phase)
-    if views is None:
-        return math.nan
-    return float(np.nanmean([v.scatter_px for v in views]))
+    return _nanmean([v.scatter_px for v in a.offsets.get(phase, ())])
 
 
 def _mean_over_views(a: Analysis, what: str) -> float:
-    vals = [getattr(v, what) for pair in a.offsets.values() for v in pair]
-    return float(np.nanmean(vals)) if vals and np.isfinite(vals).any() else math.nan
+    return _nanmean([getattr(v, what) for pair in a.offsets.values() for v in pair])
 
 
 def _detections(a: Analysis) -> list[dict[str, Any]]:
