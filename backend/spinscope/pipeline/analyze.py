@@ -321,14 +321,24 @@ def analyze_frames(
     limb_used = False
     for phase, arc, fr in arcs:
         sp = spin_from(sightings, phase, fr)
-        if sp.omega_rad_s is None and "few_markers" in sp.flags and opt.limb_weight > 0:
+        too_few = sp.omega_rad_s is None and "few_markers" in sp.flags
+        # A doubtful reading where the smeared-image fit cannot be asked instead.
+        doubtful = sp.omega_rad_s is not None and bool(sp.flags) and not (
+            exposure_s is not None and opt.smear_fit and
+            _exposure_can_smear(exposure_s, opt.max_rate_rps))
+        if opt.limb_weight > 0 and (too_few or doubtful):
             # Markers that never leave the silhouette (near the spin axis, the
-            # axis across the view): use them, weakly, rather than measure nothing.
+            # axis across the view): use them, weakly, rather than measure
+            # nothing, or a doubtful reading of the few that leave it.
             limb = limb if limb is not None else sightings_with(opt.limb_weight)
             sp_limb = spin_from(limb, phase, fr)
-            if sp_limb.omega_rad_s is not None:
+            if sp_limb.omega_rad_s is not None and (too_few or not sp_limb.flags):
                 sp_limb.warnings.insert(0, f"{phase}: too few markers away from the ball's "
-                                           f"silhouette; measured from markers near it")
+                                           f"silhouette; measured from markers near it"
+                                        if too_few else
+                                        f"{phase}: the markers away from the ball's silhouette "
+                                        f"gave a doubtful reading ({', '.join(sp.flags)}); "
+                                        f"measured with the markers near it")
                 sp, limb_used = sp_limb, True
         flag_marker_smear(sp, exposure_s, phase)
         if exposure_s is not None and opt.smear_fit and \
@@ -367,9 +377,14 @@ def _allow_for_rig(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> boo
 def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float) -> bool:
     """Whether the exposure can smear a marker at some spin in range and the
     marker centres gave no confident answer."""
-    if 360.0 * max_rate_rps * exposure_s <= MAX_SMEAR_DEG:
+    if not _exposure_can_smear(exposure_s, max_rate_rps):
         return False
     return sp.omega_rad_s is None or bool(set(sp.flags) - {"no_rotation"})
+
+
+def _exposure_can_smear(exposure_s: float, max_rate_rps: float) -> bool:
+    """Whether some spin in range turns a marker beyond use during one exposure."""
+    return 360.0 * max_rate_rps * exposure_s > MAX_SMEAR_DEG
 
 
 def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,
