@@ -184,23 +184,23 @@ def test_missing_learned_model_is_a_clear_error(serve, tmp_path, capsys):
                             str(tmp_path / "nowhere")], "classes.json does not exist")
 
 
-def test_markers_only_near_the_silhouette_are_used_as_a_last_resort(serve):
-    """When every marker of a segment is near the ball's silhouette (weight 0
-    normally), the segment is still measured from them, weakly, and says so."""
+def _replayed(serve, radial_of):
+    """The serve's own detections with each marker's radial set by
+    ``radial_of(frame, marker)``, over blank frames: (capture, analyse(options))."""
     from dataclasses import replace
 
     from spinscope.capture import open_capture
-    from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture, analyze_frames
+    from spinscope.pipeline.analyze import analyze_capture, analyze_frames
     from spinscope.pipeline.detection import FrameDetections
 
     cap = open_capture(serve[0])
     base = analyze_capture(cap)
 
-    def at_limb(d):
-        return replace(d, markers=tuple(replace(m, radial=0.9) for m in d.markers))
+    def moved(i, d):
+        return replace(d, markers=tuple(replace(m, radial=radial_of(i, m)) for m in d.markers))
 
-    limb = FrameDetections([at_limb(d) for d in base.detections.left],
-                           [at_limb(d) for d in base.detections.right])
+    dets = FrameDetections([moved(i, d) for i, d in enumerate(base.detections.left)],
+                           [moved(i, d) for i, d in enumerate(base.detections.right)])
 
     class Replay:
         name = "replay"
@@ -209,7 +209,7 @@ def test_markers_only_near_the_silhouette_are_used_as_a_last_resort(serve):
             pass
 
         def detect(self, i, left, right):
-            return limb.left[i], limb.right[i]
+            return dets.left[i], dets.right[i]
 
     W, H = cap.rig.image_size
     blank = np.zeros((H, W, 3), np.uint8)
@@ -221,20 +221,65 @@ def test_markers_only_near_the_silhouette_are_used_as_a_last_resort(serve):
         def read(self, i):
             return blank, blank
 
-    times = cap.meta.frame_times("left")
-    never = analyze_frames(Blank(), cap.rig, cap.meta.fps, times,
-                           AnalysisOptions(limb_weight=0.0), detector=Replay())
-    assert all(sp.omega_rad_s is None and "few_markers" in sp.flags for _, sp in never.spins)
-    got = analyze_frames(Blank(), cap.rig, cap.meta.fps, times, detector=Replay())
-    t_pre = serve[1]["segments"][0]
-    pre = dict(got.spins)["pre_bounce"]
+    def analyse(options=None):
+        return analyze_frames(Blank(), cap.rig, cap.meta.fps, cap.meta.frame_times("left"),
+                              options, detector=Replay())
+    return analyse
+
+
+def _assert_pre_bounce_right(analysis, truth):
+    t_pre = truth["segments"][0]
+    pre = dict(analysis.spins)["pre_bounce"]
     assert pre.omega_rad_s is not None
     rps = np.linalg.norm(pre.omega_rad_s) / (2 * math.pi)
     assert rps == pytest.approx(t_pre["spin_rps"], rel=0.01)
     axis = pre.omega_rad_s / np.linalg.norm(pre.omega_rad_s)
     assert math.degrees(math.acos(np.clip(axis @ t_pre["axis"], -1, 1))) < 3.0
-    assert any("near it" in w for w in got.warnings)
+    return pre
+
+
+def test_markers_only_near_the_silhouette_are_used_as_a_last_resort(serve):
+    """When every marker of a segment is near the ball's silhouette (weight 0
+    normally), the segment is still measured from them, weakly, and says so."""
+    from spinscope.pipeline.analyze import AnalysisOptions
+
+    analyse = _replayed(serve, lambda i, m: 0.9)
+    never = analyse(AnalysisOptions(limb_weight=0.0))
+    assert all(sp.omega_rad_s is None and "few_markers" in sp.flags for _, sp in never.spins)
+    got = analyse()
+    _assert_pre_bounce_right(got, serve[1])
+    assert any("gave no reading" in w and "near it" in w for w in got.warnings)
     assert np.all(got.sightings.weights <= 0.15 + 1e-9)
+
+
+def test_a_segment_its_few_central_markers_cannot_read_is_read_with_the_limb(serve):
+    """Markers near the axis, with the axis across the view, leave the
+    silhouette in only a few frames; those few give no constant rate."""
+    from spinscope.pipeline.analyze import AnalysisOptions
+
+    analyse = _replayed(serve, lambda i, m: m.radial if i % 2 == 0 else 0.9)
+    few = dict(analyse(AnalysisOptions(limb_weight=0.0)).spins)["pre_bounce"]
+    assert few.omega_rad_s is None and "rate_not_found" in few.flags
+    got = analyse()
+    assert not _assert_pre_bounce_right(got, serve[1]).flags
+    assert any("gave no reading (rate_not_found)" in w for w in got.warnings)
+
+
+@pytest.mark.slow
+def test_a_doubtful_reading_of_few_central_markers_gives_way_to_one_with_the_limb(tmp_path):
+    # Seed 64982 of the simulated rig's default serve (8 / 2): its markers sit
+    # near the axis; the 19 sightings away from the silhouette read 146 rps
+    # about the flight direction, flagged. With the limb: 79.68 rps.
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import analyze_capture
+    from spinscope.sim.render import Appearance
+
+    res = simulate_capture(tmp_path / "serve", SimConfig(
+        top=8.0, bottom=2.0, frames=170, seed=64982, appearance=Appearance(exposure_s=0.001)),
+        workers=2)
+    got = analyze_capture(open_capture(res.capture_dir))
+    assert not _assert_pre_bounce_right(got, res.truth).flags
+    assert any("gave a doubtful reading" in w for w in got.warnings)
 
 
 @pytest.mark.slow

@@ -321,24 +321,22 @@ def analyze_frames(
     limb_used = False
     for phase, arc, fr in arcs:
         sp = spin_from(sightings, phase, fr)
-        too_few = sp.omega_rad_s is None and "few_markers" in sp.flags
-        # A doubtful reading where the smeared-image fit cannot be asked instead.
+        unmeasured = sp.omega_rad_s is None and "no_rotation" not in sp.flags
+        # A doubtful reading, where the smeared-image fit cannot be asked instead.
         doubtful = sp.omega_rad_s is not None and bool(sp.flags) and not (
             exposure_s is not None and opt.smear_fit and
             _exposure_can_smear(exposure_s, opt.max_rate_rps))
-        if opt.limb_weight > 0 and (too_few or doubtful):
+        if opt.limb_weight > 0 and (unmeasured or doubtful):
             # Markers that never leave the silhouette (near the spin axis, the
             # axis across the view): use them, weakly, rather than measure
-            # nothing, or a doubtful reading of the few that leave it.
+            # nothing, or rather than a doubtful reading of the few that leave it.
             limb = limb if limb is not None else sightings_with(opt.limb_weight)
             sp_limb = spin_from(limb, phase, fr)
-            if sp_limb.omega_rad_s is not None and (too_few or not sp_limb.flags):
-                sp_limb.warnings.insert(0, f"{phase}: too few markers away from the ball's "
-                                           f"silhouette; measured from markers near it"
-                                        if too_few else
-                                        f"{phase}: the markers away from the ball's silhouette "
-                                        f"gave a doubtful reading ({', '.join(sp.flags)}); "
-                                        f"measured with the markers near it")
+            if sp_limb.omega_rad_s is not None and (unmeasured or not sp_limb.flags):
+                sp_limb.warnings.insert(
+                    0, f"{phase}: the markers away from the ball's silhouette gave "
+                       f"{'no' if unmeasured else 'a doubtful'} reading ({', '.join(sp.flags)}); "
+                       f"measured with the markers near it")
                 sp, limb_used = sp_limb, True
         flag_marker_smear(sp, exposure_s, phase)
         if exposure_s is not None and opt.smear_fit and \
