@@ -323,7 +323,7 @@ def analyze_frames(
         sp = spin_from(sightings, phase, fr)
         unmeasured = sp.omega_rad_s is None and "no_rotation" not in sp.flags
         # A doubtful reading, where the smeared-image fit cannot be asked instead.
-        doubtful = sp.omega_rad_s is not None and bool(sp.flags) and not (
+        doubtful = sp.omega_rad_s is not None and bool(set(sp.flags) - {"no_rotation"}) and not (
             exposure_s is not None and opt.smear_fit and
             _exposure_can_smear(exposure_s, opt.max_rate_rps))
         if opt.limb_weight > 0 and (unmeasured or doubtful):
