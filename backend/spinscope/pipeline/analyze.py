@@ -254,23 +254,26 @@ def analyze_frames(
         arcs.append((phase, arc, np.arange(f0, f1 + 1)))
     if bounce is None:
         warnings.append("no bounce found: the ball did not touch the table in view")
-    # Markers on the sphere around the smoothed centre of every frame of an arc.
-    frames_all = np.concatenate([fr for _, _, fr in arcs]) if arcs else np.zeros(0, np.int64)
-    centres = np.concatenate([arc.at(times[fr]) for _, arc, fr in arcs]) \
-        if arcs else np.zeros((0, 3))
-    centres_r = np.concatenate([arc.at(times[fr] + skew_s) for _, arc, fr in arcs]) \
-        if arcs else np.zeros((0, 3))
+    # Markers go on the sphere around the smoothed centre of every arc frame,
+    # at each camera's own exposure time.
+    at_left = {phase: arc.at(times[fr]) for phase, arc, fr in arcs}
+    at_right = {phase: arc.at(times[fr] + skew_s) for phase, arc, fr in arcs}
+    frames_all = np.concatenate([np.zeros(0, np.int64), *(fr for _, _, fr in arcs)])
+    centres = np.concatenate([np.zeros((0, 3)), *at_left.values()])
+    centres_r = np.concatenate([np.zeros((0, 3)), *at_right.values()])
     # Where each view sees the ball relative to where the smoothed centre
     # projects (a rig.json slightly off puts them a pixel or two apart).
-    offsets_of = {phase: (image_offsets(rig, dets, "left", fr, arc.at(times[fr])),
-                          image_offsets(rig, dets, "right", fr, arc.at(times[fr] + skew_s)))
-                  for phase, arc, fr in arcs}
+    offsets_of = {phase: (image_offsets(rig, dets, "left", fr, at_left[phase]),
+                          image_offsets(rig, dets, "right", fr, at_right[phase]))
+                  for phase, _, fr in arcs}
     warnings.extend(_rig_offset_warnings(offsets_of))
     allow_for_rig = _allow_for_rig(offsets_of)
-    left_off, right_off = ([np.zeros((0, 2))] + [offsets_of[ph][side].smooth for ph, _, _ in arcs]
-                           for side in (0, 1))
-    offsets_all = (np.concatenate(left_off), np.concatenate(right_off)) \
-        if allow_for_rig else None
+
+    def smooth_offsets(side: int) -> FloatArray:  # in the order of frames_all
+        return np.concatenate([np.zeros((0, 2)),
+                               *(pair[side].smooth for pair in offsets_of.values())])
+
+    offsets_all = (smooth_offsets(0), smooth_offsets(1)) if allow_for_rig else None
 
     def sightings_with(limb_weight: float) -> Sightings:
         s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight, offsets_all)
@@ -318,14 +321,14 @@ def analyze_frames(
                            f"trust either ({', '.join(sm.flags)}); the markers' reading is kept")
         return sp
 
+    smear_stage_on = exposure_s is not None and opt.smear_fit and \
+        _exposure_can_smear(exposure_s, opt.max_rate_rps)
     limb_used = False
     for phase, arc, fr in arcs:
         sp = spin_from(sightings, phase, fr)
         unmeasured = sp.omega_rad_s is None and "no_rotation" not in sp.flags
         # A doubtful reading, where the smeared-image fit cannot be asked instead.
-        doubtful = sp.omega_rad_s is not None and bool(set(sp.flags) - {"no_rotation"}) and not (
-            exposure_s is not None and opt.smear_fit and
-            _exposure_can_smear(exposure_s, opt.max_rate_rps))
+        doubtful = sp.omega_rad_s is not None and _doubtful(sp) and not smear_stage_on
         if opt.limb_weight > 0 and (unmeasured or doubtful):
             # Markers that never leave the silhouette (near the spin axis, the
             # axis across the view): use them, weakly, rather than measure
@@ -339,7 +342,7 @@ def analyze_frames(
                        f"measured with the markers near it")
                 sp, limb_used = sp_limb, True
         flag_marker_smear(sp, exposure_s, phase)
-        if exposure_s is not None and opt.smear_fit and \
+        if smear_stage_on and exposure_s is not None and \
                 _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
             sp = _spin_from_images(sp, phase, arc, fr, exposure_s)
         spins.append((phase, sp))
@@ -377,7 +380,12 @@ def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float)
     marker centres gave no confident answer."""
     if not _exposure_can_smear(exposure_s, max_rate_rps):
         return False
-    return sp.omega_rad_s is None or bool(set(sp.flags) - {"no_rotation"})
+    return sp.omega_rad_s is None or _doubtful(sp)
+
+
+def _doubtful(sp: SpinResult) -> bool:
+    """Whether a reading carries a flag that doubts it (no rotation does not)."""
+    return bool(set(sp.flags) - {"no_rotation"})
 
 
 def _exposure_can_smear(exposure_s: float, max_rate_rps: float) -> bool:
