@@ -24,7 +24,9 @@ class Server:
     def __init__(self, data: Path, workers: int = 1):
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "SPINSCOPE_ADMIN_PASSWORD": PASSWORD, "SPINSCOPE_LEASE_S": "3"}
+        # Seeded simulated serves: the browser tests see the same serves every run.
+        env = {**os.environ, "SPINSCOPE_ADMIN_PASSWORD": PASSWORD, "SPINSCOPE_LEASE_S": "3",
+               "SPINSCOPE_SIM_SEED": "1000"}
         self.log = (data.parent / f"server-{self.port}.log").open("w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "spinscope", "serve", "--data", str(data), "--port",

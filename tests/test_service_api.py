@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import shutil
+import sqlite3
 import zipfile
 from dataclasses import replace
 from pathlib import Path
@@ -119,6 +120,26 @@ def test_player_reads_own_serves_only(client: TestClient, coach, settings) -> No
                        headers=ph).status_code == 403
     rows = list(csv.reader(io.StringIO(client.get("/api/serves/export.csv", headers=ph).text)))
     assert len(rows) == 2 and rows[1][0] == str(ids[ann])
+
+
+def test_sim_seed_makes_simulated_serves_repeatable(tmp_path: Path) -> None:
+    """Serve N of the simulated rig is seeded sim_seed + N; a seed in the request wins."""
+    s = load_settings({"data": tmp_path / "data", "admin_password": PASSWORD, "sim_seed": 500},
+                      env={})
+    prepare_data(s)
+    client = TestClient(create_app(s))
+    h = login(client)
+    sid = make_session(client, h)
+    ids = []
+    for body in ({}, {}, {"seed": 7}):
+        r = client.post("/api/serves/capture", json={"session_id": sid, "top": 8, "bottom": 2,
+                                                     **body}, headers=h)
+        assert r.status_code == 202, r.text
+        ids.append(r.json()["serve"]["id"])
+    with sqlite3.connect(s.db_path) as conn:
+        seeds = [json.loads(p)["request"]["seed"] for (p,) in conn.execute(
+            "SELECT payload FROM jobs WHERE kind = 'capture' ORDER BY id")]
+    assert seeds == [500 + ids[0], 500 + ids[1], 7]
 
 
 # -- validation ------------------------------------------------------------------

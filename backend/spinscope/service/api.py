@@ -104,7 +104,8 @@ class CaptureIn(BaseModel):
     frames: int | None = Field(default=None, ge=50, le=2000)
     fps: float = Field(default=226.0, gt=0, le=10000)
     exposure_ms: float = Field(default=1.0, gt=0, le=20)
-    seed: int | None = Field(default=None, description="simulated rig only: repeatable serve")
+    seed: int | None = Field(default=None, description="simulated rig only: repeatable serve "
+                                 "(default: the sim_seed setting + the serve's id, else the clock)")
 
 
 class ImportIn(BaseModel):
@@ -390,13 +391,16 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         rig = None
         if sess["rig_id"] is not None:
             rig = json.loads(store.get(conn, "rigs", sess["rig_id"], "rig")["rig_json"])
-        req = CaptureRequest(top=body.top, bottom=body.bottom, angle_deg=body.angle_deg,
-                             frames=body.frames or settings.sim_frames, fps=body.fps,
-                             exposure_s=body.exposure_ms / 1000, player=player,
-                             note=body.label, seed=body.seed, rig=rig)
         with transaction(conn):
             serve_id, _cap = _new_serve(conn, body.session_id, body.player_id, settings.camera,
                                         (body.top, body.bottom, body.angle_deg), body.label)
+            seed = body.seed
+            if seed is None and settings.sim_seed is not None:
+                seed = settings.sim_seed + serve_id
+            req = CaptureRequest(top=body.top, bottom=body.bottom, angle_deg=body.angle_deg,
+                                 frames=body.frames or settings.sim_frames, fps=body.fps,
+                                 exposure_s=body.exposure_ms / 1000, player=player,
+                                 note=body.label, seed=seed, rig=rig)
             job_id = queue(conn).enqueue(serve_id, "capture", {"request": req.__dict__}, conn)
         return _queued(conn, serve_id, job_id)
 

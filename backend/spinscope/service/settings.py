@@ -41,6 +41,7 @@ class Settings:
     disk_warn_gb: float = 5.0
     token_hours: float = 12.0
     sim_frames: int = 300
+    sim_seed: int | None = None  # serve N of the simulated rig is seeded sim_seed + N
     viewer_port: int = 0  # loopback port of the viser server (0: 8099 or the next free)
     cors_origins: tuple[str, ...] = field(default_factory=tuple)
 
@@ -77,6 +78,7 @@ HELP = {
     "disk_warn_gb": "warn when less disk than this is free",
     "token_hours": "login token lifetime",
     "sim_frames": "frames per simulated capture",
+    "sim_seed": "repeatable simulated serves: serve N is seeded SIM_SEED + N (unset: the clock)",
     "viewer_port": "loopback port of the 3D viewer (viser); never exposed, the API proxies it",
     "cors_origins": "comma-separated browser origins allowed to call the API",
 }
@@ -87,7 +89,7 @@ def _convert(name: str, typ: Any, value: Any) -> Any:
         return None
     try:
         if name in ("port", "workers", "max_attempts", "keep_full_frames", "max_upload_mb",
-                    "sim_frames", "viewer_port"):
+                    "sim_frames", "sim_seed", "viewer_port"):
             return int(value)
         if name in ("lease_s", "crop_margin", "disk_warn_gb", "token_hours"):
             return float(value)
