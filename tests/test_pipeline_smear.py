@@ -24,6 +24,7 @@ from spinscope.pipeline.smear import (
     coarse_search,
     darkening,
     measure_smear,
+    reference_filter,
     refine,
     sample_ball_views,
     spin_from_smear,
@@ -105,12 +106,36 @@ def test_darkening_keeps_what_moves_and_drops_what_stays():
     shading = np.linspace(120, 200, p)
     crops = np.tile(shading, (k, 1)) * rng.uniform(0.9, 1.1, size=(k, 1))  # flicker
     spot = (np.arange(k) * 7) % p  # a dark mark moving on
-    crops[np.arange(k), spot] *= 0.5
+    crops[np.arange(k), spot] *= 0.8
     y = darkening(crops, np.ones(p, bool))
-    assert np.allclose(y[np.arange(k), spot], -0.5, atol=0.05)
+    assert np.allclose(y[np.arange(k), spot], -0.2, atol=0.04)
     others = np.ones_like(y, bool)
     others[np.arange(k), spot] = False
-    assert np.abs(y[others]).max() < 0.02
+    # The mark's share of its neighbours' reference (1/7 of it at the ends).
+    assert 0.01 < np.abs(y[others]).max() < 0.04
+    # ... which is what the model is put through: the reference filter of the ink.
+    ink = np.zeros((k, p))
+    ink[np.arange(k), spot] = 0.2
+    assert np.abs(y - reference_filter(-ink, np.arange(k))).max() < 0.01
+
+
+def test_the_reference_filter_leaves_out_what_was_not_sampled():
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(12, 5))
+    frames = np.arange(100, 112)
+    full = reference_filter(x, frames, half_window=2)
+    # By hand: minus the mean of the frames within 2, then minus each column's mean.
+    z = x - np.array([x[max(0, i - 2):i + 3].mean(0) for i in range(12)])
+    assert np.allclose(full, z - z.mean(0))
+    holed = x.copy()
+    holed[3, 1] = np.nan
+    out = reference_filter(holed, frames, half_window=2)
+    assert np.isnan(out[3, 1]) and np.isfinite(np.delete(out.ravel(), 3 * 5 + 1)).all()
+    zc = holed[:, 1] - np.array([np.nanmean(holed[max(0, i - 2):i + 3, 1]) for i in range(12)])
+    assert np.allclose(out[:, 1], zc - np.nanmean(zc), equal_nan=True)
+    # Frames are told apart by number, not by position: shuffled rows give the same.
+    perm = rng.permutation(12)
+    assert np.allclose(reference_filter(x[perm], frames[perm], 2), full[perm])
 
 
 def test_surface_normals_face_the_camera_and_follow_the_ball():
@@ -209,6 +234,30 @@ def test_the_images_are_fitted_only_where_smear_can_explain_a_doubtful_answer(
         exposure_s, flags, tried):
     sp = SpinResult(np.array([0.0, 100.0, 0.0]), 40, 12.0, flags=list(flags))
     assert _smear_worth_fitting(sp, exposure_s, 240.0) == tried
+
+
+def test_the_model_is_filtered_per_camera_along_its_frames():
+    rng = np.random.default_rng(6)
+    # Two cameras' frame-views, listed out of frame order, each with its own grid points.
+    frames = np.array([12, 10, 11, 13, 11, 10, 12, 13])
+    views = ["left"] * 4 + ["right"] * 4
+    idx = [rng.choice(6, size=int(rng.integers(3, 7)), replace=False) for _ in frames]
+    y = [np.zeros(len(i)) for i in idx]
+    v = BallViews(frames.astype(float), y, [np.zeros((2, len(i), 3)) for i in idx],
+                  np.zeros(2), 3e-3, frames, views, idx, grid_points=6, half_window=1)
+    values = [rng.normal(size=len(i)) for i in idx]
+    out = v.filtered(values)
+    for cam in ("left", "right"):
+        ks = [k for k in range(8) if views[k] == cam]
+        dense = np.full((4, 6), np.nan)
+        for row, k in enumerate(ks):
+            dense[row, idx[k]] = values[k]
+        want = reference_filter(dense, frames[ks], half_window=1)
+        for row, k in enumerate(ks):
+            assert np.allclose(out[k], want[row, idx[k]])
+    # Unfiltered views (no grid) give the model back as it is.
+    plain = BallViews(frames.astype(float), y, v.normals, np.zeros(2), 3e-3, frames, views)
+    assert plain.filtered(values) is values
 
 
 def test_views_are_checked():

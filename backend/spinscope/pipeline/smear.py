@@ -16,8 +16,12 @@ frame gives the rate and its sign to a fraction of a percent.
 Stages, each a pure function of arrays:
 
 1. :func:`darkening` — each frame's ball on a grid in ball-radius units,
-   divided by the median of its neighbours (the ball without the markers,
-   which move on) and with what stays put across the segment removed.
+   divided by the mean of its neighbours (the ball without the markers,
+   which move on) and with what stays put across the segment removed. The
+   model is put through the same linear filter (:func:`reference_filter`):
+   at a long exposure a marker's arc covers a point in half the frames, so
+   the neighbours are not free of ink, and a model that ignored this fitted
+   markers too large and axes tilted (4° on a ball 10 px across).
 2. :func:`surface_normals` — the ball surface under each grid point at
    several instants through the exposure (the ball's own flight included).
 3. :func:`coarse_search` — for one axis, every rate (0.1 rps steps) and
@@ -40,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -77,6 +82,8 @@ SEARCH_RHO_RAD = 0.2
 MAX_RHO_RAD = 0.45
 # Softness of the modelled marker's edge, in units of its radius.
 _EDGE = 0.06
+# Frames either side whose mean is a frame's marker-free reference.
+HALF_WINDOW = 6
 
 
 @dataclass(frozen=True)
@@ -97,6 +104,12 @@ class BallViews:
     exposure_s: float
     frames: NDArray[np.int64]
     views: list[str]
+    # Where ``y[k]`` lies on the sampling grid of ``grid_points`` points, so
+    # that the model can be filtered as :func:`darkening` filtered the images
+    # (None: the model is compared unfiltered).
+    grid_idx: list[NDArray[np.int64]] | None = None
+    grid_points: int = 0
+    half_window: int = HALF_WINDOW
 
     def __post_init__(self) -> None:
         k = len(self.t_s)
@@ -105,6 +118,10 @@ class BallViews:
         for y, n in zip(self.y, self.normals, strict=True):
             assert n.shape == (len(self.tau_s), len(y), 3), \
                 f"BallViews: normals must be (J, P, 3), got {n.shape}"
+        if self.grid_idx is not None:
+            assert len(self.grid_idx) == k and all(
+                len(i) == len(y) for i, y in zip(self.grid_idx, self.y, strict=True)), \
+                "BallViews: one grid index per sample"
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -124,7 +141,38 @@ class BallViews:
         return BallViews(self.t_s[::frame_step], [self.y[k] for k in keep],
                          [self.normals[k][::instant_step] for k in keep],
                          self.tau_s[::instant_step], self.exposure_s,
-                         self.frames[::frame_step], [self.views[k] for k in keep])
+                         self.frames[::frame_step], [self.views[k] for k in keep],
+                         None if self.grid_idx is None else [self.grid_idx[k] for k in keep],
+                         self.grid_points, self.half_window)
+
+    @cached_property
+    def _filter_layout(self) -> list[tuple[list[int], NDArray[np.int64], NDArray[np.int64]]]:
+        """Per view: its frame-views in frame order, and where their samples go
+        in a (frames × grid points) array (rows, columns)."""
+        assert self.grid_idx is not None
+        layout = []
+        for view in sorted(set(self.views)):
+            ks = sorted((k for k in range(len(self)) if self.views[k] == view),
+                        key=lambda k: int(self.frames[k]))
+            rows = np.concatenate([np.full(len(self.grid_idx[k]), i) for i, k in enumerate(ks)])
+            cols = np.concatenate([self.grid_idx[k] for k in ks])
+            layout.append((ks, rows, cols))
+        return layout
+
+    def filtered(self, values: list[FloatArray]) -> list[FloatArray]:
+        """A model of every frame-view's samples, put through what
+        :func:`darkening` did to the images (per view, along its frames)."""
+        if self.grid_idx is None:
+            return values
+        out: list[FloatArray] = [np.zeros(0)] * len(values)
+        for ks, rows, cols in self._filter_layout:
+            dense = np.full((len(ks), self.grid_points), np.nan)
+            dense[rows, cols] = np.concatenate([values[k] for k in ks])
+            filt = reference_filter(dense, self.frames[ks], self.half_window)[rows, cols]
+            for k, part in zip(ks, np.split(filt, np.cumsum([len(values[k]) for k in ks])[:-1]),
+                               strict=True):
+                out[k] = part
+        return out
 
 
 def exposure_instants(exposure_s: float, n: int = 10) -> FloatArray:
@@ -132,26 +180,57 @@ def exposure_instants(exposure_s: float, n: int = 10) -> FloatArray:
     return np.asarray(exposure_s * ((np.arange(n) + 0.5) / n - 0.5))
 
 
-def darkening(crops: FloatArray, inner: NDArray[np.bool_], half_window: int = 6) -> FloatArray:
+def _window_mean(x: FloatArray, frames: NDArray[np.int64], half_window: int) -> FloatArray:
+    """Mean (K, P) of the rows of ``x`` whose frames lie within ``half_window``
+    of each row's, NaN entries left out (NaN where none is left)."""
+    order = np.argsort(frames, kind="stable")
+    f = np.asarray(frames)[order]
+    lo = np.searchsorted(f, f - half_window, "left")
+    hi = np.searchsorted(f, f + half_window, "right")
+    ok = np.isfinite(x[order])
+    zero = np.zeros((1, x.shape[1]))
+    total = np.concatenate([zero, np.cumsum(np.where(ok, x[order], 0.0), axis=0)])
+    count = np.concatenate([zero, np.cumsum(ok, axis=0)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_sorted = (total[hi] - total[lo]) / (count[hi] - count[lo])
+    out = np.empty_like(mean_sorted)
+    out[order] = mean_sorted
+    return out
+
+
+def reference_filter(x: FloatArray, frames: NDArray[np.int64],
+                     half_window: int = HALF_WINDOW) -> FloatArray:
+    """What :func:`darkening` does to a small relative darkening ``x`` (K, P)
+    of one view's frames, to first order: minus the mean of the neighbours
+    within ``half_window`` frames, then minus what stays put across the
+    segment. NaN (not sampled) entries stay NaN and are left out of the means."""
+    x = np.asarray(x, float)
+    z = x - _window_mean(x, frames, half_window)
+    ok = np.isfinite(z)
+    column = np.where(ok, z, 0.0).sum(axis=0) / np.maximum(ok.sum(axis=0), 1)
+    return np.asarray(z - column)
+
+
+def darkening(crops: FloatArray, inner: NDArray[np.bool_],
+              frames: NDArray[np.int64] | None = None,
+              half_window: int = HALF_WINDOW) -> FloatArray:
     """Relative brightness minus one of each crop (K, P) of one view's ball.
 
     ``crops`` are the ball's grey levels on the same grid in ball-radius units,
-    frame after frame; ``inner`` (P,) marks grid points well inside the ball.
-    Each crop is scaled to its inner median (flicker, auto gain), divided by
-    the median of its neighbours within ``half_window`` frames — the ball
-    without its markers, which move on between frames — and what then still
-    stays put across the segment (shading the neighbours do not share) is
-    removed.
+    frame after frame (``frames``, consecutive if not given); ``inner`` (P,)
+    marks grid points well inside the ball. Each crop is scaled to its inner
+    median (flicker, auto gain), divided by the mean of its neighbours within
+    ``half_window`` frames — the ball without its markers, which move on
+    between frames — and what then still stays put across the segment
+    (shading the neighbours do not share) is removed. A darkening ``m`` of
+    the ball comes out as ``reference_filter(-m)``, to first order.
     """
     crops = np.asarray(crops, float)
+    frames = np.arange(len(crops)) if frames is None else np.asarray(frames)
     gain = np.median(crops[:, inner], axis=1)
     norm = crops / np.maximum(gain, 1e-6)[:, None]
-    k = len(norm)
-    y = np.empty_like(norm)
-    for i in range(k):
-        ref = np.median(norm[max(0, i - half_window):i + half_window + 1], axis=0)
-        y[i] = norm[i] / np.maximum(ref, 1e-6) - 1.0
-    return np.asarray(y - np.median(y, axis=0))
+    y = norm / np.maximum(_window_mean(norm, frames, half_window), 1e-6) - 1.0
+    return np.asarray(y - y.mean(axis=0))
 
 
 def surface_normals(origin: FloatArray, dirs: FloatArray, centres: FloatArray,
@@ -220,10 +299,10 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
         pair = read_pair(int(f))
         for side in (0, 1):
             crops[side].append(_grey_at(pair[side], pixels[side][k] + shifts[side][k]))
-    t_all, ys, normals, frame_ids = [], [], [], []
+    t_all, ys, normals, frame_ids, grid_idx = [], [], [], [], []
     view_ids: list[str] = []
     for side, view in enumerate(sides):
-        y_all = darkening(np.array(crops[side]), q_r < 0.8)
+        y_all = darkening(np.array(crops[side]), q_r < 0.8, frames)
         for k, f in enumerate(frames):
             origin, dirs = rays_world(rig, view, pixels[side][k])
             n, hit = surface_normals(origin, dirs, centre_at(t_mid[side][k] + tau), r_m)
@@ -233,19 +312,21 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
             normals.append(n[:, use])
             frame_ids.append(int(f))
             view_ids.append(view)
+            grid_idx.append(np.nonzero(use)[0])
     return BallViews(np.array(t_all), ys, normals, tau, exposure_s,
-                     np.array(frame_ids, np.int64), view_ids)
+                     np.array(frame_ids, np.int64), view_ids, grid_idx, len(q))
 
 
 # --- the forward model ----------------------------------------------------------
 
 
 def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: FloatArray,
-             rho_rad: float) -> tuple[FloatArray, FloatArray]:
+             rho_rad: float, filtered: bool = True) -> tuple[FloatArray, FloatArray]:
     """Fraction of each exposure (all samples concatenated) for which the dot,
     and the X opposite it, covered each grid point, for a spin ``omega_rad_s``
     (signed, right-hand about ``axis``) with the dot at ``dot_ref`` at
-    ``views.t_ref``, markers of angular radius ``rho_rad``."""
+    ``views.t_ref``, markers of angular radius ``rho_rad``; ``filtered``: put
+    through what :func:`darkening` did to the images (``views.filtered``)."""
     times = (views.t_s[:, None] + views.tau_s[None, :]).ravel() - views.t_ref
     dots = rotate_about(dot_ref, axis, omega_rad_s * times).reshape(len(views), -1, 3)
     cos_rho, width = math.cos(rho_rad), _EDGE * math.sin(rho_rad)
@@ -254,6 +335,8 @@ def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: Fl
         z = np.einsum("jpi,ji->jp", n, d)
         cd.append((0.5 * (1 + np.tanh((z - cos_rho) / width))).mean(0))
         cx.append((0.5 * (1 + np.tanh((-z - cos_rho) / width))).mean(0))
+    if filtered:
+        cd, cx = views.filtered(cd), views.filtered(cx)
     return np.asarray(np.concatenate(cd), float), np.asarray(np.concatenate(cx), float)
 
 
@@ -446,20 +529,29 @@ def frame_phase_offsets(views: BallViews, fit: SmearFit, span_deg: float = 90.0,
                         step_deg: float = 5.0) -> tuple[FloatArray, FloatArray]:
     """Per frame-view: the phase shift (deg) about the axis that best explains
     that image alone, and how much of its variance the markers then explain
-    (0 where they explain nothing): how far each smear sits from the fit."""
+    (0 where they explain nothing): how far each smear sits from the fit.
+
+    An image's own markers are shifted; what the reference filter adds to it
+    from its neighbours is taken from the fit and left as it is.
+    """
     shifts = np.radians(np.arange(-span_deg, span_deg + step_deg / 2, step_deg))
     best = np.zeros(len(views))
     gain = np.zeros(len(views))
     a_dot, a_x, offset = fit.darkness
+    args = (fit.omega_rad_s, fit.axis, fit.dot_ref, fit.rho_rad)
+    raw = coverage(views, *args, filtered=False)
+    filt = coverage(views, *args)
+    ink = -a_dot * (filt[0] - raw[0]) - a_x * (filt[1] - raw[1])
+    neighbours = np.split(ink, np.cumsum([len(y) for y in views.y])[:-1])
     for k in range(len(views)):
         one = BallViews(views.t_s[k:k + 1], views.y[k:k + 1], views.normals[k:k + 1],
                         views.tau_s, views.exposure_s, views.frames[k:k + 1], views.views[k:k + 1])
-        y = views.y[k] - offset
+        y = views.y[k] - offset - neighbours[k]
         # ``one`` is its own reference instant: the fitted dot then, turned by each shift.
         turn = fit.omega_rad_s * float(views.t_s[k] - fit.t_ref) + shifts
         sse = []
         for dot in rotate_about(fit.dot_ref, fit.axis, turn):
-            cd, cx = coverage(one, fit.omega_rad_s, fit.axis, dot, fit.rho_rad)
+            cd, cx = coverage(one, fit.omega_rad_s, fit.axis, dot, fit.rho_rad, filtered=False)
             r = y + a_dot * cd + a_x * cx
             sse.append(float(r @ r))
         i = int(np.argmin(sse))
