@@ -246,7 +246,8 @@ def test_the_model_is_filtered_per_camera_along_its_frames():
     v = BallViews(frames.astype(float), y, [np.zeros((2, len(i), 3)) for i in idx],
                   np.zeros(2), 3e-3, frames, views, idx, grid_points=6, half_window=1)
     values = [rng.normal(size=len(i)) for i in idx]
-    out = v.filtered(values)
+    out, twice = v.filtered(values, [2 * x for x in values])
+    assert all(np.allclose(b, 2 * a) for a, b in zip(out, twice, strict=True))
     for cam in ("left", "right"):
         ks = [k for k in range(8) if views[k] == cam]
         dense = np.full((4, 6), np.nan)
@@ -257,7 +258,7 @@ def test_the_model_is_filtered_per_camera_along_its_frames():
             assert np.allclose(out[k], want[row, idx[k]])
     # Unfiltered views (no grid) give the model back as it is.
     plain = BallViews(frames.astype(float), y, v.normals, np.zeros(2), 3e-3, frames, views)
-    assert plain.filtered(values) is values
+    assert plain.filtered(values)[0] is values
 
 
 def test_views_are_checked():

@@ -148,31 +148,37 @@ class BallViews:
     @cached_property
     def _filter_layout(self) -> list[tuple[list[int], NDArray[np.int64], NDArray[np.int64]]]:
         """Per view: its frame-views in frame order, and where their samples go
-        in a (frames × grid points) array (rows, columns)."""
+        in a (frames × grid points sampled) array (rows, columns)."""
         assert self.grid_idx is not None
         layout = []
         for view in sorted(set(self.views)):
             ks = sorted((k for k in range(len(self)) if self.views[k] == view),
                         key=lambda k: int(self.frames[k]))
             rows = np.concatenate([np.full(len(self.grid_idx[k]), i) for i, k in enumerate(ks)])
-            cols = np.concatenate([self.grid_idx[k] for k in ks])
-            layout.append((ks, rows, cols))
+            # Only the grid points this view ever samples get a column.
+            _, cols = np.unique(np.concatenate([self.grid_idx[k] for k in ks]),
+                                return_inverse=True)
+            layout.append((ks, rows, cols.ravel()))
         return layout
 
-    def filtered(self, values: list[FloatArray]) -> list[FloatArray]:
-        """A model of every frame-view's samples, put through what
-        :func:`darkening` did to the images (per view, along its frames)."""
+    def filtered(self, *models: list[FloatArray]) -> tuple[list[FloatArray], ...]:
+        """Models of every frame-view's samples (one list each), put through
+        what :func:`darkening` did to the images (per view, along its frames)."""
         if self.grid_idx is None:
-            return values
-        out: list[FloatArray] = [np.zeros(0)] * len(values)
+            return models
+        outs: list[list[FloatArray]] = [[np.zeros(0)] * len(self) for _ in models]
         for ks, rows, cols in self._filter_layout:
-            dense = np.full((len(ks), self.grid_points), np.nan)
-            dense[rows, cols] = np.concatenate([values[k] for k in ks])
-            filt = reference_filter(dense, self.frames[ks], self.half_window)[rows, cols]
-            for k, part in zip(ks, np.split(filt, np.cumsum([len(values[k]) for k in ks])[:-1]),
-                               strict=True):
-                out[k] = part
-        return out
+            p = int(cols.max()) + 1
+            # Every model side by side: one filter along the frames for all.
+            dense = np.full((len(ks), p * len(models)), np.nan)
+            for j, values in enumerate(models):
+                dense[rows, cols + j * p] = np.concatenate([values[k] for k in ks])
+            filt = reference_filter(dense, self.frames[ks], self.half_window)
+            cuts = np.cumsum([len(self.grid_idx[k]) for k in ks])[:-1]
+            for j, out in enumerate(outs):
+                for k, part in zip(ks, np.split(filt[rows, cols + j * p], cuts), strict=True):
+                    out[k] = part
+        return tuple(outs)
 
 
 def exposure_instants(exposure_s: float, n: int = 10) -> FloatArray:
@@ -187,10 +193,12 @@ def _window_mean(x: FloatArray, frames: NDArray[np.int64], half_window: int) -> 
     f = np.asarray(frames)[order]
     lo = np.searchsorted(f, f - half_window, "left")
     hi = np.searchsorted(f, f + half_window, "right")
-    ok = np.isfinite(x[order])
-    zero = np.zeros((1, x.shape[1]))
-    total = np.concatenate([zero, np.cumsum(np.where(ok, x[order], 0.0), axis=0)])
-    count = np.concatenate([zero, np.cumsum(ok, axis=0)])
+    xs = x[order]
+    ok = np.isfinite(xs)
+    total = np.zeros((len(xs) + 1, xs.shape[1]))
+    count = np.zeros_like(total)
+    np.cumsum(np.where(ok, xs, 0.0), axis=0, out=total[1:])
+    np.cumsum(ok, axis=0, out=count[1:])
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_sorted = (total[hi] - total[lo]) / (count[hi] - count[lo])
     out = np.empty_like(mean_sorted)
@@ -336,7 +344,7 @@ def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: Fl
         cd.append((0.5 * (1 + np.tanh((z - cos_rho) / width))).mean(0))
         cx.append((0.5 * (1 + np.tanh((-z - cos_rho) / width))).mean(0))
     if filtered:
-        cd, cx = views.filtered(cd), views.filtered(cx)
+        cd, cx = views.filtered(cd, cx)
     return np.asarray(np.concatenate(cd), float), np.asarray(np.concatenate(cx), float)
 
 
