@@ -165,16 +165,24 @@ def test_smeared_images_give_rate_axis_and_sense(rig, rps, axis):
                                       np.linalg.norm(omega)))) < 2.0  # signed: sense too
     assert m.margin > MIN_MARGIN
     assert m.agreeing.mean() > 0.8
+    # The ball's size in the images, for the markers' circle about the axis.
+    t = np.arange(40) / FPS
+    r_px = [rig.camera(v).K[0, 0] * rig.ball_radius_m / np.linalg.norm(
+        _centre_at(t) - rig.camera_center_world(v), axis=1) for v in ("left", "right")]
+    assert m.ball_radius_px == pytest.approx(np.median(np.concatenate(r_px)), rel=1e-6)
+    assert "markers_near_axis" not in spin_from_smear(m, *_flight(measured), FlightModel(),
+                                                      "pre_bounce").flags
 
 
-def _measurement(margin, second_rps=-76.0):
+def _measurement(margin, second_rps=-76.0, dot_colat_deg=90.0, ball_radius_px=12.0):
     axis = np.array([0.0, -1.0, 0.0])
-    fit = SmearFit(axis, 2 * math.pi * 150, np.array([1.0, 0, 0]), 0.1, 0.2,
-                   np.array([0.3, 0.2, 0.0]), 0.06)
-    other = SmearFit(axis, 2 * math.pi * second_rps, np.array([1.0, 0, 0]), 0.1, 0.2,
+    c = math.radians(dot_colat_deg)
+    dot = np.array([math.sin(c), -math.cos(c), 0.0])
+    fit = SmearFit(axis, 2 * math.pi * 150, dot, 0.1, 0.2, np.array([0.3, 0.2, 0.0]), 0.06)
+    other = SmearFit(axis, 2 * math.pi * second_rps, dot, 0.1, 0.2,
                      np.array([0.3, 0.2, 0.0]), 0.06 / margin)
     n = 40
-    return SmearMeasurement(fit, other, np.full(n, 5.0), np.full(n, 0.1))
+    return SmearMeasurement(fit, other, np.full(n, 5.0), np.full(n, 0.1), ball_radius_px)
 
 
 def _flight(omega):
@@ -200,6 +208,21 @@ def test_a_close_second_reading_is_flagged_unless_the_flight_decides(margin, sec
     assert ("smear_ambiguous" in res.flags) == ambiguous
     assert "magnus_ambiguous" not in res.flags
     assert res.markers_used == 40 and res.residual_deg == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize("colat_deg, radius_px, near", [
+    (90.0, 12.0, False),
+    (10.0, 12.0, False),  # a circle of 2.1 px: the arcs still move
+    (8.0, 5.0, True),  # 0.7 px on a far rig's ball
+    (4.0, 12.0, True),
+])
+def test_markers_close_to_the_axis_are_flagged(colat_deg, radius_px, near):
+    m = _measurement(1.8, dot_colat_deg=colat_deg, ball_radius_px=radius_px)
+    assert m.marker_circle_px == pytest.approx(radius_px * math.sin(math.radians(colat_deg)))
+    t, xyz, w = _flight(m.fit.omega_vec)
+    res = spin_from_smear(m, t, xyz, w, FlightModel(), "pre_bounce")
+    assert ("markers_near_axis" in res.flags) == near
+    assert any(f"sit {colat_deg:.0f}° from the spin axis" in x for x in res.warnings) == near
 
 
 def test_a_flight_curving_the_other_way_is_flagged():

@@ -110,6 +110,7 @@ class BallViews:
     grid_idx: list[NDArray[np.int64]] | None = None
     grid_points: int = 0
     half_window: int = HALF_WINDOW
+    radius_px: FloatArray | None = None  # the ball's radius in each frame-view's image
 
     def __post_init__(self) -> None:
         k = len(self.t_s)
@@ -143,7 +144,8 @@ class BallViews:
                          self.tau_s[::instant_step], self.exposure_s,
                          self.frames[::frame_step], [self.views[k] for k in keep],
                          None if self.grid_idx is None else [self.grid_idx[k] for k in keep],
-                         self.grid_points, self.half_window)
+                         self.grid_points, self.half_window,
+                         None if self.radius_px is None else self.radius_px[::frame_step])
 
     @cached_property
     def _filter_layout(self) -> list[tuple[list[int], NDArray[np.int64], NDArray[np.int64]]]:
@@ -293,13 +295,14 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
     q_r = np.hypot(q[:, 0], q[:, 1])
     tau = exposure_instants(exposure_s, instants)
     sides: tuple[View, View] = ("left", "right")
-    t_mid, pixels, shifts = [], [], []
+    t_mid, pixels, shifts, radii = [], [], [], []
     for side, view in enumerate(sides):
         t = frame_times_s[frames] + (right_delay_s if view == "right" else 0.0)
         centres = centre_at(t)
         radius_px = rig.camera(view).K[0, 0] * r_m / np.linalg.norm(
             centres - rig.camera_center_world(view), axis=1)
         t_mid.append(t)
+        radii.append(radius_px)
         pixels.append(project(rig, centres, view)[:, None, :] + q[None] * radius_px[:, None, None])
         shifts.append(np.zeros((len(frames), 2)) if offsets_px is None else offsets_px[side])
     crops: list[list[FloatArray]] = [[], []]
@@ -322,7 +325,8 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
             view_ids.append(view)
             grid_idx.append(np.nonzero(use)[0])
     return BallViews(np.array(t_all), ys, normals, tau, exposure_s,
-                     np.array(frame_ids, np.int64), view_ids, grid_idx, len(q))
+                     np.array(frame_ids, np.int64), view_ids, grid_idx, len(q),
+                     radius_px=np.concatenate(radii))
 
 
 # --- the forward model ----------------------------------------------------------
@@ -579,6 +583,9 @@ MIN_AGREEING_SHARE = 0.5
 # The smears of a good reading sit within this RMS phase of the fit (the
 # frame-by-frame phase of a faint arc scatters by 10–15°).
 MAX_SMEAR_PHASE_RESIDUAL_DEG = 20.0
+# Markers that turn on a circle smaller than this (px) about the axis hardly
+# move in the images: the rate cannot be read from them.
+MIN_MARKER_CIRCLE_PX = 1.5
 
 
 @dataclass(frozen=True)
@@ -589,6 +596,14 @@ class SmearMeasurement:
     runner_up: SmearFit | None  # the best reading at another rate
     phase_offsets_deg: FloatArray  # per frame-view (see frame_phase_offsets)
     frame_gain: FloatArray
+    ball_radius_px: float = math.nan  # median over the frame-views
+
+    @property
+    def marker_circle_px(self) -> float:
+        """Radius (px) of the circle the markers turn on about the axis, as the
+        cameras see it (NaN where the ball's size is not known)."""
+        return self.ball_radius_px * math.sqrt(max(0.0, 1.0 - float(
+            self.fit.dot_ref @ self.fit.axis) ** 2))
 
     @property
     def margin(self) -> float:
@@ -670,7 +685,8 @@ def _measurement(views: BallViews, fits: list[SmearFit]) -> SmearMeasurement:
     others = sorted((f for f in fits[1:] if distinct(f.omega_vec, best.omega_vec)),
                     key=lambda f: -f.explained)
     offsets, gain = frame_phase_offsets(views, best)
-    return SmearMeasurement(best, others[0] if others else None, offsets, gain)
+    radius = math.nan if views.radius_px is None else float(np.median(views.radius_px))
+    return SmearMeasurement(best, others[0] if others else None, offsets, gain, radius)
 
 
 def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: float,
@@ -765,6 +781,13 @@ def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArra
             f"curves as if the ball spun the other way; the sense of rotation is uncertain")
     if m.phase_residual_deg > MAX_SMEAR_PHASE_RESIDUAL_DEG:
         res.flags.append("high_marker_residual")
+    if m.marker_circle_px < MIN_MARKER_CIRCLE_PX:
+        colat = math.degrees(math.acos(min(1.0, abs(float(fit.dot_ref @ fit.axis)))))
+        res.flags.append("markers_near_axis")
+        res.warnings.append(
+            f"{phase}: the markers sit {colat:.0f}° from the spin axis and turn on a circle "
+            f"of {m.marker_circle_px:.1f} px radius in the images (under "
+            f"{MIN_MARKER_CIRCLE_PX:.1f} px): the rate is uncertain")
     if res.markers_used < 2 * min_markers or agree.mean() < MIN_AGREEING_SHARE:
         res.flags.append("low_marker_support")
     res.warnings.append(
