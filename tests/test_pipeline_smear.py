@@ -267,7 +267,7 @@ def test_the_model_is_filtered_per_camera_along_its_frames():
     idx = [rng.choice(6, size=int(rng.integers(3, 7)), replace=False) for _ in frames]
     y = [np.zeros(len(i)) for i in idx]
     v = BallViews(frames.astype(float), y, [np.zeros((2, len(i), 3)) for i in idx],
-                  np.zeros(2), 3e-3, frames, views, idx, grid_points=6, half_window=1)
+                  np.zeros(2), 3e-3, frames, views, idx, half_window=1)
     values = [rng.normal(size=len(i)) for i in idx]
     out, twice = v.filtered(values, [2 * x for x in values])
     assert all(np.allclose(b, 2 * a) for a, b in zip(out, twice, strict=True))

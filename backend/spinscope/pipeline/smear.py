@@ -104,11 +104,10 @@ class BallViews:
     exposure_s: float
     frames: NDArray[np.int64]
     views: list[str]
-    # Where ``y[k]`` lies on the sampling grid of ``grid_points`` points, so
-    # that the model can be filtered as :func:`darkening` filtered the images
-    # (None: the model is compared unfiltered).
+    # Where ``y[k]`` lies on the sampling grid, so that the model can be
+    # filtered as :func:`darkening` filtered the images (None: the model is
+    # compared unfiltered).
     grid_idx: list[NDArray[np.int64]] | None = None
-    grid_points: int = 0
     half_window: int = HALF_WINDOW
     radius_px: FloatArray | None = None  # the ball's radius in each frame-view's image
 
@@ -144,7 +143,7 @@ class BallViews:
                          self.tau_s[::instant_step], self.exposure_s,
                          self.frames[::frame_step], [self.views[k] for k in keep],
                          None if self.grid_idx is None else [self.grid_idx[k] for k in keep],
-                         self.grid_points, self.half_window,
+                         self.half_window,
                          None if self.radius_px is None else self.radius_px[::frame_step])
 
     @cached_property
@@ -325,7 +324,7 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
             view_ids.append(view)
             grid_idx.append(np.nonzero(use)[0])
     return BallViews(np.array(t_all), ys, normals, tau, exposure_s,
-                     np.array(frame_ids, np.int64), view_ids, grid_idx, len(q),
+                     np.array(frame_ids, np.int64), view_ids, grid_idx,
                      radius_px=np.concatenate(radii))
 
 
