@@ -331,13 +331,10 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
 # --- the forward model ----------------------------------------------------------
 
 
-def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: FloatArray,
-             rho_rad: float, filtered: bool = True) -> tuple[FloatArray, FloatArray]:
-    """Fraction of each exposure (all samples concatenated) for which the dot,
-    and the X opposite it, covered each grid point, for a spin ``omega_rad_s``
-    (signed, right-hand about ``axis``) with the dot at ``dot_ref`` at
-    ``views.t_ref``, markers of angular radius ``rho_rad``; ``filtered``: put
-    through what :func:`darkening` did to the images (``views.filtered``)."""
+def _coverage_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
+                       dot_ref: FloatArray, rho_rad: float
+                       ) -> tuple[list[FloatArray], list[FloatArray]]:
+    """:func:`coverage`, unfiltered, one array per frame-view."""
     times = (views.t_s[:, None] + views.tau_s[None, :]).ravel() - views.t_ref
     dots = rotate_about(dot_ref, axis, omega_rad_s * times).reshape(len(views), -1, 3)
     cos_rho, width = math.cos(rho_rad), _EDGE * math.sin(rho_rad)
@@ -346,6 +343,17 @@ def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: Fl
         z = np.einsum("jpi,ji->jp", n, d)
         cd.append((0.5 * (1 + np.tanh((z - cos_rho) / width))).mean(0))
         cx.append((0.5 * (1 + np.tanh((-z - cos_rho) / width))).mean(0))
+    return cd, cx
+
+
+def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: FloatArray,
+             rho_rad: float, filtered: bool = True) -> tuple[FloatArray, FloatArray]:
+    """Fraction of each exposure (all samples concatenated) for which the dot,
+    and the X opposite it, covered each grid point, for a spin ``omega_rad_s``
+    (signed, right-hand about ``axis``) with the dot at ``dot_ref`` at
+    ``views.t_ref``, markers of angular radius ``rho_rad``; ``filtered``: put
+    through what :func:`darkening` did to the images (``views.filtered``)."""
+    cd, cx = _coverage_per_view(views, omega_rad_s, axis, dot_ref, rho_rad)
     if filtered:
         cd, cx = views.filtered(cd, cx)
     return np.asarray(np.concatenate(cd), float), np.asarray(np.concatenate(cx), float)
@@ -549,11 +557,10 @@ def frame_phase_offsets(views: BallViews, fit: SmearFit, span_deg: float = 90.0,
     best = np.zeros(len(views))
     gain = np.zeros(len(views))
     a_dot, a_x, offset = fit.darkness
-    args = (fit.omega_rad_s, fit.axis, fit.dot_ref, fit.rho_rad)
-    raw = coverage(views, *args, filtered=False)
-    filt = coverage(views, *args)
-    ink = -a_dot * (filt[0] - raw[0]) - a_x * (filt[1] - raw[1])
-    neighbours = np.split(ink, np.cumsum([len(y) for y in views.y])[:-1])
+    raw = _coverage_per_view(views, fit.omega_rad_s, fit.axis, fit.dot_ref, fit.rho_rad)
+    filt = views.filtered(*raw)
+    neighbours = [-a_dot * (fd - rd) - a_x * (fx - rx)
+                  for rd, rx, fd, fx in zip(*raw, *filt, strict=True)]
     for k in range(len(views)):
         one = BallViews(views.t_s[k:k + 1], views.y[k:k + 1], views.normals[k:k + 1],
                         views.tau_s, views.exposure_s, views.frames[k:k + 1], views.views[k:k + 1])
@@ -598,11 +605,15 @@ class SmearMeasurement:
     ball_radius_px: float = math.nan  # median over the frame-views
 
     @property
+    def marker_colat_rad(self) -> float:
+        """Angle between the fitted markers and the spin axis (either pole)."""
+        return math.acos(min(1.0, abs(float(self.fit.dot_ref @ self.fit.axis))))
+
+    @property
     def marker_circle_px(self) -> float:
         """Radius (px) of the circle the markers turn on about the axis, as the
         cameras see it (NaN where the ball's size is not known)."""
-        return self.ball_radius_px * math.sqrt(max(0.0, 1.0 - float(
-            self.fit.dot_ref @ self.fit.axis) ** 2))
+        return self.ball_radius_px * math.sin(self.marker_colat_rad)
 
     @property
     def margin(self) -> float:
@@ -781,10 +792,10 @@ def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArra
     if m.phase_residual_deg > MAX_SMEAR_PHASE_RESIDUAL_DEG:
         res.flags.append("high_marker_residual")
     if m.marker_circle_px < MIN_MARKER_CIRCLE_PX:
-        colat = math.degrees(math.acos(min(1.0, abs(float(fit.dot_ref @ fit.axis)))))
         res.flags.append("markers_near_axis")
         res.warnings.append(
-            f"{phase}: the markers sit {colat:.0f}° from the spin axis and turn on a circle "
+            f"{phase}: the markers sit {math.degrees(m.marker_colat_rad):.0f}° from the spin "
+            f"axis and turn on a circle "
             f"of {m.marker_circle_px:.1f} px radius in the images (under "
             f"{MIN_MARKER_CIRCLE_PX:.1f} px): the rate is uncertain")
     if res.markers_used < 2 * min_markers or agree.mean() < MIN_AGREEING_SHARE:
