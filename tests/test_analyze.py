@@ -75,6 +75,19 @@ def test_bounce_and_trajectory_match_the_truth(analysed):
     assert np.mean(err) < 0.003
 
 
+def test_the_bounce_checks_the_two_segments(analysed):
+    # Beyond FORMATS.md: the spin change the contact made, from the velocity
+    # jump, and how the two readings compare with it.
+    res, truth = analysed
+    change = res["bounce"]["spin_change"]
+    w = {s["phase"]: np.array(s["omega_rad_s"]) for s in truth["segments"]}
+    true_change = w["post_bounce"] - w["pre_bounce"]
+    assert np.linalg.norm(np.array(change["omega_rad_s"]) - true_change) < \
+        0.1 * np.linalg.norm(true_change) + 2 * math.pi
+    assert change["consistent"] is True and change["mismatch_rps"] < change["tolerance_rps"]
+    assert not any("bounce_inconsistent" in s["flags"] for s in res["segments"])
+
+
 def _copy(serve, tmp_path):
     cap, _ = serve
     dst = tmp_path / "cap"
@@ -258,8 +271,11 @@ def test_a_segment_its_few_central_markers_cannot_read_is_read_with_the_limb(ser
     from spinscope.pipeline.analyze import AnalysisOptions
 
     analyse = _replayed(serve, lambda i, m: m.radial if i % 2 == 0 else 0.9)
-    few = dict(analyse(AnalysisOptions(limb_weight=0.0)).spins)["pre_bounce"]
+    # (Without the bounce's transfer from the measured post-bounce segment.)
+    few = dict(analyse(AnalysisOptions(limb_weight=0.0, bounce_check=False)).spins)["pre_bounce"]
     assert few.omega_rad_s is None and "rate_not_found" in few.flags
+    moved = _assert_pre_bounce_right(analyse(AnalysisOptions(limb_weight=0.0)), serve[1])
+    assert moved.method == "bounce" and moved.flags == ["from_bounce"]
     got = analyse()
     assert not _assert_pre_bounce_right(got, serve[1]).flags
     assert any("gave no reading (rate_not_found)" in w for w in got.warnings)

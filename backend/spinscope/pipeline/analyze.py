@@ -22,6 +22,7 @@ from spinscope.rig import Rig, rig_warnings
 
 from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
 from .flight import FlightModel
+from .rebound import BounceSpin, across_bounce
 from .result import build_result
 from .smear import measure_smear, sample_ball_views, smear_axes, spin_from_smear
 from .spin import MAX_SMEAR_DEG, SpinResult, flag_marker_smear, measure_spin
@@ -117,6 +118,9 @@ class AnalysisOptions:
     # Fit the spin to the smeared marker images where the exposure is long
     # enough to smear them and the marker centres gave no confident answer.
     smear_fit: bool = True
+    # Check the two segments against the spin change the bounce made, and fill
+    # in a doubtful or missing one from a confident one (``rebound``).
+    bounce_check: bool = True
 
 
 @dataclass
@@ -141,6 +145,7 @@ class Analysis:
     # Per segment, where each view (left, right) sees the ball relative to
     # where the smoothed centre projects.
     offsets: dict[str, tuple[ImageOffsets, ImageOffsets]] = field(default_factory=dict)
+    bounce_spin: BounceSpin | None = None  # what the contact says about the spin
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -347,13 +352,21 @@ def analyze_frames(
             sp = _spin_from_images(sp, phase, arc, fr, exposure_s)
         spins.append((phase, sp))
         warnings.extend(sp.warnings)
+    bounce_spin = None
+    if bounce is not None and opt.bounce_check and \
+            [p for p, _ in spins] == ["pre_bounce", "post_bounce"]:
+        pre, post, bounce_spin = across_bounce(
+            spins[0][1], spins[1][1], (flight_of("pre_bounce"), flight_of("post_bounce")),
+            bounce.t, opt.flight, rig.ball_radius_m)
+        spins = [("pre_bounce", pre), ("post_bounce", post)]
+        warnings.extend(bounce_spin.warnings if bounce_spin else [])
     if limb_used and limb is not None:
         sightings = limb
     timing["spin"] = time.perf_counter() - t2
     if progress:
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig, skew_s, times, offsets_of)
+                    timing, det.name, rig, skew_s, times, offsets_of, bounce_spin)
 
 
 def _rig_offset_warnings(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> list[str]:

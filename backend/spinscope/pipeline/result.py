@@ -14,6 +14,7 @@ from .spin import pole_signs
 
 if TYPE_CHECKING:
     from .analyze import Analysis
+    from .rebound import BounceSpin
 
 RESULT_FORMAT = "spinscope-result/1"
 # Median scatter (px) of a segment's ball detections about the rig's smooth
@@ -187,10 +188,12 @@ def build_result(a: Analysis) -> dict[str, Any]:
             segments.append({"phase": phase, "frames": [int(frames[0]), int(frames[-1])],
                              "spin_rps": None, "axis": None, "speed_mps": None,
                              "markers_used": 0, "residual_deg": None, "flags": ["few_markers"]})
-    bounce = None
+    bounce: dict[str, Any] | None = None
     if a.bounce is not None:
         bounce = {"frame": round(a.bounce.t * a.fps), "t": _r(a.bounce.t, 6),
                   "xyz": _vec(a.bounce.xyz_world, 4)}
+        if a.bounce_spin is not None:  # beyond FORMATS.md
+            bounce["spin_change"] = _spin_change(a.bounce_spin)
     return {
         "format": RESULT_FORMAT,
         "fps": a.fps,
@@ -219,6 +222,19 @@ def build_result(a: Analysis) -> dict[str, Any]:
     }
 
 
+def _spin_change(b: BounceSpin) -> dict[str, Any]:
+    """The spin change the contact made, measured from the velocity jump, and
+    how the segments' readings compare with it (rps)."""
+    def rps(x: float | None) -> float | None:
+        return None if x is None else _r(x / (2 * math.pi), 3)
+
+    return {"omega_rad_s": _vec(b.change_rad_s, 3),
+            "spin_rps": rps(float(np.linalg.norm(b.change_rad_s))),
+            "velocity_before": _vec(b.v_before, 4), "velocity_after": _vec(b.v_after, 4),
+            "mismatch_rps": rps(b.mismatch_rad_s), "tolerance_rps": rps(b.tolerance_rad_s),
+            "consistent": b.consistent, "transferred_to": b.transferred_to}
+
+
 def summary(result: dict[str, Any]) -> str:
     """A few lines for a person: spin per segment in rps and rpm, axis, speed."""
     lines = []
@@ -231,8 +247,7 @@ def summary(result: dict[str, Any]) -> str:
         flag = "" if not s.get("flags") else "  [" + ", ".join(s["flags"]) + "]"
         lines.append(f"{s['phase']:<12} {s['spin_rps']:7.2f} rps {s['spin_rps'] * 60:8.0f} rpm  "
                      f"axis {axs}  speed {s.get('speed_mps') or 0:.2f} m/s  "
-                     + (f"frames {s['markers_used']} (from the smeared images)"
-                        if s.get("method") == "smear" else f"markers {s['markers_used']}")
+                     + _source(s)
                      + flag)
     b = result.get("bounce")
     lines.append(f"bounce       frame {b['frame']} at {b['xyz']}" if b else "bounce       none")
@@ -242,3 +257,13 @@ def summary(result: dict[str, Any]) -> str:
     for w in result["warnings"]:
         lines.append(f"warning      {w}")
     return "\n".join(lines)
+
+
+def _source(segment: dict[str, Any]) -> str:
+    """What a segment's reading was made from, in words."""
+    method = segment.get("method")
+    if method == "smear":
+        return f"frames {segment['markers_used']} (from the smeared images)"
+    if method == "bounce":
+        return "from the other segment, across the bounce"
+    return f"markers {segment['markers_used']}"

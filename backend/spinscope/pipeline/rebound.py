@@ -1,0 +1,203 @@
+"""Spin across the table contact: what the bounce says about the two segments.
+
+Beyond the thesis. The table pushes on the ball only where it touches it, so
+during the contact the ball's angular momentum about the contact point does not
+change (a rigid ball without rolling torque; the model of Nakashima et al.,
+ACC 2010, and of Cross, Am. J. Phys. 2005)::
+
+    I (ω⁺ − ω⁻) = −m r n × (v⁺ − v⁻),     I = β m r²
+
+whatever the friction and restitution are. The velocity jump v⁺ − v⁻ is
+measured without the images: each arc is fitted with the flight model and its
+own spin, and both fits are evaluated at the contact time. That gives the spin
+change the bounce made, and with it two things:
+
+- a check: where both segments are measured, their difference must be that
+  change, or one of them is wrong (``bounce_inconsistent``);
+- a transfer: where one segment is measured with confidence and the other is
+  not, the other is the measured one less (or plus) the change. Such a reading
+  is flagged ``from_bounce``: it rests on the contact model, not on the
+  segment's own images.
+
+Only the change along the table (the axis n × Δv) is predicted; the spin about
+the table normal passes the contact unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .flight import FlightModel, fit_flight, propagate
+from .spin import SpinResult
+
+FloatArray = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+TABLE_NORMAL = np.array([0.0, 0.0, 1.0])  # world z is up (FORMATS.md)
+
+
+def shell_inertia_ratio(radius_m: float, wall_m: float) -> float:
+    """β = I / (m r²) of a hollow ball of uniform wall: (2/5)(R⁵ − r⁵)/((R³ − r³) R²)."""
+    inner = radius_m - wall_m
+    return 0.4 * (radius_m**5 - inner**5) / ((radius_m**3 - inner**3) * radius_m**2)
+
+
+# A 40 mm, 2.7 g ball's plastic wall is 0.4–0.5 mm thick: β ≈ 0.653 (a thin
+# shell's 2/3 less its wall).
+BALL_INERTIA_RATIO = shell_inertia_ratio(0.020, 0.0004)
+# How far apart two right readings can lie across the bounce: the contact
+# model and the fitted velocities (20 % of the change, the larger share in the
+# benchmark's worst case is 16 %), each reading's axis (2°), and a floor.
+CHANGE_MODEL_SHARE = 0.20
+AXIS_SLACK_RAD = math.radians(2.0)
+FLOOR_RPS = 1.5
+MIN_ARC_POINTS = 8
+
+
+def spin_change(v_before: FloatArray, v_after: FloatArray, radius_m: float,
+                inertia_ratio: float = BALL_INERTIA_RATIO) -> FloatArray:
+    """ω⁺ − ω⁻ (rad/s, (3,)) of a ball whose centre velocity jumps v⁻ → v⁺ at
+    the table: angular momentum about the contact point is conserved."""
+    dv = np.asarray(v_after, float) - np.asarray(v_before, float)
+    return np.asarray(-np.cross(TABLE_NORMAL, dv) / (inertia_ratio * radius_m))
+
+
+def velocity_at(t: FloatArray, xyz: FloatArray, weights: FloatArray, omega: FloatArray,
+                model: FlightModel, t_query: float) -> FloatArray:
+    """Velocity (3,) at ``t_query`` of the flight model fitted to one arc with
+    spin ``omega`` (drag and, for a spinning ball, the Magnus constant free)."""
+    omega = np.asarray(omega, float)
+    fit = fit_flight(t, xyz, omega, model, weights, fit_drag=True,
+                     fit_magnus=bool(np.any(omega)))
+    _, vel = propagate(fit.p0[None], fit.v0[None], omega[None], np.array([t[0], t_query]),
+                       fit.k_drag, fit.k_magnus, model.gravity)
+    return np.asarray(vel[0, -1])
+
+
+def change_tolerance(change: FloatArray, *omegas: FloatArray) -> float:
+    """Largest mismatch (rad/s) between right readings across the bounce."""
+    return float(TWO_PI * FLOOR_RPS + CHANGE_MODEL_SHARE * np.linalg.norm(change)
+                 + AXIS_SLACK_RAD * sum(float(np.linalg.norm(w)) for w in omegas))
+
+
+Flight = tuple[FloatArray, FloatArray, FloatArray]  # times, centres, weights of one arc
+
+
+@dataclass
+class BounceSpin:
+    """What the contact says: the spin change, the velocities it came from, and
+    how the two segments' readings compare with it (rad/s)."""
+
+    change_rad_s: FloatArray
+    v_before: FloatArray
+    v_after: FloatArray
+    mismatch_rad_s: float | None = None
+    tolerance_rad_s: float | None = None
+    transferred_to: str | None = None  # phase filled in from the other one
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def consistent(self) -> bool | None:
+        if self.mismatch_rad_s is None or self.tolerance_rad_s is None:
+            return None
+        return self.mismatch_rad_s <= self.tolerance_rad_s
+
+
+def _usable(sp: SpinResult) -> bool:
+    return sp.omega_rad_s is not None and "no_rotation" not in sp.flags
+
+
+def _confident(sp: SpinResult) -> bool:
+    return _usable(sp) and not sp.flags
+
+
+def _replaceable(sp: SpinResult) -> bool:
+    """A reading the other segment may stand in for: none, or a doubtful one
+    (a confident "no rotation" is a reading)."""
+    return "no_rotation" not in sp.flags and (sp.omega_rad_s is None or bool(sp.flags))
+
+
+def _measured_change(flights: tuple[Flight, Flight], omegas: tuple[FloatArray, FloatArray],
+                     t_contact: float, model: FlightModel, radius_m: float) -> BounceSpin:
+    v_b = velocity_at(*flights[0], omegas[0], model, t_contact)
+    v_a = velocity_at(*flights[1], omegas[1], model, t_contact)
+    return BounceSpin(spin_change(v_b, v_a, radius_m), v_b, v_a)
+
+
+def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flight],
+                  t_contact: float, model: FlightModel, radius_m: float
+                  ) -> tuple[SpinResult, SpinResult, BounceSpin | None]:
+    """Check the two segments' readings against the contact, or fill in the
+    doubtful or missing one from the confident one.
+
+    ``flights`` are the pre- and post-bounce arcs' measured centres. Returns
+    the two readings (new objects where they change) and what the contact
+    said; None where an arc is too short or nothing could be compared.
+    """
+    if min(len(f[0]) for f in flights) < MIN_ARC_POINTS:
+        return pre, post, None
+    checked = None
+    if _usable(pre) and _usable(post):
+        assert pre.omega_rad_s is not None and post.omega_rad_s is not None
+        checked = _measured_change(flights, (pre.omega_rad_s, post.omega_rad_s), t_contact,
+                                   model, radius_m)
+        checked.mismatch_rad_s = float(np.linalg.norm(
+            post.omega_rad_s - pre.omega_rad_s - checked.change_rad_s))
+        checked.tolerance_rad_s = change_tolerance(checked.change_rad_s, pre.omega_rad_s,
+                                                   post.omega_rad_s)
+        if checked.consistent:
+            return pre, post, checked
+        if _confident(pre) and _confident(post):
+            checked.warnings.append(_inconsistent_warning(pre, post, checked))
+            return (replace(pre, flags=[*pre.flags, "bounce_inconsistent"]),
+                    replace(post, flags=[*post.flags, "bounce_inconsistent"]), checked)
+    if _confident(pre) and _replaceable(post):
+        moved, b = _transfer(pre, post, True, flights, t_contact, model, radius_m)
+        return pre, moved, b
+    if _confident(post) and _replaceable(pre):
+        moved, b = _transfer(post, pre, False, flights, t_contact, model, radius_m)
+        return moved, post, b
+    return pre, post, checked
+
+
+def _transfer(src: SpinResult, dst: SpinResult, src_is_pre: bool,
+              flights: tuple[Flight, Flight], t_contact: float, model: FlightModel,
+              radius_m: float) -> tuple[SpinResult, BounceSpin]:
+    """The reading of the segment across the bounce from ``src``, the confident one."""
+    assert src.omega_rad_s is not None
+    # The arc being filled in is fitted with its own derived spin: start from
+    # the source's; one refinement is enough (the change is about a tenth of
+    # the spin and moves the fitted velocity little).
+    sign = 1.0 if src_is_pre else -1.0
+    guess = src.omega_rad_s
+    for _ in range(2):
+        omegas = (src.omega_rad_s, guess) if src_is_pre else (guess, src.omega_rad_s)
+        b = _measured_change(flights, omegas, t_contact, model, radius_m)
+        guess = src.omega_rad_s + sign * b.change_rad_s
+    src_phase, dst_phase = ("pre_bounce", "post_bounce") if src_is_pre else \
+        ("post_bounce", "pre_bounce")
+    b.transferred_to = dst_phase
+    b.tolerance_rad_s = change_tolerance(b.change_rad_s, src.omega_rad_s)
+    own = (f"its own reading, {float(np.linalg.norm(dst.omega_rad_s)) / TWO_PI:.1f} rps "
+           f"({', '.join(dst.flags)}), is not used" if dst.omega_rad_s is not None
+           else f"it had no reading of its own ({', '.join(dst.flags) or 'no markers'})")
+    b.warnings.append(
+        f"{dst_phase}: {float(np.linalg.norm(guess)) / TWO_PI:.1f} rps from the {src_phase} "
+        f"reading and the bounce (the velocity jump at the table changes the spin by "
+        f"{float(np.linalg.norm(b.change_rad_s)) / TWO_PI:.1f} rps, ± "
+        f"{b.tolerance_rad_s / TWO_PI:.1f}); {own}")
+    return SpinResult(guess, 0, None, flags=["from_bounce"], method="bounce"), b
+
+
+def _inconsistent_warning(pre: SpinResult, post: SpinResult, b: BounceSpin) -> str:
+    assert pre.omega_rad_s is not None and post.omega_rad_s is not None
+    assert b.mismatch_rad_s is not None and b.tolerance_rad_s is not None
+    return (f"the bounce changes the spin by {np.linalg.norm(b.change_rad_s) / TWO_PI:.1f} "
+            f"rps, but the readings before and after it differ by "
+            f"{np.linalg.norm(post.omega_rad_s - pre.omega_rad_s) / TWO_PI:.1f} rps (a "
+            f"mismatch of {b.mismatch_rad_s / TWO_PI:.1f} rps, more than the "
+            f"{b.tolerance_rad_s / TWO_PI:.1f} two right readings can show): one of them is "
+            f"wrong")

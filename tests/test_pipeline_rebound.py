@@ -1,0 +1,147 @@
+"""The spin change across the bounce: contact physics, fitted velocities, the
+check of two readings and the transfer of a confident one."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from spinscope.pipeline.flight import FlightModel
+from spinscope.pipeline.rebound import (
+    BALL_INERTIA_RATIO,
+    across_bounce,
+    shell_inertia_ratio,
+    spin_change,
+    velocity_at,
+)
+from spinscope.pipeline.spin import SpinResult
+from spinscope.sim.physics import FlightParams, simulate_flight
+
+FPS = 226.0
+R = 0.020
+
+
+def test_inertia_ratio_of_thin_and_solid_balls():
+    assert shell_inertia_ratio(R, 1e-6) == pytest.approx(2 / 3, rel=1e-4)
+    assert shell_inertia_ratio(R, R) == pytest.approx(0.4)
+    assert 0.64 < BALL_INERTIA_RATIO < 2 / 3
+
+
+def test_spin_change_conserves_angular_momentum_about_the_contact(rng):
+    m, beta = 0.0027, 0.62
+    for _ in range(20):
+        v0, w0 = rng.normal(0, 5, 3), rng.normal(0, 600, 3)
+        impulse = rng.normal(0, 0.005, 3)  # N·s, at the contact point −r ẑ
+        v1 = v0 + impulse / m
+        w1 = w0 + np.cross([0, 0, -R], impulse) / (beta * m * R * R)
+        np.testing.assert_allclose(spin_change(v0, v1, R, beta), w1 - w0, atol=1e-9)
+        assert spin_change(v0, v1, R, beta)[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def _serve(omega_rps, seed=0, noise_m=0.001, k_magnus_scale=1.2, friction=0.25):
+    """A simulated bounce (the simulator's own rebound model) sampled at 226 fps
+    with noise: the two arcs' (t, xyz, weights), the contact time, true ω and v."""
+    params = FlightParams(k_magnus=FlightParams().k_magnus * k_magnus_scale,
+                          friction=friction, restitution=0.88)
+    flight = simulate_flight([-0.2, 0.7, 0.25], [4.0, 0.2, -0.5],
+                             2 * math.pi * np.asarray(omega_rps, float), params, t_max=0.8)
+    pre, post = flight.segments[0], flight.segments[1]
+    assert pre.ended_by == "bounce"
+    g = np.random.default_rng(seed)
+    arcs = []
+    for seg in (pre, post):
+        t = np.arange(math.ceil(seg.t0 * FPS), math.floor(min(seg.t1, seg.t0 + 0.25) * FPS)
+                      + 1) / FPS
+        xyz = np.array([seg.solution(tt)[:3] for tt in t]) + g.normal(0, noise_m, (len(t), 3))
+        arcs.append((t, xyz, np.ones(len(t))))
+    v_b, v_a = pre.solution(pre.t1)[3:], post.solution(post.t0)[3:]
+    return (arcs[0], arcs[1]), pre.t1, pre.omega0_rad_s, post.omega0_rad_s, v_b, v_a
+
+
+@pytest.fixture(scope="module")
+def topspin():
+    return _serve([0.0, 120.0, 8.0])
+
+
+def test_fitted_velocities_at_the_contact(topspin):
+    (fl_pre, fl_post), t_c, w_pre, w_post, v_b, v_a = topspin
+    model = FlightModel()
+    assert np.linalg.norm(velocity_at(*fl_pre, w_pre, model, t_c) - v_b) < 0.05
+    assert np.linalg.norm(velocity_at(*fl_post, w_post, model, t_c) - v_a) < 0.05
+
+
+def _reading(omega, flags=()):
+    return SpinResult(None if omega is None else np.asarray(omega, float), 40, 3.0,
+                      flags=list(flags))
+
+
+def _rps(w):
+    return float(np.linalg.norm(w)) / (2 * math.pi)
+
+
+def test_two_right_readings_pass_the_check(topspin):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    pre, post, b = across_bounce(_reading(w_pre), _reading(w_post), flights, t_c,
+                                 FlightModel(), R)
+    assert b is not None and b.consistent and not pre.flags and not post.flags
+    # The predicted change is within 10 % of the true one (the simulator's ball
+    # is a thin shell, the pipeline's has a wall).
+    assert np.linalg.norm(b.change_rad_s - (w_post - w_pre)) < 0.1 * np.linalg.norm(w_post - w_pre)
+    assert b.mismatch_rad_s < 0.3 * b.tolerance_rad_s
+
+
+@pytest.mark.parametrize("wrong", ["flipped", "alias", "scaled"])
+def test_a_confident_wrong_reading_fails_the_check(topspin, wrong):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    bad = {"flipped": -w_post, "alias": w_post * (1 - FPS / (2 * math.pi) / _rps(w_post)),
+           "scaled": 1.2 * w_post}[wrong]
+    pre, post, b = across_bounce(_reading(w_pre), _reading(bad), flights, t_c, FlightModel(), R)
+    assert b is not None and b.consistent is False
+    assert "bounce_inconsistent" in pre.flags and "bounce_inconsistent" in post.flags
+    assert "one of them is wrong" in b.warnings[0]
+
+
+@pytest.mark.parametrize("missing", ["pre_bounce", "post_bounce"])
+@pytest.mark.parametrize("own", [None, "wrong"])
+def test_a_doubtful_or_missing_segment_is_filled_in_from_the_other(topspin, missing, own):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    truth = w_pre if missing == "pre_bounce" else w_post
+    doubtful = _reading(None, ["few_markers"]) if own is None else \
+        _reading(1.4 * truth, ["smear_ambiguous"])
+    readings = (doubtful, _reading(w_post)) if missing == "pre_bounce" else \
+        (_reading(w_pre), doubtful)
+    pre, post, b = across_bounce(*readings, flights, t_c, FlightModel(), R)
+    filled = pre if missing == "pre_bounce" else post
+    assert filled.method == "bounce" and filled.flags == ["from_bounce"]
+    assert b is not None and b.transferred_to == missing
+    assert _rps(filled.omega_rad_s) == pytest.approx(_rps(truth), rel=0.01)
+    axis_err = math.degrees(math.acos(np.clip(
+        filled.omega_rad_s @ truth / np.linalg.norm(filled.omega_rad_s) / np.linalg.norm(truth),
+        -1, 1)))
+    assert axis_err < 1.0
+    assert missing in b.warnings[0] and "from the" in b.warnings[0]
+
+
+def test_doubtful_readings_are_left_alone(topspin):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    pre0, post0 = _reading(1.3 * w_pre, ["magnus_ambiguous"]), _reading(w_post, ["few_markers"])
+    pre, post, b = across_bounce(pre0, post0, flights, t_c, FlightModel(), R)
+    assert pre is pre0 and post is post0
+    assert b is not None and b.consistent is False and b.transferred_to is None
+
+
+def test_a_confident_no_rotation_is_not_replaced(topspin):
+    flights, t_c, w_pre, _, _, _ = topspin
+    still = SpinResult(np.zeros(3), 30, 2.0, flags=["no_rotation"])
+    _pre, post, b = across_bounce(_reading(w_pre), still, flights, t_c, FlightModel(), R)
+    assert post is still and b is None
+
+
+def test_short_arcs_say_nothing(topspin):
+    (fl_pre, fl_post), t_c, w_pre, _w_post, _, _ = topspin
+    short = tuple(a[-5:] for a in fl_pre)
+    _pre, post, b = across_bounce(_reading(w_pre), _reading(None, ["few_markers"]),
+                                 (short, fl_post), t_c, FlightModel(), R)
+    assert b is None and post.omega_rad_s is None
