@@ -109,3 +109,23 @@ def test_markers_are_placed_by_where_they_sit_on_the_ball_seen(rig, miscalibrate
     assert worst_error_deg(placed) < 1.0
     # Placed around where the compromise centre projects, the same dots are off.
     assert worst_error_deg(marker_sightings(wrong, d, frames, centres)) > 4.0
+
+
+def test_fast_frames_found_a_little_off_do_not_fake_a_skew(rig, monkeypatch):
+    # A detector finds a fast ball close to a camera a pixel or two off (its
+    # blur, the tracker's crop lagging it). Here the right view's 8 fastest
+    # frames lag the ball by 15 % of a frame's motion (1.6–2.2 px): those few
+    # frames, where the epipolar slope is largest, read as a skew unless each
+    # frame weighs by the error expected at its image speed.
+    from spinscope.pipeline import stereo
+
+    frames, t, left, right = _seen(rig, 0.0, noise_px=0.15)
+    motion = np.gradient(right, axis=0)  # px per frame
+    speed = np.linalg.norm(motion, axis=1)
+    fast = speed >= np.sort(speed)[-8]
+    right = right - np.where(fast[:, None], 0.15 * motion, 0.0)
+    points = _ball_points(rig, frames, left, right)
+    est = estimate_trigger_skew(rig, points, t)
+    assert not est.significant and abs(est.skew_s) < 0.1e-3, est
+    monkeypatch.setattr(stereo, "DETECTION_PX_PER_SPEED2", 0.0)  # every frame alike
+    assert abs(estimate_trigger_skew(rig, points, t).skew_s) > 0.15e-3

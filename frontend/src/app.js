@@ -54,6 +54,8 @@ const FLAG_WORDS = {
   markers_near_axis: "The markers sit close to the spin axis: the rate is uncertain.",
   marker_smear: "The markers smear during the exposure at this spin: record with a shorter exposure.",
   smear_ambiguous: "Another spin explains the smeared markers almost as well: record with a shorter exposure.",
+  bounce_inconsistent: "The spin before and after the bounce do not fit the bounce between them: one of them is wrong.",
+  from_bounce: "Not measured from this part of the flight: worked out from the other part and the bounce.",
   bounce_not_found: "No bounce was found on the table.",
   high_reprojection_error: "The two cameras disagree about the ball frame by frame, beyond noise (check the detections and the camera sync).",
 };
@@ -111,8 +113,14 @@ function phaseCard(name, title, cls, seg) {
       <dt>gyro (about the flight)</dt><dd>${fmt(seg.gyro_rps, 1)} rps</dd>
       <dt>ball speed</dt><dd>${fmt(seg.speed_mps, 2)} m/s</dd>
       <dt>spin ratio ω·r/v</dt><dd>${fmt(seg.spin_ratio, 2)}</dd>
-      <dt>${seg.method === "smear" ? "frames agreeing (from the smeared images)" : "markers used"}</dt><dd>${seg.markers_used ?? "–"} (fit residual ${fmt(seg.residual_deg, 1)}°)</dd>
+      ${sourceRow(seg)}
     </dl>${flags}</div>`;
+}
+
+function sourceRow(seg) {
+  if (seg.method === "bounce") return "<dt>measured from</dt><dd>the other part of the flight and the bounce</dd>";
+  const what = seg.method === "smear" ? "frames agreeing (from the smeared images)" : "markers used";
+  return `<dt>${what}</dt><dd>${seg.markers_used ?? "–"} (fit residual ${fmt(seg.residual_deg, 1)}°)</dd>`;
 }
 
 function resultCards(serve) {

@@ -160,6 +160,20 @@ def image_velocity(frames: NDArray[np.int64], px: FloatArray, times: FloatArray)
     return vel
 
 
+# The detector's centre error grows with the ball's motion in the image (its
+# blur, and the tracker's crop lagging it). Measured on the benchmark's serves:
+# 0.15–0.25 px RMS below 10 px per frame, 0.3–0.4 px at 10–15, about 1 px at
+# 20–25 (fast balls close to a camera).
+DETECTION_PX_AT_REST = 0.15
+DETECTION_PX_PER_SPEED2 = 0.002  # px per (px/frame)²
+
+
+def detection_sigma_px(speed_px_per_frame: FloatArray) -> FloatArray:
+    """Expected centre error (px) of a ball moving this fast in the image."""
+    return np.asarray(DETECTION_PX_AT_REST + DETECTION_PX_PER_SPEED2
+                      * np.asarray(speed_px_per_frame, float) ** 2)
+
+
 @dataclass(frozen=True)
 class SkewEstimate:
     """Right-camera trigger delay (s) estimated from the epipolar residuals."""
@@ -187,6 +201,10 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     would otherwise be read as skew wherever the ball moves one way. That part
     is fitted alongside, as an affine function of the left image position; the
     skew is what changes with the ball's motion (the bounce reverses it).
+
+    Each frame weighs by the detections' expected error at its image speed: a
+    fast ball close to a camera is found a pixel or two off, and a few such
+    frames, where the slope g is largest, otherwise fake a skew of 0.2 ms.
     """
     if len(balls.frames) < 10:
         return SkewEstimate(0.0, math.inf, 0)
@@ -208,17 +226,22 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     ok &= np.isfinite(g) & (np.abs(g) > 1e-9)
     if ok.sum() < 10:
         return SkewEstimate(0.0, math.inf, int(ok.sum()))
+    frame_dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+    speeds = [np.linalg.norm(np.nan_to_num(v), axis=1) * frame_dt
+              for v in (image_velocity(balls.frames, pl, t), vel_px)]
+    weight = 1.0 / np.hypot(*(detection_sigma_px(sp) for sp in speeds))
     # Columns: skew, then the calibration's epipolar offset (1, x, y).
-    A = np.c_[g, np.ones(len(g)), xl]
+    A = np.c_[g, np.ones(len(g)), xl] * weight[:, None]
+    b = -d0 * weight
     # Robust: two passes, dropping points beyond 4 robust sigmas.
     sel = ok
     coef = np.zeros(A.shape[1])
     for _ in range(2):
-        coef = np.linalg.lstsq(A[sel], -d0[sel], rcond=None)[0]
-        r = d0 + A @ coef
+        coef = np.linalg.lstsq(A[sel], b[sel], rcond=None)[0]
+        r = A @ coef - b
         mad = float(np.median(np.abs(r[ok]))) + 1e-12
         sel = ok & (np.abs(r) < 4 * 1.4826 * mad)
-    r = d0[sel] + A[sel] @ coef
+    r = A[sel] @ coef - b[sel]
     sigma = float(np.sqrt(np.sum(r**2) / max(int(sel.sum()) - A.shape[1], 1)))
     stderr = sigma * float(np.sqrt(np.linalg.pinv(A[sel].T @ A[sel])[0, 0]))
     return SkewEstimate(float(coef[0]), stderr, int(sel.sum()))
