@@ -88,3 +88,11 @@ def test_analyze_can_leave_smeared_images_alone():
     parser = build_parser()
     assert parser.parse_args(["analyze", "c"]).smear_fit is True
     assert parser.parse_args(["analyze", "c", "--no-smear-fit"]).smear_fit is False
+
+
+def test_analyze_can_leave_the_bounce_check_out():
+    from spinscope.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["analyze", "c"]).bounce_check is True
+    assert parser.parse_args(["analyze", "c", "--no-bounce-check"]).bounce_check is False

@@ -235,6 +235,9 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-smear-fit", dest="smear_fit", action="store_false",
                    help="do not fit the spin to smeared marker images (faster; a long exposure "
                    "then leaves flagged marker readings)")
+    p.add_argument("--no-bounce-check", dest="bounce_check", action="store_false",
+                   help="do not compare the two segments with the spin change the bounce "
+                   "made, nor fill in a doubtful one from the other")
     p.set_defaults(func=_cmd_analyze)
 
 
@@ -259,7 +262,8 @@ def _cmd_analyze(a: argparse.Namespace) -> int:
         except TypeError:
             return _err(f"the {a.detector} detector takes no --model-dir")
         analysis = analyze_capture(cap, AnalysisOptions(detector=a.detector,
-                                                        smear_fit=a.smear_fit),
+                                                        smear_fit=a.smear_fit,
+                                                        bounce_check=a.bounce_check),
                                    detector=detector,
                                    progress=progress if a.progress else None)
     except (CaptureError, AnalysisError, RigError, ModelError) as exc:
