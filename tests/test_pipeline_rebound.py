@@ -116,6 +116,8 @@ def test_a_doubtful_or_missing_segment_is_filled_in_from_the_other(topspin, miss
     filled = pre if missing == "pre_bounce" else post
     assert filled.method == "bounce" and filled.flags == ["from_bounce"]
     assert b is not None and b.transferred_to == missing
+    # A replaced reading's disagreement stays on record.
+    assert b.consistent is (None if own is None else False)
     assert _rps(filled.omega_rad_s) == pytest.approx(_rps(truth), rel=0.01)
     axis_err = math.degrees(math.acos(np.clip(
         filled.omega_rad_s @ truth / np.linalg.norm(filled.omega_rad_s) / np.linalg.norm(truth),

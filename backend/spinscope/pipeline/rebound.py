@@ -2,8 +2,8 @@
 
 Beyond the thesis. The table pushes on the ball only where it touches it, so
 during the contact the ball's angular momentum about the contact point does not
-change (a rigid ball without rolling torque; the model of Nakashima et al.,
-ACC 2010, and of Cross, Am. J. Phys. 2005)::
+change (a rigid ball without rolling torque, as in the rebound model of Nakashima
+et al., ACC 2010)::
 
     I (ω⁺ − ω⁻) = −m r n × (v⁺ − v⁻),     I = β m r²
 
@@ -154,13 +154,14 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
             checked.warnings.append(_inconsistent_warning(pre, post, checked))
             return (replace(pre, flags=[*pre.flags, "bounce_inconsistent"]),
                     replace(post, flags=[*post.flags, "bounce_inconsistent"]), checked)
-    if _confident(pre) and _replaceable(post):
-        moved, b = _transfer(pre, post, True, flights, t_contact, model, radius_m)
-        return pre, moved, b
-    if _confident(post) and _replaceable(pre):
-        moved, b = _transfer(post, pre, False, flights, t_contact, model, radius_m)
-        return moved, post, b
-    return pre, post, checked
+    src_is_pre = _confident(pre) and _replaceable(post)
+    if not (src_is_pre or (_confident(post) and _replaceable(pre))):
+        return pre, post, checked
+    src, dst = (pre, post) if src_is_pre else (post, pre)
+    moved, b = _transfer(src, dst, src_is_pre, flights, t_contact, model, radius_m)
+    if checked is not None:  # what the replaced reading disagreed by
+        b.mismatch_rad_s, b.tolerance_rad_s = checked.mismatch_rad_s, checked.tolerance_rad_s
+    return (pre, moved, b) if src_is_pre else (moved, post, b)
 
 
 def _transfer(src: SpinResult, dst: SpinResult, src_is_pre: bool,
