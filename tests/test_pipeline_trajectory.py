@@ -81,6 +81,23 @@ def test_flight_fit_recovers_the_constants_of_a_known_flight():
     assert fit.rms_m < 1e-6
 
 
+def test_a_spin_no_ball_has_does_not_make_the_flight_fit_blow_up():
+    # Candidate spins far from the truth (a wrong reading, an alias) go
+    # through the fit too: its trial steps that fly the ball to infinity are
+    # not taken, quietly, and the fit stays finite.
+    import warnings
+
+    t = np.arange(0, 0.2, 1 / FPS)
+    P, _ = propagate(np.array([2.9, 0.7, 0.3]), np.array([-8.0, 0.2, 1.0]),
+                     np.array([0.0, -500.0, 30.0]), t, 0.15, 0.006, 9.81)
+    for axis in np.random.default_rng(1).normal(size=(10, 3)):
+        omega = axis / np.linalg.norm(axis) * 2 * np.pi * 20000.0
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            fit = fit_flight(t, P[0], omega, FlightModel(), fit_drag=True, fit_magnus=True)
+        assert np.isfinite(fit.rms_m) and np.all(np.isfinite(fit.v0))
+
+
 def test_flight_model_against_the_simulators_independent_integrator():
     # Oracle: two integrators written separately agree on the same (linear) physics.
     p = FlightParams(lift_max=None)

@@ -10,6 +10,7 @@ over parameter sets, and a small Levenberg–Marquardt fit of the launch state
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,8 +132,13 @@ def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightM
             cand = theta.copy()
             cand[idx] += step
             cand[6] = max(cand[6], 0.0)
-            rc = run(cand[None])[0]
-            c = float(rc @ rc)
+            # A long trial step can fly the ball off to infinity (a spin far
+            # from the truth, a Magnus constant far from a ball's): it is
+            # simply not taken.
+            with np.errstate(over="ignore", invalid="ignore"):
+                rc = run(cand[None])[0]
+                c = float(rc @ rc)
+            c = c if math.isfinite(c) else math.inf
             if c < cost:
                 theta, cost, lam, improved = cand, c, max(lam / 5, 1e-9), True
                 break
