@@ -68,8 +68,21 @@ def topspin():
 def test_fitted_velocities_at_the_contact(topspin):
     (fl_pre, fl_post), t_c, w_pre, w_post, v_b, v_a = topspin
     model = FlightModel()
-    assert np.linalg.norm(velocity_at(*fl_pre, w_pre, model, t_c) - v_b) < 0.05
-    assert np.linalg.norm(velocity_at(*fl_post, w_post, model, t_c) - v_a) < 0.05
+    for fl, w, v in ((fl_pre, w_pre, v_b), (fl_post, w_post, v_a)):
+        got, rms = velocity_at(*fl, w, model, t_c)
+        assert np.linalg.norm(got - v) < 0.05 and rms < 0.0025  # noise: √3 mm
+        # The Magnus constant is free, so the sense and rate do not matter.
+        np.testing.assert_allclose(velocity_at(*fl, -0.7 * w, model, t_c)[0], got, atol=1e-3)
+
+
+def test_an_arc_that_is_not_one_free_flight_says_nothing(topspin):
+    # Half the post-bounce arc displaced by 5 cm (a hand, a second object).
+    flights, t_c, w_pre, _w_post, _, _ = topspin
+    t, xyz, w = flights[1]
+    broken = (t, xyz + np.where(np.arange(len(t))[:, None] > len(t) // 2, 0.05, 0.0), w)
+    _pre, post, b = across_bounce(_reading(w_pre), _reading(None, ["few_markers"]),
+                                 (flights[0], broken), t_c, FlightModel(), R)
+    assert b is None and post.omega_rad_s is None
 
 
 def _reading(omega, flags=()):

@@ -55,6 +55,10 @@ CHANGE_MODEL_SHARE = 0.20
 AXIS_SLACK_RAD = math.radians(2.0)
 FLOOR_RPS = 1.5
 MIN_ARC_POINTS = 8
+# Above this RMS distance from its fitted flight an arc is not one free flight
+# (a second bounce, the net, a hand): its velocity at the contact is not used.
+# The benchmark's arcs: 0.4–1 mm on the clean tier, up to 6.5 mm on the far rig.
+MAX_ARC_RMS_M = 0.015
 
 
 def spin_change(v_before: FloatArray, v_after: FloatArray, radius_m: float,
@@ -66,15 +70,18 @@ def spin_change(v_before: FloatArray, v_after: FloatArray, radius_m: float,
 
 
 def velocity_at(t: FloatArray, xyz: FloatArray, weights: FloatArray, omega: FloatArray,
-                model: FlightModel, t_query: float) -> FloatArray:
+                model: FlightModel, t_query: float) -> tuple[FloatArray, float]:
     """Velocity (3,) at ``t_query`` of the flight model fitted to one arc with
-    spin ``omega`` (drag and, for a spinning ball, the Magnus constant free)."""
+    spin ``omega``, and the fit's RMS distance (m) from the arc.
+
+    Drag and, for a spinning ball, the Magnus constant are free, so only the
+    spin's axis matters: a wrong rate or sense is absorbed by the constant."""
     omega = np.asarray(omega, float)
     fit = fit_flight(t, xyz, omega, model, weights, fit_drag=True,
                      fit_magnus=bool(np.any(omega)))
     _, vel = propagate(fit.p0[None], fit.v0[None], omega[None], np.array([t[0], t_query]),
                        fit.k_drag, fit.k_magnus, model.gravity)
-    return np.asarray(vel[0, -1])
+    return np.asarray(vel[0, -1]), fit.rms_m
 
 
 def change_tolerance(change: FloatArray, *omegas: FloatArray) -> float:
@@ -121,9 +128,14 @@ def _replaceable(sp: SpinResult) -> bool:
 
 
 def _measured_change(flights: tuple[Flight, Flight], omegas: tuple[FloatArray, FloatArray],
-                     t_contact: float, model: FlightModel, radius_m: float) -> BounceSpin:
-    v_b = velocity_at(*flights[0], omegas[0], model, t_contact)
-    v_a = velocity_at(*flights[1], omegas[1], model, t_contact)
+                     t_contact: float, model: FlightModel, radius_m: float
+                     ) -> BounceSpin | None:
+    """The change from the two arcs' velocities at the contact; None where an
+    arc is not one free flight."""
+    (v_b, rms_b), (v_a, rms_a) = (velocity_at(*fl, w, model, t_contact)
+                                  for fl, w in zip(flights, omegas, strict=True))
+    if max(rms_b, rms_a) > MAX_ARC_RMS_M:
+        return None
     return BounceSpin(spin_change(v_b, v_a, radius_m), v_b, v_a)
 
 
@@ -144,6 +156,8 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
         assert pre.omega_rad_s is not None and post.omega_rad_s is not None
         checked = _measured_change(flights, (pre.omega_rad_s, post.omega_rad_s), t_contact,
                                    model, radius_m)
+        if checked is None:
+            return pre, post, None
         checked.mismatch_rad_s = float(np.linalg.norm(
             post.omega_rad_s - pre.omega_rad_s - checked.change_rad_s))
         checked.tolerance_rad_s = change_tolerance(checked.change_rad_s, pre.omega_rad_s,
@@ -158,7 +172,10 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
     if not (src_is_pre or (_confident(post) and _replaceable(pre))):
         return pre, post, checked
     src, dst = (pre, post) if src_is_pre else (post, pre)
-    moved, b = _transfer(src, dst, src_is_pre, flights, t_contact, model, radius_m)
+    moved_b = _transfer(src, dst, src_is_pre, flights, t_contact, model, radius_m)
+    if moved_b is None:
+        return pre, post, checked
+    moved, b = moved_b
     if checked is not None:  # what the replaced reading disagreed by
         b.mismatch_rad_s, b.tolerance_rad_s = checked.mismatch_rad_s, checked.tolerance_rad_s
     return (pre, moved, b) if src_is_pre else (moved, post, b)
@@ -166,18 +183,22 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
 
 def _transfer(src: SpinResult, dst: SpinResult, src_is_pre: bool,
               flights: tuple[Flight, Flight], t_contact: float, model: FlightModel,
-              radius_m: float) -> tuple[SpinResult, BounceSpin]:
+              radius_m: float) -> tuple[SpinResult, BounceSpin] | None:
     """The reading of the segment across the bounce from ``src``, the confident one."""
     assert src.omega_rad_s is not None
     # The arc being filled in is fitted with its own derived spin: start from
-    # the source's; one refinement is enough (the change is about a tenth of
-    # the spin and moves the fitted velocity little).
+    # the source's; one refinement is enough (only the axis matters to the
+    # fit, and the change tilts it by a few degrees at most).
     sign = 1.0 if src_is_pre else -1.0
     guess = src.omega_rad_s
+    b: BounceSpin | None = None
     for _ in range(2):
         omegas = (src.omega_rad_s, guess) if src_is_pre else (guess, src.omega_rad_s)
         b = _measured_change(flights, omegas, t_contact, model, radius_m)
+        if b is None:
+            return None
         guess = src.omega_rad_s + sign * b.change_rad_s
+    assert b is not None
     src_phase, dst_phase = ("pre_bounce", "post_bounce") if src_is_pre else \
         ("post_bounce", "pre_bounce")
     b.transferred_to = dst_phase
