@@ -32,10 +32,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .flight import FlightModel, fit_flight, propagate
-from .spin import SpinResult
+from .spin import TWO_PI, SpinResult
 
 FloatArray = NDArray[np.float64]
-TWO_PI = 2.0 * math.pi
 TABLE_NORMAL = np.array([0.0, 0.0, 1.0])  # world z is up (FORMATS.md)
 
 
@@ -113,12 +112,8 @@ class BounceSpin:
         return self.mismatch_rad_s <= self.tolerance_rad_s
 
 
-def _usable(sp: SpinResult) -> bool:
-    return sp.omega_rad_s is not None and "no_rotation" not in sp.flags
-
-
 def _confident(sp: SpinResult) -> bool:
-    return _usable(sp) and not sp.flags
+    return sp.measured and not sp.flags
 
 
 def _replaceable(sp: SpinResult) -> bool:
@@ -152,7 +147,7 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
     if min(len(f[0]) for f in flights) < MIN_ARC_POINTS:
         return pre, post, None
     checked = None
-    if _usable(pre) and _usable(post):
+    if pre.measured and post.measured:
         assert pre.omega_rad_s is not None and post.omega_rad_s is not None
         checked = _measured_change(flights, (pre.omega_rad_s, post.omega_rad_s), t_contact,
                                    model, radius_m)

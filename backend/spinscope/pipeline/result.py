@@ -162,7 +162,7 @@ def build_result(a: Analysis) -> dict[str, Any]:
             flags.append("high_reprojection_error")
         entry: dict[str, Any] = {"phase": phase, "frames": seg_frames.get(phase)}
         om = sp.omega_rad_s
-        measured = om is not None and "no_rotation" not in sp.flags
+        measured = sp.measured
         rate = float(np.linalg.norm(om)) / (2 * math.pi) if om is not None else None
         entry["spin_rps"] = _r(rate, 3) if rate is not None else None
         entry["axis"] = _vec(om / np.linalg.norm(om)) if measured and om is not None else None

@@ -374,6 +374,11 @@ class SpinResult:
     rotation: RotationFit | None = None  # the fit to the sightings (any alias of omega)
     method: str = "markers"  # "markers": marker centres; "smear": the smeared images
 
+    @property
+    def measured(self) -> bool:
+        """A spin was read (a segment whose markers did not move has none)."""
+        return self.omega_rad_s is not None and "no_rotation" not in self.flags
+
 
 # A marker that turns more than this during one exposure is a smeared arc, not
 # a mark: its mid-exposure centre is not where the ink is (METHOD.md's 7 mm
