@@ -19,6 +19,8 @@ from spinscope.pipeline.smear import (
     BallViews,
     SmearFit,
     SmearMeasurement,
+    _coverage_jacobian_per_view,
+    _coverage_per_view,
     _solve_darkness,
     _with_mirror,
     coarse_search,
@@ -282,6 +284,37 @@ def test_the_model_is_filtered_per_camera_along_its_frames():
     # Unfiltered views (no grid) give the model back as it is.
     plain = BallViews(frames.astype(float), y, v.normals, np.zeros(2), 3e-3, frames, views)
     assert plain.filtered(values)[0] is values
+
+
+def test_the_model_derivatives_match_finite_differences():
+    # The refinement's Jacobian is analytic; check every column against
+    # central differences of the model itself, on random views.
+    rng = np.random.default_rng(11)
+    sizes = [40, 25, 33]
+    normals = []
+    for p in sizes:
+        n = rng.normal(size=(6, p, 3))
+        normals.append(n / np.linalg.norm(n, axis=2, keepdims=True))
+    v = BallViews(np.array([0.0, 0.004, 0.009]), [np.zeros(p) for p in sizes], normals,
+                  np.linspace(-1.4e-3, 1.4e-3, 6), 3e-3, np.arange(3), ["left"] * 3)
+    axis = np.array([0.3, -0.9, 0.3]) / np.linalg.norm([0.3, -0.9, 0.3])
+    dot = np.array([0.8, 0.3, 0.1]) / np.linalg.norm([0.8, 0.3, 0.1])
+    omega, rho = 2 * math.pi * 140.0, 0.35
+    axis_dirs, dot_dirs = rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
+    _, _, jd, jx = _coverage_jacobian_per_view(v, omega, axis, dot, rho, axis_dirs, dot_dirs)
+    steps = [(d, 0, 0, 0) for d in axis_dirs] + [(0, 1.0, 0, 0)] + \
+        [(0, 0, d, 0) for d in dot_dirs] + [(0, 0, 0, 1.0)]
+    for i, (da, dw, dd, dr) in enumerate(steps):
+        eps = 1e-7 if i == 2 else 1e-6
+        plus = _coverage_per_view(v, omega + eps * dw, axis + eps * np.asarray(da),
+                                  dot + eps * np.asarray(dd), rho + eps * dr)
+        minus = _coverage_per_view(v, omega - eps * dw, axis - eps * np.asarray(da),
+                                   dot - eps * np.asarray(dd), rho - eps * dr)
+        for jac, p, m in ((jd, plus[0], minus[0]), (jx, plus[1], minus[1])):
+            want = np.concatenate([(a - b) / (2 * eps) for a, b in zip(p, m, strict=True)])
+            got = np.concatenate(jac)[:, i]
+            assert np.abs(want).max() > 1e-3, f"column {i} does not move the model"
+            assert np.allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max()), i
 
 
 def test_views_are_checked():

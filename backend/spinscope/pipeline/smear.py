@@ -147,6 +147,13 @@ class BallViews:
                          None if self.radius_px is None else self.radius_px[::frame_step])
 
     @cached_property
+    def stacked(self) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Every frame-view's normals side by side (J, S, 3), and the frame-view
+        each of the S samples belongs to."""
+        return (np.concatenate(self.normals, axis=1),
+                np.repeat(np.arange(len(self)), [len(y) for y in self.y]))
+
+    @cached_property
     def _filter_layout(self) -> list[tuple[list[int], NDArray[np.int64], NDArray[np.int64]]]:
         """Per view: its frame-views in frame order, and where their samples go
         in a (frames × grid points sampled) array (rows, columns)."""
@@ -331,19 +338,73 @@ def sample_ball_views(read_pair: Callable[[int], tuple[Image, Image]], rig: Rig,
 # --- the forward model ----------------------------------------------------------
 
 
+def _marker_directions(views: BallViews, omega_rad_s: float, axis: FloatArray,
+                       dot_ref: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Times (K, J) from ``views.t_ref`` of every frame-view's exposure instants,
+    and the dot's direction (K, J, 3) then."""
+    times = views.t_s[:, None] + views.tau_s[None, :] - views.t_ref
+    dots = rotate_about(dot_ref, axis, omega_rad_s * times.ravel())
+    return times, dots.reshape(*times.shape, 3)
+
+
 def _coverage_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
                        dot_ref: FloatArray, rho_rad: float
                        ) -> tuple[list[FloatArray], list[FloatArray]]:
     """:func:`coverage`, unfiltered, one array per frame-view."""
-    times = (views.t_s[:, None] + views.tau_s[None, :]).ravel() - views.t_ref
-    dots = rotate_about(dot_ref, axis, omega_rad_s * times).reshape(len(views), -1, 3)
+    _, dots = _marker_directions(views, omega_rad_s, axis, dot_ref)
     cos_rho, width = math.cos(rho_rad), _EDGE * math.sin(rho_rad)
     cd, cx = [], []
     for n, d in zip(views.normals, dots, strict=True):
-        z = np.einsum("jpi,ji->jp", n, d)
-        cd.append((0.5 * (1 + np.tanh((z - cos_rho) / width))).mean(0))
-        cx.append((0.5 * (1 + np.tanh((-z - cos_rho) / width))).mean(0))
+        on_dot, on_x = _marker_cover((n @ d[:, :, None])[..., 0], cos_rho, width)
+        cd.append(on_dot.mean(0))
+        cx.append(on_x.mean(0))
     return cd, cx
+
+
+def _marker_cover(z: FloatArray, cos_rho: float, width: float) -> tuple[FloatArray, FloatArray]:
+    """How much the dot, and the X opposite it, cover surface points whose
+    normals make cosines ``z`` with the dot: 1 inside, 0 outside, a soft edge."""
+    return 0.5 * (1 + np.tanh((z - cos_rho) / width)), 0.5 * (1 + np.tanh((-z - cos_rho) / width))
+
+
+def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
+                                dot_ref: FloatArray, rho_rad: float,
+                                axis_dirs: FloatArray, dot_dirs: FloatArray
+                                ) -> tuple[list[FloatArray], ...]:
+    """:func:`_coverage_per_view` and its derivatives, one (P, 6) array per
+    frame-view for the dot and one for the X: with respect to the axis moved
+    along each of ``axis_dirs`` (2, 3), the rate (rad/s), the dot moved along
+    each of ``dot_dirs`` (2, 3), and the marker radius (rad)."""
+    times, dots = _marker_directions(views, omega_rad_s, axis, dot_ref)
+    angle = omega_rad_s * times.ravel()
+    c, s = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
+    # How the dot's direction moves (K, J, 5, 3), by Rodrigues' formula: the
+    # axis (its own term, the dot held), the rate, then the dot (turned with it).
+    g = np.asarray(axis_dirs, float)[None]
+    along_axis = np.cross(g, dot_ref) * s + (g * float(axis @ dot_ref) +
+                                              axis * (g @ dot_ref)[..., None]) * (1 - c)
+    along_rate = (times.ravel()[:, None] * np.cross(axis, dots.reshape(-1, 3)))[:, None]
+    along_dot = np.stack([rotate_about(h, axis, angle) for h in dot_dirs], 1)
+    moves = np.concatenate([along_axis, along_rate, along_dot], 1).reshape(
+        *times.shape, 5, 3)
+    cos_rho, sin_rho = math.cos(rho_rad), math.sin(rho_rad)
+    width = _EDGE * sin_rho
+    out: tuple[list[FloatArray], ...] = ([], [], [], [])
+    for n, d, mv in zip(views.normals, dots, moves, strict=True):
+        z = (n @ d[:, :, None])[..., 0]
+        p = n.shape[1]
+        mv_flat = mv.transpose(0, 2, 1).reshape(-1, 5)  # (J·3, 5)
+        for sign, cov, jac in ((1.0, out[0], out[2]), (-1.0, out[1], out[3])):
+            u = (sign * z - cos_rho) / width
+            th = np.tanh(u)
+            slope = 0.5 * (1 - th * th)  # dσ/du
+            cov.append((0.5 * (1 + th)).mean(0))
+            # Σ_j σ'(u_jp) n_jp · move_jq, as one matrix product.
+            weighted = (slope[:, :, None] * n).transpose(1, 0, 2).reshape(p, -1)
+            jac.append(np.concatenate([
+                (weighted @ mv_flat) * (sign / width / len(z)),
+                (slope * (sin_rho - u * _EDGE * cos_rho)).mean(0)[:, None] / width], 1))
+    return out
 
 
 def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: FloatArray,
@@ -363,13 +424,21 @@ def _solve_darkness(y: FloatArray, cd: FloatArray, cx: FloatArray
                     ) -> tuple[FloatArray, FloatArray]:
     """Darkness of dot and X (≥ 0: ink only darkens) and an offset, by linear
     least squares; the coefficients and the residuals."""
+    coef, resid, _ = _solve_darkness_columns(y, cd, cx)
+    return coef, resid
+
+
+def _solve_darkness_columns(y: FloatArray, cd: FloatArray, cx: FloatArray
+                            ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`_solve_darkness`, and the columns (N, m) it used (those of the
+    markers whose darkness came out above zero, and the offset)."""
     cols = np.stack([-cd, -cx, np.ones_like(cd)], 1)
     for keep in ([0, 1, 2], [0, 2], [1, 2], [2]):
         coef = np.zeros(3)
         coef[keep], *_ = np.linalg.lstsq(cols[:, keep], y, rcond=None)
         if np.all(coef[:2] >= 0):
             break
-    return coef, np.asarray(y - cols @ coef, np.float64)
+    return coef, np.asarray(y - cols @ coef, np.float64), cols[:, keep]
 
 
 # --- coarse search --------------------------------------------------------------
@@ -393,40 +462,45 @@ def _templates(rho_rad: float) -> FloatArray:
     return np.asarray((sb * sl + cb * cl * np.cos(lon) > math.cos(rho_rad)).astype(float))
 
 
-def _sphere_coords(views: BallViews, axis: FloatArray
-                   ) -> tuple[list[NDArray[np.int64]], list[FloatArray]]:
+def _sphere_coords(views: BallViews, axis: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
+    """Every sample's cell (J, S) in the (frame-view, latitude) rows of the
+    search maps, and its longitude (rad) about ``axis``."""
+    normals, owner = views.stacked
     e1, e2 = _basis(axis)
-    lat_cell, lon = [], []
-    for n in views.normals:
-        lat = np.arcsin(np.clip(n @ axis, -1, 1))
-        lat_cell.append(np.clip(((lat + math.pi / 2) / math.pi * _N_LAT).astype(np.int64),
-                                0, _N_LAT - 1))
-        lon.append(np.arctan2(n @ e2, n @ e1))
-    return lat_cell, lon
+    lat = np.arcsin(np.clip(normals @ axis, -1, 1))
+    lat_cell = np.clip(((lat + math.pi / 2) / math.pi * _N_LAT).astype(np.int64), 0, _N_LAT - 1)
+    return (owner * _N_LAT + lat_cell) * _N_LON, np.arctan2(normals @ e2, normals @ e1)
 
 
-def _frame_maps(views: BallViews, lat_cell: list[NDArray[np.int64]], lon: list[FloatArray],
+def _frame_maps(views: BallViews, row_cell: NDArray[np.int64], lon: FloatArray,
                 omega_rad_s: float) -> tuple[FloatArray, FloatArray]:
     """Ink (−y) and sample counts (K, lat, lon) in the frame turning with the ball."""
     j = len(views.tau_s)
-    ink = np.zeros((len(views), _N_LAT * _N_LON))
-    count = np.zeros_like(ink)
-    for k in range(len(views)):
-        turned = lon[k] - omega_rad_s * views.tau_s[:, None]
-        cell = lat_cell[k] * _N_LON + np.floor(turned / TWO_PI * _N_LON).astype(np.int64) % _N_LON
-        flat = cell.ravel()
-        ink[k] = np.bincount(flat, np.broadcast_to(-views.y[k], cell.shape).ravel(),
-                             _N_LAT * _N_LON) / j
-        count[k] = np.bincount(flat, None, _N_LAT * _N_LON) / j
+    turned = lon - omega_rad_s * views.tau_s[:, None]
+    flat = (row_cell + np.floor(turned / TWO_PI * _N_LON).astype(np.int64) % _N_LON).ravel()
+    size = len(views) * _N_LAT * _N_LON
+    ink = np.bincount(flat, np.broadcast_to(-np.concatenate(views.y), turned.shape).ravel(),
+                      size) / j
+    count = np.bincount(flat, None, size) / j
     shape = (len(views), _N_LAT, _N_LON)
     return ink.reshape(shape), count.reshape(shape)
 
 
-def _correlate(maps: FloatArray, templates_f: FloatArray) -> FloatArray:
-    """out[k, b, φ] = Σ_{l,λ} maps[k, l, λ] · template_b[l, λ − φ], by FFT over λ."""
-    mf = np.fft.rfft(maps, axis=2)
-    prod = np.matmul(np.ascontiguousarray(mf.transpose(2, 0, 1)), templates_f)
-    return np.asarray(np.fft.irfft(prod.transpose(1, 2, 0), n=_N_LON, axis=2))
+def _correlation_harmonics(maps: FloatArray, templates_f: FloatArray) -> FloatArray:
+    """Harmonics m = 0.._HARMONICS (over φ) of out[k, b, φ] = Σ_{l,λ} maps[k, l, λ] ·
+    template_b[l, λ − φ], as (m, k, b): by FFT over λ, and never back."""
+    mf = np.fft.rfft(maps, axis=2)[:, :, :_HARMONICS + 1]
+    return np.asarray(np.matmul(np.ascontiguousarray(mf.transpose(2, 0, 1)), templates_f))
+
+
+def _harmonic_phasors(rates: FloatArray, t: FloatArray) -> FloatArray:
+    """exp(i m ω t) (m, ω, t) for m = 0.._HARMONICS, by powers of the first."""
+    base = np.exp(1j * np.outer(rates, t))
+    out = np.empty((_HARMONICS + 1, *base.shape), complex)
+    out[0] = 1.0
+    for m in range(1, _HARMONICS + 1):
+        np.multiply(out[m - 1], base, out=out[m])
+    return out
 
 
 def coarse_search(views: BallViews, axis: FloatArray, max_rate_rps: float,
@@ -443,28 +517,26 @@ def coarse_search(views: BallViews, axis: FloatArray, max_rate_rps: float,
     axis = axis / np.linalg.norm(axis)
     e1, e2 = _basis(axis)
     templates = _templates(rho_rad)
-    templates_f = np.ascontiguousarray(np.conj(np.fft.rfft(templates, axis=2)).transpose(2, 1, 0))
+    templates_f = np.ascontiguousarray(
+        np.conj(np.fft.rfft(templates, axis=2)[:, :, :_HARMONICS + 1]).transpose(2, 1, 0))
     t = views.t_s - views.t_ref
-    lat_cell, lon = _sphere_coords(views, axis)
-    harm = np.arange(_HARMONICS + 1)
+    row_cell, lon = _sphere_coords(views, axis)
     found: list[tuple[float, float, int, int]] = []
     for sense in (1.0, -1.0):
         for lo in np.arange(min_rate_rps, max_rate_rps, bucket_rps):
             smear = sense * TWO_PI * (lo + bucket_rps / 2)
-            ink, count = _frame_maps(views, lat_cell, lon, smear)
-            c_dot, n_dot = _correlate(ink, templates_f), _correlate(count, templates_f)
-            # The X sits at the antipode: latitude −β, longitude φ + π.
-            c_x = np.roll(c_dot[:, ::-1, :], -_N_LON // 2, axis=2)
-            n_x = np.roll(n_dot[:, ::-1, :], -_N_LON // 2, axis=2)
-            stack = np.fft.rfft(np.concatenate([c_dot, c_x, n_dot, n_x], axis=1),
-                                axis=2)[:, :, :_HARMONICS + 1]
+            ink, count = _frame_maps(views, row_cell, lon, smear)
+            stack = np.concatenate([_correlation_harmonics(ink, templates_f),
+                                    _correlation_harmonics(count, templates_f)], axis=2)
             rates = sense * TWO_PI * np.arange(lo, min(lo + bucket_rps, max_rate_rps), step_rps)
             # Σ_k f_k(φ0 + ω t_k) = Σ_m e^{imφ0} Σ_k f̂_k[m] e^{imωt_k}
-            phasor = np.exp(1j * harm[:, None, None] * np.outer(rates, t)[None])
-            summed = np.matmul(phasor, np.ascontiguousarray(stack.transpose(2, 0, 1)))
+            summed = np.matmul(_harmonic_phasors(rates, t), stack)
             spectrum = np.zeros((_N_LON // 2 + 1, *summed.shape[1:]), complex)
             spectrum[:_HARMONICS + 1] = summed
-            sd, sx, nd, nx = np.split(np.fft.irfft(spectrum, n=_N_LON, axis=0), 4, axis=2)
+            sd, nd = np.split(np.fft.irfft(spectrum, n=_N_LON, axis=0), 2, axis=2)
+            # The X sits at the antipode: latitude −β, longitude φ + π.
+            sx = np.roll(sd[:, :, ::-1], _N_LON // 2, axis=0)
+            nx = np.roll(nd[:, :, ::-1], _N_LON // 2, axis=0)
             # A point crossed by the smear is covered for only part of the
             # exposure: the model's squared norm is that fraction of its count.
             frac = np.minimum(1.0, (math.pi * rho_rad / 2) /
@@ -520,6 +592,15 @@ def _tangent(v: FloatArray, p: FloatArray) -> FloatArray:
     return np.asarray(out / np.linalg.norm(out))
 
 
+def _tangent_derivatives(v: FloatArray, p: FloatArray) -> FloatArray:
+    """How :func:`_tangent` (v, p) moves with p[0] and p[1]: (2, 3)."""
+    e = np.stack(_basis(v))
+    out = v + p[0] * e[0] + p[1] * e[1]
+    norm = float(np.linalg.norm(out))
+    u = out / norm
+    return np.asarray((e - np.outer(e @ u, u)) / norm)
+
+
 def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_RAD,
            max_evals: int = 60) -> SmearFit:
     """Least squares on axis (2), rate, dot direction (2) and marker radius."""
@@ -535,10 +616,29 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
         axis, om, dot, rho = unpack(p)
         return _solve_darkness(y, *coverage(views, om, axis, dot, rho))[1]
 
+    def jac(p: FloatArray) -> FloatArray:
+        # The markers' darkness held at its least-squares value and the
+        # derivative projected off the columns it was solved on (Kaufman's
+        # variable projection): the gradient is exact, the step Gauss-Newton's.
+        axis, om, dot, rho = unpack(p)
+        cd, cx, jd, jx = _coverage_jacobian_per_view(
+            views, om, axis, dot, rho, _tangent_derivatives(cand.axis, p[0:2]),
+            _tangent_derivatives(cand.dot_ref, p[3:5]))
+        coef, _, used = _solve_darkness_columns(
+            y, *(np.concatenate(m) for m in views.filtered(cd, cx)))
+        # The filter is linear: filter the one combination the residual takes.
+        moves = [coef[0] * a + coef[1] * b for a, b in zip(jd, jx, strict=True)]
+        g = np.stack([np.concatenate(m) for m in views.filtered(
+            *([m[:, i] for m in moves] for i in range(6)))], 1)
+        g[:, 2] *= rate_scale
+        q, _ = np.linalg.qr(used)
+        return np.asarray(g - q @ (q.T @ g))
+
     p0 = np.array([0.0, 0.0, cand.omega_rad_s / rate_scale, 0.0, 0.0, rho_rad])
-    sol = least_squares(resid, p0, x_scale=np.array([0.02, 0.02, 0.3, 0.05, 0.05, 0.03]),
+    sol = least_squares(resid, p0, jac=jac,
+                        x_scale=np.array([0.02, 0.02, 0.3, 0.05, 0.05, 0.03]),
                         bounds=([-1, -1, -np.inf, -1, -1, 0.05], [1, 1, np.inf, 1, 1, MAX_RHO_RAD]),
-                        diff_step=1e-4, max_nfev=max_evals)
+                        max_nfev=max_evals)
     axis, om, dot, rho = unpack(sol.x)
     coef, r = _solve_darkness(y, *coverage(views, om, axis, dot, rho))
     return SmearFit(axis, om, dot, views.t_ref, rho, coef, 1.0 - float(r @ r) / max(total, 1e-12))
@@ -561,20 +661,19 @@ def frame_phase_offsets(views: BallViews, fit: SmearFit, span_deg: float = 90.0,
     filt = views.filtered(*raw)
     neighbours = [-a_dot * (fd - rd) - a_x * (fx - rx)
                   for rd, rx, fd, fx in zip(*raw, *filt, strict=True)]
+    cos_rho, width = math.cos(fit.rho_rad), _EDGE * math.sin(fit.rho_rad)
     for k in range(len(views)):
-        one = BallViews(views.t_s[k:k + 1], views.y[k:k + 1], views.normals[k:k + 1],
-                        views.tau_s, views.exposure_s, views.frames[k:k + 1], views.views[k:k + 1])
         y = views.y[k] - offset - neighbours[k]
-        # ``one`` is its own reference instant: the fitted dot then, turned by each shift.
-        turn = fit.omega_rad_s * float(views.t_s[k] - fit.t_ref) + shifts
-        sse = []
-        for dot in rotate_about(fit.dot_ref, fit.axis, turn):
-            cd, cx = coverage(one, fit.omega_rad_s, fit.axis, dot, fit.rho_rad, filtered=False)
-            r = y + a_dot * cd + a_x * cx
-            sse.append(float(r @ r))
+        # The fitted dot at each of this image's instants, turned by each shift.
+        turn = fit.omega_rad_s * (views.t_s[k] + views.tau_s - fit.t_ref)
+        dots = rotate_about(fit.dot_ref, fit.axis, (shifts[:, None] + turn[None]).ravel())
+        z = (views.normals[k][None] @ dots.reshape(len(shifts), -1, 3, 1))[..., 0]
+        cd, cx = (c.mean(1) for c in _marker_cover(z, cos_rho, width))
+        r = y + a_dot * cd + a_x * cx
+        sse = np.einsum("sp,sp->s", r, r)
         i = int(np.argmin(sse))
         best[k] = math.degrees(shifts[i])
-        gain[k] = max(0.0, 1.0 - sse[i] / max(float(y @ y), 1e-12))
+        gain[k] = max(0.0, 1.0 - float(sse[i]) / max(float(y @ y), 1e-12))
     return best, gain
 
 
