@@ -12,6 +12,7 @@ from spinscope.pipeline.spin import (
     SpinResult,
     alias_rates,
     axis_candidates,
+    check_against_flight,
     fit_plane,
     flag_marker_smear,
     measure_spin,
@@ -236,3 +237,61 @@ def test_quarter_turn_per_frame_is_not_read_as_half_a_turn():
     got = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
     assert math.degrees(math.acos(np.clip(got @ axis, -1, 1))) < 3.0
     assert len(axis_candidates(u_s, np.ones(len(u_s)))) >= 2
+
+
+def _noisy_flight(omega, seed=0, noise_m=0.001):
+    t, xyz = _flight(omega)
+    return t, xyz + np.random.default_rng(seed).normal(scale=noise_m, size=xyz.shape)
+
+
+@pytest.mark.parametrize("reading, flagged", [
+    ((0.0, 110.0, 0.0), False),  # the right axis, the rate 10 % off: the flight cannot tell
+    ((0.0, -100.0, 0.0), False),  # the sense is magnus_implausibility's to judge
+    ((0.0, 0.0, 100.0), True),  # about the vertical: no topspin curve at all
+    ((0.0, 70.7, 70.7), True),  # 45° off, across the flight
+    # 45° off towards the velocity: that part of a spin pushes nowhere, so the
+    # flight cannot see it (the check is blind along the flight, by physics).
+    ((-70.7, 70.7, 0.0), False),
+])
+def test_the_flight_contradicts_a_reading_about_the_wrong_axis(reading, flagged):
+    t, xyz = _noisy_flight(2 * math.pi * np.array([0.0, 100.0, 0.0]))
+    res = SpinResult(2 * math.pi * np.array(reading), 40, 2.0)
+    check_against_flight(res, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
+    assert ("flight_disagrees" in res.flags) == flagged
+    assert res.omega_rad_s is not None
+    if flagged:
+        assert "contradicts" in res.warnings[-1]
+
+
+def _still(spread_deg=3.0):
+    res = SpinResult(np.zeros(3), 40, spread_deg)
+    res.flags.append("no_rotation")
+    return res
+
+
+def test_markers_that_did_not_move_on_a_curving_ball_measure_nothing():
+    # Markers on the spin axis stay put while the ball spins at 150 rps: the
+    # flight's curve says it spins, so "no rotation" would be a made-up number.
+    t, xyz = _noisy_flight(2 * math.pi * np.array([30.0, 150.0, 0.0]))
+    res = _still()
+    check_against_flight(res, t, xyz, np.ones(len(t)), FlightModel(), "post_bounce")
+    assert res.omega_rad_s is None and not res.measured
+    assert res.flags == ["flight_disagrees"]
+    assert "spin axis" in res.warnings[-1]
+
+
+def test_a_ball_that_does_not_spin_keeps_its_no_rotation():
+    t, xyz = _noisy_flight(np.zeros(3), seed=3)
+    res = _still()
+    check_against_flight(res, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
+    assert res.flags == ["no_rotation"] and np.all(res.omega_rad_s == 0)
+
+
+def test_a_short_arc_or_no_reading_is_not_checked():
+    t, xyz = _noisy_flight(2 * math.pi * np.array([0.0, 100.0, 0.0]))
+    res = SpinResult(2 * math.pi * np.array([0.0, 0.0, 100.0]), 40, 2.0)
+    check_against_flight(res, t[:6], xyz[:6], np.ones(6), FlightModel(), "pre_bounce")
+    assert res.flags == []
+    none = SpinResult(None, 3, None)
+    check_against_flight(none, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
+    assert none.flags == [] and none.omega_rad_s is None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spinscope.pipeline.flight import FlightModel, fit_flight, propagate
+from spinscope.pipeline.flight import FlightModel, fit_flight, fit_free_spin, propagate
 from spinscope.pipeline.trajectory import find_bounce, knn_outliers, local_outliers, smooth_arc
 from spinscope.sim import machine
 from spinscope.sim.physics import FlightParams, simulate_flight
@@ -79,6 +79,23 @@ def test_flight_fit_recovers_the_constants_of_a_known_flight():
     assert fit.k_drag == pytest.approx(0.15, rel=1e-3)
     assert fit.k_magnus == pytest.approx(0.006, rel=1e-3)
     assert fit.rms_m < 1e-6
+
+
+def test_the_free_spin_fit_finds_the_spin_across_the_flight():
+    # The model's own constants, so the fit can be exact: the spin's part
+    # across the velocity is found; the part along it pushes (almost) nothing.
+    omega = np.array([0.0, -500.0, 30.0])
+    v0 = np.array([-8.0, 0.2, 1.0])
+    t = np.arange(0, 0.3, 1 / FPS)
+    P, _ = propagate(np.array([2.9, 0.7, 0.3]), v0, omega, t, 0.126, 0.005, 9.81)
+    fit = fit_free_spin(t, P[0], FlightModel())
+    assert fit.rms_m < 1e-5
+    along = (P[0, -1] - P[0, 0]) / np.linalg.norm(P[0, -1] - P[0, 0])
+
+    def across(w):
+        return w - (w @ along) * along
+
+    assert np.allclose(across(fit.omega_rad_s), across(omega), rtol=0.02, atol=5.0)
 
 
 def test_a_spin_no_ball_has_does_not_make_the_flight_fit_blow_up():

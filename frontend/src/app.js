@@ -56,6 +56,7 @@ const FLAG_WORDS = {
   smear_ambiguous: "Another spin explains the smeared markers almost as well: record with a shorter exposure.",
   bounce_inconsistent: "The spin before and after the bounce do not fit the bounce between them: one of them is wrong.",
   from_bounce: "Not measured from this part of the flight: worked out from the other part and the bounce.",
+  flight_disagrees: "The ball's flight does not curve the way this spin would make it: the axis is doubtful (or, where nothing is shown, the markers sat on the spin axis).",
   bounce_not_found: "No bounce was found on the table.",
   high_reprojection_error: "The two cameras disagree about the ball frame by frame, beyond noise (check the detections and the camera sync).",
 };

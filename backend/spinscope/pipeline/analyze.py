@@ -25,7 +25,13 @@ from .flight import FlightModel
 from .rebound import BounceSpin, across_bounce
 from .result import build_result
 from .smear import measure_smear, sample_ball_views, smear_axes, spin_from_smear
-from .spin import MAX_SMEAR_DEG, SpinResult, flag_marker_smear, measure_spin
+from .spin import (
+    MAX_SMEAR_DEG,
+    SpinResult,
+    check_against_flight,
+    flag_marker_smear,
+    measure_spin,
+)
 from .stereo import (
     BallPoints,
     ImageOffsets,
@@ -121,6 +127,9 @@ class AnalysisOptions:
     # Check the two segments against the spin change the bounce made, and fill
     # in a doubtful or missing one from a confident one (``rebound``).
     bounce_check: bool = True
+    # Flag a reading whose axis the ball's flight contradicts, and a "no
+    # rotation" of a ball that curves like a spinning one (``check_against_flight``).
+    flight_check: bool = True
 
 
 @dataclass
@@ -350,6 +359,8 @@ def analyze_frames(
         if smear_stage_on and exposure_s is not None and \
                 _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
             sp = _spin_from_images(sp, phase, arc, fr, exposure_s)
+        if opt.flight_check:
+            check_against_flight(sp, *flight_of(phase), opt.flight, phase)
         spins.append((phase, sp))
         warnings.extend(sp.warnings)
     bounce_spin = None

@@ -86,31 +86,39 @@ class FlightFit:
     k_magnus: float
     rms_m: float
     residual_m: FloatArray  # (T,) distance of each point from the fitted arc
+    omega_rad_s: FloatArray | None = None  # the spin flown (fitted where asked)
 
 
 def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightModel,
                weights: FloatArray | None = None, fit_drag: bool = True,
-               fit_magnus: bool = False, iterations: int = 12,
-               max_step: float = 2.5e-3) -> FlightFit:
+               fit_magnus: bool = False, spin_plane: FloatArray | None = None,
+               iterations: int = 12, max_step: float = 2.5e-3) -> FlightFit:
     """Least-squares launch state (and constants) of one arc for a given spin ω (3,).
 
-    Levenberg–Marquardt with a forward-difference Jacobian computed as one
-    batched integration of all perturbed parameter sets.
+    ``spin_plane`` (m, 3): directions along which the spin is fitted too,
+    starting from ``omega``. Levenberg–Marquardt with a forward-difference
+    Jacobian computed as one batched integration of all perturbed parameter sets.
     """
     t = np.asarray(t, float)
     xyz = np.asarray(xyz, float)
+    omega = np.asarray(omega, float)
+    plane = np.zeros((0, 3)) if spin_plane is None else np.asarray(spin_plane, float)
     w = np.ones(len(t)) if weights is None else np.asarray(weights, float)
     sw = np.sqrt(w)[:, None]
     # Initial guess from a quadratic fit.
     tt = t - t[0]
     A = np.stack([np.ones_like(tt), tt, tt * tt], axis=1)
     coef = np.linalg.lstsq(A * sw, xyz * sw, rcond=None)[0]
-    theta = np.concatenate([coef[0], coef[1], [model.k_drag], [model.k_magnus]])
-    free = np.array([True] * 6 + [fit_drag, fit_magnus])
-    scale = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3, 1e-4])
+    theta = np.concatenate([coef[0], coef[1], [model.k_drag], [model.k_magnus],
+                            np.zeros(len(plane))])
+    free = np.array([True] * 6 + [fit_drag, fit_magnus] + [True] * len(plane))
+    scale = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3, 1e-4] + [1.0] * len(plane))
+
+    def spins(thetas: FloatArray) -> FloatArray:
+        return np.asarray(omega[None] + thetas[:, 8:] @ plane)
 
     def run(thetas: FloatArray) -> FloatArray:
-        P, _ = propagate(thetas[:, 0:3], thetas[:, 3:6], np.broadcast_to(omega, (len(thetas), 3)),
+        P, _ = propagate(thetas[:, 0:3], thetas[:, 3:6], spins(thetas),
                          t, thetas[:, 6], thetas[:, 7], model.gravity, max_step=max_step)
         return np.asarray(((P - xyz[None]) * sw[None]).reshape(len(thetas), -1))
 
@@ -145,8 +153,19 @@ def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightM
             lam *= 10
         if not improved or np.all(np.abs(step) < 1e-9 * (1 + np.abs(theta[idx]))):
             break
-    P, _ = propagate(theta[None, 0:3], theta[None, 3:6], omega[None], t, theta[6], theta[7],
+    flown = spins(theta[None])
+    P, _ = propagate(theta[None, 0:3], theta[None, 3:6], flown, t, theta[6], theta[7],
                      model.gravity, max_step=max_step)
     resid = np.linalg.norm(P[0] - xyz, axis=1)
     return FlightFit(theta[0:3], theta[3:6], float(theta[6]), float(theta[7]),
-                     float(np.sqrt(np.average(resid**2, weights=w))), resid)
+                     float(np.sqrt(np.average(resid**2, weights=w))), resid, flown[0])
+
+
+def fit_free_spin(t: FloatArray, xyz: FloatArray, model: FlightModel,
+                  weights: FloatArray | None = None, iterations: int = 20) -> FlightFit:
+    """The arc fitted with the spin free (drag free, the Magnus constant the
+    model's): the best flight any spin gives. Only the spin across the
+    velocity pushes the ball, so the part along the flight is barely
+    determined (it acts only as far as the flight curves)."""
+    return fit_flight(t, xyz, np.zeros(3), model, weights, fit_drag=True,
+                      spin_plane=np.eye(3), iterations=iterations)

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from .flight import FlightModel, fit_flight
+from .flight import FlightModel, fit_flight, fit_free_spin
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -400,6 +400,48 @@ def flag_marker_smear(res: SpinResult, exposure_s: float | None, phase: str) -> 
             f"{exposure_s * 1000:.2g} ms exposure, a smeared arc rather than a mark; the "
             f"spin is not trustworthy — record with an exposure of at most "
             f"{MAX_SMEAR_DEG / (360.0 * rps) * 1000:.2g} ms (more light, or a higher gain)")
+
+
+# A reading whose best flight (launch, drag and Magnus constant free) misses the
+# measured arc by more than this multiple of the best flight with the spin
+# free, plus this margin (m), does not explain the ball's curve. A right axis
+# fits within 1.5× and 0.4 mm on the benchmark; wrong ones miss by 3–100×.
+FLIGHT_MISS_RATIO = 2.0
+FLIGHT_MISS_M = 0.002
+
+
+def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: FloatArray,
+                         model: FlightModel, phase: str, min_points: int = 8) -> None:
+    """Flag a reading the ball's own flight contradicts (``flight_disagrees``).
+
+    The flight shows the spin's component across the velocity through the
+    Magnus force, whatever the hall's constant: a reading about the wrong axis,
+    or "no rotation" of a ball that curves like a spinning one (markers that
+    sit on the spin axis do not move either), cannot fit the arc as well as a
+    spin left free. "No rotation" so contradicted becomes "not measured".
+    """
+    if res.omega_rad_s is None or len(t) < min_points:
+        return
+    still = "no_rotation" in res.flags
+    free = fit_free_spin(t, xyz, model, w)
+    own = fit_flight(t, xyz, res.omega_rad_s, model, weights=w, fit_drag=True,
+                     fit_magnus=not still)
+    if own.rms_m <= FLIGHT_MISS_RATIO * free.rms_m + FLIGHT_MISS_M:
+        return
+    res.flags.append("flight_disagrees")
+    fits = (f"the arc is {own.rms_m * 1000:.1f} mm RMS from its best flight with that spin, "
+            f"{free.rms_m * 1000:.1f} mm with the spin free")
+    if still:
+        res.flags.remove("no_rotation")
+        res.omega_rad_s = None
+        res.warnings.append(
+            f"{phase}: the markers did not move, yet the ball curves as a spinning ball does "
+            f"({fits}): the markers must sit on the spin axis; spin not measured")
+    else:
+        rps = float(np.linalg.norm(res.omega_rad_s)) / TWO_PI
+        res.warnings.append(
+            f"{phase}: the ball's flight contradicts the reading of {rps:.1f} rps ({fits}, "
+            f"whatever the Magnus constant); its axis is doubtful")
 
 
 @dataclass(frozen=True)
