@@ -30,7 +30,8 @@ Stages, each a pure function of arrays:
    longitude by FFT; across frames, a coherent sum over ω as a matrix product
    on the phase harmonics.
 4. :func:`refine` — least squares on axis, rate, dot direction and marker
-   size, the markers' darkness solved linearly at every step.
+   size, the markers' darkness solved linearly at every step (variable
+   projection, the model's Jacobian analytic).
 5. :func:`measure_smear` — the candidates of every axis refined; the best,
    with how much better it explains the images than the best other rate.
 
