@@ -404,8 +404,9 @@ def flag_marker_smear(res: SpinResult, exposure_s: float | None, phase: str) -> 
 
 # A reading whose best flight (launch, drag and Magnus constant free) misses the
 # measured arc by more than this multiple of the best flight with the spin
-# free, plus this margin (m), does not explain the ball's curve. A right axis
-# fits within 1.5× and 0.4 mm on the benchmark; wrong ones miss by 3–100×.
+# free, plus this margin (m), does not explain the ball's curve. The true axis
+# fits within 1.09× and 0.17 mm on all 43 benchmark segments; 8 of the hard
+# tier's 15 wrong marker readings miss by 3–126×.
 FLIGHT_MISS_RATIO = 2.0
 FLIGHT_MISS_M = 0.002
 
