@@ -91,18 +91,18 @@ class FlightFit:
 
 def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightModel,
                weights: FloatArray | None = None, fit_drag: bool = True,
-               fit_magnus: bool = False, spin_plane: FloatArray | None = None,
+               fit_magnus: bool = False, spin_dirs: FloatArray | None = None,
                iterations: int = 12, max_step: float = 2.5e-3) -> FlightFit:
     """Least-squares launch state (and constants) of one arc for a given spin ω (3,).
 
-    ``spin_plane`` (m, 3): directions along which the spin is fitted too,
+    ``spin_dirs`` (m, 3): directions along which the spin is fitted too,
     starting from ``omega``. Levenberg–Marquardt with a forward-difference
     Jacobian computed as one batched integration of all perturbed parameter sets.
     """
     t = np.asarray(t, float)
     xyz = np.asarray(xyz, float)
     omega = np.asarray(omega, float)
-    plane = np.zeros((0, 3)) if spin_plane is None else np.asarray(spin_plane, float)
+    free_dirs = np.zeros((0, 3)) if spin_dirs is None else np.asarray(spin_dirs, float)
     w = np.ones(len(t)) if weights is None else np.asarray(weights, float)
     sw = np.sqrt(w)[:, None]
     # Initial guess from a quadratic fit.
@@ -110,12 +110,12 @@ def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightM
     A = np.stack([np.ones_like(tt), tt, tt * tt], axis=1)
     coef = np.linalg.lstsq(A * sw, xyz * sw, rcond=None)[0]
     theta = np.concatenate([coef[0], coef[1], [model.k_drag], [model.k_magnus],
-                            np.zeros(len(plane))])
-    free = np.array([True] * 6 + [fit_drag, fit_magnus] + [True] * len(plane))
-    scale = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3, 1e-4] + [1.0] * len(plane))
+                            np.zeros(len(free_dirs))])
+    free = np.array([True] * 6 + [fit_drag, fit_magnus] + [True] * len(free_dirs))
+    scale = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3, 1e-4] + [1.0] * len(free_dirs))
 
     def spins(thetas: FloatArray) -> FloatArray:
-        return np.asarray(omega[None] + thetas[:, 8:] @ plane)
+        return np.asarray(omega[None] + thetas[:, 8:] @ free_dirs)
 
     def run(thetas: FloatArray) -> FloatArray:
         P, _ = propagate(thetas[:, 0:3], thetas[:, 3:6], spins(thetas),
@@ -168,4 +168,4 @@ def fit_free_spin(t: FloatArray, xyz: FloatArray, model: FlightModel,
     velocity pushes the ball, so the part along the flight is barely
     determined (it acts only as far as the flight curves)."""
     return fit_flight(t, xyz, np.zeros(3), model, weights, fit_drag=True,
-                      spin_plane=np.eye(3), iterations=iterations)
+                      spin_dirs=np.eye(3), iterations=iterations)
