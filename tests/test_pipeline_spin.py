@@ -13,6 +13,7 @@ from spinscope.pipeline.spin import (
     alias_rates,
     axis_candidates,
     check_against_flight,
+    choose_direction,
     fit_plane,
     flag_marker_smear,
     measure_spin,
@@ -255,12 +256,19 @@ def _noisy_flight(omega, seed=0, noise_m=0.001):
 ])
 def test_the_flight_contradicts_a_reading_about_the_wrong_axis(reading, flagged):
     t, xyz = _noisy_flight(2 * math.pi * np.array([0.0, 100.0, 0.0]))
-    res = SpinResult(2 * math.pi * np.array(reading), 40, 2.0)
+    omega = 2 * math.pi * np.array(reading)
+    res = SpinResult(omega, 40, 2.0)
     check_against_flight(res, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
     assert ("flight_disagrees" in res.flags) == flagged
     assert res.omega_rad_s is not None
     if flagged:
         assert "contradicts" in res.warnings[-1]
+    # The direction choice's own flight of the reading gives the same answer.
+    rate = float(np.linalg.norm(omega))
+    chosen = SpinResult(omega, 40, 2.0, candidates=choose_direction(
+        t, xyz, np.ones(len(t)), omega / rate, [rate], FlightModel()))
+    check_against_flight(chosen, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
+    assert chosen.flags == res.flags and chosen.warnings == res.warnings
 
 
 def _still(spread_deg=3.0):

@@ -425,12 +425,16 @@ def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: Flo
         return
     still = "no_rotation" in res.flags
     free = fit_free_spin(t, xyz, model, w)
-    own = fit_flight(t, xyz, res.omega_rad_s, model, weights=w, fit_drag=True,
-                     fit_magnus=not still)
-    if own.rms_m <= FLIGHT_MISS_RATIO * free.rms_m + FLIGHT_MISS_M:
+    # The direction choice (choose_direction) has usually flown this very spin.
+    own_rms = next((c.rms_m for c in res.candidates
+                    if np.allclose(c.omega_rad_s, res.omega_rad_s, rtol=1e-9, atol=0.0)), None)
+    if own_rms is None:
+        own_rms = fit_flight(t, xyz, res.omega_rad_s, model, weights=w, fit_drag=True,
+                             fit_magnus=not still).rms_m
+    if own_rms <= FLIGHT_MISS_RATIO * free.rms_m + FLIGHT_MISS_M:
         return
     res.flags.append("flight_disagrees")
-    fits = (f"the arc is {own.rms_m * 1000:.1f} mm RMS from its best flight with that spin, "
+    fits = (f"the arc is {own_rms * 1000:.1f} mm RMS from its best flight with that spin, "
             f"{free.rms_m * 1000:.1f} mm with the spin free")
     if still:
         res.flags.remove("no_rotation")
