@@ -1,7 +1,7 @@
 """Accuracy of `spinscope analyze` against the simulator's truth.
 
     python bench/accuracy.py [--tier clean|hard|all] [--detector NAME] [--only NAME]
-                             [--keep DIR]
+                             [--keep DIR] [--seed-offset N]
 
 Simulates a fixed, seeded set of serves, runs the pipeline on each capture
 folder (the same code path as `spinscope analyze`) and prints, per segment, the
@@ -13,6 +13,12 @@ measured and the number of confident wrong answers.
 Every case also varies what a real hall varies — drag and Magnus constants,
 restitution, friction, lighting, marker size, ball colour — away from the
 pipeline's defaults (seeded, so reruns are identical).
+
+The set is a draw: each serve's seed also picks the hall, the noise and how the
+ball's markers sit on it. A serve whose markers lie near its spin axis (the
+``mk°`` column: the marker's angle from the true axis) cannot be read from its
+images. ``--seed-offset N`` draws all of that anew for the same serves, to show
+how much the figures owe to the one fixed draw (offset 0).
 """
 
 from __future__ import annotations
@@ -121,6 +127,18 @@ def axis_error_deg(a: list[float] | None, b: list[float] | None) -> float:
     return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(np.dot(a, b))))
 
 
+def marker_axis_deg(truth: dict, segment: dict) -> float:
+    """The smaller angle between the ball's markers (the dot, and the X opposite
+    it) and the segment's true spin axis, at its first frame: constant while the
+    ball spins freely. Near 0° the markers only turn on the spot."""
+    first = segment["frames"][0]
+    dot = next((f["dot"] for f in truth["frames"] if f["frame"] == first), None)
+    if dot is None or segment["spin_rps"] <= 0:
+        return math.nan
+    ang = axis_error_deg(dot, segment["axis"])
+    return min(ang, 180.0 - ang)
+
+
 def simulated(case: Case, seed: int, frames: int, root: Path, keep: bool
               ) -> dict | None:
     """The case's truth, simulating its capture into ``root`` unless ``keep``
@@ -179,6 +197,7 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
             "rps": rate, "rate_err_pct": abs(rate - ts["spin_rps"]) / ts["spin_rps"] * 100
             if rate is not None and ts["spin_rps"] > 0 else math.nan,
             "axis_err_deg": axis_error_deg(ms.get("axis"), ts["axis"]),
+            "marker_axis_deg": marker_axis_deg(truth, ts),
             "bounce_err": bounce_err, "centre_mm": centre_mm,
             "det": res.get("detection", {}), "flags": ms.get("flags", ["not_measured"]),
             "confident": bool(ms.get("confident")), "t_sim": t_sim, "t_an": t_an,
@@ -198,11 +217,13 @@ def fmt(x: float | None, spec: str) -> str:
 def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
     print(f"\n== {title} ==")
     print(f"{'case':<20} {'phase':<12} {'true':>7} {'meas':>7} {'rate%':>7} {'axis°':>6} "
-          f"{'bnc':>4} {'ctr mm':>6} {'ballL/R':>9} {'mrkL/R':>9} {'used':>4} {'res°':>5}  flags")
+          f"{'mk°':>5} {'bnc':>4} {'ctr mm':>6} {'ballL/R':>9} {'mrkL/R':>9} {'used':>4} "
+          f"{'res°':>5}  flags")
     for r in rows:
         d = r["det"] or {}
         print(f"{r['case']:<20} {r['phase']:<12} {r['true_rps']:7.2f} {fmt(r['rps'], '7.2f')} "
               f"{fmt(r['rate_err_pct'], '7.3f')} {fmt(r['axis_err_deg'], '6.2f')} "
+              f"{fmt(r.get('marker_axis_deg'), '5.1f')} "
               f"{fmt(r['bounce_err'], '4.0f')} {fmt(r['centre_mm'], '6.2f')} "
               f"{fmt(d.get('ball_left'), '4.2f')}/{fmt(d.get('ball_right'), '4.2f')} "
               f"{fmt(d.get('marker_left'), '4.2f')}/{fmt(d.get('marker_right'), '4.2f')} "
@@ -237,6 +258,9 @@ def main() -> None:
     ap.add_argument("--detector", default="learned")
     ap.add_argument("--frames", type=int, default=260)
     ap.add_argument("--only", help="run only cases whose name contains this")
+    ap.add_argument("--seed-offset", type=int, default=0, metavar="N",
+                    help="draw the halls, noise and marker placements anew: case i uses "
+                         "seed N + i (0, the default, is the fixed set)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     ap.add_argument("--both-views-only", action="store_true",
                     help="use only markers seen by both cameras (the thesis's rule)")
@@ -258,7 +282,8 @@ def main() -> None:
     try:
         for title, cases, targets in tiers:
             rows: list[dict] = []
-            for seed, case in enumerate(cases):
+            for i, case in enumerate(cases):
+                seed = a.seed_offset + i
                 if a.only and a.only not in case.name:
                     continue
                 got = run_case(case, seed, a.frames, root, a.detector,
@@ -268,7 +293,8 @@ def main() -> None:
                       f"{got[0]['t_an']:.1f} s" if got else f"  {case.name}: no segments",
                       file=sys.stderr, flush=True)
             if rows:
-                report(f"{title} ({a.detector} detector)", rows, targets)
+                draw = f", seed offset {a.seed_offset}" if a.seed_offset else ""
+                report(f"{title} ({a.detector} detector{draw})", rows, targets)
                 everything[title] = rows
     finally:
         if not keep:
