@@ -160,3 +160,30 @@ def test_short_arcs_say_nothing(topspin):
     _pre, post, b = across_bounce(_reading(w_pre), _reading(None, ["few_markers"]),
                                  (short, fl_post), t_c, FlightModel(), R)
     assert b is None and post.omega_rad_s is None
+
+
+def test_a_doubtful_reading_whose_axis_strays_from_the_arc_is_still_filled_in(
+        topspin, monkeypatch):
+    # A wrong axis (along the flight: no Magnus push at all) puts the arc further
+    # from its fitted flight than the limit for "one free flight"; the arc itself
+    # is fine, so the confident reading across the bounce still fills it in.
+    import spinscope.pipeline.rebound as rebound
+
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    t, xyz, w = flights[1]
+    along = (xyz[-1] - xyz[0]) / np.linalg.norm(xyz[-1] - xyz[0]) * np.linalg.norm(w_post)
+    model = FlightModel()
+    right_rms = rebound.velocity_at(t, xyz, w, w_post, model, t_c)[1]
+    wrong_rms = rebound.velocity_at(t, xyz, w, along, model, t_c)[1]
+    assert wrong_rms > 2 * right_rms
+    monkeypatch.setattr(rebound, "MAX_ARC_RMS_M", (right_rms + wrong_rms) / 2)
+    pre, post, b = across_bounce(_reading(w_pre), _reading(along, ["low_marker_support"]),
+                                 flights, t_c, model, R)
+    assert b is not None and b.transferred_to == "post_bounce"
+    assert post.method == "bounce" and _rps(post.omega_rad_s) == pytest.approx(_rps(w_post),
+                                                                            rel=0.01)
+    # Nothing to compare the replaced reading with: its arc did not fit.
+    assert b.mismatch_rad_s is None
+    # Two confident readings are still never compared over an arc that strays.
+    pre, post, b = across_bounce(_reading(w_pre), _reading(along), flights, t_c, model, R)
+    assert b is None and not pre.flags and not post.flags

@@ -149,10 +149,13 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
     checked = None
     if pre.measured and post.measured:
         assert pre.omega_rad_s is not None and post.omega_rad_s is not None
+        # None where an arc strays from its flight with these spins: a broken
+        # arc, or a doubtful reading's wrong axis, which the transfer below
+        # (flying the confident reading's spin) can tell apart.
         checked = _measured_change(flights, (pre.omega_rad_s, post.omega_rad_s), t_contact,
                                    model, radius_m)
-        if checked is None:
-            return pre, post, None
+    if checked is not None:
+        assert pre.omega_rad_s is not None and post.omega_rad_s is not None
         checked.mismatch_rad_s = float(np.linalg.norm(
             post.omega_rad_s - pre.omega_rad_s - checked.change_rad_s))
         checked.tolerance_rad_s = change_tolerance(checked.change_rad_s, pre.omega_rad_s,
