@@ -19,6 +19,7 @@ from spinscope.pipeline.spin import (
     measure_spin,
     plane_angles,
     pole_signs,
+    prefer_reading,
     rotate_about,
     wrap,
 )
@@ -303,3 +304,55 @@ def test_a_short_arc_or_no_reading_is_not_checked():
     none = SpinResult(None, 3, None)
     check_against_flight(none, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
     assert none.flags == [] and none.omega_rad_s is None
+
+
+def _doubtful(omega, *flags, method="markers"):
+    return SpinResult(2 * math.pi * np.asarray(omega, float), 20, 8.0, flags=list(flags),
+                      method=method)
+
+
+def test_the_flight_decides_between_two_doubtful_readings():
+    t, xyz = _noisy_flight(2 * math.pi * np.array([0.0, 150.0, 0.0]))
+    ones = np.ones(len(t))
+    # The markers read a spin about the vertical (no topspin curve), the smeared
+    # images the right one: the flight contradicts only the markers'.
+    markers = _doubtful((0.0, 0.0, 2.0), "high_marker_residual")
+    images = _doubtful((0.0, 151.0, 0.0), "low_marker_support", method="smear")
+    got = prefer_reading(markers, images, t, xyz, ones, FlightModel(), "pre_bounce")
+    assert got is images and got.flags == ["low_marker_support"]
+    assert "contradicted by the ball's flight" in got.warnings[-1]
+    # Round the other way the markers' reading stays.
+    markers = _doubtful((0.0, 149.0, 0.0), "high_marker_residual")
+    images = _doubtful((0.0, 0.0, 150.0), "smear_ambiguous", method="smear")
+    got = prefer_reading(markers, images, t, xyz, ones, FlightModel(), "pre_bounce")
+    assert got is markers and "flight_disagrees" not in got.flags
+    assert "the markers' reading is kept" in got.warnings[-1]
+    # Both contradicted, or the check turned off: the markers' reading stays.
+    for check in (True, False):
+        markers = _doubtful((0.0, 0.0, 2.0), "high_marker_residual")
+        images = _doubtful((0.0, 0.0, 150.0), "smear_ambiguous", method="smear")
+        got = prefer_reading(markers, images, t, xyz, ones, FlightModel(), "pre_bounce",
+                             flight_check=check)
+        assert got is markers
+        assert ("flight_disagrees" in got.flags) == check
+
+
+def test_a_confident_image_reading_or_no_marker_reading_takes_the_images():
+    t, xyz = _noisy_flight(2 * math.pi * np.array([0.0, 150.0, 0.0]))
+    ones = np.ones(len(t))
+    images = _doubtful((0.0, 150.0, 0.0), method="smear")
+    assert prefer_reading(_doubtful((0.0, 140.0, 0.0), "few_markers"), images, t, xyz, ones,
+                          FlightModel(), "pre_bounce") is images
+    images = _doubtful((0.0, 150.0, 0.0), "low_marker_support", method="smear")
+    for markers in (SpinResult(None, 2, None, flags=["few_markers"]),
+                    _doubtful((0.0, 20.0, 0.0), "marker_smear")):
+        assert prefer_reading(markers, images, t, xyz, ones, FlightModel(),
+                              "pre_bounce") is images
+
+
+def test_the_flight_check_flags_once():
+    t, xyz = _noisy_flight(2 * math.pi * np.array([0.0, 100.0, 0.0]))
+    res = SpinResult(2 * math.pi * np.array([0.0, 0.0, 100.0]), 40, 2.0)
+    for _ in range(2):
+        check_against_flight(res, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
+    assert res.flags == ["flight_disagrees"] and len(res.warnings) == 1

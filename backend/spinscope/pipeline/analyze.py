@@ -31,6 +31,7 @@ from .spin import (
     check_against_flight,
     flag_marker_smear,
     measure_spin,
+    prefer_reading,
 )
 from .stereo import (
     BallPoints,
@@ -327,13 +328,7 @@ def analyze_frames(
         if m is None:
             return sp
         sm = spin_from_smear(m, *flight_of(phase), opt.flight, phase, opt.min_markers)
-        # The images' reading replaces the markers' where it is confident, or
-        # where the markers are known to be smeared beyond use.
-        if not sm.flags or sp.omega_rad_s is None or "marker_smear" in sp.flags:
-            return sm
-        sp.warnings.append(f"{phase}: fitting the smeared marker images gave no reading to "
-                           f"trust either ({', '.join(sm.flags)}); the markers' reading is kept")
-        return sp
+        return prefer_reading(sp, sm, *flight_of(phase), opt.flight, phase, opt.flight_check)
 
     smear_stage_on = exposure_s is not None and opt.smear_fit and \
         _exposure_can_smear(exposure_s, opt.max_rate_rps)

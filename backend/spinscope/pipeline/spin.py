@@ -421,7 +421,7 @@ def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: Flo
     sit on the spin axis do not move either), cannot fit the arc as well as a
     spin left free. "No rotation" so contradicted becomes "not measured".
     """
-    if res.omega_rad_s is None or len(t) < min_points:
+    if res.omega_rad_s is None or len(t) < min_points or "flight_disagrees" in res.flags:
         return
     still = "no_rotation" in res.flags
     free = fit_free_spin(t, xyz, model, w)
@@ -447,6 +447,36 @@ def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: Flo
         res.warnings.append(
             f"{phase}: the ball's flight contradicts the reading of {rps:.1f} rps ({fits}, "
             f"whatever the Magnus constant); its axis is doubtful")
+
+
+def prefer_reading(markers: SpinResult, images: SpinResult, t: FloatArray, xyz: FloatArray,
+                   w: FloatArray, model: FlightModel, phase: str,
+                   flight_check: bool = True) -> SpinResult:
+    """The marker centres' reading or the smeared images', for one segment.
+
+    The images' wins where it is confident, where the markers gave none, or
+    where the markers are known to be smeared beyond use (``marker_smear``).
+    Where both are doubtful the ball's flight, which neither of them used to
+    read the spin, is asked: the one it contradicts (``flight_disagrees``) gives
+    way to the one it does not. Otherwise the markers' reading is kept.
+    """
+    if not images.flags or markers.omega_rad_s is None or "marker_smear" in markers.flags:
+        return images
+    if flight_check:
+        for res in (markers, images):
+            check_against_flight(res, t, xyz, w, model, phase)
+        contradicted = [r.omega_rad_s is None or "flight_disagrees" in r.flags
+                        for r in (markers, images)]
+        if contradicted == [True, False]:
+            images.warnings.append(
+                f"{phase}: the marker centres' reading is contradicted by the ball's flight "
+                f"and the smeared images' is not; the images' reading is kept, though it is "
+                f"doubtful too ({', '.join(images.flags)})")
+            return images
+    markers.warnings.append(
+        f"{phase}: fitting the smeared marker images gave no reading to trust either "
+        f"({', '.join(images.flags)}); the markers' reading is kept")
+    return markers
 
 
 @dataclass(frozen=True)
