@@ -456,9 +456,10 @@ def prefer_reading(markers: SpinResult, images: SpinResult, t: FloatArray, xyz: 
 
     The images' wins where it is confident, where the markers gave none, or
     where the markers are known to be smeared beyond use (``marker_smear``).
-    Where both are doubtful the ball's flight, which neither of them used to
-    read the spin, is asked: the one it contradicts (``flight_disagrees``) gives
-    way to the one it does not. Otherwise the markers' reading is kept.
+    Where both are doubtful the ball's flight is asked (it shows the spin's
+    axis across the velocity, whatever the images say): the one it contradicts
+    (``flight_disagrees``) gives way to the one it does not. Otherwise the
+    markers' reading is kept.
     """
     if not images.flags or markers.omega_rad_s is None or "marker_smear" in markers.flags:
         return images
