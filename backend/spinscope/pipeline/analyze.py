@@ -30,6 +30,7 @@ from .spin import (
     SpinResult,
     check_against_flight,
     flag_marker_smear,
+    free_flight,
     measure_spin,
     prefer_reading,
 )
@@ -308,6 +309,10 @@ def analyze_frames(
         w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
         return t_b[mask], balls.xyz_world[mask], w_traj / w_traj.mean()
 
+    # Each segment's arc fitted with its spin free, for the flight checks of
+    # all its readings (made only if one of them is checked).
+    free_fits = {phase: free_flight(*flight_of(phase), opt.flight) for phase, _, _ in arcs}
+
     def spin_from(s: Sightings, phase: str, fr: NDArray[np.int64]) -> SpinResult:
         sel = np.isin(s.frames, fr)
         t_s = s.times(times, skew_s)[sel]
@@ -328,7 +333,8 @@ def analyze_frames(
         if m is None:
             return sp
         sm = spin_from_smear(m, *flight_of(phase), opt.flight, phase, opt.min_markers)
-        return prefer_reading(sp, sm, *flight_of(phase), opt.flight, phase, opt.flight_check)
+        return prefer_reading(sp, sm, *flight_of(phase), opt.flight, phase, opt.flight_check,
+                              free_fits[phase])
 
     smear_stage_on = exposure_s is not None and opt.smear_fit and \
         _exposure_can_smear(exposure_s, opt.max_rate_rps)
@@ -355,7 +361,8 @@ def analyze_frames(
                 _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
             sp = _spin_from_images(sp, phase, arc, fr, exposure_s)
         if opt.flight_check:
-            check_against_flight(sp, *flight_of(phase), opt.flight, phase)
+            check_against_flight(sp, *flight_of(phase), opt.flight, phase,
+                                 free_fit=free_fits[phase])
         spins.append((phase, sp))
         warnings.extend(sp.warnings)
     bounce_spin = None

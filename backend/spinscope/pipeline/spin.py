@@ -17,14 +17,16 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from .flight import FlightModel, fit_flight, fit_free_spin
+from .flight import FlightFit, FlightModel, fit_flight, fit_free_spin
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -411,8 +413,18 @@ FLIGHT_MISS_RATIO = 2.0
 FLIGHT_MISS_M = 0.002
 
 
+FreeFlight = Callable[[], FlightFit]  # the arc's free-spin fit, made when first asked for
+
+
+def free_flight(t: FloatArray, xyz: FloatArray, w: FloatArray, model: FlightModel
+                ) -> FreeFlight:
+    """:func:`fit_free_spin` of one arc, fitted once however often it is asked for."""
+    return functools.cache(lambda: fit_free_spin(t, xyz, model, w))
+
+
 def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: FloatArray,
-                         model: FlightModel, phase: str, min_points: int = 8) -> None:
+                         model: FlightModel, phase: str, min_points: int = 8,
+                         free_fit: FreeFlight | None = None) -> None:
     """Flag a reading the ball's own flight contradicts (``flight_disagrees``).
 
     The flight shows the spin's component across the velocity through the
@@ -420,11 +432,13 @@ def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: Flo
     or "no rotation" of a ball that curves like a spinning one (markers that
     sit on the spin axis do not move either), cannot fit the arc as well as a
     spin left free. "No rotation" so contradicted becomes "not measured".
+    ``free_fit`` (:func:`free_flight` of the same arc) shares that fit between
+    the readings of one segment.
     """
     if res.omega_rad_s is None or len(t) < min_points or "flight_disagrees" in res.flags:
         return
     still = "no_rotation" in res.flags
-    free = fit_free_spin(t, xyz, model, w)
+    free = (free_fit or free_flight(t, xyz, w, model))()
     # The direction choice (choose_direction) has usually flown this very spin.
     own_rms = next((c.rms_m for c in res.candidates
                     if np.allclose(c.omega_rad_s, res.omega_rad_s, rtol=1e-9, atol=0.0)), None)
@@ -451,7 +465,8 @@ def check_against_flight(res: SpinResult, t: FloatArray, xyz: FloatArray, w: Flo
 
 def prefer_reading(markers: SpinResult, images: SpinResult, t: FloatArray, xyz: FloatArray,
                    w: FloatArray, model: FlightModel, phase: str,
-                   flight_check: bool = True) -> SpinResult:
+                   flight_check: bool = True, free_fit: FreeFlight | None = None
+                   ) -> SpinResult:
     """The marker centres' reading or the smeared images', for one segment.
 
     The images' wins where it is confident, where the markers gave none, or
@@ -464,8 +479,9 @@ def prefer_reading(markers: SpinResult, images: SpinResult, t: FloatArray, xyz: 
     if not images.flags or markers.omega_rad_s is None or "marker_smear" in markers.flags:
         return images
     if flight_check:
+        free_fit = free_fit or free_flight(t, xyz, w, model)
         for res in (markers, images):
-            check_against_flight(res, t, xyz, w, model, phase)
+            check_against_flight(res, t, xyz, w, model, phase, free_fit=free_fit)
         contradicted = [r.omega_rad_s is None or "flight_disagrees" in r.flags
                         for r in (markers, images)]
         if contradicted == [True, False]:
