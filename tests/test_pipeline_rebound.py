@@ -116,6 +116,50 @@ def test_a_confident_wrong_reading_fails_the_check(topspin, wrong):
     assert "one of them is wrong" in b.warnings[0]
 
 
+@pytest.mark.parametrize("wrong_phase", ["pre_bounce", "post_bounce"])
+def test_the_segments_own_evidence_settles_two_confident_readings_that_disagree(
+        topspin, wrong_phase):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    truth = {"pre_bounce": w_pre, "post_bounce": w_post}
+    readings = {**truth, wrong_phase: 1.25 * truth[wrong_phase]}
+    asked = {}
+
+    def rules_out(phase, omega):
+        # The wrong segment's evidence cannot tell its reading from the right
+        # one carried across; the right segment's evidence rules the wrong one out.
+        asked[phase] = omega
+        return phase != wrong_phase
+
+    pre, post, b = across_bounce(_reading(readings["pre_bounce"]),
+                                 _reading(readings["post_bounce"]), flights, t_c,
+                                 FlightModel(), R, rules_out=rules_out)
+    fixed, kept = (pre, post) if wrong_phase == "pre_bounce" else (post, pre)
+    assert not kept.flags
+    assert fixed.flags == ["from_bounce"] and fixed.method == "bounce"
+    assert _rps(fixed.omega_rad_s) == pytest.approx(_rps(truth[wrong_phase]), rel=0.01)
+    assert b is not None and b.transferred_to == wrong_phase and b.consistent is False
+    assert "one of them is wrong" in b.warnings[0] and "set aside" in b.warnings[1]
+    # Each segment was asked about the other's reading carried across the contact.
+    other = "post_bounce" if wrong_phase == "pre_bounce" else "pre_bounce"
+    assert _rps(asked[wrong_phase]) == pytest.approx(_rps(truth[wrong_phase]), rel=0.02)
+    change = w_post - w_pre
+    carried = readings["post_bounce"] - change if other == "pre_bounce" else \
+        readings["pre_bounce"] + change
+    assert np.linalg.norm(asked[other] - carried) < 0.1 * np.linalg.norm(change)
+
+
+@pytest.mark.parametrize("answers", [(True, True), (False, False), (None, True),
+                                     (False, None)])
+def test_two_confident_readings_stay_flagged_unless_their_evidence_is_clear(
+        topspin, answers):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    said = dict(zip(["pre_bounce", "post_bounce"], answers, strict=True))
+    pre, post, b = across_bounce(_reading(w_pre), _reading(1.25 * w_post), flights, t_c,
+                                 FlightModel(), R, rules_out=lambda phase, _w: said[phase])
+    assert "bounce_inconsistent" in pre.flags and "bounce_inconsistent" in post.flags
+    assert b is not None and b.transferred_to is None
+
+
 @pytest.mark.parametrize("missing", ["pre_bounce", "post_bounce"])
 @pytest.mark.parametrize("own", [None, "wrong"])
 def test_a_doubtful_or_missing_segment_is_filled_in_from_the_other(topspin, missing, own):

@@ -25,6 +25,8 @@ from spinscope.pipeline.smear import (
     _with_mirror,
     coarse_search,
     darkening,
+    fit_near,
+    images_rule_out,
     measure_smear,
     reference_filter,
     refine,
@@ -338,3 +340,26 @@ def test_a_reading_of_the_wrong_sense_gives_way_to_its_mirror(rig):
     assert best.spin_rps == pytest.approx(150.0, rel=0.005)
     assert math.degrees(math.acos(min(1.0, best.omega_vec @ omega / np.linalg.norm(
         best.omega_vec) / np.linalg.norm(omega)))) < 2.0
+
+
+def test_the_images_rule_out_another_reading_but_not_their_own(rig):
+    # The bounce check asks a segment's images about the other segment's
+    # reading carried across the contact: a spin they hold as well as their
+    # own (the same one, a percent off) is not ruled out; another rate is.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 150.0 * axis
+    views = _views(rig, omega, 3.0e-3)
+    own = fit_near(views, omega)
+    assert own is not None and own.spin_rps == pytest.approx(150.0, rel=0.005)
+    assert images_rule_out(views, own, 1.01 * omega) is False
+    assert images_rule_out(views, own, 1.2 * omega) is True
+    # Asked about an axis 12° off, the fit stays near it (it cannot slide back
+    # to the images' own reading) and that reading is ruled out.
+    tilt = math.radians(12.0)
+    tilted = 2 * math.pi * 150.0 * np.array([math.sin(tilt), -math.cos(tilt), 0.0])
+    near = fit_near(views, tilted)
+    assert near is not None
+    assert math.degrees(math.acos(min(1.0, near.axis @ tilted / np.linalg.norm(tilted)))) \
+        <= 4.01
+    assert images_rule_out(views, own, tilted) is True
+    assert fit_near(views, np.zeros(3)) is None

@@ -24,7 +24,15 @@ from .detection import Detector, FrameDetections, Image, ViewDetection, make_det
 from .flight import FlightModel
 from .rebound import BounceSpin, across_bounce
 from .result import build_result
-from .smear import measure_smear, sample_ball_views, smear_axes, spin_from_smear
+from .smear import (
+    BallViews,
+    SmearFit,
+    images_rule_out,
+    measure_smear,
+    sample_ball_views,
+    smear_axes,
+    spin_from_smear,
+)
 from .spin import (
     MAX_SMEAR_DEG,
     SpinResult,
@@ -320,6 +328,14 @@ def analyze_frames(
                             opt.flight, phase, max_rate_rps=opt.max_rate_rps,
                             min_markers=opt.min_markers)
 
+    # The images and fit of each segment read from its smeared images, for
+    # the bounce check to ask them about the other segment's reading.
+    image_fits: dict[str, tuple[BallViews, SmearFit]] = {}
+
+    def rule_out(phase: str, omega: FloatArray) -> bool | None:
+        seen = image_fits.get(phase)
+        return None if seen is None else images_rule_out(*seen, omega)
+
     def _spin_from_images(sp: SpinResult, phase: str, arc: SmoothedArc,
                           fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
         if progress:
@@ -333,8 +349,11 @@ def analyze_frames(
         if m is None:
             return sp
         sm = spin_from_smear(m, *flight_of(phase), opt.flight, phase, opt.min_markers)
-        return prefer_reading(sp, sm, *flight_of(phase), opt.flight, phase, opt.flight_check,
-                              free_fits[phase])
+        chosen = prefer_reading(sp, sm, *flight_of(phase), opt.flight, phase,
+                                opt.flight_check, free_fits[phase])
+        if chosen is sm:
+            image_fits[phase] = (views, m.fit)
+        return chosen
 
     smear_stage_on = exposure_s is not None and opt.smear_fit and \
         _exposure_can_smear(exposure_s, opt.max_rate_rps)
@@ -370,7 +389,7 @@ def analyze_frames(
             [p for p, _ in spins] == ["pre_bounce", "post_bounce"]:
         pre, post, bounce_spin = across_bounce(
             spins[0][1], spins[1][1], (flight_of("pre_bounce"), flight_of("post_bounce")),
-            bounce.t, opt.flight, rig.ball_radius_m)
+            bounce.t, opt.flight, rig.ball_radius_m, rule_out)
         spins = [("pre_bounce", pre), ("post_bounce", post)]
         warnings.extend(bounce_spin.warnings if bounce_spin else [])
     if limb_used and limb is not None:

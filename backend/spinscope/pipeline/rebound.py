@@ -19,6 +19,12 @@ change the bounce made, and with it two things:
   is flagged ``from_bounce``: it rests on the contact model, not on the
   segment's own images.
 
+Where two confident readings fail the check, each segment's own evidence can
+be asked about the other's reading carried across the contact (the smeared
+images: how well they explain it against their own reading). A segment that
+cannot rule out the other's reading while the other rules out its own is the
+wrong one: it is set aside and filled in from the other.
+
 Only the change along the table (the axis n × Δv) is predicted; the spin about
 the table normal passes the contact unchanged.
 """
@@ -26,6 +32,7 @@ the table normal passes the contact unchanged.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -112,6 +119,12 @@ class BounceSpin:
         return self.mismatch_rad_s <= self.tolerance_rad_s
 
 
+# Whether a segment's own evidence rules out a spin (rad/s) carried across the
+# bounce from the other segment: True (it does), False (it explains that spin
+# about as well as its own reading), None (it cannot say).
+RulesOut = Callable[[str, FloatArray], bool | None]
+
+
 def _confident(sp: SpinResult) -> bool:
     return sp.measured and not sp.flags
 
@@ -135,14 +148,18 @@ def _measured_change(flights: tuple[Flight, Flight], omegas: tuple[FloatArray, F
 
 
 def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flight],
-                  t_contact: float, model: FlightModel, radius_m: float
+                  t_contact: float, model: FlightModel, radius_m: float,
+                  rules_out: RulesOut | None = None
                   ) -> tuple[SpinResult, SpinResult, BounceSpin | None]:
     """Check the two segments' readings against the contact, or fill in the
     doubtful or missing one from the confident one.
 
-    ``flights`` are the pre- and post-bounce arcs' measured centres. Returns
-    the two readings (new objects where they change) and what the contact
-    said; None where an arc is too short or nothing could be compared.
+    ``flights`` are the pre- and post-bounce arcs' measured centres. Where two
+    confident readings disagree, ``rules_out`` (if given) asks each segment's
+    own evidence about the other's reading carried across; the one shown wrong
+    is filled in from the other. Returns the two readings (new objects where
+    they change) and what the contact said; None where an arc is too short or
+    nothing could be compared.
     """
     if min(len(f[0]) for f in flights) < MIN_ARC_POINTS:
         return pre, post, None
@@ -164,8 +181,17 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
             return pre, post, checked
         if _confident(pre) and _confident(post):
             checked.warnings.append(_inconsistent_warning(pre, post, checked))
-            return (replace(pre, flags=[*pre.flags, "bounce_inconsistent"]),
-                    replace(post, flags=[*post.flags, "bounce_inconsistent"]), checked)
+            wrong = _shown_wrong(pre, post, checked.change_rad_s, rules_out)
+            pre = replace(pre, flags=[*pre.flags, "bounce_inconsistent"]) \
+                if wrong != "post_bounce" else pre
+            post = replace(post, flags=[*post.flags, "bounce_inconsistent"]) \
+                if wrong != "pre_bounce" else post
+            if wrong is None:
+                return pre, post, checked
+            checked.warnings.append(
+                f"{wrong}: its own images explain the other segment's reading, carried "
+                f"across the bounce, about as well as their own or better, while the other "
+                f"segment's images rule the {wrong} reading out: it is set aside")
     src_is_pre = _confident(pre) and _replaceable(post)
     if not (src_is_pre or (_confident(post) and _replaceable(pre))):
         return pre, post, checked
@@ -174,9 +200,27 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
     if moved_b is None:
         return pre, post, checked
     moved, b = moved_b
-    if checked is not None:  # what the replaced reading disagreed by
+    if checked is not None:  # what the replaced reading disagreed by, and why it was
         b.mismatch_rad_s, b.tolerance_rad_s = checked.mismatch_rad_s, checked.tolerance_rad_s
+        b.warnings[:0] = checked.warnings
     return (pre, moved, b) if src_is_pre else (moved, post, b)
+
+
+def _shown_wrong(pre: SpinResult, post: SpinResult, change: FloatArray,
+                 rules_out: RulesOut | None) -> str | None:
+    """The segment whose reading the two segments' own evidence shows wrong:
+    it cannot rule out the other's reading carried across the contact, while
+    the other rules its reading out. None where that is not so clear."""
+    if rules_out is None:
+        return None
+    assert pre.omega_rad_s is not None and post.omega_rad_s is not None
+    pre_rules_out = rules_out("pre_bounce", post.omega_rad_s - change)
+    post_rules_out = rules_out("post_bounce", pre.omega_rad_s + change)
+    if pre_rules_out is False and post_rules_out is True:
+        return "pre_bounce"
+    if post_rules_out is False and pre_rules_out is True:
+        return "post_bounce"
+    return None
 
 
 def _transfer(src: SpinResult, dst: SpinResult, src_is_pre: bool,

@@ -603,8 +603,12 @@ def _tangent_derivatives(v: FloatArray, p: FloatArray) -> FloatArray:
 
 
 def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_RAD,
-           max_evals: int = 60) -> SmearFit:
-    """Least squares on axis (2), rate, dot direction (2) and marker radius."""
+           max_evals: int = 60, axis_tol_deg: float | None = None,
+           rate_window: float | None = None) -> SmearFit:
+    """Least squares on axis (2), rate, dot direction (2) and marker radius.
+
+    ``axis_tol_deg`` and ``rate_window`` (a fraction) keep the axis and rate
+    that close to the candidate's; free where None."""
     y = np.concatenate(views.y)
     total = float(np.sum((y - y.mean()) ** 2))
     rate_scale = TWO_PI
@@ -636,9 +640,13 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
         return np.asarray(g - q @ (q.T @ g))
 
     p0 = np.array([0.0, 0.0, cand.omega_rad_s / rate_scale, 0.0, 0.0, rho_rad])
+    tilt = 1.0 if axis_tol_deg is None else math.tan(math.radians(axis_tol_deg)) / math.sqrt(2)
+    rates = (-np.inf, np.inf) if rate_window is None else \
+        tuple(sorted(p0[2] * (1 + s * rate_window) for s in (-1, 1)))
     sol = least_squares(resid, p0, jac=jac,
                         x_scale=np.array([0.02, 0.02, 0.3, 0.05, 0.05, 0.03]),
-                        bounds=([-1, -1, -np.inf, -1, -1, 0.05], [1, 1, np.inf, 1, 1, MAX_RHO_RAD]),
+                        bounds=([-tilt, -tilt, rates[0], -1, -1, 0.05],
+                                [tilt, tilt, rates[1], 1, 1, MAX_RHO_RAD]),
                         max_nfev=max_evals)
     axis, om, dot, rho = unpack(sol.x)
     coef, r = _solve_darkness(y, *coverage(views, om, axis, dot, rho))
@@ -831,6 +839,37 @@ def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: fl
             fits = _with_mirror(views, _refine_best(views, cands, fits, refine_top))
             m = _measurement(views, fits)
     return m
+
+
+def fit_near(views: BallViews, omega: FloatArray, rate_window: float = 0.03,
+             axis_tol_deg: float = 4.0, keep: int = 4) -> SmearFit | None:
+    """The images' best reading close to a spin ω (rad/s, (3,)) given from
+    elsewhere (e.g. the segment across the bounce): its axis within
+    ``axis_tol_deg``, its rate within ``rate_window``, its sense. None where
+    no phase there darkens the images."""
+    rate = float(np.linalg.norm(omega))
+    if rate <= 0:
+        return None
+    rps = rate / TWO_PI
+    cands = [c for c in coarse_search(views, omega / rate, rps * (1 + rate_window),
+                                      rps * (1 - rate_window), bucket_rps=rps * rate_window,
+                                      keep=keep)
+             if c.omega_rad_s > 0]
+    return refine(views, cands[0], axis_tol_deg=axis_tol_deg, rate_window=rate_window) \
+        if cands else None
+
+
+def images_rule_out(views: BallViews, own: SmearFit, omega: FloatArray) -> bool | None:
+    """Whether the images rule out the spin ω (rad/s, e.g. the other segment's
+    reading carried across the bounce) against their own reading ``own``:
+    True where the best reading near ω (:func:`fit_near`) explains them
+    :data:`MIN_MARGIN` times less than ``own``, False where it explains them
+    about as well or better, None where nothing near ω could be fitted.
+    """
+    near = fit_near(views, omega)
+    if near is None:
+        return None
+    return own.explained >= MIN_MARGIN * near.explained
 
 
 def smear_axes(u: FloatArray, w: FloatArray, marker_fit: SpinResult,
