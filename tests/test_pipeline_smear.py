@@ -31,10 +31,11 @@ from spinscope.pipeline.smear import (
     reference_filter,
     refine,
     sample_ball_views,
+    smear_axes,
     spin_from_smear,
     surface_normals,
 )
-from spinscope.pipeline.spin import SpinResult, rotate_about
+from spinscope.pipeline.spin import Candidate, SpinResult, rotate_about
 from spinscope.rig import project, rays_world
 from spinscope.sim.physics import FlightParams, simulate_flight
 
@@ -261,6 +262,20 @@ def test_the_images_are_fitted_only_where_smear_can_explain_a_doubtful_answer(
         exposure_s, flags, tried):
     sp = SpinResult(np.array([0.0, 100.0, 0.0]), 40, 12.0, flags=list(flags))
     assert _smear_worth_fitting(sp, exposure_s, 240.0) == tried
+
+
+def test_the_flight_adds_its_axis_to_the_search_unless_one_there_is_close():
+    # Too few sightings for a plane fit; the markers read one axis (both senses).
+    sp = SpinResult(np.array([0.0, 100.0, 0.0]), 2, 12.0,
+                    candidates=[Candidate(np.array([0.0, s * 100.0, 0.0]), 1e-3, 0.0)
+                                for s in (1, -1)])
+    u, w = np.zeros((2, 3)), np.ones(2)
+    assert len(smear_axes(u, w, sp)) == 1
+    tilted = np.array([0.0, math.cos(0.5), math.sin(0.5)])  # 28.6° away
+    axes = smear_axes(u, w, sp, tilted)
+    assert len(axes) == 2 and np.allclose(axes[1], tilted)
+    close = np.array([0.0, math.cos(0.1), math.sin(0.1)])  # 5.7° away: nothing new
+    assert len(smear_axes(u, w, sp, close)) == 1
 
 
 def test_the_model_is_filtered_per_camera_along_its_frames():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -96,6 +98,26 @@ def test_the_free_spin_fit_finds_the_spin_across_the_flight():
         return w - (w @ along) * along
 
     assert np.allclose(across(fit.omega_rad_s), across(omega), rtol=0.02, atol=5.0)
+
+
+def test_the_spin_axis_across_the_flight_holds_in_a_hall_with_another_magnus_constant():
+    # Half the model's Magnus constant: the free fit flies half the rate, yet
+    # the direction of the spin across the velocity is the ball's. A spin
+    # tilted 30° towards the flight keeps only its across part.
+    v0 = np.array([-8.0, 0.2, 1.0])
+    along = v0 / np.linalg.norm(v0)
+    side = np.cross(along, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    omega = 2 * np.pi * 120.0 * (np.cos(np.radians(30)) * side + np.sin(np.radians(30)) * along)
+    t = np.arange(0, 0.3, 1 / FPS)
+    P, _ = propagate(np.array([2.9, 0.7, 0.3]), v0, omega, t, 0.126, 0.0025, 9.81)
+    fit = fit_free_spin(t, P[0], FlightModel())
+    axis = fit.spin_axis_across()
+    assert axis is not None and np.linalg.norm(axis) == pytest.approx(1.0)
+    assert np.degrees(np.arccos(np.clip(axis @ side, -1, 1))) < 2.0
+    assert abs(axis @ (fit.v0 / np.linalg.norm(fit.v0))) < 1e-9
+    assert replace(fit, omega_rad_s=None).spin_axis_across() is None
+    assert replace(fit, omega_rad_s=3.0 * fit.v0).spin_axis_across() is None
 
 
 def test_a_spin_no_ball_has_does_not_make_the_flight_fit_blow_up():

@@ -345,7 +345,8 @@ def analyze_frames(
                                   if allow_for_rig else None)
         sel = np.isin(sightings.frames, fr)
         m = measure_smear(views, smear_axes(sightings.dirs_world[sel], sightings.weights[sel],
-                                            sp), opt.max_rate_rps)
+                                            sp, free_fits[phase]().spin_axis_across()),
+                          opt.max_rate_rps)
         if m is None:
             return sp
         sm = spin_from_smear(m, *flight_of(phase), opt.flight, phase, opt.min_markers)

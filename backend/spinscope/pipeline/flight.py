@@ -88,6 +88,17 @@ class FlightFit:
     residual_m: FloatArray  # (T,) distance of each point from the fitted arc
     omega_rad_s: FloatArray | None = None  # the spin flown (fitted where asked)
 
+    def spin_axis_across(self) -> FloatArray | None:
+        """Unit direction of the flown spin across the launch velocity: the part
+        of the axis the Magnus force shows, whatever the hall's constant (its
+        rate is only as good as that constant). None where no spin was flown."""
+        if self.omega_rad_s is None:
+            return None
+        v = self.v0 / max(float(np.linalg.norm(self.v0)), 1e-12)
+        across = self.omega_rad_s - float(self.omega_rad_s @ v) * v
+        n = float(np.linalg.norm(across))
+        return across / n if n > 1e-9 else None
+
 
 def fit_flight(t: FloatArray, xyz: FloatArray, omega: FloatArray, model: FlightModel,
                weights: FloatArray | None = None, fit_drag: bool = True,

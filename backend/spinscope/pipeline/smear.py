@@ -873,13 +873,19 @@ def images_rule_out(views: BallViews, own: SmearFit, omega: FloatArray) -> bool 
 
 
 def smear_axes(u: FloatArray, w: FloatArray, marker_fit: SpinResult,
-               min_sep_deg: float = 8.0) -> list[FloatArray]:
-    """Axes to search: the sightings' plane fits, then the marker fit's readings."""
+               flight_axis: FloatArray | None = None, min_sep_deg: float = 8.0
+               ) -> list[FloatArray]:
+    """Axes to search: the sightings' plane fits, the marker fit's readings,
+    then ``flight_axis`` (the spin across the velocity that the arc's curve
+    shows, :meth:`FlightFit.spin_axis_across`), which is there when markers
+    seen on a small ball point nowhere near the true axis."""
     axes = [a for a, _ in axis_candidates(u, w, k=4)] if len(u) >= 3 else []
     for c in marker_fit.candidates:
         n = float(np.linalg.norm(c.omega_rad_s))
         if n > 0:
             axes.append(c.omega_rad_s / n)
+    if flight_axis is not None:
+        axes.append(flight_axis)
     out: list[FloatArray] = []
     for a in axes:
         if all(abs(float(a @ b)) < math.cos(math.radians(min_sep_deg)) for b in out):
