@@ -156,7 +156,9 @@ def test_surface_normals_face_the_camera_and_follow_the_ball():
 
 @pytest.mark.parametrize("rps, axis", [
     (150.0, [0.0, -1.0, 0.0]),  # topspin: half a turn during 3 ms, alias −76 rps
-    (-185.0, [0.3, -0.7, 0.65]),  # the other sense, a tilted axis
+    # The other sense, a tilted axis (37 s: slow; the mirror test below keeps
+    # the sense in the default run).
+    pytest.param(-185.0, [0.3, -0.7, 0.65], marks=pytest.mark.slow),
 ])
 def test_smeared_images_give_rate_axis_and_sense(rig, rps, axis):
     axis = np.asarray(axis) / np.linalg.norm(axis)
