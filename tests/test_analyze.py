@@ -156,6 +156,70 @@ def test_frames_from_memory_give_the_same_answer(serve, analysed):
         assert a["spin_rps"] == pytest.approx(b["spin_rps"], rel=1e-9)
 
 
+def test_a_capture_of_two_video_files_is_analysed_as_its_frames_are(serve, analysed, tmp_path):
+    # The analysis decodes frames ahead on two threads; one cv2.VideoCapture
+    # read from two threads at once aborted the process inside FFmpeg, so the
+    # analysis runs in a child process that such a crash cannot take pytest down with.
+    import subprocess
+    import sys
+
+    import cv2
+
+    from spinscope.capture import open_capture, write_video_capture
+
+    cap = open_capture(serve[0])
+    for view in ("left", "right"):
+        first = cap.stream(view).read(0)
+        vw = cv2.VideoWriter(str(tmp_path / f"{view}.avi"), cv2.VideoWriter_fourcc(*"MJPG"),
+                             cap.meta.fps, (first.shape[1], first.shape[0]))
+        for i in range(cap.frame_count):
+            vw.write(cap.stream(view).read(i))
+        vw.release()
+    video = tmp_path / "video-capture"
+    write_video_capture(video, tmp_path / "left.avi", tmp_path / "right.avi", cap.rig,
+                        cap.meta.fps, (None, None, None))
+    out = tmp_path / "result.json"
+    run = subprocess.run([sys.executable, "-m", "spinscope", "analyze", str(video), "--out",
+                          str(out)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, (run.returncode, run.stderr[-2000:])
+    got = {s["phase"]: s for s in json.loads(out.read_text())["segments"]}
+    for s in analysed[0]["segments"]:
+        # MJPG is lossy: the same serve, read from slightly different pixels.
+        assert got[s["phase"]]["spin_rps"] == pytest.approx(s["spin_rps"], rel=0.005)
+
+
+def test_a_video_read_from_several_threads_gives_every_frame_once(tmp_path):
+    import subprocess
+    import sys
+
+    script = f"""
+import cv2, numpy as np
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from spinscope.capture import VideoStream
+path = Path({str(tmp_path / "bits.avi")!r})
+vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 100.0, (256, 32))
+for i in range(120):  # the frame's index in 8 black or white squares
+    img = np.zeros((32, 256, 3), np.uint8)
+    for b in range(8):
+        img[:, b * 32:(b + 1) * 32] = 255 * ((i >> b) & 1)
+    vw.write(img)
+vw.release()
+stream = VideoStream(path)
+def index(i):
+    img = stream.read(i)
+    return sum(int(img[:, b * 32 + 8:b * 32 + 24].mean() > 128) << b for b in range(8))
+order = [*range(0, 120, 2), *range(119, 0, -2)]  # forward, then seeking back
+with ThreadPoolExecutor(max_workers=4) as pool:
+    got = list(pool.map(index, order))
+print(sum(g != i for g, i in zip(got, order)))
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, (run.returncode, run.stderr[-2000:])
+    assert run.stdout.split() == ["0"]
+
+
 def test_a_rig_json_a_little_off_is_reported_and_allowed_for(serve, analysed, miscalibrate):
     from spinscope.capture import open_capture
     from spinscope.pipeline.analyze import CapturePairs, analyze_frames

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import threading
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,7 +178,11 @@ class ImageFolderStream:
 
 
 class VideoStream:
-    """Frames from a video file; sequential reads are fast, seeks are honoured."""
+    """Frames from a video file; sequential reads are fast, seeks are honoured.
+
+    Safe to read from several threads (the analysis decodes ahead on two): one
+    ``cv2.VideoCapture`` is not, and two threads seeking and decoding it at
+    once abort the process inside FFmpeg, so reads take turns."""
 
     def __init__(self, path: Path):
         if not path.is_file():
@@ -188,17 +193,19 @@ class VideoStream:
             raise CaptureError(f"capture: OpenCV cannot open the video {path}")
         self.count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT))
         self.next_index = 0
+        self._lock = threading.Lock()
 
     def __len__(self) -> int:
         return self.count
 
     def read(self, index: int) -> Image:
-        if index != self.next_index:
-            self.cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, img = self.cap.read()
+        with self._lock:
+            if index != self.next_index:
+                self.cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+            ok, img = self.cap.read()
+            self.next_index = index + 1 if ok else -1
         if not ok or img is None:
             raise CaptureError(f"capture: cannot decode frame {index} of {self.path}")
-        self.next_index = index + 1
         return np.asarray(img, dtype=np.uint8)
 
 
