@@ -38,9 +38,15 @@ def accel(v: FloatArray, omega: FloatArray, k_drag: FloatArray | float,
     """Batched acceleration: v (B,3), omega (B,3), constants scalar or (B,)."""
     kd = np.asarray(k_drag, dtype=float).reshape(-1, 1) if np.ndim(k_drag) else k_drag
     km = np.asarray(k_magnus, dtype=float).reshape(-1, 1) if np.ndim(k_magnus) else k_magnus
-    speed = np.linalg.norm(v, axis=-1, keepdims=True)
-    a = km * np.cross(omega, v) - kd * speed * v
-    a[..., 2] -= gravity
+    speed = np.sqrt(v[:, 0:1] ** 2 + v[:, 1:2] ** 2 + v[:, 2:3] ** 2)
+    # ω × v by components: np.cross costs ~60 µs a call here, and the RK4
+    # integration of a flight fit calls this hundreds of thousands of times.
+    cross = np.empty_like(v)
+    cross[:, 0] = omega[:, 1] * v[:, 2] - omega[:, 2] * v[:, 1]
+    cross[:, 1] = omega[:, 2] * v[:, 0] - omega[:, 0] * v[:, 2]
+    cross[:, 2] = omega[:, 0] * v[:, 1] - omega[:, 1] * v[:, 0]
+    a = km * cross - kd * speed * v
+    a[:, 2] -= gravity
     return np.asarray(a)
 
 
