@@ -213,11 +213,17 @@ order = [*range(0, 120, 2), *range(119, 0, -2)]  # forward, then seeking back
 with ThreadPoolExecutor(max_workers=4) as pool:
     got = list(pool.map(index, order))
 print(sum(g != i for g, i in zip(got, order)))
+# Readers a frame or two out of order (two threads decoding ahead) make it
+# decode on and keep what it decoded, not seek.
+stream = VideoStream(path)
+order = [i ^ 1 for i in range(120)]  # 1, 0, 3, 2, ...
+got = [index(i) for i in order]
+print(sum(g != i for g, i in zip(got, order)), stream.seeks)
 """
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0, (run.returncode, run.stderr[-2000:])
-    assert run.stdout.split() == ["0"]
+    assert run.stdout.split() == ["0", "0", "0"]
 
 
 def test_a_rig_json_a_little_off_is_reported_and_allowed_for(serve, analysed, miscalibrate):

@@ -182,7 +182,13 @@ class VideoStream:
 
     Safe to read from several threads (the analysis decodes ahead on two): one
     ``cv2.VideoCapture`` is not, and two threads seeking and decoding it at
-    once abort the process inside FFmpeg, so reads take turns."""
+    once abort the process inside FFmpeg, so reads take turns. Threads that
+    ask for nearby frames a little out of order would still make it seek back
+    and forth (~30 ms a seek, four times a frame's decoding), so a frame a few
+    ahead is decoded up to, and the last few decoded are kept."""
+
+    DECODE_AHEAD = 8  # frames: nearer than this, decode forward instead of seeking
+    KEEP = 6  # decoded frames kept for readers a little behind
 
     def __init__(self, path: Path):
         if not path.is_file():
@@ -193,6 +199,8 @@ class VideoStream:
             raise CaptureError(f"capture: OpenCV cannot open the video {path}")
         self.count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT))
         self.next_index = 0
+        self.seeks = 0
+        self._recent: dict[int, Image] = {}
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
@@ -200,13 +208,25 @@ class VideoStream:
 
     def read(self, index: int) -> Image:
         with self._lock:
-            if index != self.next_index:
+            kept = self._recent.get(index)
+            if kept is not None:
+                return kept.copy()
+            if not 0 <= index - self.next_index <= self.DECODE_AHEAD:
                 self.cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-            ok, img = self.cap.read()
-            self.next_index = index + 1 if ok else -1
-        if not ok or img is None:
-            raise CaptureError(f"capture: cannot decode frame {index} of {self.path}")
-        return np.asarray(img, dtype=np.uint8)
+                self.next_index = index
+                self.seeks += 1
+            while True:
+                ok, img = self.cap.read()
+                if not ok or img is None:
+                    self.next_index = -1  # where the decoder is now: unknown
+                    raise CaptureError(f"capture: cannot decode frame {index} of {self.path}")
+                self._recent.pop(self.next_index, None)  # the newest last, dropped last
+                self._recent[self.next_index] = np.asarray(img, np.uint8)
+                if len(self._recent) > self.KEEP:
+                    del self._recent[next(iter(self._recent))]
+                self.next_index += 1
+                if self.next_index > index:
+                    return np.array(img, dtype=np.uint8)
 
 
 def open_stream(base: Path, name: str) -> FrameStream:
