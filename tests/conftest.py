@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,3 +52,27 @@ def _miscalibrated(rig: Rig, rotation_deg: float = 0.1, principal_px: float = 2.
 def miscalibrate():
     """A function: the given rig as a rig.json a little off would have it."""
     return _miscalibrated
+
+
+def _write_videos(capture_dir: Path, folder: Path, frames: int | None = None) -> None:
+    """The capture's first ``frames`` frames (all by default) as ``folder``/left.avi
+    and right.avi, MJPG at the capture's frame rate."""
+    import cv2
+
+    from spinscope.capture import open_capture
+
+    cap = open_capture(capture_dir)
+    n = cap.frame_count if frames is None else frames
+    for view in ("left", "right"):
+        w, h = cap.rig.image_size
+        vw = cv2.VideoWriter(str(folder / f"{view}.avi"), cv2.VideoWriter_fourcc(*"MJPG"),
+                             cap.meta.fps, (int(w), int(h)))
+        for i in range(n):
+            vw.write(cap.stream(view).read(i))
+        vw.release()
+
+
+@pytest.fixture(scope="session")
+def write_videos():
+    """A function: a capture's frames written as two MJPG videos into a folder."""
+    return _write_videos

@@ -156,25 +156,18 @@ def test_frames_from_memory_give_the_same_answer(serve, analysed):
         assert a["spin_rps"] == pytest.approx(b["spin_rps"], rel=1e-9)
 
 
-def test_a_capture_of_two_video_files_is_analysed_as_its_frames_are(serve, analysed, tmp_path):
+def test_a_capture_of_two_video_files_is_analysed_as_its_frames_are(serve, analysed, tmp_path,
+                                                                    write_videos):
     # The analysis decodes frames ahead on two threads; one cv2.VideoCapture
     # read from two threads at once aborted the process inside FFmpeg, so the
     # analysis runs in a child process that such a crash cannot take pytest down with.
     import subprocess
     import sys
 
-    import cv2
-
     from spinscope.capture import open_capture, write_video_capture
 
     cap = open_capture(serve[0])
-    for view in ("left", "right"):
-        first = cap.stream(view).read(0)
-        vw = cv2.VideoWriter(str(tmp_path / f"{view}.avi"), cv2.VideoWriter_fourcc(*"MJPG"),
-                             cap.meta.fps, (first.shape[1], first.shape[0]))
-        for i in range(cap.frame_count):
-            vw.write(cap.stream(view).read(i))
-        vw.release()
+    write_videos(serve[0], tmp_path)
     video = tmp_path / "video-capture"
     write_video_capture(video, tmp_path / "left.avi", tmp_path / "right.avi", cap.rig,
                         cap.meta.fps, (None, None, None))

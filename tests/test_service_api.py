@@ -11,7 +11,6 @@ import zipfile
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -357,14 +356,10 @@ def test_openapi_lists_the_resources(client) -> None:
         assert p in paths
 
 
-def test_two_videos_and_a_rig_import_as_one_capture(client, coach, settings, short_capture):
+def test_two_videos_and_a_rig_import_as_one_capture(client, coach, settings, short_capture,
+                                                    write_videos):
     cap, _ = short_capture
-    for view in ("left", "right"):
-        vw = cv2.VideoWriter(str(settings.import_dir / f"{view}.avi"),
-                             cv2.VideoWriter_fourcc(*"MJPG"), 226.0, (1440, 1080))
-        for i in range(20):
-            vw.write(cv2.imread(str(cap / view / f"{i:06d}.png")))
-        vw.release()
+    write_videos(cap, settings.import_dir, frames=20)
     sid = make_session(client, coach)
     body = {"session_id": sid, "left_video": "left.avi", "right_video": "right.avi",
             "top": 7, "bottom": 4}
