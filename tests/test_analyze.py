@@ -151,9 +151,16 @@ def test_frames_from_memory_give_the_same_answer(serve, analysed):
     res_cli, _ = analysed
     cap = open_capture(cap_dir)
     pairs = MemoryPairs([(cap.left.read(i), cap.right.read(i)) for i in range(cap.frame_count)])
-    res = analyze_frames(pairs, cap.rig, cap.meta.fps).result()
+    calls: list[tuple[str, int, int]] = []
+    res = analyze_frames(pairs, cap.rig, cap.meta.fps,
+                         progress=lambda *c: calls.append(c)).result()
     for a, b in zip(res["segments"], res_cli["segments"], strict=True):
         assert a["spin_rps"] == pytest.approx(b["spin_rps"], rel=1e-9)
+    # Progress: frames detected, then the segments' spin counted as each is read.
+    assert calls[0][0] == "detect" and calls[calls.index(("reconstruct", 0, 1)) - 1] == \
+        ("detect", cap.frame_count, cap.frame_count), calls
+    assert calls[calls.index(("reconstruct", 0, 1)) + 1:] == \
+        [("spin", 0, 2), ("spin", 1, 2), ("spin", 2, 2), ("done", 1, 1)], calls
 
 
 def test_a_capture_of_two_video_files_is_analysed_as_its_frames_are(serve, analysed, tmp_path,

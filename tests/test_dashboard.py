@@ -80,17 +80,39 @@ def captured(coach_page, server):
     assert page.is_disabled("#capture")
     page.fill("#bottom", "2")
     assert page.inner_text("#limit-err") == "" and page.is_enabled("#capture")
+    # Every stage text and bar width the job shows on its way.
+    page.evaluate("""() => {
+      window.seen = [];
+      const note = () => window.seen.push([document.querySelector('#stage').textContent,
+                                           document.querySelector('#bar').style.width]);
+      new MutationObserver(note).observe(document.querySelector('#stage'),
+                                         { childList: true, characterData: true, subtree: true });
+    }""")
     page.click("#capture")
     page.wait_for_selector("[data-testid=pre_bounce-rps]", timeout=TIMEOUT_MS)
     shot(page, "capture")
     rps = float(page.inner_text("[data-testid=pre_bounce-rps]").split()[0])
     serves = httpx.get(server.url + "/api/serves", headers=server.h).json()["items"]
-    return {"rps": rps, "serve": serves[0]}
+    return {"rps": rps, "serve": serves[0], "progress": page.evaluate("window.seen")}
 
 
 def test_capture_shows_the_spin(captured) -> None:
     truth = json.loads(Path(captured["serve"]["capture_dir"] + ".truth.json").read_text())
     assert captured["rps"] == pytest.approx(truth["segments"][0]["spin_rps"], rel=0.03)
+
+
+def test_capture_progress_names_each_stage_and_only_moves_forward(captured) -> None:
+    seen = captured["progress"]
+    texts = [t for t, _ in seen]
+    assert any(t.startswith("Recording — ") and t.endswith(" frames") for t in texts), texts
+    assert any(t.startswith("Finding the ball and markers — ") and t.endswith(" frames")
+               for t in texts), texts
+    assert texts[-1] == "Done", texts
+    for t in texts:  # only frames are counted in frames, the spin in segments
+        assert t.endswith(" frames") == t.startswith(("Recording", "Finding")), t
+        assert not t.startswith("Measuring the spin") or t.endswith(" / 2 segments"), t
+    widths = [float(w.rstrip("%")) for _, w in seen if w]
+    assert widths == sorted(widths) and widths[-1] == 100, seen
 
 
 def test_serve_detail_loads_the_3d_view(coach_page, captured, server) -> None:

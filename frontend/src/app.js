@@ -289,19 +289,35 @@ async function pageCapture() {
   };
 }
 
-const STAGE_WORDS = { starting: "Starting", capture: "Recording", detect: "Finding the ball and markers", done: "Done" };
+// A job's stages as the coach reads them, what each counts, and its share of
+// the progress bar (an import starts at "detect"; the spin stage, which counts
+// the two segments, takes most of a long exposure's time).
+const STAGES = {
+  starting: { words: "Starting", bar: [0, 0] },
+  capture: { words: "Recording", unit: "frames", bar: [0, 0.35] },
+  detect: { words: "Finding the ball and markers", unit: "frames", bar: [0.35, 0.7] },
+  reconstruct: { words: "Rebuilding the 3D flight", bar: [0.7, 0.75] },
+  spin: { words: "Measuring the spin", unit: "segments", bar: [0.75, 1] },
+  done: { words: "Done", bar: [1, 1] },
+};
+
+function jobStage(j) {
+  const st = STAGES[j.stage] ?? { words: j.stage ? j.stage.replaceAll("_", " ") : "Queued", bar: [0, 0] };
+  const running = j.status === "running";
+  const part = st.unit && j.total && running ? ` — ${j.done} / ${j.total} ${st.unit}` : "";
+  const text = { queued: "Waiting for a worker…", done: "Done", failed: "Failed" }[j.status] ?? `${st.words}${part}`;
+  const [lo, hi] = st.bar;
+  const frac = j.status === "done" ? 1 : lo + (hi - lo) * (j.total ? j.done / j.total : 0);
+  return { text: `${text}${j.attempts > 1 ? ` (attempt ${j.attempts})` : ""}`, frac };
+}
 
 function followJob(jobId, stageEl, barEl) {
   return new Promise((resolve) => {
     const es = new EventSource(`/api/jobs/${jobId}/events?token=${encodeURIComponent(state.token)}`);
     const show = (j) => {
-      const words = STAGE_WORDS[j.stage] ?? (j.stage ? j.stage.replaceAll("_", " ") : "Queued");
-      const part = j.total && j.status === "running" ? ` — ${j.done} / ${j.total} frames` : "";
-      const what = { queued: "Waiting for a worker…", done: "Done", failed: "Failed" }[j.status] ?? `${words}${part}`;
-      stageEl.textContent = `${what}${j.attempts > 1 ? ` (attempt ${j.attempts})` : ""}`;
-      const frac = j.total ? j.done / j.total : 0;
-      const base = { capture: 0, detect: 0.5 }[j.stage] ?? (j.status === "done" ? 1 : 0.9);
-      barEl.style.width = `${Math.round(100 * (j.status === "done" ? 1 : base + (j.stage in { capture: 1, detect: 1 } ? 0.5 * frac : 0)))}%`;
+      const { text, frac } = jobStage(j);
+      stageEl.textContent = text;
+      barEl.style.width = `${Math.round(100 * frac)}%`;
     };
     es.addEventListener("progress", (e) => show(JSON.parse(e.data)));
     es.addEventListener("end", (e) => { const j = JSON.parse(e.data); show(j); es.close(); resolve(j); });

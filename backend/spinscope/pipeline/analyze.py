@@ -65,6 +65,8 @@ from .trajectory import (
 )
 
 FloatArray = NDArray[np.float64]
+# progress(stage, done, total): "detect" counts frames, "reconstruct" is 0 of 1,
+# "spin" counts the segments read, "done" is 1 of 1.
 Progress = Callable[[str, int, int], None]
 
 
@@ -317,8 +319,19 @@ def analyze_frames(
             return limb_cache[0]
 
     timing["reconstruct"] = time.perf_counter() - t1
+    # The spin stage counts segments read (they are read side by side, and
+    # on a long exposure each takes most of the analysis's time).
+    segments_read = [0]
+    counting = threading.Lock()
+
+    def segment_read() -> None:
+        with counting:
+            segments_read[0] += 1
+            if progress:
+                progress("spin", segments_read[0], len(arcs))
+
     if progress:
-        progress("spin", 0, 1)
+        progress("spin", 0, len(arcs))
     t2 = time.perf_counter()
     spins: list[tuple[str, SpinResult]] = []
 
@@ -350,8 +363,6 @@ def analyze_frames(
 
     def _spin_from_images(sp: SpinResult, phase: str, arc: SmoothedArc,
                           fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
-        if progress:
-            progress(f"smear {phase}", 0, 1)
         with reading:  # one segment's frames in order: a video then seeks once, not per frame
             views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s,
                                       (offsets_of[phase][0].smooth, offsets_of[phase][1].smooth)
@@ -398,6 +409,7 @@ def analyze_frames(
         if opt.flight_check:
             check_against_flight(sp, *flight_of(phase), opt.flight, phase,
                                  free_fit=free_fits[phase])
+        segment_read()
         return sp, limb_used
 
     # The segments are read side by side: a long exposure's smeared-image fit
