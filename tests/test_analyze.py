@@ -37,6 +37,12 @@ def test_result_follows_the_format(analysed):
     det = res["detections"][len(res["detections"]) // 2]
     assert len(det["left"]["ball"]) == 3
     assert {m["kind"] for m in res["markers"]} <= {"dot", "x"}
+    # The cameras are in sync: the delay estimated is within its uncertainty
+    # of zero, and not compensated.
+    skew = res["trigger_skew_estimate"]
+    assert skew["uncertainty_ms"] >= skew["noise_stderr_ms"] > 0 and skew["frames"] >= 10
+    assert abs(skew["ms"]) < 3 * skew["uncertainty_ms"] and not skew["compensated"]
+    assert res["trigger_skew_ms"] == 0.0
 
 
 def test_spin_and_axis_match_the_truth(analysed):

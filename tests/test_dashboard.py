@@ -127,6 +127,12 @@ def test_serve_detail_loads_the_3d_view(coach_page, captured, server) -> None:
                   json={"serve_ids": [captured["serve"]["id"]]})
     assert r.status_code == 200 and r.json()["clients"] >= 1, r.text  # the frame connected
     shot(page, "serve-detail")
+    res = httpx.get(f"{server.url}/api/serves/{captured['serve']['id']}",
+                    headers=server.h).json()["result"]
+    est = res["trigger_skew_estimate"]  # the simulated rig triggers both cameras at once
+    assert not est["compensated"] and res["trigger_skew_ms"] == 0.0, est
+    assert page.inner_text("[data-testid=skew]") == \
+        f"{est['ms']:.3f} ± {est['uncertainty_ms']:.3f} ms, too small to compensate"
 
 
 def test_history_filter_and_csv_export(coach_page, captured, tmp_path) -> None:

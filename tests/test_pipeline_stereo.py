@@ -129,3 +129,27 @@ def test_fast_frames_found_a_little_off_do_not_fake_a_skew(rig, monkeypatch):
     assert not est.significant and abs(est.skew_s) < 0.1e-3, est
     monkeypatch.setattr(stereo, "DETECTION_PX_PER_SPEED2", 0.0)  # every frame alike
     assert abs(estimate_trigger_skew(rig, points, t).skew_s) > 0.15e-3
+
+
+def test_the_skew_uncertainty_covers_detection_errors_that_drift_along_the_flight(rig):
+    # The right view's centres drift by 0.3 px over a fifth of a second (a blur
+    # or crop bias that changes slowly): neighbouring frames are off alike, so
+    # the residuals' scatter understates how far the estimate is off, and the
+    # block jackknife does not.
+    def errors(drift_px: float) -> np.ndarray:
+        out = []
+        for seed in range(20):
+            frames, t, left, right = _seen(rig, 0.3e-3, noise_px=0.15, seed=seed)
+            phase = np.random.default_rng(100 + seed).uniform(0, 2 * np.pi, 2)
+            right = right + drift_px * np.c_[np.sin(2 * np.pi * t / 0.2 + phase[0]),
+                                             np.cos(2 * np.pi * t / 0.2 + phase[1])]
+            est = estimate_trigger_skew(rig, _ball_points(rig, frames, left, right), t)
+            out.append((abs(est.skew_s - 0.3e-3), est.stderr_s, est.uncertainty_s))
+        return np.array(out)
+
+    err, stderr, unc = errors(0.3).T
+    assert (err > 3 * stderr).sum() >= 8  # the scatter's standard error is optimistic
+    assert (err > 3 * unc).sum() <= 2
+    err, stderr, unc = errors(0.0).T  # independent noise: about the same as the scatter's
+    assert np.all(unc >= stderr) and np.median(unc / stderr) < 1.6
+    assert (err > 3 * unc).sum() == 0

@@ -38,6 +38,14 @@ async function api(path, { method = "GET", body, raw, headers = {} } = {}) {
 
 const esc = (s) => String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
 const fmt = (v, d = 1) => (v === null || v === undefined || Number.isNaN(v) ? "–" : Number(v).toFixed(d));
+// The right camera's trigger delay: as estimated (± how far it may be off),
+// and whether the analysis compensated it.
+function skewText(res) {
+  const e = res.trigger_skew_estimate;
+  if (!e) return `${fmt(res.trigger_skew_ms, 3)} ms`;
+  const pm = e.uncertainty_ms === null ? "" : ` ± ${fmt(e.uncertainty_ms, 3)}`;
+  return `${fmt(e.ms, 3)}${pm} ms, ${e.compensated ? "compensated" : "too small to compensate"}`;
+}
 const when = (t) => new Date(t * 1000).toLocaleString();
 
 // ---------------------------------------------------------------------------
@@ -358,7 +366,7 @@ async function pageServe(id) {
       <dt>ball found, left / right</dt><dd>${fmt(100 * det.ball_left, 0)} % / ${fmt(100 * det.ball_right, 0)} %</dd>
       <dt>markers found, left / right</dt><dd>${fmt(100 * det.marker_left, 0)} % / ${fmt(100 * det.marker_right, 0)} %</dd>
       <dt>frames with the ball</dt><dd>${det.first_frame ?? "–"} – ${det.last_frame ?? "–"}</dd>
-      <dt>trigger skew</dt><dd>${fmt(res.trigger_skew_ms, 3)} ms</dd></dl></div>
+      <dt>trigger skew</dt><dd data-testid="skew">${skewText(res)}</dd></dl></div>
     <div class="panel"><h2>Warnings</h2>${res.warnings.length ? `<ul>${res.warnings.map((w) => `<li>${esc(w)}</li>`).join("")}</ul>` : '<p class="muted">none</p>'}
       <p><a href="#" id="raw-json">result.json (raw numbers)</a></p></div></div>` : ""}`;
   if (res) {

@@ -48,6 +48,7 @@ from .stereo import (
     ImageOffsets,
     Sightings,
     compensate_skew,
+    SkewEstimate,
     estimate_trigger_skew,
     image_offsets,
     marker_sightings,
@@ -168,6 +169,9 @@ class Analysis:
     # where the smoothed centre projects.
     offsets: dict[str, tuple[ImageOffsets, ImageOffsets]] = field(default_factory=dict)
     bounce_spin: BounceSpin | None = None  # what the contact says about the spin
+    # The right camera's trigger delay as estimated (trigger_skew_s is the part
+    # compensated: the estimate where significant, else 0).
+    skew_estimate: SkewEstimate | None = None
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -250,7 +254,7 @@ def analyze_frames(
         skew_s = skew.skew_s
         balls = compensate_skew(rig, balls, times, skew_s)
         warnings.append(f"trigger skew: the right camera exposed {skew_s * 1000:.3f} ms "
-                        f"(± {skew.stderr_s * 1000:.3f}) after the left; compensated")
+                        f"(± {skew.uncertainty_s * 1000:.3f}) after the left; compensated")
     if balls.rejected_reproj:
         n_rej = balls.rejected_reproj
         warnings.append(f"{n_rej} frame{'s' if n_rej != 1 else ''} dropped: ball pair "
@@ -435,7 +439,7 @@ def analyze_frames(
     if progress:
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig, skew_s, times, offsets_of, bounce_spin)
+                    timing, det.name, rig, skew_s, times, offsets_of, bounce_spin, skew)
 
 
 def _rig_offset_warnings(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> list[str]:

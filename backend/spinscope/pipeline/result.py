@@ -218,8 +218,21 @@ def build_result(a: Analysis) -> dict[str, Any]:
                                           strict=True)],
         "timing_s": {k: round(v, 3) for k, v in a.timing_s.items()},
         "trigger_skew_ms": round(a.trigger_skew_s * 1000, 4),
+        "trigger_skew_estimate": _skew_estimate(a),
         "flags": sorted(set(flags_all)),
     }
+
+
+def _skew_estimate(a: Analysis) -> dict[str, Any] | None:
+    """The right camera's trigger delay as estimated, whether or not it was
+    compensated (``trigger_skew_ms`` is the delay compensated)."""
+    e = a.skew_estimate
+    if e is None or not e.used or not math.isfinite(e.stderr_s):
+        return None
+    spread = round(e.uncertainty_s * 1000, 4) if math.isfinite(e.uncertainty_s) else None
+    return {"ms": round(e.skew_s * 1000, 4), "uncertainty_ms": spread,
+            "noise_stderr_ms": round(e.stderr_s * 1000, 4), "frames": e.used,
+            "compensated": a.trigger_skew_s != 0.0}
 
 
 def _spin_change(b: BounceSpin) -> dict[str, Any]:

@@ -176,16 +176,45 @@ def detection_sigma_px(speed_px_per_frame: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True)
 class SkewEstimate:
-    """Right-camera trigger delay (s) estimated from the epipolar residuals."""
+    """Right-camera trigger delay (s) estimated from the epipolar residuals.
+
+    ``stderr_s`` is the least-squares standard error from the residuals'
+    scatter: it says whether the delay stands out from the frames' noise.
+    ``uncertainty_s`` is how far the estimate itself may be off: the spread of
+    the estimates with each eighth of the track left out in turn (a block
+    jackknife, never below ``stderr_s``). Detection errors that drift along
+    the flight, and a rig.json error the affine term does not absorb, are
+    alike in neighbouring frames; the scatter misses them, the blocks do not.
+    """
 
     skew_s: float
     stderr_s: float
     used: int
+    uncertainty_s: float = math.inf
 
     @property
     def significant(self) -> bool:
         # Detector biases fake ~0.1 ms; a smaller real skew moves points < 1.5 mm.
         return self.used >= 10 and abs(self.skew_s) > max(4 * self.stderr_s, 1.2e-4)
+
+
+SKEW_BLOCKS = 8
+
+
+def block_jackknife_se(A: FloatArray, b: FloatArray, blocks: int = SKEW_BLOCKS) -> float:
+    """Standard error of the first least-squares coefficient of ``A x = b``
+    from leaving out each of ``blocks`` consecutive runs of rows in turn."""
+    n = len(b)
+    if n < 2 * blocks:
+        return math.inf
+    edges = np.linspace(0, n, blocks + 1).round().astype(int)
+    keep = np.ones(n, bool)
+    est = np.empty(blocks)
+    for k in range(blocks):
+        keep[:] = True
+        keep[edges[k]:edges[k + 1]] = False
+        est[k] = np.linalg.lstsq(A[keep], b[keep], rcond=None)[0][0]
+    return float(np.sqrt((blocks - 1) / blocks * np.sum((est - est.mean()) ** 2)))
 
 
 def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> SkewEstimate:
@@ -244,7 +273,9 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     r = A[sel] @ coef - b[sel]
     sigma = float(np.sqrt(np.sum(r**2) / max(int(sel.sum()) - A.shape[1], 1)))
     stderr = sigma * float(np.sqrt(np.linalg.pinv(A[sel].T @ A[sel])[0, 0]))
-    return SkewEstimate(float(coef[0]), stderr, int(sel.sum()))
+    # The rows are in frame order, so the blocks are stretches of the flight.
+    spread = block_jackknife_se(A[sel], b[sel])
+    return SkewEstimate(float(coef[0]), stderr, int(sel.sum()), max(spread, stderr))
 
 
 def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: float) -> BallPoints:

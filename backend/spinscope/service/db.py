@@ -121,6 +121,11 @@ MIGRATIONS: list[str] = [
     """
     ALTER TABLE segments ADD COLUMN method TEXT NOT NULL DEFAULT 'markers';
     """,
+    # 3 — the trigger delay as estimated, with its uncertainty (result.json's
+    # trigger_skew_estimate; null for results stored before)
+    """
+    ALTER TABLE results ADD COLUMN trigger_skew_json TEXT;
+    """,
 ]
 
 

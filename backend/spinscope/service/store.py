@@ -149,11 +149,13 @@ def store_result(conn: sqlite3.Connection, serve_id: int, result: dict[str, Any]
     conn.execute("DELETE FROM results WHERE serve_id = ?", (serve_id,))
     conn.execute(
         "INSERT INTO results (serve_id, result_path, fps, frames, bounce_json, detection_json, "
-        "warnings_json, trigger_skew_ms, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        "warnings_json, trigger_skew_ms, trigger_skew_json, created_at) "
+        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
         (serve_id, str(result_path), result.get("fps"), result.get("frames"),
          json.dumps(result.get("bounce")), json.dumps(result.get("detection", {})),
          json.dumps(result.get("warnings", [])),
-         skew if isinstance(skew, (int, float)) and math.isfinite(skew) else None, now()))
+         skew if isinstance(skew, (int, float)) and math.isfinite(skew) else None,
+         json.dumps(result.get("trigger_skew_estimate")), now()))
     for row in segment_rows(result):
         cols = ["serve_id", *row]
         conn.execute(f"INSERT INTO segments ({', '.join(cols)}) VALUES "
@@ -170,7 +172,9 @@ def result_summary(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any] | 
         "bounce": json.loads(r["bounce_json"]) if r["bounce_json"] else None,
         "detection": json.loads(r["detection_json"]),
         "warnings": json.loads(r["warnings_json"]),
-        "trigger_skew_ms": r["trigger_skew_ms"], "fps": r["fps"], "frames": r["frames"],
+        "trigger_skew_ms": r["trigger_skew_ms"],
+        "trigger_skew_estimate": json.loads(r["trigger_skew_json"] or "null"),
+        "fps": r["fps"], "frames": r["frames"],
         "segments": {},
     }
     for s in segs:
