@@ -7,7 +7,8 @@ Simulates a fixed, seeded set of serves, runs the pipeline on each capture
 folder (the same code path as `spinscope analyze`) and prints, per segment, the
 true and measured rate, the rate error, the signed-axis error (a flipped axis is
 180°), the bounce frame error, the mean 3D centre error and the detection rates;
-then the median and p90 of the rate and axis errors, the fraction of segments
+then the median and p90 of the rate and axis errors over every segment reported
+(flagged or not) and over the confident ones alone, the fraction of segments
 measured and the number of confident wrong answers.
 
 Every case also varies what a real hall varies — drag and Magnus constants,
@@ -245,6 +246,13 @@ def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
           f"(targets {targets['rate_med']} / {targets['rate_p90']})")
     print(f"axis error °:  median {q(axis, 50):.2f}  p90 {q(axis, 90):.2f}   "
           f"(targets {targets['axis_med']} / {targets['axis_p90']})")
+    sure = [r for r in rows if r["rps"] is not None and r["confident"]]
+    if sure:  # the same errors over the readings given without a flag
+        s_rate = np.array([r["rate_err_pct"] for r in sure])
+        s_axis = np.array([r["axis_err_deg"] for r in sure])
+        print(f"  over the {len(sure)} confident: rate median {q(s_rate, 50):.3f} "
+              f"p90 {q(s_rate, 90):.3f} worst {s_rate.max():.3f}; axis median "
+              f"{q(s_axis, 50):.2f} p90 {q(s_axis, 90):.2f} worst {s_axis.max():.2f}")
     print(f"measured confidently: {measured:.0%} of {len(rows)} segments "
           f"(reported at all: {reported:.0%}); confident wrong answers: {len(wrong)}")
     print(f"centre error mm: mean over cases {np.mean(centre):.2f}, worst {np.max(centre):.2f}")
