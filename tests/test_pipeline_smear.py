@@ -22,6 +22,7 @@ from spinscope.pipeline.smear import (
     _coverage_jacobian_per_view,
     _coverage_per_view,
     _solve_darkness,
+    _tanh_edge,
     _with_mirror,
     coarse_search,
     darkening,
@@ -380,3 +381,9 @@ def test_the_images_rule_out_another_reading_but_not_their_own(rig):
         <= 4.01
     assert images_rule_out(views, own, tilted) is True
     assert fit_near(views, np.zeros(3)) is None
+
+
+def test_the_marker_edge_skips_only_where_tanh_is_minus_one_to_the_last_bit(rng):
+    u = rng.uniform(-400.0, 2.0, (7, 1001))
+    u.flat[::5] = rng.uniform(-25.0, 25.0, u.flat[::5].shape)  # around the cut, both sides
+    assert np.array_equal(_tanh_edge(u), np.tanh(u))

@@ -362,10 +362,25 @@ def _coverage_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
     return cd, cx
 
 
+# tanh(u) is -1 to the last bit for u below -19.1; most of the sphere lies
+# there, away from the markers, and is not computed (the same numbers, about
+# a ninth of the tanh calls).
+_TANH_SATURATED = 20.0
+
+
+def _tanh_edge(u: FloatArray) -> FloatArray:
+    """``np.tanh(u)`` to the last bit, computed only where it is not -1."""
+    th = np.full_like(u, -1.0)
+    near = u > -_TANH_SATURATED
+    th[near] = np.tanh(u[near])
+    return th
+
+
 def _marker_cover(z: FloatArray, cos_rho: float, width: float) -> tuple[FloatArray, FloatArray]:
     """How much the dot, and the X opposite it, cover surface points whose
     normals make cosines ``z`` with the dot: 1 inside, 0 outside, a soft edge."""
-    return 0.5 * (1 + np.tanh((z - cos_rho) / width)), 0.5 * (1 + np.tanh((-z - cos_rho) / width))
+    return (0.5 * (1 + _tanh_edge((z - cos_rho) / width)),
+            0.5 * (1 + _tanh_edge((-z - cos_rho) / width)))
 
 
 def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
@@ -397,7 +412,7 @@ def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: Floa
         mv_flat = mv.transpose(0, 2, 1).reshape(-1, 5)  # (J·3, 5)
         for sign, cov, jac in ((1.0, out[0], out[2]), (-1.0, out[1], out[3])):
             u = (sign * z - cos_rho) / width
-            th = np.tanh(u)
+            th = _tanh_edge(u)
             slope = 0.5 * (1 - th * th)  # dσ/du
             cov.append((0.5 * (1 + th)).mean(0))
             # Σ_j σ'(u_jp) n_jp · move_jq, as one matrix product.
