@@ -130,6 +130,22 @@ def test_rig_of_another_camera(serve, tmp_path, capsys):
     _fails_cleanly(capsys, ["analyze", str(cap)], "image_size is 1280×720")
 
 
+def test_a_frame_of_another_size_mid_capture(serve, tmp_path, capsys):
+    import cv2
+
+    cap = _copy(serve, tmp_path)
+    cv2.imwrite(str(cap / "right" / "000040.png"), np.zeros((270, 360, 3), np.uint8))
+    _fails_cleanly(capsys, ["analyze", str(cap)],
+                   "frame 40 (right) is 360×270, but rig.json image_size is 1440×1080")
+    assert not (cap / "result.json").exists()
+
+
+def test_a_capture_too_short_for_a_flight(tmp_path, capsys):
+    cap = tmp_path / "short"
+    simulate_capture(cap, SimConfig(frames=2, seed=1), workers=1)
+    _fails_cleanly(capsys, ["analyze", str(cap)], "the capture has 2 frames")
+
+
 @pytest.mark.parametrize("exposure", [0.0, 0.01, "1 ms", True])
 def test_impossible_exposure_is_named(serve, tmp_path, capsys, exposure):
     cap = _copy(serve, tmp_path)

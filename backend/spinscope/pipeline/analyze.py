@@ -66,6 +66,9 @@ from .trajectory import (
 )
 
 FloatArray = NDArray[np.float64]
+# Frames with the ball in both views that a flight is rebuilt from, at least.
+MIN_BALL_FRAMES = 8
+
 # progress(stage, done, total): "detect" counts frames, "reconstruct" is 0 of 1,
 # "spin" counts the segments read, "done" is 1 of 1.
 Progress = Callable[[str, int, int], None]
@@ -177,22 +180,38 @@ class Analysis:
         return build_result(self)
 
 
+def _checked(i: int, pair: tuple[NDArray[Any], NDArray[Any]],
+             image_size: tuple[int, int]) -> tuple[NDArray[Any], NDArray[Any]]:
+    """The frame pair, if both images are the rig's size."""
+    for view, img in zip(("left", "right"), pair, strict=True):
+        if (img.shape[1], img.shape[0]) != image_size:
+            raise AnalysisError(
+                f"frame {i} ({view}) is {img.shape[1]}×{img.shape[0]}, but rig.json "
+                f"image_size is {image_size[0]}×{image_size[1]}: every frame of a capture "
+                f"must come from the same cameras at the same resolution")
+    return pair
+
+
 def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
-                progress: Progress | None) -> FrameDetections:
+                progress: Progress | None, image_size: tuple[int, int]) -> FrameDetections:
     n = len(pairs)
+
+    def read(i: int) -> tuple[NDArray[Any], NDArray[Any]]:
+        return _checked(i, pairs.read(i), image_size)
+
     idx = np.unique(np.linspace(0, n - 1, min(n, n_samples)).round().astype(int))
-    samples = [pairs.read(int(i)) for i in idx]
+    samples = [read(int(i)) for i in idx]
     detector.prepare([s[0] for s in samples], [s[1] for s in samples])
     left: list[ViewDetection] = []
     right: list[ViewDetection] = []
     # Decode a few frames ahead on other threads (PNG decoding releases the GIL).
     ahead = 4
     with ThreadPoolExecutor(max_workers=2) as pool:
-        pending = deque(pool.submit(pairs.read, i) for i in range(min(n, ahead)))
+        pending = deque(pool.submit(read, i) for i in range(min(n, ahead)))
         for i in range(n):
             li, ri = pending.popleft().result()
             if i + ahead < n:
-                pending.append(pool.submit(pairs.read, i + ahead))
+                pending.append(pool.submit(read, i + ahead))
             dl, dr = detector.detect(i, li, ri)
             left.append(dl)
             right.append(dr)
@@ -225,25 +244,30 @@ def analyze_frames(
     times = np.arange(n) / fps if frame_times is None else np.asarray(frame_times, float)
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
+    if n < MIN_BALL_FRAMES:
+        raise AnalysisError(
+            f"the capture has {n} frame{'' if n == 1 else 's'}; rebuilding a flight needs the "
+            f"ball in both views in ≥ {MIN_BALL_FRAMES}: record the whole serve")
     first = pairs.read(0)[0]
-    if (first.shape[1], first.shape[0]) != tuple(rig.image_size):
+    size = (int(rig.image_size[0]), int(rig.image_size[1]))
+    if (first.shape[1], first.shape[0]) != size:
         raise AnalysisError(
             f"frames are {first.shape[1]}×{first.shape[0]} but rig.json image_size is "
             f"{rig.image_size[0]}×{rig.image_size[1]}: the rig does not belong to these cameras")
-    dets = _detect_all(pairs, det, opt.background_samples, progress)
+    dets = _detect_all(pairs, det, opt.background_samples, progress, size)
     timing["detect"] = time.perf_counter() - t0
     if progress:
         progress("reconstruct", 0, 1)
     t1 = time.perf_counter()
     warnings = rig_warnings(rig)
     balls = triangulate_balls(rig, dets, max_reproj_px=opt.max_reproj_px)
-    if len(balls.frames) < 8:
+    if len(balls.frames) < MIN_BALL_FRAMES:
         seen_l = sum(d.ball is not None for d in dets.left)
         seen_r = sum(d.ball is not None for d in dets.right)
         raise AnalysisError(
             f"the ball was found in both views in only {len(balls.frames)} frames (left "
-            f"{seen_l}, right {seen_r} of {n}); need ≥ 8 to rebuild a flight. Check that the "
-            f"cameras see the serve and that rig.json belongs to this rig.")
+            f"{seen_l}, right {seen_r} of {n}); need ≥ {MIN_BALL_FRAMES} to rebuild a flight. "
+            f"Check that the cameras see the serve and that rig.json belongs to this rig.")
     # The ball's own points: no KNN outliers, one run a ball could fly through.
     t_all = times[balls.frames]
     track = ~knn_outliers(balls.xyz_world)
