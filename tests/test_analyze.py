@@ -109,6 +109,30 @@ def _fails_cleanly(capsys, args, expect):
     return err
 
 
+def test_dropped_frames_and_a_camera_clock_not_at_zero(serve, analysed, tmp_path):
+    # Two frame pairs lost in transfer (their timestamps with them), and
+    # timestamps from a camera clock that started long before the serve.
+    res_all, _ = analysed
+    cap = _copy(serve, tmp_path)
+    b = res_all["bounce"]["frame"]
+    drop = {b - 20, b - 19}
+    meta = json.loads((cap / "capture.json").read_text())
+    for view in ("left", "right"):
+        for i in drop:
+            (cap / view / f"{i:06d}.png").unlink()
+        meta["timestamps"][view] = [1000.0 + t for i, t in enumerate(meta["timestamps"][view])
+                                    if i not in drop]
+    meta["frame_count"] -= len(drop)
+    (cap / "capture.json").write_text(json.dumps(meta))
+    out = tmp_path / "result.json"
+    assert main(["analyze", str(cap), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["bounce"]["frame"] == b - 2  # an index into the frames there are
+    assert res["bounce"]["t"] == pytest.approx(1000.0 + res_all["bounce"]["t"], abs=1e-3)
+    for got, full in zip(res["segments"], res_all["segments"], strict=True):
+        assert got["spin_rps"] == pytest.approx(full["spin_rps"], rel=0.005)
+
+
 def test_missing_frame(serve, tmp_path, capsys):
     cap = _copy(serve, tmp_path)
     (cap / "left" / "000050.png").unlink()

@@ -190,7 +190,9 @@ def build_result(a: Analysis) -> dict[str, Any]:
                              "markers_used": 0, "residual_deg": None, "flags": ["few_markers"]})
     bounce: dict[str, Any] | None = None
     if a.bounce is not None:
-        bounce = {"frame": round(a.bounce.t * a.fps), "t": _r(a.bounce.t, 6),
+        # The frame exposed nearest the contact (by the capture's own frame
+        # times: frames may be dropped, and a camera's clock need not start at 0).
+        bounce = {"frame": int(np.argmin(np.abs(a.times - a.bounce.t))), "t": _r(a.bounce.t, 6),
                   "xyz": _vec(a.bounce.xyz_world, 4)}
         if a.bounce_spin is not None:  # beyond FORMATS.md
             bounce["spin_change"] = _spin_change(a.bounce_spin)
