@@ -133,6 +133,18 @@ def test_dropped_frames_and_a_camera_clock_not_at_zero(serve, analysed, tmp_path
         assert got["spin_rps"] == pytest.approx(full["spin_rps"], rel=0.005)
 
 
+def test_streams_whose_timestamps_fall_out_of_step(serve, tmp_path, capsys):
+    # The right camera dropped its frame 41: from there its frame i is the
+    # left's i + 1 (a constant offset between the two clocks is fine).
+    cap = _copy(serve, tmp_path)
+    meta = json.loads((cap / "capture.json").read_text())
+    dt = 1 / meta["fps"]
+    meta["timestamps"]["right"] = [5.0 + t + (dt if i >= 41 else 0.0)
+                                   for i, t in enumerate(meta["timestamps"]["left"])]
+    (cap / "capture.json").write_text(json.dumps(meta))
+    _fails_cleanly(capsys, ["analyze", str(cap)], "out of step at frame 41")
+
+
 def test_missing_frame(serve, tmp_path, capsys):
     cap = _copy(serve, tmp_path)
     (cap / "left" / "000050.png").unlink()

@@ -83,6 +83,23 @@ class CaptureMeta:
         return out
 
 
+def _check_in_step(left: NDArray[np.float64], right: NDArray[np.float64]) -> None:
+    """Frame i of both streams shows one instant (FORMATS.md), so the two
+    cameras' frame intervals agree, wherever each one's clock started."""
+    dl, dr = np.diff(left), np.diff(right)
+    if not len(dl):
+        return
+    off = np.flatnonzero(np.abs(dl - dr) > 0.25 * float(np.median(dl)))
+    if len(off):
+        i = int(off[0])
+        raise CaptureError(
+            f"capture.json: the timestamps put the streams out of step at frame {i + 1}: from "
+            f"frame {i} the left camera's next frame came {dl[i] * 1000:.2f} ms later, the "
+            f"right's {dr[i] * 1000:.2f} ms (one camera dropped or repeated a frame, so frame "
+            f"{i + 1} of the two no longer shows one instant); record again, or remove the "
+            f"unpaired frame, and its timestamp, from the stream that has it")
+
+
 def parse_capture_meta(obj: Any) -> CaptureMeta:
     """Validate a parsed ``capture.json`` object."""
     if not isinstance(obj, Mapping):
@@ -107,7 +124,10 @@ def parse_capture_meta(obj: Any) -> CaptureMeta:
     if obj.get("timestamps") is not None:
         ts = {}
         for view, arr in obj["timestamps"].items():
-            a = np.asarray(arr, dtype=float)
+            try:
+                a = np.asarray(arr, dtype=float)
+            except (TypeError, ValueError):
+                a = np.full(0, math.nan)
             if a.ndim != 1 or not np.all(np.isfinite(a)):
                 raise CaptureError(f"capture.json: timestamps.{view} must be a list of seconds")
             if len(a) != count:
@@ -116,6 +136,8 @@ def parse_capture_meta(obj: Any) -> CaptureMeta:
             if np.any(np.diff(a) <= 0):
                 raise CaptureError(f"capture.json: timestamps.{view} must increase")
             ts[view] = a
+        if "left" in ts and "right" in ts:
+            _check_in_step(ts["left"], ts["right"])
     serve = None
     if isinstance(obj.get("serve"), Mapping):
         s = obj["serve"]
