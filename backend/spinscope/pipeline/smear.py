@@ -183,10 +183,12 @@ class BallViews:
             for j, values in enumerate(models):
                 dense[rows, cols + j * p] = np.concatenate([values[k] for k in ks])
             filt = reference_filter(dense, self.frames[ks], self.half_window)
-            cuts = np.cumsum([len(self.grid_idx[k]) for k in ks])[:-1]
+            ends = np.cumsum([len(self.grid_idx[k]) for k in ks]).tolist()
             for j, out in enumerate(outs):
-                for k, part in zip(ks, np.split(filt[rows, cols + j * p], cuts), strict=True):
-                    out[k] = part
+                flat = filt[rows, cols + j * p]
+                # Sliced, not np.split: that costs ~1 ms per hundred pieces.
+                for k, a, b in zip(ks, [0, *ends[:-1]], ends, strict=True):
+                    out[k] = flat[a:b]
         return tuple(outs)
 
 
@@ -357,9 +359,16 @@ def _coverage_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
     cd, cx = [], []
     for n, d in zip(views.normals, dots, strict=True):
         on_dot, on_x = _marker_cover((n @ d[:, :, None])[..., 0], cos_rho, width)
-        cd.append(on_dot.mean(0))
-        cx.append(on_x.mean(0))
+        cd.append(_mean0(on_dot))
+        cx.append(_mean0(on_x))
     return cd, cx
+
+
+def _mean0(x: FloatArray) -> FloatArray:
+    """``x.mean(0)``, the same sum and division, without ``np.mean``'s own
+    overhead (about 15 µs, on the hundreds of thousands of small arrays of a
+    long exposure's fit)."""
+    return np.asarray(x.sum(0) / len(x))
 
 
 # tanh(u) is -1 to the last bit for u below -19.1; most of the sphere lies
@@ -414,12 +423,12 @@ def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: Floa
             u = (sign * z - cos_rho) / width
             th = _tanh_edge(u)
             slope = 0.5 * (1 - th * th)  # dσ/du
-            cov.append((0.5 * (1 + th)).mean(0))
+            cov.append(_mean0(0.5 * (1 + th)))
             # Σ_j σ'(u_jp) n_jp · move_jq, as one matrix product.
             weighted = (slope[:, :, None] * n).transpose(1, 0, 2).reshape(p, -1)
             jac.append(np.concatenate([
                 (weighted @ mv_flat) * (sign / width / len(z)),
-                (slope * (sin_rho - u * _EDGE * cos_rho)).mean(0)[:, None] / width], 1))
+                _mean0(slope * (sin_rho - u * _EDGE * cos_rho))[:, None] / width], 1))
     return out
 
 
