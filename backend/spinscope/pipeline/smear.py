@@ -371,9 +371,9 @@ def _mean0(x: FloatArray) -> FloatArray:
     return np.asarray(x.sum(0) / len(x))
 
 
-# tanh(u) is -1 to the last bit for u below -19.1; most of the sphere lies
-# there, away from the markers, and is not computed (the same numbers, about
-# a ninth of the tanh calls).
+# tanh(u) is -1 to the last bit for u below -19.1. Most of the sphere lies
+# there, away from the markers, and is not computed: the same numbers, from
+# about a ninth of the samples.
 _TANH_SATURATED = 20.0
 
 
