@@ -16,6 +16,7 @@ from spinscope.pipeline.stereo import (
     estimate_trigger_skew,
     image_offsets,
     marker_sightings,
+    triangulate_balls,
 )
 from spinscope.rig import Rig, project, triangulate
 
@@ -153,3 +154,30 @@ def test_the_skew_uncertainty_covers_detection_errors_that_drift_along_the_fligh
     err, stderr, unc = errors(0.0).T  # independent noise: about the same as the scatter's
     assert np.all(unc >= stderr) and np.median(unc / stderr) < 1.6
     assert (err > 3 * unc).sum() == 0
+
+
+def test_pairs_over_the_gate_that_follow_the_rig_errors_trend_are_kept(rig):
+    # The right view's ball sits a growing 2.0 -> 4.5 px off its epipolar line
+    # (a rig.json a little off, smoothly across the image), and in one frame
+    # the only right candidate is a blob 8 px off it: the trend's frames are
+    # kept past the 3 px gate, the blob's is not.
+    frames, t, left, right = _seen(rig, 0.0, noise_px=0.05)
+    depth = np.linalg.norm(_bouncing_track(t) - rig.camera_center_world("left"), axis=1)
+    radius = rig.left.K[0, 0] * rig.ball_radius_m / depth
+    normal = np.array([0.0, 1.0])  # across the epipolar lines of this rig (side by side)
+    drift = np.linspace(2.0, 4.5, len(frames))
+    right_off = right + 2 * drift[:, None] * normal  # the pair's mean error: half of it
+    right_off[50] = right[50] + 2 * 8.0 * normal
+
+    def dets(px):
+        return [ViewDetection(BallDetection(float(u), float(v), float(r)))
+                for (u, v), r in zip(px, radius, strict=True)]
+
+    balls = triangulate_balls(rig, FrameDetections(dets(left), dets(right_off)))
+    assert 50 not in balls.frames and balls.rejected_reproj == 1
+    assert len(balls.frames) == len(frames) - 1
+    over = balls.reproj_px > 3.0
+    assert over.sum() == balls.kept_over_gate > 20
+    # With the rig right, nothing is over the gate and nothing changes.
+    clean = triangulate_balls(rig, FrameDetections(dets(left), dets(right)))
+    assert clean.kept_over_gate == 0 and clean.rejected_reproj == 0

@@ -279,6 +279,13 @@ def analyze_frames(
         balls = compensate_skew(rig, balls, times, skew_s)
         warnings.append(f"trigger skew: the right camera exposed {skew_s * 1000:.3f} ms "
                         f"(± {skew.uncertainty_s * 1000:.3f}) after the left; compensated")
+    if balls.kept_over_gate:
+        n_kept = balls.kept_over_gate
+        worst = float(balls.reproj_px.max())
+        warnings.append(f"{n_kept} frame{'s' if n_kept != 1 else ''} kept although the ball "
+                        f"pair reprojects above {opt.max_reproj_px} px (up to {worst:.1f} px): "
+                        f"in line with the error's smooth trend along the flight, which a "
+                        f"rig.json a little off gives")
     if balls.rejected_reproj:
         n_rej = balls.rejected_reproj
         warnings.append(f"{n_rej} frame{'s' if n_rej != 1 else ''} dropped: ball pair "

@@ -43,6 +43,9 @@ class BallPoints:
     cov_world: FloatArray
     px: FloatArray
     rejected_reproj: int
+    # Frames kept although their pair reprojects above the gate, because the
+    # error follows its smooth trend along the flight (a rig.json a little off).
+    kept_over_gate: int = 0
 
     def __post_init__(self) -> None:
         n = len(self.frames)
@@ -50,7 +53,8 @@ class BallPoints:
 
     def subset(self, mask: NDArray[np.bool_]) -> BallPoints:
         return BallPoints(self.frames[mask], self.xyz_world[mask], self.reproj_px[mask],
-                          self.cov_world[mask], self.px[mask], self.rejected_reproj)
+                          self.cov_world[mask], self.px[mask], self.rejected_reproj,
+                          self.kept_over_gate)
 
 
 def _candidates(d: ViewDetection) -> list[tuple[float, float, float]]:
@@ -77,20 +81,37 @@ def triangulation_covariance(rig: Rig, px_left: FloatArray, px_right: FloatArray
     return np.asarray(J @ np.transpose(J, (0, 2, 1)))
 
 
+# A frame whose every ball pair reprojects above the gate is kept where its
+# best pair lies within this much (px) of the median best pair of the frames
+# around it (TREND_FRAMES each side, at least TREND_MIN_FRAMES of them), and
+# that median is within TREND_MAX_GATES gates: a rig.json a little off adds an
+# error of its own that grows smoothly along the flight (2.4 to 4.2 px on one
+# benchmark serve), while a mismatched pair stands out from its neighbours.
+TREND_SLACK_PX = 1.5
+TREND_FRAMES = 7
+TREND_MIN_FRAMES = 4
+TREND_MAX_GATES = 3.0
+
+Pair = tuple[float, FloatArray, tuple[float, ...], tuple[float, ...]]
+
+
 def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.0,
                       size_tolerance: float = 0.45, gate_m: float = 0.25) -> BallPoints:
     """Choose and triangulate the ball in every frame seen by both views.
 
     Every left × right candidate pair that reprojects within ``max_reproj_px``
-    and implies a ball of the right size is kept; first the pair with the
-    smallest reprojection error wins, then each frame re-chooses the pair
-    nearest to the median of its neighbours' choices (within ``gate_m``), so a
-    background blob that happens to pair up well cannot replace the ball.
+    and implies a ball of the right size is kept (and, in a frame where none
+    does, those in line with the smooth trend of the error along the flight:
+    see :data:`TREND_SLACK_PX`); first the pair with the smallest reprojection
+    error wins, then each frame re-chooses the pair nearest to the median of
+    its neighbours' choices (within ``gate_m``), so a background blob that
+    happens to pair up well cannot replace the ball.
     """
     fl = rig.left.K[0, 0]
     cam_l = rig.camera_center_world("left")
-    options: dict[int, list[tuple[float, FloatArray, tuple[float, ...], tuple[float, ...]]]] = {}
-    rejected = 0
+    options: dict[int, list[Pair]] = {}
+    over_gate: dict[int, list[Pair]] = {}  # frames whose right-sized pairs all miss the gate
+    best_err: dict[int, float] = {}
     for i, (dl, dr) in enumerate(zip(dets.left, dets.right, strict=True)):
         cl, cr = _candidates(dl), _candidates(dr)
         if not cl or not cr:
@@ -101,13 +122,17 @@ def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.
         tri = triangulate(rig, L, R)
         depth = np.linalg.norm(tri.points_world - cam_l, axis=1)
         size_ok = np.abs(radii * depth / fl / rig.ball_radius_m - 1) < size_tolerance
-        ok = (tri.error_px < max_reproj_px) & size_ok
-        if not ok.any():
-            rejected += int(size_ok.any())
+        if not size_ok.any():
             continue
-        options[i] = sorted(
+        best_err[i] = float(tri.error_px[size_ok].min())
+        ok = (tri.error_px < max_reproj_px) & size_ok
+        pairs: list[Pair] = sorted(
             ((float(tri.error_px[k]), tri.points_world[k], cl[k // len(cr)], cr[k % len(cr)])
-             for k in np.nonzero(ok)[0]), key=lambda o: o[0])
+             for k in np.nonzero(ok if ok.any() else size_ok)[0]), key=lambda o: o[0])
+        (options if ok.any() else over_gate)[i] = pairs
+    kept = _in_line_with_trend(best_err, over_gate, max_reproj_px)
+    options.update(kept)
+    rejected = len(over_gate) - len(kept)
     if not options:
         return BallPoints(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0),
                           np.zeros((0, 3, 3)), np.zeros((0, 2, 3)), rejected)
@@ -133,7 +158,29 @@ def triangulate_balls(rig: Rig, dets: FrameDetections, max_reproj_px: float = 3.
     px = np.array([[o[2], o[3]] for o in chosen], dtype=float)
     cov = triangulation_covariance(rig, px[:, 0, :2], px[:, 1, :2])
     return BallPoints(np.array(frames), np.array([o[1] for o in chosen]),
-                      np.array([o[0] for o in chosen]), cov, px, rejected)
+                      np.array([o[0] for o in chosen]), cov, px, rejected, len(kept))
+
+
+def _in_line_with_trend(best_err: dict[int, float], over_gate: dict[int, list[Pair]],
+                        max_reproj_px: float) -> dict[int, list[Pair]]:
+    """The frames over the gate whose best pair follows the error's trend,
+    each with its pairs within :data:`TREND_SLACK_PX` of that trend."""
+    kept: dict[int, list[Pair]] = {}
+    if not over_gate:
+        return kept
+    frames = np.array(sorted(best_err))
+    errs = np.array([best_err[int(f)] for f in frames])
+    for i, pairs in over_gate.items():
+        near = (np.abs(frames - i) <= TREND_FRAMES) & (frames != i)
+        if near.sum() < TREND_MIN_FRAMES:
+            continue
+        trend = float(np.median(errs[near]))
+        if trend > TREND_MAX_GATES * max_reproj_px:
+            continue
+        within = [o for o in pairs if o[0] <= trend + TREND_SLACK_PX]
+        if within:
+            kept[i] = within
+    return kept
 
 
 def _skew(m: FloatArray) -> FloatArray:
@@ -287,7 +334,7 @@ def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: floa
     tri = triangulate(rig, px[:, 0, :2], px[:, 1, :2])
     cov = triangulation_covariance(rig, px[:, 0, :2], px[:, 1, :2])
     return BallPoints(balls.frames, tri.points_world, tri.error_px, cov, px,
-                      balls.rejected_reproj)
+                      balls.rejected_reproj, balls.kept_over_gate)
 
 
 @dataclass(frozen=True)
