@@ -182,13 +182,19 @@ class Analysis:
 
 def _checked(i: int, pair: tuple[NDArray[Any], NDArray[Any]],
              image_size: tuple[int, int]) -> tuple[NDArray[Any], NDArray[Any]]:
-    """The frame pair, if both images are the rig's size."""
+    """The frame pair, if both images are the rig's size (frame 0 that is not
+    says the rig belongs to other cameras; a later one, an odd frame)."""
     for view, img in zip(("left", "right"), pair, strict=True):
-        if (img.shape[1], img.shape[0]) != image_size:
-            raise AnalysisError(
-                f"frame {i} ({view}) is {img.shape[1]}×{img.shape[0]}, but rig.json "
-                f"image_size is {image_size[0]}×{image_size[1]}: every frame of a capture "
-                f"must come from the same cameras at the same resolution")
+        seen = (img.shape[1], img.shape[0])
+        if seen == image_size:
+            continue
+        rig_size = f"rig.json image_size is {image_size[0]}×{image_size[1]}"
+        if i == 0:
+            raise AnalysisError(f"frames are {seen[0]}×{seen[1]} but {rig_size}: the rig "
+                                f"does not belong to these cameras")
+        raise AnalysisError(f"frame {i} ({view}) is {seen[0]}×{seen[1]}, but {rig_size}: every "
+                            f"frame of a capture must come from the same cameras at the same "
+                            f"resolution")
     return pair
 
 
@@ -199,6 +205,7 @@ def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
     def read(i: int) -> tuple[NDArray[Any], NDArray[Any]]:
         return _checked(i, pairs.read(i), image_size)
 
+    # Frame 0 first: a rig of other cameras is named as that, not as one odd frame.
     idx = np.unique(np.linspace(0, n - 1, min(n, n_samples)).round().astype(int))
     samples = [read(int(i)) for i in idx]
     detector.prepare([s[0] for s in samples], [s[1] for s in samples])
@@ -248,12 +255,8 @@ def analyze_frames(
         raise AnalysisError(
             f"the capture has {n} frame{'' if n == 1 else 's'}; rebuilding a flight needs the "
             f"ball in both views in ≥ {MIN_BALL_FRAMES}: record the whole serve")
-    first = pairs.read(0)[0]
+    # Every frame is checked against the rig's image size as it is read.
     size = (int(rig.image_size[0]), int(rig.image_size[1]))
-    if (first.shape[1], first.shape[0]) != size:
-        raise AnalysisError(
-            f"frames are {first.shape[1]}×{first.shape[0]} but rig.json image_size is "
-            f"{rig.image_size[0]}×{rig.image_size[1]}: the rig does not belong to these cameras")
     dets = _detect_all(pairs, det, opt.background_samples, progress, size)
     timing["detect"] = time.perf_counter() - t0
     if progress:
