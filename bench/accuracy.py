@@ -1,15 +1,27 @@
 """Accuracy of `spinscope analyze` against the simulator's truth.
 
-    python bench/accuracy.py [--tier clean|hard|all] [--detector NAME] [--only NAME]
-                             [--keep DIR] [--seed-offset N]
+    python bench/accuracy.py [--tier clean|hard|fast|all] [--draws N | --seed-offset N]
+                             [--detector NAME] [--only NAME] [--keep DIR] [--json FILE]
 
 Simulates a fixed, seeded set of serves, runs the pipeline on each capture
-folder (the same code path as `spinscope analyze`) and prints, per segment, the
-true and measured rate, the rate error, the signed-axis error (a flipped axis is
-180°), the bounce frame error, the mean 3D centre error and the detection rates;
-then the median and p90 of the rate and axis errors over every segment reported
-(flagged or not) and over the confident ones alone, the fraction of segments
-measured and the number of confident wrong answers.
+folder (the same code path as `spinscope analyze`) and prints first the number
+of confident wrong readings (rate off by more than 3 % or the signed axis by
+more than 10°: the one unacceptable output) and of refused captures, then per
+tier and draw how many segments were confident and right, confident and wrong,
+flagged, calculated (from the bounce, never a measurement) and not measured,
+then per segment the true and measured rate, the rate error, the signed-axis
+error (a flipped axis is 180°), the bounce frame error, the mean 3D centre error
+and the detection rates; then the median and p90 of the rate and axis errors
+over every segment reported (flagged or not) and over the confident ones alone.
+
+Tiers:
+- clean: 1 ms exposure, sharp images, the reference rig; 14 serves.
+- hard: 3 ms exposure, Bayer and JPEG, small markers, a calibration error, a
+  0.3 ms trigger skew, close and far rigs; 8 serves at 150–200 rps.
+- fast: 12 serves at 100–220 rps, top, back and tilted side spin, both rigs,
+  0.4–1 ms exposures, spin decaying in flight, and the lift a real ball has:
+  a Magnus constant anywhere in 0.0001–0.006 (0.02–1.2× the pipeline's), half
+  of them with a lift-crisis valley near spin parameter 0.5.
 
 Every case also varies what a real hall varies — drag and Magnus constants,
 restitution, friction, lighting, marker size, ball colour — away from the
@@ -18,8 +30,9 @@ pipeline's defaults (seeded, so reruns are identical).
 The set is a draw: each serve's seed also picks the hall, the noise and how the
 ball's markers sit on it. A serve whose markers lie near its spin axis (the
 ``mk°`` column: the marker's angle from the true axis) cannot be read from its
-images. ``--seed-offset N`` draws all of that anew for the same serves, to show
-how much the figures owe to the one fixed draw (offset 0).
+images: the confident share counts only segments whose markers are more than
+10° from the axis. ``--seed-offset N`` draws all of that anew for the same
+serves; ``--draws N`` runs offsets 0, 8, 16, … (N of them) one after another.
 """
 
 from __future__ import annotations
@@ -38,7 +51,7 @@ import numpy as np
 
 from spinscope.capture import open_capture
 from spinscope.pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
-from spinscope.sim.physics import FlightParams
+from spinscope.sim.physics import FlightParams, draw_lift
 from spinscope.sim.render import Appearance
 from spinscope.sim.scene import RigPlacement
 from spinscope.sim.simulate import CalibrationError, SimConfig, simulate_capture
@@ -56,6 +69,8 @@ class Case:
     skew_ms: float = 0.0
     calib: CalibrationError = field(default_factory=CalibrationError)
     far: bool = False
+    real_lift: bool = False  # draw the lift as a real ball's (0.02–1.2× the default)
+    spin_decay: float = 0.0  # 1/s
 
 
 CLEAN = [
@@ -89,6 +104,28 @@ HARD = [
 ]
 
 
+FAST = [
+    Case(f"fast-{name}", t, b, angle=ang, target_rps=rps, far=far, real_lift=True,
+         spin_decay=decay, appearance={"exposure_s": exp_ms / 1000})
+    for name, t, b, ang, rps, far, exp_ms, decay in [
+        ("top-100", 8, 2, 0, 100, False, 1.0, 0.3), ("top-130", 8, 2, 0, 130, False, 0.5, 0.5),
+        ("top-160", 9, 3, 0, 160, False, 0.4, 0.8), ("top-190", 9, 3, 0, 190, False, 0.4, 0.4),
+        ("top-220", 9.9, 4, 0, 220, False, 0.4, 0.6), ("back-120", 3, 9, 0, 120, False, 0.5, 0.3),
+        ("back-170", 3, 9, 0, 170, False, 0.4, 0.7), ("side-140", 9, 3, 45, 140, False, 0.5, 0.5),
+        ("side-200", 9, 3, -45, 200, False, 0.4, 0.9),
+        ("far-top-150", 9, 3, 0, 150, True, 0.5, 0.4),
+        ("far-back-140", 3, 9, 0, 140, True, 0.5, 0.6),
+        ("far-side-180", 9, 3, -45, 180, True, 0.4, 0.5),
+    ]
+]
+# A reading is wrong beyond these (the issue's "confident wrong").
+WRONG_RATE_PCT = 3.0
+WRONG_AXIS_DEG = 10.0
+# Markers closer than this to the true axis cannot show the rate: such
+# segments are left out of the confident share's denominator.
+NEAR_AXIS_DEG = 10.0
+
+
 def hall_variation(seed: int) -> tuple[FlightParams, dict[str, object]]:
     """Seeded hall: physics and lighting away from the pipeline's defaults."""
     rng = np.random.default_rng(1000 + seed)
@@ -107,6 +144,9 @@ def config_for(case: Case, seed: int, frames: int) -> SimConfig:
     from spinscope.sim import machine
 
     params, look = hall_variation(seed)
+    if case.real_lift:
+        params = draw_lift(np.random.default_rng([seed, 7]), params)
+    params = replace(params, spin_decay_per_s=case.spin_decay)
     look.update(case.appearance)
     scale = 1.0
     if case.target_rps is not None:
@@ -138,6 +178,26 @@ def marker_axis_deg(truth: dict, segment: dict) -> float:
         return math.nan
     ang = axis_error_deg(dot, segment["axis"])
     return min(ang, 180.0 - ang)
+
+
+def truth_over(truth: dict, segment: dict, frames: list[int] | None) -> dict:
+    """The true segment as the pipeline measured it: a spin decaying in flight
+    averaged over the frames the measured segment spans (the truth file's own
+    average is over every frame the ball is in view, which a segment cut short
+    by the edge of the image does not see)."""
+    if not frames:
+        return segment
+    f0, f1 = frames
+    lo, hi = segment["frames"]
+    omegas = [f["omega_rad_s"] for f in truth["frames"]
+              if max(f0, lo) <= f["frame"] <= min(f1, hi) and "omega_rad_s" in f]
+    if not omegas:
+        return segment
+    w = np.mean(omegas, axis=0)
+    rate = float(np.linalg.norm(w))
+    if rate == 0:
+        return segment
+    return {**segment, "spin_rps": rate / (2 * math.pi), "axis": list(w / rate)}
 
 
 def simulated(case: Case, seed: int, frames: int, root: Path, keep: bool
@@ -179,7 +239,7 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
         res = analysis.result()
     except AnalysisError as exc:
         res = {"segments": [], "warnings": [str(exc)], "trajectory": [], "bounce": None,
-               "detection": {}}
+               "detection": {}, "refused": True}
     t_an = time.perf_counter() - t1
     tf = {f["frame"]: np.array(f["xyz"]) for f in truth["frames"]}
     # Centre error against the truth world frame. With a calibration error the
@@ -192,6 +252,7 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
     measured = {s["phase"]: s for s in res["segments"]}
     for ts in truth["segments"]:
         ms = measured.get(ts["phase"], {})
+        ts = truth_over(truth, ts, ms.get("frames"))
         rate = ms.get("spin_rps")
         rows.append({
             "case": case.name, "phase": ts["phase"], "true_rps": ts["spin_rps"],
@@ -202,6 +263,9 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
             "bounce_err": bounce_err, "centre_mm": centre_mm,
             "det": res.get("detection", {}), "flags": ms.get("flags", ["not_measured"]),
             "confident": bool(ms.get("confident")), "t_sim": t_sim, "t_an": t_an,
+            "method": ms.get("method"), "reading": ms.get("reading"),
+            "refused": bool(res.get("refused")), "k_magnus": config_for(case, seed, frames)
+            .flight.k_magnus, "runner_up": (ms.get("runner_up") or {}).get("spin_rps"),
             "markers_used": ms.get("markers_used"), "residual_deg": ms.get("residual_deg"),
             "warnings": res.get("warnings", []),
         })
@@ -215,11 +279,52 @@ def fmt(x: float | None, spec: str) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
+def is_wrong(r: dict) -> bool:
+    """A reading off by more than the issue's bounds (NaN errors are not wrong)."""
+    return bool(r["rate_err_pct"] > WRONG_RATE_PCT or r["axis_err_deg"] > WRONG_AXIS_DEG)
+
+
+def outcome(r: dict) -> str:
+    """One word per segment: right / wrong (both confident), flagged,
+    calculated (from the bounce), not measured, refused (the capture)."""
+    if r["refused"]:
+        return "refused"
+    if r["rps"] is None:
+        return "not measured"
+    if r["method"] == "bounce":
+        return "calculated"
+    if not r["confident"]:
+        return "flagged"
+    return "wrong" if is_wrong(r) else "right"
+
+
+def readable(r: dict) -> bool:
+    """Whether the segment's markers are far enough from its axis to show its rate."""
+    mk = r.get("marker_axis_deg")
+    return mk is None or math.isnan(mk) or mk > NEAR_AXIS_DEG
+
+
+OUTCOMES = ("right", "wrong", "flagged", "calculated", "not measured", "refused")
+
+
+def outcome_table(blocks: list[tuple[str, str, list[dict]]]) -> None:
+    """One row per tier and draw: counts of each outcome and the confident share."""
+    print(f"{'tier':<8} {'draw':>4} {'segs':>4} " + " ".join(f"{o:>12}" for o in OUTCOMES)
+          + f" {'confident %':>12} {'(readable)':>10}")
+    for tier, draw, rows in blocks:
+        counts = {o: sum(outcome(r) == o for r in rows) for o in OUTCOMES}
+        ok = [r for r in rows if readable(r)]
+        share = 100 * np.mean([outcome(r) in ("right", "wrong") for r in ok]) if ok else math.nan
+        print(f"{tier:<8} {draw:>4} {len(rows):>4} "
+              + " ".join(f"{counts[o]:>12}" for o in OUTCOMES)
+              + f" {share:>12.0f} {len(ok):>10}")
+
+
 def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
     print(f"\n== {title} ==")
     print(f"{'case':<20} {'phase':<12} {'true':>7} {'meas':>7} {'rate%':>7} {'axis°':>6} "
           f"{'mk°':>5} {'bnc':>4} {'ctr mm':>6} {'ballL/R':>9} {'mrkL/R':>9} {'used':>4} "
-          f"{'res°':>5}  flags")
+          f"{'res°':>5} {'k_M':>7} {'2nd':>6}  outcome: flags")
     for r in rows:
         d = r["det"] or {}
         print(f"{r['case']:<20} {r['phase']:<12} {r['true_rps']:7.2f} {fmt(r['rps'], '7.2f')} "
@@ -228,47 +333,63 @@ def report(title: str, rows: list[dict], targets: dict[str, float]) -> None:
               f"{fmt(r['bounce_err'], '4.0f')} {fmt(r['centre_mm'], '6.2f')} "
               f"{fmt(d.get('ball_left'), '4.2f')}/{fmt(d.get('ball_right'), '4.2f')} "
               f"{fmt(d.get('marker_left'), '4.2f')}/{fmt(d.get('marker_right'), '4.2f')} "
-              f"{fmt(r['markers_used'], '4d')} {fmt(r['residual_deg'], '5.1f')}  "
-              f"{','.join(r['flags']) or ('ok' if r['confident'] else '')}")
+              f"{fmt(r['markers_used'], '4d')} {fmt(r['residual_deg'], '5.1f')} "
+              f"{fmt(r.get('k_magnus'), '7.4f')} {fmt(r.get('runner_up'), '6.1f')}  "
+              f"{outcome(r)}: {','.join(r['flags'])}")
     rate = np.array([r["rate_err_pct"] for r in rows if r["rps"] is not None
                      and not math.isnan(r["rate_err_pct"])])
     axis = np.array([r["axis_err_deg"] for r in rows if not math.isnan(r["axis_err_deg"])])
-    measured = np.mean([r["rps"] is not None and r["confident"] for r in rows])
+    ok = [r for r in rows if readable(r)]
+    measured = np.mean([outcome(r) in ("right", "wrong") for r in ok]) if ok else math.nan
     reported = np.mean([r["rps"] is not None for r in rows])
-    wrong = [r for r in rows if r["confident"] and (r["rate_err_pct"] > 5 or
-                                                     r["axis_err_deg"] > 10)]
+    wrong = [r for r in rows if outcome(r) == "wrong"]
     centre = np.array([r["centre_mm"] for r in rows if not math.isnan(r["centre_mm"])])
 
     def q(a: np.ndarray, p: float) -> float:
         return float(np.percentile(a, p)) if len(a) else math.nan
 
-    print(f"rate error %:  median {q(rate, 50):.3f}  p90 {q(rate, 90):.3f}   "
-          f"(targets {targets['rate_med']} / {targets['rate_p90']})")
-    print(f"axis error °:  median {q(axis, 50):.2f}  p90 {q(axis, 90):.2f}   "
-          f"(targets {targets['axis_med']} / {targets['axis_p90']})")
+    print(f"rate error %:  median {q(rate, 50):.3f}  p90 {q(rate, 90):.3f}   (all reported)")
+    print(f"axis error °:  median {q(axis, 50):.2f}  p90 {q(axis, 90):.2f}")
     sure = [r for r in rows if r["rps"] is not None and r["confident"]]
-    if sure:  # the same errors over the readings given without a flag
+    if sure:  # the targets are over the readings given without a flag
         s_rate = np.array([r["rate_err_pct"] for r in sure])
         s_axis = np.array([r["axis_err_deg"] for r in sure])
         print(f"  over the {len(sure)} confident: rate median {q(s_rate, 50):.3f} "
-              f"p90 {q(s_rate, 90):.3f} worst {s_rate.max():.3f}; axis median "
-              f"{q(s_axis, 50):.2f} p90 {q(s_axis, 90):.2f} worst {s_axis.max():.2f}")
-    print(f"measured confidently: {measured:.0%} of {len(rows)} segments "
-          f"(reported at all: {reported:.0%}); confident wrong answers: {len(wrong)}")
-    print(f"centre error mm: mean over cases {np.mean(centre):.2f}, worst {np.max(centre):.2f}")
+              f"p90 {q(s_rate, 90):.3f} worst {s_rate.max():.3f} (targets "
+              f"{targets['rate_med']} / {targets['rate_p90']}); axis median "
+              f"{q(s_axis, 50):.2f} p90 {q(s_axis, 90):.2f} worst {s_axis.max():.2f} "
+              f"(targets {targets['axis_med']} / {targets['axis_p90']})")
+    print(f"measured confidently: {measured:.0%} of {len(ok)} segments whose markers are "
+          f"> {NEAR_AXIS_DEG:.0f}° from the axis (target {targets['share']:.0%}; reported "
+          f"at all: {reported:.0%} of {len(rows)}); confident wrong answers: {len(wrong)}")
+    if len(centre):
+        print(f"centre error mm: mean over cases {np.mean(centre):.2f}, "
+              f"worst {np.max(centre):.2f}")
     for r in wrong:
         print(f"  CONFIDENT WRONG: {r['case']} {r['phase']} {r['rps']} vs {r['true_rps']}")
 
 
+TIERS = {
+    "clean": (CLEAN, {"rate_med": 0.1, "rate_p90": 0.5, "axis_med": 1, "axis_p90": 2,
+                      "share": 0.97}),
+    "hard": (HARD, {"rate_med": 1, "rate_p90": 3, "axis_med": 2, "axis_p90": 6,
+                    "share": 0.85}),
+    "fast": (FAST, {"rate_med": 1, "rate_p90": 3, "axis_med": 2, "axis_p90": 6,
+                    "share": 0.80}),
+}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tier", choices=["clean", "hard", "all"], default="all")
+    ap.add_argument("--tier", choices=["clean", "hard", "fast", "all"], default="all")
     ap.add_argument("--detector", default="learned")
     ap.add_argument("--frames", type=int, default=260)
     ap.add_argument("--only", help="run only cases whose name contains this")
     ap.add_argument("--seed-offset", type=int, default=0, metavar="N",
                     help="draw the halls, noise and marker placements anew: case i uses "
                          "seed N + i (0, the default, is the fixed set)")
+    ap.add_argument("--draws", type=int, default=1, metavar="N",
+                    help="run N draws, at seed offsets S, S+8, S+16, … (S = --seed-offset)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     ap.add_argument("--both-views-only", action="store_true",
                     help="use only markers seen by both cameras (the thesis's rule)")
@@ -279,36 +400,47 @@ def main() -> None:
     keep = a.keep is not None
     root = a.keep if keep else Path(tempfile.mkdtemp(prefix="spinscope-acc-"))
     root.mkdir(parents=True, exist_ok=True)
-    tiers = []
-    if a.tier in ("clean", "all"):
-        tiers.append(("clean tier", CLEAN, {"rate_med": 0.1, "rate_p90": 0.5, "axis_med": 1,
-                                            "axis_p90": 2}))
-    if a.tier in ("hard", "all"):
-        tiers.append(("hard tier", HARD, {"rate_med": 1, "rate_p90": 3, "axis_med": 2,
-                                          "axis_p90": 6}))
-    everything = {}
+    names = list(TIERS) if a.tier == "all" else [a.tier]
+    offsets = [a.seed_offset + 8 * k for k in range(max(1, a.draws))]
+    blocks: list[tuple[str, str, list[dict]]] = []
+    everything: dict[str, list[dict]] = {}
     try:
-        for title, cases, targets in tiers:
-            rows: list[dict] = []
-            for i, case in enumerate(cases):
-                seed = a.seed_offset + i
-                if a.only and a.only not in case.name:
-                    continue
-                got = run_case(case, seed, a.frames, root, a.detector,
-                               single_view=not a.both_views_only, keep=keep)
-                rows.extend(got)
-                print(f"  {case.name}: sim {got[0]['t_sim']:.0f} s, analyze "
-                      f"{got[0]['t_an']:.1f} s" if got else f"  {case.name}: no segments",
-                      file=sys.stderr, flush=True)
-            if rows:
-                draw = f", seed offset {a.seed_offset}" if a.seed_offset else ""
-                report(f"{title} ({a.detector} detector{draw})", rows, targets)
-                everything[title] = rows
+        for offset in offsets:
+            for name in names:
+                cases, _targets = TIERS[name]
+                rows: list[dict] = []
+                for i, case in enumerate(cases):
+                    if a.only and a.only not in case.name:
+                        continue
+                    sub = root / f"d{offset}" if keep else root
+                    sub.mkdir(parents=True, exist_ok=True)
+                    got = run_case(case, offset + i, a.frames, sub, a.detector,
+                                   single_view=not a.both_views_only, keep=keep)
+                    for r in got:
+                        r["draw"] = offset
+                    rows.extend(got)
+                    print(f"  [{name} draw {offset}] {case.name}: sim {got[0]['t_sim']:.0f} s, "
+                          f"analyze {got[0]['t_an']:.1f} s, "
+                          + ", ".join(outcome(r) for r in got) if got
+                          else f"  {case.name}: no segments", file=sys.stderr, flush=True)
+                if rows:
+                    blocks.append((name, str(offset), rows))
+                    everything[f"{name} tier, draw {offset}"] = rows
+                    if a.json:  # written as it goes: a long run is never lost
+                        a.json.write_text(json.dumps(everything, indent=1, default=str))
     finally:
         if not keep:
             shutil.rmtree(root, ignore_errors=True)
-    if a.json:
-        a.json.write_text(json.dumps(everything, indent=1, default=str))
+    all_rows = [r for _, _, rows in blocks for r in rows]
+    wrong = sum(outcome(r) == "wrong" for r in all_rows)
+    refused = len({(r["draw"], r["case"]) for r in all_rows if r["refused"]})
+    print(f"CONFIDENT WRONG: {wrong} of {len(all_rows)} segments; refused captures: {refused}")
+    outcome_table(blocks)
+    for name in names:
+        rows = [r for tier, _, rs in blocks if tier == name for r in rs]
+        if rows:
+            draws = ", ".join(d for tier, d, _ in blocks if tier == name)
+            report(f"{name} tier ({a.detector} detector, draws {draws})", rows, TIERS[name][1])
 
 
 if __name__ == "__main__":

@@ -356,3 +356,143 @@ def test_the_flight_check_flags_once():
     for _ in range(2):
         check_against_flight(res, t, xyz, np.ones(len(t)), FlightModel(), "pre_bounce")
     assert res.flags == ["flight_disagrees"] and len(res.warnings) == 1
+
+
+# --- aliases: the half-turn family, the images' dot/X labels, bounded lift ---
+
+def _weak_lift_flight(omega, k_magnus=0.0008, seed=0, noise_m=0.7e-3):
+    """A real ball's weak lift (SpinDOE's arcs: median 0.0015), 0.25 s of free flight."""
+    p = FlightParams(k_magnus=k_magnus, lift_max=None)
+    fl = simulate_flight([2.9, 0.76, 0.9], [-12.0, 0.0, 0.5], omega, p, t_max=0.25,
+                         max_bounces=0)
+    t = np.arange(0, min(0.25, fl.segments[0].t1), 1 / FPS)
+    xyz = np.array([fl.state(tt)[0] for tt in t])
+    return t, xyz + np.random.default_rng(seed).normal(scale=noise_m, size=xyz.shape)
+
+
+LABEL_LOGIT = math.log(0.85 / 0.15)
+
+
+def _labels(n):
+    """Kind logits as a detector would give them: confident, whether right or not."""
+    return np.full(n, LABEL_LOGIT)
+
+
+def test_the_half_turn_alias_is_a_candidate_and_the_labels_pick_it():
+    # The issue's serve: 151 rps topspin after the bounce, markers near the
+    # equator, weak lift. ω − fps/2 = 38 rps with every other frame's kinds
+    # swapped fits the markers alike and needs a lift near the default.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 151.0 * axis
+    t_s, u_s = _sightings(omega, n_frames=60, latitude_deg=3, noise_deg=1.5, mislabel=0.15,
+                          seed=21, visible_frac=0.8)
+    t_f, xyz = _weak_lift_flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce", kind_logits=_labels(len(t_s)))
+    rates = sorted(round(c.spin_rps) for c in res.candidates)
+    assert 38 in rates and 151 in rates, rates  # both families are candidates
+    assert np.linalg.norm(res.omega_rad_s) / (2 * math.pi) == pytest.approx(151.0, rel=0.01)
+    got = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
+    assert math.degrees(math.acos(np.clip(got @ axis, -1, 1))) < 3.0
+    assert res.alias_decided_by in ("images", "flight"), res.alias_decided_by
+    assert "alias_ambiguous" not in res.flags, res.warnings
+    alias = next(c for c in res.candidates if round(c.spin_rps) == 38)
+    assert alias.ruled_out_by == "images"
+
+
+def test_without_label_evidence_the_half_turn_choice_is_not_confident():
+    # The same sightings with no dot/X evidence: only the lift's size could
+    # choose between 151 and 38 rps, and that is no measurement.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 151.0 * axis
+    t_s, u_s = _sightings(omega, n_frames=60, latitude_deg=3, noise_deg=1.5, mislabel=0.15,
+                          seed=21, visible_frac=0.8)
+    t_f, xyz = _weak_lift_flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce")
+    assert "alias_ambiguous" in res.flags, (res.flags, res.warnings)
+    assert res.alias_decided_by == "lift"
+    assert res.runner_up is not None
+    pair = sorted(round(x) for x in (np.linalg.norm(res.omega_rad_s) / (2 * math.pi),
+                                     res.runner_up.spin_rps))
+    assert pair in ([38, 151], [75, 151], [38, 188], [75, 188]), pair
+    assert any("shorter exposure" in w for w in res.warnings)
+
+
+def test_a_sense_chosen_by_the_lift_alone_is_not_confident():
+    # Lift near zero (the lift crisis): the flight cannot tell the sense of
+    # rotation, and ω − 2π·fps is the other sense with the same markers.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 60.0 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
+    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.00003)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    assert "alias_ambiguous" in res.flags, res.flags
+    assert res.runner_up is not None
+    assert float(res.runner_up.omega_rad_s @ res.omega_rad_s) < 0  # the other sense
+
+
+def test_normal_lift_decides_the_sense_by_the_flight():
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 60.0 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
+    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.004)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    assert not res.flags, res.warnings
+    assert res.alias_decided_by == "flight"
+    assert np.linalg.norm(res.omega_rad_s - omega) / np.linalg.norm(omega) < 0.01
+
+
+def test_a_weak_lift_is_no_reason_for_doubt_when_the_markers_decide():
+    # Markers off the equator rule the half-turn family out; a ball with a
+    # tenth of the default lift still shows its sense clearly at 12 m/s.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 120.0 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=35, noise_deg=1.5, seed=8)
+    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.0006)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    assert not res.flags, res.warnings
+    _assert_reads(res, 120.0, axis)
+
+
+def _assert_reads(res, rps, axis, rel=0.01, axis_deg=2.0):
+    assert res.omega_rad_s is not None, res.warnings
+    assert np.linalg.norm(res.omega_rad_s) / (2 * math.pi) == pytest.approx(rps, rel=rel)
+    got = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
+    assert math.degrees(math.acos(np.clip(got @ axis, -1, 1))) < axis_deg
+
+
+def _decaying_sightings(rps0, decay_per_s, axis, n_frames=57, latitude_deg=30.0, seed=0,
+                        noise_deg=1.5):
+    """Dot directions of a ball whose spin decays as ω₀·e^(−k t), and the mean rate."""
+    rng = np.random.default_rng(seed)
+    w0 = 2 * math.pi * rps0
+    t = np.arange(n_frames) / FPS
+    angle = w0 * (1 - np.exp(-decay_per_s * t)) / decay_per_s
+    e1 = np.cross(axis, [0.3, 0.5, 0.8])
+    e1 /= np.linalg.norm(e1)
+    lat = math.radians(latitude_deg)
+    u0 = math.sin(lat) * axis + math.cos(lat) * e1
+    u = np.array([rotate_about(u0, axis, np.array([a]))[0] for a in angle])
+    u = u + rng.normal(scale=math.radians(noise_deg), size=u.shape)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    keep = rng.random(n_frames) < 0.6
+    return t[keep], u[keep], float(np.mean(rps0 * np.exp(-decay_per_s * t)))
+
+
+@pytest.mark.parametrize("rps0, decay", [(160.0, 0.8), (90.0, 0.5), (200.0, 0.3)])
+def test_a_spin_decaying_in_flight_is_read_at_its_mean_rate(rps0, decay):
+    # A constant-rate phase model drifts by radians over an arc of a spin that
+    # loses 10-20 % in flight; the rate fit follows the drift.
+    axis = np.array([0.0, -1.0, 0.0])
+    t_s, u_s, _ = _decaying_sightings(rps0, decay, axis, seed=int(rps0))
+    t_f, xyz = _weak_lift_flight(2 * math.pi * rps0 * axis, k_magnus=0.003)
+    mean_rps = float(np.mean(rps0 * np.exp(-decay * t_f)))  # over the segment's frames
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    _assert_reads(res, mean_rps, axis, rel=0.005)
+    assert "high_marker_residual" not in res.flags, res.warnings
+    assert res.rotation.alpha_rad_s2 < 0  # the rate falls

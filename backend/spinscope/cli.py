@@ -78,7 +78,11 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--distractor", action="store_true", help="a person walking behind")
     g.add_argument("--orange-object", action="store_true", help="an orange box in the hall")
     g.add_argument("--drag-scale", type=float, default=1.0, help="× drag constant")
-    g.add_argument("--magnus-scale", type=float, default=1.0, help="× Magnus constant")
+    g.add_argument("--magnus-scale", type=float, default=1.0,
+                   help="× Magnus constant (real balls: about 0.02–1.1)")
+    g.add_argument("--lift-crisis", type=float, default=0.0, metavar="DEPTH",
+                   help="depth 0–1 of the lift-crisis valley near spin parameter 0.5 "
+                        "(0: none)")
     g.add_argument("--restitution", type=float, default=0.90)
     g.add_argument("--friction", type=float, default=0.22)
     p.add_argument("--workers", type=int, default=2, help="processes (one per view)")
@@ -94,7 +98,8 @@ def sim_config_from_args(a: argparse.Namespace):
     base = FlightParams()
     flight = replace(base, k_drag=base.k_drag * a.drag_scale,
                      k_magnus=base.k_magnus * a.magnus_scale, restitution=a.restitution,
-                     friction=a.friction, spin_decay_per_s=a.spin_decay)
+                     friction=a.friction, spin_decay_per_s=a.spin_decay,
+                     lift_crisis_depth=a.lift_crisis)
     marker = a.marker_mm / 1000.0
     app = Appearance(exposure_s=a.exposure_ms / 1000.0, ball_colour=a.ball_colour,
                      dot_diameter_m=marker, x_size_m=marker * 1.1, x_line_m=marker * 0.25,

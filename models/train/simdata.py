@@ -31,7 +31,7 @@ import numpy as np
 from spinscope.detect.learned import ViewBackground, extract_crop, shrink
 from spinscope.rig import project
 from spinscope.sim import machine, scene
-from spinscope.sim.physics import FlightParams
+from spinscope.sim.physics import FlightParams, draw_lift
 from spinscope.sim.render import Appearance, person_polygons
 from spinscope.sim.scene import RigPlacement
 from spinscope.sim.simulate import SimConfig, ViewRenderer, image_truth, plan_flight, true_rig
@@ -82,8 +82,10 @@ def random_config(seed: int, frames: int = 200) -> SimConfig:
                               aim_x_m=float(rng.uniform(1.0, 1.3)),
                               lateral_m=float(rng.uniform(-0.3, 0.3))))
     base = FlightParams()
-    flight = replace(base, k_drag=base.k_drag * rng.uniform(0.85, 1.15),
-                     k_magnus=base.k_magnus * rng.uniform(0.8, 1.25))
+    flight = replace(base, k_drag=base.k_drag * rng.uniform(0.85, 1.15))
+    rng.uniform(0.8, 1.25)  # the old Magnus draw, kept so later draws stay the same
+    # A real ball's lift, lift-crisis valley included (its own stream).
+    flight = draw_lift(np.random.default_rng([seed, 7]), flight)
     target = float(rng.uniform(80, 200) if long_exposure else rng.uniform(5, 200))
     scale = target / max(abs(machine.wheel_model().spin_rps(top, bottom)), 1.0)
     return SimConfig(top=round(float(top), 1), bottom=round(float(bottom), 1),

@@ -236,6 +236,9 @@ class CropFinding:
     ball: tuple[float, float, float, float] | None  # u, v, r (frame px), score
     markers: tuple[tuple[MarkerKind, float, float, float], ...]  # kind, u, v, score
     touches_border: bool
+    # Per marker, the other kind's heat at its peak (3 × 3 max): how much the
+    # other channel also believes this blob is its marker (dot/X identity).
+    other_scores: tuple[float, ...] = ()
 
 
 def decode_stage2(out: FloatArray, M: NDArray[np.float64], in_size: int,
@@ -268,8 +271,10 @@ def decode_stage2(out: FloatArray, M: NDArray[np.float64], in_size: int,
     r_px = r_cells * stride / M[0, 0]
     score = float(prob[peak]) * min(1.0, tot / max(math.pi * r_cells**2, 1e-6))
     markers: list[tuple[MarkerKind, float, float, float]] = []
+    others: list[float] = []
+    heat = {1: sigmoid(out[1]), 2: sigmoid(out[2])}
     for ch, kind in ((1, "dot"), (2, "x")):
-        hm = sigmoid(out[ch])
+        hm = heat[ch]
         y, x = np.unravel_index(int(np.argmax(hm)), hm.shape)
         pk = float(hm[y, x])
         if pk < marker_conf:
@@ -281,7 +286,8 @@ def decode_stage2(out: FloatArray, M: NDArray[np.float64], in_size: int,
         py = float((win * gy).sum() / win.sum())
         mu, mv = to_frame(px, py)
         markers.append((kind, mu, mv, pk))  # type: ignore[arg-type]
-    return CropFinding((u, v, r_px, score), tuple(markers), touches)
+        others.append(float(heat[3 - ch][y0:y1, x0:x1].max()))
+    return CropFinding((u, v, r_px, score), tuple(markers), touches, tuple(others))
 
 
 # ---------------------------------------------------------------------------
@@ -492,10 +498,11 @@ class LearnedDetector:
         u, v, r, score = f.ball
         ball = BallDetection(u, v, max(r, 0.5), score)
         markers = []
-        for kind, mu, mv, sc in f.markers:
+        others = f.other_scores or (None,) * len(f.markers)
+        for (kind, mu, mv, sc), other in zip(f.markers, others, strict=True):
             radial = math.hypot(mu - u, mv - v) / ball.radius_px
             if radial <= 1.05:
-                markers.append(MarkerDetection(mu, mv, kind, sc, min(radial, 1.0)))
+                markers.append(MarkerDetection(mu, mv, kind, sc, min(radial, 1.0), other))
         return ViewDetection(ball, tuple(markers))
 
     @staticmethod

@@ -129,7 +129,9 @@ class AnalysisOptions:
     detector: str = "learned"
     max_reproj_px: float = 3.0
     flight: FlightModel = field(default_factory=FlightModel)
-    max_rate_rps: float = 240.0
+    # Every alias of a reading up to this rate is a candidate (the machine's
+    # fastest serves reach ~200 rps).
+    max_rate_rps: float = 230.0
     min_markers: int = 8
     background_samples: int = 11
     # Beyond the thesis: a marker seen by one camera only still gives a direction
@@ -175,6 +177,8 @@ class Analysis:
     # The right camera's trigger delay as estimated (trigger_skew_s is the part
     # compensated: the estimate where significant, else 0).
     skew_estimate: SkewEstimate | None = None
+    # Without a bounce, how far the one arc lies from its best free flight (m).
+    single_arc_rms_m: float | None = None
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -388,7 +392,8 @@ def analyze_frames(
         t_s = s.times(times, skew_s)[sel]
         return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], *flight_of(phase), fps,
                             opt.flight, phase, max_rate_rps=opt.max_rate_rps,
-                            min_markers=opt.min_markers)
+                            min_markers=opt.min_markers, kind_logits=s.logits[sel],
+                            exposure_s=exposure_s)
 
     # The images and fit of each segment read from its smeared images, for
     # the bounce check to ask them about the other segment's reading.
@@ -469,11 +474,17 @@ def analyze_frames(
         warnings.extend(bounce_spin.warnings if bounce_spin else [])
     if limb_used:
         sightings = limb_sightings()
+    # Without a bounce: does the one arc fly as one free flight (a serve whose
+    # contact is out of view), or is a bounce hidden in it (then it is doubt)?
+    single_arc_rms = None
+    if bounce is None and arcs:
+        single_arc_rms = free_fits[arcs[0][0]]().rms_m
     timing["spin"] = time.perf_counter() - t2
     if progress:
         progress("done", 1, 1)
     return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig, skew_s, times, offsets_of, bounce_spin, skew)
+                    timing, det.name, rig, skew_s, times, offsets_of, bounce_spin, skew,
+                    single_arc_rms)
 
 
 def _rig_offset_warnings(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> list[str]:

@@ -40,6 +40,9 @@ class MarkerDetection:
 
     ``radial`` is the distance from the ball centre in ball radii (0 = centre
     of the disc, 1 = silhouette); markers near the silhouette are foreshortened.
+    ``other_score`` is the detector's score for the *other* kind at the same
+    place (0–1), where it knows one: the dot/X identity evidence is ``score``
+    against it (:func:`kind_logit`). None where the detector gives none.
     """
 
     u: float
@@ -47,6 +50,25 @@ class MarkerDetection:
     kind: MarkerKind
     score: float = 1.0
     radial: float = 0.0
+    other_score: float | None = None
+
+
+# Score assumed for the other kind where a detector reports a marker of one
+# kind alone: about its reporting threshold (the other kind did not fire).
+ABSENT_OTHER_SCORE = 0.1
+# Log-odds are capped: no single blob is surer than ~95 % of its kind.
+MAX_KIND_LOGIT = 3.0
+
+
+def kind_logit(score: float, other_score: float | None) -> float:
+    """Evidence (log-odds) that a marker is the kind it was reported as, from
+    its score and the other kind's score at the same place: 0 where the two
+    are equal (a blurred blob), positive where its own kind is the clearer,
+    negative where the other kind is. Capped at ±:data:`MAX_KIND_LOGIT`."""
+    other = ABSENT_OTHER_SCORE if other_score is None else other_score
+    eps = 0.05
+    return float(np.clip(np.log((score + eps) / (other + eps)), -MAX_KIND_LOGIT,
+                         MAX_KIND_LOGIT))
 
 
 @dataclass(frozen=True)

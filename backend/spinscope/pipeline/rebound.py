@@ -172,11 +172,12 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
         checked = _measured_change(flights, (pre.omega_rad_s, post.omega_rad_s), t_contact,
                                    model, radius_m)
     if checked is not None:
-        assert pre.omega_rad_s is not None and post.omega_rad_s is not None
-        checked.mismatch_rad_s = float(np.linalg.norm(
-            post.omega_rad_s - pre.omega_rad_s - checked.change_rad_s))
-        checked.tolerance_rad_s = change_tolerance(checked.change_rad_s, pre.omega_rad_s,
-                                                   post.omega_rad_s)
+        # The spins just before and after the contact: a spin that decays in
+        # flight is carried from each segment's mean time to the contact.
+        pre_c, post_c = pre.omega_at(t_contact), post.omega_at(t_contact)
+        assert pre_c is not None and post_c is not None
+        checked.mismatch_rad_s = float(np.linalg.norm(post_c - pre_c - checked.change_rad_s))
+        checked.tolerance_rad_s = change_tolerance(checked.change_rad_s, pre_c, post_c)
         if checked.consistent:
             return pre, post, checked
         if _confident(pre) and _confident(post):
@@ -232,19 +233,23 @@ def _transfer(src: SpinResult, dst: SpinResult, src_is_pre: bool,
     # the source's; one refinement is enough (only the axis matters to the
     # fit, and the change tilts it by a few degrees at most).
     sign = 1.0 if src_is_pre else -1.0
-    guess = src.omega_rad_s
+    # The source's spin at the contact (carried along its drift); the segment
+    # filled in gets the spin just across the contact.
+    src_c = src.omega_at(t_contact)
+    assert src_c is not None
+    guess = src_c
     b: BounceSpin | None = None
     for _ in range(2):
         omegas = (src.omega_rad_s, guess) if src_is_pre else (guess, src.omega_rad_s)
         b = _measured_change(flights, omegas, t_contact, model, radius_m)
         if b is None:
             return None
-        guess = src.omega_rad_s + sign * b.change_rad_s
+        guess = src_c + sign * b.change_rad_s
     assert b is not None
     src_phase, dst_phase = ("pre_bounce", "post_bounce") if src_is_pre else \
         ("post_bounce", "pre_bounce")
     b.transferred_to = dst_phase
-    b.tolerance_rad_s = change_tolerance(b.change_rad_s, src.omega_rad_s)
+    b.tolerance_rad_s = change_tolerance(b.change_rad_s, src_c)
     own = (f"its own reading, {float(np.linalg.norm(dst.omega_rad_s)) / TWO_PI:.1f} rps "
            f"({', '.join(dst.flags)}), is not used" if dst.omega_rad_s is not None
            else f"it had no reading of its own ({', '.join(dst.flags) or 'no markers'})")

@@ -10,13 +10,16 @@ from numpy.typing import NDArray
 
 from spinscope.rig import project
 
-from .spin import pole_signs
+from .spin import SpinResult, pole_signs
 
 if TYPE_CHECKING:
     from .analyze import Analysis
     from .rebound import BounceSpin
 
 RESULT_FORMAT = "spinscope-result/1"
+# An arc this close (RMS, m) to one free flight has no bounce hidden in it
+# (a serve with its contact out of view fits to ~1 mm, a missed bounce ~60 mm).
+SINGLE_FLIGHT_MAX_RMS_M = 0.010
 # Median scatter (px) of a segment's ball detections about the rig's smooth
 # offset: above it the two cameras disagree frame by frame, beyond noise.
 HIGH_SCATTER_PX = 1.0
@@ -156,8 +159,14 @@ def build_result(a: Analysis) -> dict[str, Any]:
     segments = []
     for phase, sp in a.spins:
         flags = list(sp.flags)
+        notes: list[str] = []
         if a.bounce is None:
-            flags.append("bounce_not_found")
+            # No contact in view is a fact about the footage, not a doubt about
+            # the spin, where the arc flies as one free flight; a bounce that
+            # was missed inside the arc is a doubt.
+            one_flight = a.single_arc_rms_m is not None and \
+                a.single_arc_rms_m <= SINGLE_FLIGHT_MAX_RMS_M
+            (notes if one_flight else flags).append("bounce_not_found")
         if _scatter_px(a, phase) > HIGH_SCATTER_PX:
             flags.append("high_reprojection_error")
         entry: dict[str, Any] = {"phase": phase, "frames": seg_frames.get(phase)}
@@ -176,10 +185,28 @@ def build_result(a: Analysis) -> dict[str, Any]:
         entry["candidates"] = [{"spin_rps": _r(c.spin_rps, 3), "sense": "+" if
                                 float(np.dot(c.omega_rad_s, sp.candidates[0].omega_rad_s)) > 0
                                 else "-", "flight_rms_mm": _r(c.rms_m * 1000, 3),
-                                "k_magnus_fit": _r(c.k_magnus_fit, 6)}
+                                "k_magnus_fit": _r(c.k_magnus_fit, 6),
+                                "flight_rms_bounded_mm": _r(c.rms_bounded_m * 1000, 3),
+                                "markers_used": c.markers_used,
+                                "marker_residual_deg": _r(c.residual_deg, 2),
+                                "label_llr": _r(c.label_llr, 2),
+                                "ruled_out_by": c.ruled_out_by}
                                for c in sp.candidates]
         entry["kinds_redecided"] = sp.kinds_flipped
         entry["method"] = sp.method
+        # Beyond FORMATS.md: what the reading is, in one word, and its evidence.
+        entry["notes"] = notes
+        entry["reading"] = _reading_kind(sp, flags)
+        if sp.method == "bounce" and a.bounce_spin is not None and \
+                a.bounce_spin.tolerance_rad_s is not None:
+            entry["uncertainty_rps"] = _r(a.bounce_spin.tolerance_rad_s / (2 * math.pi), 3)
+        entry["alias_decided_by"] = sp.alias_decided_by
+        entry["runner_up"] = None if sp.runner_up is None else {
+            "spin_rps": _r(sp.runner_up.spin_rps, 3),
+            "axis": _vec(sp.runner_up.omega_rad_s / max(float(np.linalg.norm(
+                sp.runner_up.omega_rad_s)), 1e-12)),
+            "omega_rad_s": _vec(sp.runner_up.omega_rad_s, 3)}
+        entry["marker_axis_deg"] = _r(sp.marker_axis_deg, 2)
         flags_all.extend(flags)
         segments.append(entry)
     present = {p for p, _ in a.spins}
@@ -223,6 +250,19 @@ def build_result(a: Analysis) -> dict[str, Any]:
         "trigger_skew_estimate": _skew_estimate(a),
         "flags": sorted(set(flags_all)),
     }
+
+
+def _reading_kind(sp: SpinResult, flags: list[str]) -> str:
+    """What a segment's number is: "measured" (its own images, no doubt),
+    "calculated" (from the other segment across the bounce: never a
+    measurement), "doubtful" (its own, with a flag), "no_rotation" or "none"."""
+    if sp.omega_rad_s is None:
+        return "none"
+    if sp.method == "bounce":
+        return "calculated"
+    if "no_rotation" in sp.flags and not set(flags) - {"no_rotation"}:
+        return "no_rotation"
+    return "doubtful" if flags else "measured"
 
 
 def _skew_estimate(a: Analysis) -> dict[str, Any] | None:

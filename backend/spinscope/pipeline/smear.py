@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import cv2
@@ -63,8 +63,9 @@ from .spin import (
     _basis,
     _fibonacci_hemisphere,
     axis_candidates,
+    bounded_lift_rms,
     choose_direction,
-    magnus_implausibility,
+    flight_rules_out,
     rotate_about,
 )
 from .stereo import ray_sphere_front
@@ -939,21 +940,25 @@ def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArra
     for om in readings:
         rate = float(np.linalg.norm(om))
         cands += choose_direction(t_traj, xyz_traj, w_traj, om / rate, [rate], model)
+    # The flight judges the sense with the lift bounded to a real ball's
+    # (none to 1.2× the model's): the other sense is the yardstick.
+    cands = [replace(c, rms_bounded_m=bounded_lift_rms(t_traj, xyz_traj, w_traj, c, model))
+             for c in cands]
     res.candidates = cands
     rps = fit.spin_rps
-    own, flipped = (magnus_implausibility(c, model) for c in cands[:2])
+    own_out, flipped_out = flight_rules_out([c.rms_bounded_m for c in cands[:2]])
     # Where the images cannot tell the sense (the runner-up is the same spin
     # reversed), the flight decides it, as for marker readings (METHOD step 12).
     reversed_second = m.runner_up is not None and \
         not distinct(m.runner_up.omega_vec, -omega, rel=0.05)
     if m.margin < MIN_MARGIN and m.runner_up is not None and \
-            not (reversed_second and flipped - own > math.log(2.0)):
+            not (reversed_second and flipped_out):
         res.flags.append("smear_ambiguous")
         res.warnings.append(
             f"{phase}: the smeared markers read {rps:.1f} rps, but "
             f"{m.runner_up.spin_rps:.1f} rps explains the images almost as well "
             f"({fit.explained:.3f} vs {m.runner_up.explained:.3f} of their variance)")
-    if own - flipped > math.log(2.0):
+    if own_out:
         res.flags.append("magnus_ambiguous")
         res.warnings.append(
             f"{phase}: the smeared markers turn one way ({rps:.1f} rps) but the flight "

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from spinscope.rig import VIEWS, Rig, View, project, rays_world, triangulate, undistort_px
 
-from .detection import FrameDetections, ViewDetection
+from .detection import FrameDetections, MarkerDetection, ViewDetection, kind_logit
 
 FloatArray = NDArray[np.float64]
 
@@ -344,7 +344,9 @@ class Sightings:
     ``frames`` (M,), ``views`` (M,) 'left'/'right', ``kinds`` (M,) 'dot'/'x' as
     detected, ``dirs_world`` (M,3) unit vector centre → dot (an X already
     flipped), ``weights`` (M,) 0–1 (foreshortening near the silhouette),
-    ``surface_world`` (M,3) the marker's own point on the ball surface.
+    ``surface_world`` (M,3) the marker's own point on the ball surface,
+    ``kind_logits`` (M,) the image's evidence (log-odds) that the detected kind
+    is right (:func:`~spinscope.pipeline.detection.kind_logit`; 0 = none).
     """
 
     frames: NDArray[np.int64]
@@ -353,13 +355,27 @@ class Sightings:
     dirs_world: FloatArray
     weights: FloatArray
     surface_world: FloatArray
+    kind_logits: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind_logits is None:
+            object.__setattr__(self, "kind_logits", np.zeros(len(self.frames)))
+        assert self.kind_logits is not None and len(self.kind_logits) == len(self.frames), \
+            "Sightings: kind_logits must have one entry per sighting"
+
+    @property
+    def logits(self) -> FloatArray:
+        """``kind_logits`` (never None once built)."""
+        assert self.kind_logits is not None
+        return self.kind_logits
 
     def __len__(self) -> int:
         return len(self.frames)
 
     def subset(self, mask: NDArray[np.bool_]) -> Sightings:
         return Sightings(self.frames[mask], self.views[mask], self.kinds[mask],
-                         self.dirs_world[mask], self.weights[mask], self.surface_world[mask])
+                         self.dirs_world[mask], self.weights[mask], self.surface_world[mask],
+                         self.logits[mask])
 
     def times(self, frame_times: FloatArray, right_delay_s: float = 0.0) -> FloatArray:
         """When each sighting was exposed: its frame's time, plus the right
@@ -471,7 +487,7 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
     centre_of = {int(f): c for f, c in zip(frames, centres_world, strict=True)}
     right_of = centre_of if centres_right_world is None else {
         int(f): c for f, c in zip(frames, centres_right_world, strict=True)}
-    rows: list[tuple[int, str, str, float, float, float]] = []
+    rows: list[tuple[int, str, str, float, float, float, float]] = []
     for side, view in enumerate(VIEWS):
         seq = dets.left if view == "left" else dets.right
         shift_of = {} if offsets_px is None else {
@@ -483,7 +499,8 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
             for m in d.markers:
                 w = marker_weight(m.radial, limb_weight) * m.score
                 if w > 0:
-                    rows.append((i, view, m.kind, m.u - du, m.v - dv, w))
+                    rows.append((i, view, m.kind, m.u - du, m.v - dv, w,
+                                 _kind_evidence(m, d.markers, d.ball.radius_px)))
     if not rows:
         e = np.zeros((0, 3))
         return Sightings(np.zeros(0, np.int64), np.array([], str), np.array([], str), e,
@@ -493,6 +510,7 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
     kinds = np.array([x[2] for x in rows])
     px = np.array([[x[3], x[4]] for x in rows])
     wts = np.array([x[5] for x in rows])
+    logits = np.array([x[6] for x in rows])
     surf = np.zeros((len(rows), 3))
     good = np.zeros(len(rows), bool)
     centres = np.array([(centre_of if v == "left" else right_of)[int(i)]
@@ -509,7 +527,26 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     dirs_dot = np.where((kinds == "x")[:, None], -u, u)
     keep = good
-    return Sightings(f[keep], views[keep], kinds[keep], dirs_dot[keep], wts[keep], surf[keep])
+    return Sightings(f[keep], views[keep], kinds[keep], dirs_dot[keep], wts[keep], surf[keep],
+                     logits[keep])
+
+
+# A report of the other kind this close (in ball radii) is the same blob read
+# both ways, for a detector that gives no score for the other kind itself.
+SAME_BLOB_RADII = 0.35
+
+
+def _kind_evidence(m: MarkerDetection, markers: tuple[MarkerDetection, ...],
+                   radius_px: float) -> float:
+    """Log-odds that ``m`` is the kind it was reported as: its score against the
+    other kind's at the same place (the detector's own, or a report of the
+    other kind on the same blob)."""
+    other = m.other_score
+    if other is None:
+        near = [o.score for o in markers if o.kind != m.kind and
+                math.hypot(o.u - m.u, o.v - m.v) <= SAME_BLOB_RADII * radius_px]
+        other = max(near) if near else None
+    return kind_logit(m.score, other)
 
 
 def seen_in_both_views(s: Sightings) -> NDArray[np.bool_]:

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+
 from .settings import Settings
 
 Progress = Callable[[str, int, int], None]
@@ -62,12 +64,16 @@ class SimulatedCameraRig:
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
+        from spinscope.sim.physics import draw_lift
         from spinscope.sim.render import Appearance
         from spinscope.sim.simulate import SimConfig, simulate_capture
 
         seed = request.seed if request.seed is not None else int(time.time() * 1000) % 100000
+        # A real ball's lift varies from serve to serve (none to 1.2× the
+        # literature's): the simulated hall draws it, seeded with the serve.
+        lift = draw_lift(np.random.default_rng([seed, 7]))
         config = SimConfig(top=request.top, bottom=request.bottom, angle_deg=request.angle_deg,
-                           frames=request.frames, fps=request.fps, seed=seed,
+                           frames=request.frames, fps=request.fps, seed=seed, flight=lift,
                            appearance=Appearance(exposure_s=request.exposure_s),
                            player=request.player, note=request.note)
         if progress:

@@ -20,7 +20,7 @@ and never imports it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -66,6 +66,32 @@ class FlightParams:
     # linear model gives C_L = C_M·S, measured lift coefficients level off near
     # 0.4–0.6. C_L = C_M·S / (1 + C_M·S / lift_max); None keeps it linear.
     lift_max: float | None = 0.6
+    # The lift crisis ("Lift crisis of a spinning table tennis ball", flight
+    # experiments with an official ball from a three-wheel machine): C_L is not
+    # monotonic in S = rω/v, with a deep valley near S ≈ 0.5 (Re ≈ 9·10⁴) where
+    # the lift nearly vanishes. C_L is multiplied by
+    # 1 − depth·exp(−((S − centre)/width)²); depth 0 has no valley.
+    lift_crisis_depth: float = 0.0
+    lift_crisis_centre: float = 0.5
+    lift_crisis_width: float = 0.15
+
+
+# The lift constants a real ball may show (SpinDOE's measured arcs: median
+# 0.0015, inter-quartile −0.0001 to 0.0031; the linear literature model's
+# 0.0056 is the top): what :func:`draw_lift` draws from.
+LIFT_RANGE = (0.0001, 0.006)
+
+
+def draw_lift(rng: np.random.Generator, base: FlightParams | None = None,
+              lift_range: tuple[float, float] = LIFT_RANGE) -> FlightParams:
+    """``base`` with a lift drawn as a real hall's ball might have it: the
+    Magnus constant uniform over ``lift_range``, and a lift-crisis valley of
+    random depth (0–0.95) and centre (S = 0.4–0.6) half the time."""
+    base = base or FlightParams()
+    deep = rng.random() < 0.5
+    return replace(base, k_magnus=float(rng.uniform(*lift_range)),
+                   lift_crisis_depth=float(rng.uniform(0.0, 0.95)) if deep else 0.0,
+                   lift_crisis_centre=float(rng.uniform(0.4, 0.6)))
 
 
 @dataclass(frozen=True)
@@ -142,6 +168,10 @@ def acceleration(v: FloatArray, omega: FloatArray, p: FlightParams) -> FloatArra
         c_m = 2.0 * k_m * BALL_MASS_KG / (AIR_DENSITY * math.pi * p.radius_m**3)
         s_lift = c_m * p.radius_m * float(np.linalg.norm(omega)) / speed
         k_m = k_m / (1.0 + s_lift / p.lift_max)
+    if p.lift_crisis_depth > 0 and speed > 0:
+        sp = p.radius_m * float(np.linalg.norm(omega)) / speed
+        k_m *= 1.0 - p.lift_crisis_depth * math.exp(
+            -(((sp - p.lift_crisis_centre) / p.lift_crisis_width) ** 2))
     return (k_m * np.cross(omega, v) - p.k_drag * speed * v
             - np.array([0.0, 0.0, p.gravity]))
 

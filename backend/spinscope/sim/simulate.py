@@ -203,11 +203,13 @@ def build_truth(config: SimConfig, rig_true: Rig, launch: machine.Launch,
         for view in ("left", "right"):
             t_mid = i / config.fps + (config.trigger_skew_s if view == "right" else 0.0)
             ft = t_mid - config.t_launch
-            p, _v, _w, rot = flight.state(min(max(ft, 0.0), t_end))
+            p, _v, w_now, rot = flight.state(min(max(ft, 0.0), t_end))
             dot = rot.apply([0.0, 0.0, 1.0])
             if view == "left":
                 entry["xyz"] = np.round(p, 6).tolist()
                 entry["dot"] = np.round(dot, 6).tolist()
+                # Beyond FORMATS.md: the spin at this instant (it decays in flight).
+                entry["omega_rad_s"] = np.round(w_now, 4).tolist()
                 phases.append(flight.segment_at(ft) if 0 <= ft <= t_end else -1)
             uv = project(rig_true, p, view)[0]
             c = rig_true.camera_center_world(view)
