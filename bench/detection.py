@@ -39,7 +39,8 @@ import cv2
 import numpy as np
 
 from spinscope.pipeline.analyze import AnalysisOptions
-from spinscope.pipeline.detection import make_detector
+from spinscope.pipeline.detection import ViewDetection, kind_logit, make_detector
+from spinscope.pipeline.stereo import SAME_BLOB_RADII
 from spinscope.sim.physics import FlightParams
 from spinscope.sim.render import Appearance
 from spinscope.sim.scene import RigPlacement
@@ -73,10 +74,35 @@ def config_for(spec: dict[str, Any], frames: int) -> SimConfig:
 
 
 def new_stats() -> dict[str, Any]:
-    """Empty counters of one detector's run (``merge`` adds runs up)."""
+    """Empty counters of one detector's run (``merge`` adds runs up).
+
+    ``kinds`` is the dot/X confusion per view: ``kinds[view][true][called]``
+    counts marker blobs found on a facing marker, ``true`` the marker's kind and
+    ``called`` the kind the detector's evidence decides (the kind whose score
+    is the higher where both kinds were reported on the blob); ``calib`` holds
+    (P(right) the kind logit claims, right) per blob for the logit's calibration.
+    """
     return {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [], "dot": [0, 0],
             "x": [0, 0], "dot_vis": [0, 0], "x_vis": [0, 0], "views_all": 0, "seconds": 0.0,
-            "mk_false": 0}
+            "mk_false": 0, "kinds": {v: {"dot": {"dot": 0, "x": 0}, "x": {"dot": 0, "x": 0}}
+                                     for v in ("left", "right")}, "calib": []}
+
+
+def marker_blobs(d: ViewDetection) -> list[tuple[float, float, str, float]]:
+    """A view's marker reports as blobs: a dot and an X reported on one place
+    (within :data:`SAME_BLOB_RADII` ball radii) are one blob. Each blob as
+    (u, v, decided kind, that kind's logit)."""
+    assert d.ball is not None
+    out: list[tuple[float, float, str, float]] = []
+    for m in sorted(d.markers, key=lambda m: -m.score):
+        if any(math.hypot(m.u - u, m.v - v) <= SAME_BLOB_RADII * d.ball.radius_px
+               for u, v, _, _ in out):
+            continue  # the weaker reading of a blob already counted
+        near = [o.score for o in d.markers if o.kind != m.kind and
+                math.hypot(o.u - m.u, o.v - m.v) <= SAME_BLOB_RADII * d.ball.radius_px]
+        other = m.other_score if m.other_score is not None else (max(near) if near else None)
+        out.append((m.u, m.v, m.kind, kind_logit(m.score, other)))
+    return out
 
 
 Visibility = dict[tuple[int, str, str], bool]
@@ -166,7 +192,45 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
                 if visible is not None and visible.get((i, view, kind), False):
                     stats[f"{kind}_vis"][1] += 1
                     stats[f"{kind}_vis"][0] += hit
+            # Dot/X identity: every blob on a facing marker, by its decided kind.
+            facing = [(kind, *lab[kind][:2]) for kind in ("dot", "x")
+                      if lab[kind][2] > FACING_COS]
+            for u, v, called, logit in marker_blobs(d):
+                near = [(math.hypot(u - mu, v - mv), kind) for kind, mu, mv in facing]
+                if not near or min(near)[0] > 0.5 * lab["r"]:
+                    continue
+                true = min(near)[1]
+                stats["kinds"][view][true][called] += 1
+                stats["calib"].append((1.0 / (1.0 + math.exp(-logit)), called == true))
     return stats
+
+
+def identity(s: dict[str, Any]) -> tuple[float, int]:
+    """Share of marker blobs whose kind was decided right, and their number."""
+    right = total = 0
+    for view in s["kinds"].values():
+        for true, called in view.items():
+            right += called[true]
+            total += sum(called.values())
+    return (100.0 * right / total if total else math.nan), total
+
+
+def print_confusion(label: str, s: dict[str, Any]) -> None:
+    """The dot/X confusion per view and the kind logit's calibration."""
+    for view, m in s["kinds"].items():
+        n = sum(sum(c.values()) for c in m.values())
+        ok = m["dot"]["dot"] + m["x"]["x"]
+        print(f"  {label:<34} {view:<5} true dot → dot {m['dot']['dot']:5d} / x "
+              f"{m['dot']['x']:4d};  true X → x {m['x']['x']:5d} / dot {m['x']['dot']:4d};  "
+              f"right {100 * ok / max(n, 1):5.1f} % of {n}")
+    if s["calib"]:
+        p = np.array([c[0] for c in s["calib"]])
+        r = np.array([c[1] for c in s["calib"]], float)
+        bins = [(0.5, 0.7), (0.7, 0.85), (0.85, 0.93), (0.93, 1.01)]
+        cells = [f"claims {lo:.2f}-{min(hi, 1):.2f}: {100 * r[(p >= lo) & (p < hi)].mean():.0f} "
+                 f"% right (n={int(((p >= lo) & (p < hi)).sum())})"
+                 for lo, hi in bins if ((p >= lo) & (p < hi)).any()]
+        print(f"  {'':<34} kind logit: " + "; ".join(cells))
 
 
 def summarise(s: dict[str, Any]) -> dict[str, float]:
@@ -196,6 +260,11 @@ def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
             out[k] += s[k]
         out["err"] += s["err"]
         out["mk_err"] += s["mk_err"]
+        out["calib"] += s["calib"]
+        for view in ("left", "right"):
+            for true in ("dot", "x"):
+                for called in ("dot", "x"):
+                    out["kinds"][view][true][called] += s["kinds"][view][true][called]
         for k in ("dot", "x", "dot_vis", "x_vis"):
             out[k] = [out[k][0] + s[k][0], out[k][1] + s[k][1]]
     return out
@@ -235,6 +304,18 @@ def main(argv: list[str] | None = None) -> int:
                   f"{f['marker_p95_px']:.2f} px  false markers "
                   f"{f['false_markers_per_100']:.1f}  {f['views_per_s']:.0f} views/s",
                   file=sys.stderr, flush=True)
+    print("\ndot/X identity per serve (exposure) and view, blobs found on a facing marker:")
+    for n in names:
+        for (serve, spec), st in zip([sv for sv in SERVES if not args.only or args.only in sv[0]],
+                                     per[n], strict=True):
+            exp_ms = 1000 * config_for(spec, 1).appearance.exposure_s
+            print_confusion(f"{n} {serve} ({exp_ms:g} ms)", st)
+        short = [st for (serve, spec), st in
+                 zip([sv for sv in SERVES if not args.only or args.only in sv[0]], per[n],
+                     strict=True) if config_for(spec, 1).appearance.exposure_s <= 1e-3]
+        if short:
+            share, count = identity(merge(short))
+            print(f"  {n}: dot/X right at ≤ 1 ms: {share:.1f} % of {count} blobs (target ≥ 97)")
     table = {n: summarise(merge(per[n])) for n in names}
     rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", "≥ 97"),
             ("ball centre median (px)", "centre_median_px", "{:.2f}", "≤ 0.7"),

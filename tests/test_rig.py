@@ -248,3 +248,58 @@ def test_moving_the_world_moves_projections(rig):
     moved = with_world_from_left(rig, Pose(rig.world_from_left.R, rig.world_from_left.t + 0.1))
     p = np.array([[1.0, 0.7, 0.3]])
     assert np.linalg.norm(project(moved, p, "left") - project(rig, p, "left")) > 1.0
+
+
+def _rig_off(rig, seed=3, focal_rel=0.005, rotation_deg=0.1):
+    """rig.json as a user has it: focal lengths 0.5 % and R 0.1° off, the corners
+    clicked carefully (0.5 px) on the real table."""
+    from spinscope.sim.simulate import CalibrationError, written_rig
+
+    return written_rig(rig, CalibrationError(focal_rel=focal_rel, principal_px=2.0,
+                                             rotation_deg=rotation_deg, click_px=0.5), seed)
+
+
+def test_a_calibration_error_beyond_the_corner_limit_is_fitted_with_a_warning(rig):
+    # The issue's case: the clicks in the right order through a rig.json 0.5 %
+    # / 0.1° off leave 47 mm — a calibration error, not a wrong click order.
+    off = _rig_off(rig)
+    cl, cr = off.table_corners_px["left"], off.table_corners_px["right"]
+    fit = world_from_corners(off, cl, cr)
+    assert fit.rms_mm > 40.0
+    assert len(fit.warnings) == 1
+    w = fit.warnings[0]
+    assert f"{fit.rms_mm:.0f} mm rms" in w and "recalibrate" in w
+    assert f"{2.74 * fit.scale:.3f} ×" in w  # the table's triangulated size
+    # A rig.json with only the corners loads (the analysis is not refused) and
+    # repeats the warning.
+    obj = rig_to_dict(off)
+    del obj["world_from_left"]
+    loaded = rig_from_dict(obj)
+    assert any("calibration is off" in x for x in rig_warnings(loaded))
+
+
+@pytest.mark.parametrize("how, match", [
+    ("swap-right", "c1 and c2 swapped in the right view"),
+    ("rotated", "read as c1, c2, c3, c0"),
+    ("exchanged", "wrong images"),
+    ("mirrored", "mirrored"),
+])
+def test_a_wrong_order_is_refused_even_through_an_imperfect_calibration(rig, how, match):
+    off = _rig_off(rig)
+    cl, cr = off.table_corners_px["left"], off.table_corners_px["right"]
+    cl, cr = {"swap-right": (cl, cr[[0, 2, 1, 3]]), "rotated": (cl[[1, 2, 3, 0]], cr[[1, 2, 3, 0]]),
+              "exchanged": (cr, cl), "mirrored": (cl[[3, 2, 1, 0]], cr[[3, 2, 1, 0]])}[how]
+    with pytest.raises(RigError, match=match):
+        world_from_corners(off, cl, cr)
+
+
+def test_clicks_off_the_corners_are_refused_as_beyond_a_calibration_error(rig):
+    # The best order, but c2 clicked 250 px off its corner in both views: no
+    # calibration error bends a table so.
+    off = _rig_off(rig)
+    cl = off.table_corners_px["left"].copy()
+    cr = off.table_corners_px["right"].copy()
+    cl[2] += (200.0, -150.0)
+    cr[2] += (200.0, -150.0)
+    with pytest.raises(RigError, match="no calibration error bends a table that far"):
+        world_from_corners(off, cl, cr)

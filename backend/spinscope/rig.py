@@ -10,10 +10,11 @@ limited to :func:`load_rig` and :func:`save_rig`.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -300,6 +301,7 @@ class CornerFit:
     reprojection_px: FloatArray
     scale: float
     corners_rig: FloatArray  # (4,3) triangulated c0..c3, left-camera frame
+    warnings: tuple[str, ...] = ()  # accepted, but a calibration error shows
 
 
 def fit_corners(rig: Rig, corners_left_px: ArrayLike, corners_right_px: ArrayLike
@@ -328,6 +330,58 @@ def fit_corners(rig: Rig, corners_left_px: ArrayLike, corners_right_px: ArrayLik
                      np.maximum(tri.error_left_px, tri.error_right_px), scale, pts)
 
 
+# A calibration error (focal lengths, principal points, R and T a little off)
+# bends the triangulated table as a whole: its shape stays a rectangle to this
+# share of the table's diagonal (rms, after the best scale), and its size
+# within this share. On the reference rig, focal lengths 0.5 % and R 0.1° off
+# leave up to 1.2 % of the diagonal (scale within 2.5 %), 2 % and 0.3° up to
+# 4.2 % (scale within 7.5 %); a wrong click order or a swapped pair leaves
+# 10-40 %, and is caught first by another order fitting better.
+CALIBRATION_SHAPE_SHARE = 0.06
+CALIBRATION_SCALE_SHARE = 0.08
+# Another order that fits in under this share of the clicked order's residual
+# is "clearly better": the clicks are in the wrong order.
+BETTER_ORDER_SHARE = 0.5
+TABLE_DIAGONAL_MM = 1000.0 * math.hypot(TABLE_LENGTH_M, TABLE_WIDTH_M)
+
+
+def _cameras_below(rig: Rig, pose: Pose) -> bool:
+    return min(pose.apply(np.zeros(3))[2], pose.apply(-rig.R.T @ rig.T)[2]) <= 0
+
+
+def shape_residual_mm(corners: FloatArray) -> float:
+    """RMS distance (mm) of four triangulated corners (4,3) from the table
+    rectangle after the best rigid fit *with* scale: what is left of the
+    residual once a calibration's scale error is taken out."""
+    a = np.asarray(corners, float) - np.mean(corners, axis=0)
+    b = TABLE_CORNERS_WORLD - TABLE_CORNERS_WORLD.mean(axis=0)
+    U, sv, Vt = np.linalg.svd(a.T @ b)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    scale = float(np.sum(sv * np.diag(D)) / np.sum(a * a))
+    return 1000.0 * float(np.sqrt(np.mean(np.sum((scale * a @ R.T - b) ** 2, axis=1))))
+
+
+def _orderings(cl: FloatArray, cr: FloatArray) -> list[tuple[str, FloatArray, FloatArray]]:
+    """Other ways the clicks might have been meant: another order in both
+    views, a pair swapped in one view, the views exchanged."""
+    out: list[tuple[str, FloatArray, FloatArray]] = []
+    for perm in itertools.permutations(range(4)):
+        if perm != (0, 1, 2, 3):
+            p = list(perm)
+            # cl[p] puts click p[j] at corner j: click i was corner p⁻¹[i].
+            clicked = [p.index(i) for i in range(4)]
+            out.append((f"the clicks read as c{', c'.join(map(str, clicked))} (in the order "
+                        f"clicked, in both views)", cl[p], cr[p]))
+    for i, j in itertools.combinations(range(4), 2):
+        p = [0, 1, 2, 3]
+        p[i], p[j] = j, i
+        out.append((f"c{i} and c{j} swapped in the left view", cl[p], cr))
+        out.append((f"c{i} and c{j} swapped in the right view", cl, cr[p]))
+    out.append(("the left and right views' clicks exchanged", cr, cl))
+    return out
+
+
 def world_from_corners(
     rig: Rig,
     corners_left_px: ArrayLike,
@@ -336,32 +390,72 @@ def world_from_corners(
 ) -> CornerFit:
     """Triangulate clicked c0..c3 and fit the rigid transform onto the table.
 
-    Raises :class:`RigError` when the corners do not form the 2.74 × 1.525 m table
-    (residual above ``limit_mm``): typically clicked in the wrong order, or the
-    left and right clicks were swapped.
+    Within ``limit_mm`` (rms) the fit is returned as it is. Beyond it the
+    clicks are judged: where another order, a pair swapped in one view or the
+    views exchanged fits clearly better, or where the residual is beyond what a
+    calibration error produces (the shape no rectangle, or the size more than
+    5 % off), :class:`RigError` says which; where the clicked order is the
+    best and a calibration error explains the residual, the fit is returned
+    with a warning (``CornerFit.warnings``) giving the residual and the
+    table's triangulated size.
     """
     fit = fit_corners(rig, corners_left_px, corners_right_px)
     pose, resid_mm, rms = fit.world_from_left, fit.residual_mm, fit.rms_mm
     # A mirrored order (c3, c2, c1, c0) fits as well but puts the table upside
     # down, with the cameras below it.
-    cams_z = [pose.apply(np.zeros(3))[2], pose.apply(-rig.R.T @ rig.T)[2]]
-    if min(cams_z) <= 0 and rms <= limit_mm:
+    shape_mm = shape_residual_mm(fit.corners_rig)
+    if _cameras_below(rig, pose) and (rms <= limit_mm or
+                                      shape_mm <= CALIBRATION_SHAPE_SHARE * TABLE_DIAGONAL_MM):
         raise RigError(
             "table_corners_px: the clicked corners are mirrored (the fitted table has the "
             "cameras below it). Click c0..c3 in order going round the table: c0 (0,0), c1 "
             "along the long side, c2 diagonally opposite c0, c3 along the short side."
         )
-    if rms > limit_mm or not np.all(fit.corners_rig[:, 2] > 0):
-        worst = int(np.argmax(resid_mm))
+    in_front = bool(np.all(fit.corners_rig[:, 2] > 0))
+    if rms <= limit_mm and in_front:
+        return fit
+    how = ("Click c0..c3 in order — c0 (0,0), c1 along the long side, c2 diagonally opposite "
+           "c0, c3 along the short side — and check that the left clicks are on the left image.")
+    worst = int(np.argmax(resid_mm))
+    said = (f"the clicked corners do not form the {TABLE_LENGTH_M} × {TABLE_WIDTH_M} m table "
+            f"(rms residual {rms:.0f} mm, worst c{worst} {resid_mm[worst]:.0f} mm, limit "
+            f"{limit_mm:.0f} mm)")
+    cl = np.asarray(corners_left_px, float).reshape(-1, 2)
+    cr = np.asarray(corners_right_px, float).reshape(-1, 2)
+    better: tuple[float, str] | None = None
+    for name, al, ar in _orderings(cl, cr):
+        try:
+            alt = fit_corners(rig, al, ar)
+        except RigError:
+            continue
+        if _cameras_below(rig, alt.world_from_left) or not np.all(alt.corners_rig[:, 2] > 0):
+            continue
+        if better is None or alt.rms_mm < better[0]:
+            better = (alt.rms_mm, name)
+    wrong = "the clicks are in the wrong order"
+    if better is not None and better[0] < BETTER_ORDER_SHARE * rms:
         raise RigError(
-            f"table_corners_px: the clicked corners do not form the "
-            f"{TABLE_LENGTH_M} × {TABLE_WIDTH_M} m table (rms residual {rms:.0f} mm, "
-            f"worst c{worst} {resid_mm[worst]:.0f} mm, limit {limit_mm:.0f} mm). "
-            f"Click c0..c3 in order — c0 (0,0), c1 along the long side, c2 diagonally "
-            f"opposite c0, c3 along the short side — and check that the left clicks "
-            f"are on the left image."
-        )
-    return fit
+            f"table_corners_px: {said}, but with {better[1]} they fit it to {better[0]:.0f} mm: "
+            f"{'the clicks are on the wrong images' if 'exchanged' in better[1] else wrong}. {how}")
+    size = (f"the corners triangulate to a {TABLE_LENGTH_M * fit.scale:.3f} × "
+            f"{TABLE_WIDTH_M * fit.scale:.3f} m table, {100 * abs(fit.scale - 1):.1f} % "
+            f"{'smaller' if fit.scale < 1 else 'larger'} than the real one")
+    if not in_front or shape_mm > CALIBRATION_SHAPE_SHARE * TABLE_DIAGONAL_MM or \
+            abs(fit.scale - 1.0) > CALIBRATION_SCALE_SHARE:
+        raise RigError(
+            f"table_corners_px: {said}, and no calibration error bends a table that far "
+            f"({size}; its shape is {shape_mm:.0f} mm from a rectangle, a calibration error "
+            f"leaves under {CALIBRATION_SHAPE_SHARE * TABLE_DIAGONAL_MM:.0f} mm and a size "
+            f"within {100 * CALIBRATION_SCALE_SHARE:.0f} %): the clicks are not on the table's "
+            f"corners, or the rig was calibrated for other cameras. {how}")
+    warning = (f"table_corners_px: the clicked corners fit the {TABLE_LENGTH_M} × "
+               f"{TABLE_WIDTH_M} m table only to {rms:.0f} mm rms (worst c{worst} "
+               f"{resid_mm[worst]:.0f} mm; a careful click on a right rig: a few mm); {size}, "
+               f"and its shape is {shape_mm:.0f} mm from a rectangle. The clicked order fits "
+               f"best of all orders, so the calibration is off, not the clicks: the world "
+               f"frame is fitted, but 3D positions and speeds carry the error — recalibrate "
+               f"(spinscope calibrate)")
+    return replace(fit, warnings=(warning,))
 
 
 # Clicks good to a pixel size the table to ~0.1 % at 3 m; beyond this the
@@ -378,6 +472,11 @@ def rig_warnings(rig: Rig) -> list[str]:
         return []
     try:
         fit = fit_corners(rig, rig.table_corners_px["left"], rig.table_corners_px["right"])
+        if fit.rms_mm > CORNER_RESIDUAL_LIMIT_MM:
+            # Judged as when the world frame is fitted: a calibration error's
+            # warning (the residual and the table's size), or why it is refused.
+            return [f"rig.json: {w}" for w in world_from_corners(
+                rig, rig.table_corners_px["left"], rig.table_corners_px["right"]).warnings]
     except RigError as exc:
         return [f"rig.json: {exc}"]
     if abs(fit.scale - 1.0) > TABLE_SCALE_LIMIT:
