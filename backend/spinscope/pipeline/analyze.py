@@ -36,6 +36,7 @@ from .smear import (
 )
 from .spin import (
     MAX_SMEAR_DEG,
+    FreeFlight,
     SpinResult,
     check_against_flight,
     flag_marker_smear,
@@ -248,6 +249,11 @@ def analyze_frames(
     often enough. ``pairs.read`` and ``progress`` are called from the
     analysis's own threads too (frames decoded ahead, the segments read side
     by side): both must be safe to call that way.
+
+    The stages, each a function of its own: :func:`_detect_all` (2D),
+    :func:`rebuild_flight` (stereo, trigger skew, outliers, bounce, smoothed
+    arcs), :func:`place_markers` (markers on the sphere), :func:`read_spins`
+    (each segment's spin, side by side) and :func:`check_across_bounce`.
     """
     opt = options or AnalysisOptions()
     det = detector or make_detector(opt.detector)
@@ -267,6 +273,62 @@ def analyze_frames(
         progress("reconstruct", 0, 1)
     t1 = time.perf_counter()
     warnings = rig_warnings(rig)
+    fl = rebuild_flight(rig, dets, times, opt, warnings)
+    markers = place_markers(rig, dets, times, fl, opt, warnings)
+    timing["reconstruct"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    stage = SpinStage(pairs, rig, fps, times, opt, exposure_s, fl, markers, progress, dets)
+    spins, limb_used = read_spins(stage)
+    for _, sp in spins:
+        warnings.extend(sp.warnings)
+    spins, bounce_spin = check_across_bounce(stage, spins)
+    warnings.extend(bounce_spin.warnings if bounce_spin else [])
+    sightings = stage.limb_sightings() if limb_used else markers.sightings
+    # Without a bounce: does the one arc fly as one free flight (a serve whose
+    # contact is out of view), or is a bounce hidden in it (then it is doubt)?
+    single_arc_rms = None
+    if fl.bounce is None and fl.arcs:
+        single_arc_rms = stage.free_fits[fl.arcs[0][0]]().rms_m
+    timing["spin"] = time.perf_counter() - t2
+    if progress:
+        progress("done", 1, 1)
+    return Analysis(fps, n, dets, fl.balls, fl.inlier, fl.bounce, fl.arcs, sightings, spins,
+                    warnings, timing, det.name, rig, fl.skew_s, times, markers.offsets_of,
+                    bounce_spin, fl.skew, single_arc_rms)
+
+
+Arc = tuple[str, SmoothedArc, NDArray[np.int64]]  # phase, smoothed arc, its frames
+
+
+@dataclass
+class Flight3D:
+    """The rebuilt flight: the ball's triangulated points (``balls``, skew
+    compensated), which of them are the ball's own (``inlier``), the bounce,
+    each segment's points (``seg_masks``) and smoothed arc (``arcs``)."""
+
+    balls: BallPoints
+    inlier: NDArray[np.bool_]
+    bounce: Bounce | None
+    seg_masks: dict[str, NDArray[np.bool_]]
+    arcs: list[Arc]
+    skew: SkewEstimate
+    skew_s: float  # the right camera's delay compensated (0 where not significant)
+    t_b: FloatArray  # each triangulated point's time
+
+    def flight_of(self, phase: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The segment's measured centres (times, xyz) and their relative weights."""
+        mask = self.seg_masks[phase]
+        w_traj = 1.0 / np.maximum(np.trace(self.balls.cov_world[mask], axis1=1, axis2=2),
+                                  1e-12)
+        return self.t_b[mask], self.balls.xyz_world[mask], w_traj / w_traj.mean()
+
+
+def rebuild_flight(rig: Rig, dets: FrameDetections, times: FloatArray, opt: AnalysisOptions,
+                   warnings: list[str]) -> Flight3D:
+    """Stereo pairs, the trigger skew, outliers, the bounce and each segment's
+    smoothed arc (stages 2, 4 and 5); what it finds worth saying goes to
+    ``warnings``. Raises :class:`AnalysisError` with too few ball frames."""
+    n = len(dets)
     balls = triangulate_balls(rig, dets, max_reproj_px=opt.max_reproj_px)
     if len(balls.frames) < MIN_BALL_FRAMES:
         seen_l = sum(d.ball is not None for d in dets.left)
@@ -306,7 +368,7 @@ def analyze_frames(
     else:
         segments.append(("pre_bounce", inlier & (t_b < bounce.t)))
         segments.append(("post_bounce", inlier & (t_b > bounce.t)))
-    arcs: list[tuple[str, SmoothedArc, NDArray[np.int64]]] = []
+    arcs: list[Arc] = []
     seg_masks: dict[str, NDArray[np.bool_]] = {}
     for phase, mask in segments:
         sel = np.nonzero(mask)[0]
@@ -325,10 +387,42 @@ def analyze_frames(
         arcs.append((phase, arc, np.arange(f0, f1 + 1)))
     if bounce is None:
         warnings.append("no bounce found: the ball did not touch the table in view")
-    # Markers go on the sphere around the smoothed centre of every arc frame,
-    # at each camera's own exposure time.
+    return Flight3D(balls, inlier, bounce, seg_masks, arcs, skew, skew_s, t_b)
+
+
+@dataclass
+class MarkerPlacement:
+    """Where the markers go (stage 3): every arc frame's smoothed centre at
+    each camera's exposure time, where each view sees the ball relative to it
+    (``offsets_of``, per segment) and whether that offset is the rig's (then
+    markers are placed by it), and the sightings at full weight only."""
+
+    frames_all: NDArray[np.int64]
+    centres: FloatArray
+    centres_r: FloatArray
+    offsets_of: dict[str, tuple[ImageOffsets, ImageOffsets]]
+    allow_for_rig: bool
+    offsets_all: tuple[FloatArray, FloatArray] | None
+    sightings: Sightings
+
+
+def _sightings(rig: Rig, dets: FrameDetections, frames_all: NDArray[np.int64],
+               centres: FloatArray, centres_r: FloatArray,
+               offsets_all: tuple[FloatArray, FloatArray] | None, limb_weight: float,
+               single_view: bool) -> Sightings:
+    """Marker sightings on the sphere; only those both views saw unless
+    ``single_view``."""
+    s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight, offsets_all)
+    return s if single_view else s.subset(seen_in_both_views(s))
+
+
+def place_markers(rig: Rig, dets: FrameDetections, times: FloatArray, fl: Flight3D,
+                  opt: AnalysisOptions, warnings: list[str]) -> MarkerPlacement:
+    """Markers on the sphere around the smoothed centre of every arc frame, at
+    each camera's own exposure time (stage 3)."""
+    arcs = fl.arcs
     at_left = {phase: arc.at(times[fr]) for phase, arc, fr in arcs}
-    at_right = {phase: arc.at(times[fr] + skew_s) for phase, arc, fr in arcs}
+    at_right = {phase: arc.at(times[fr] + fl.skew_s) for phase, arc, fr in arcs}
     frames_all = np.concatenate([np.zeros(0, np.int64), *(fr for _, _, fr in arcs)])
     centres = np.concatenate([np.zeros((0, 3)), *at_left.values()])
     centres_r = np.concatenate([np.zeros((0, 3)), *at_right.values()])
@@ -345,146 +439,169 @@ def analyze_frames(
                                *(pair[side].smooth for pair in offsets_of.values())])
 
     offsets_all = (smooth_offsets(0), smooth_offsets(1)) if allow_for_rig else None
+    sightings = _sightings(rig, dets, frames_all, centres, centres_r, offsets_all, 0.0,
+                           opt.single_view_markers)
+    return MarkerPlacement(frames_all, centres, centres_r, offsets_of, allow_for_rig,
+                           offsets_all, sightings)
 
-    def sightings_with(limb_weight: float) -> Sightings:
-        s = marker_sightings(rig, dets, frames_all, centres, centres_r, limb_weight, offsets_all)
-        return s if opt.single_view_markers else s.subset(seen_in_both_views(s))
 
-    sightings = sightings_with(0.0)
-    limb_lock = threading.Lock()
-    limb_cache: list[Sightings] = []
+@dataclass
+class SpinStage:
+    """What reading the segments' spin needs, shared by the segments read side
+    by side: the frames (for the smeared-image fit), the rebuilt flight, the
+    markers, each arc's free-spin flight (fitted once, when first asked for),
+    the images fitted per segment (for the bounce check), and the locks."""
 
-    def limb_sightings() -> Sightings:
-        with limb_lock:
-            if not limb_cache:
-                limb_cache.append(sightings_with(opt.limb_weight))
-            return limb_cache[0]
+    pairs: FramePairs
+    rig: Rig
+    fps: float
+    times: FloatArray
+    opt: AnalysisOptions
+    exposure_s: float | None
+    fl: Flight3D
+    markers: MarkerPlacement
+    progress: Progress | None = None
+    dets: FrameDetections | None = None
+    free_fits: dict[str, FreeFlight] = field(default_factory=dict)
+    image_fits: dict[str, tuple[BallViews, SmearFit]] = field(default_factory=dict)
+    segments_read: int = 0
+    _limb: list[Sightings] = field(default_factory=list)
+    _limb_lock: threading.Lock = field(default_factory=threading.Lock)
+    _count_lock: threading.Lock = field(default_factory=threading.Lock)
+    _read_lock: threading.Lock = field(default_factory=threading.Lock)
 
-    timing["reconstruct"] = time.perf_counter() - t1
-    # The spin stage counts segments read (they are read side by side, and
-    # on a long exposure each takes most of the analysis's time).
-    segments_read = [0]
-    counting = threading.Lock()
+    def __post_init__(self) -> None:
+        # Each segment's arc fitted with its spin free, for the flight checks
+        # of all its readings (made only if one of them is checked).
+        self.free_fits = {phase: free_flight(*self.fl.flight_of(phase), self.opt.flight)
+                          for phase, _, _ in self.fl.arcs}
 
-    def segment_read() -> None:
-        with counting:
-            segments_read[0] += 1
-            if progress:
-                progress("spin", segments_read[0], len(arcs))
+    @property
+    def smear_on(self) -> bool:
+        """Whether the smeared-image fit may be asked at this exposure."""
+        return self.exposure_s is not None and self.opt.smear_fit and \
+            _exposure_can_smear(self.exposure_s, self.opt.max_rate_rps)
 
-    if progress:
-        progress("spin", 0, len(arcs))
-    t2 = time.perf_counter()
-    spins: list[tuple[str, SpinResult]] = []
+    def limb_sightings(self) -> Sightings:
+        """The sightings with the markers near the silhouette too (made once)."""
+        with self._limb_lock:
+            if not self._limb:
+                m = self.markers
+                assert self.dets is not None
+                self._limb.append(_sightings(
+                    self.rig, self.dets, m.frames_all, m.centres, m.centres_r,
+                    m.offsets_all, self.opt.limb_weight, self.opt.single_view_markers))
+            return self._limb[0]
 
-    def flight_of(phase: str) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The segment's measured centres (times, xyz) and their relative weights."""
-        mask = seg_masks[phase]
-        w_traj = 1.0 / np.maximum(np.trace(balls.cov_world[mask], axis1=1, axis2=2), 1e-12)
-        return t_b[mask], balls.xyz_world[mask], w_traj / w_traj.mean()
+    def segment_read(self) -> None:
+        """One more segment read: the spin stage counts them."""
+        with self._count_lock:
+            self.segments_read += 1
+            if self.progress:
+                self.progress("spin", self.segments_read, len(self.fl.arcs))
 
-    # Each segment's arc fitted with its spin free, for the flight checks of
-    # all its readings (made only if one of them is checked).
-    free_fits = {phase: free_flight(*flight_of(phase), opt.flight) for phase, _, _ in arcs}
 
-    def spin_from(s: Sightings, phase: str, fr: NDArray[np.int64]) -> SpinResult:
-        sel = np.isin(s.frames, fr)
-        t_s = s.times(times, skew_s)[sel]
-        return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], *flight_of(phase), fps,
-                            opt.flight, phase, max_rate_rps=opt.max_rate_rps,
-                            min_markers=opt.min_markers, kind_logits=s.logits[sel],
-                            exposure_s=exposure_s)
+def spin_from(stage: SpinStage, s: Sightings, phase: str, fr: NDArray[np.int64]
+              ) -> SpinResult:
+    """The segment's spin from the marker sightings of its frames ``fr``."""
+    opt = stage.opt
+    sel = np.isin(s.frames, fr)
+    t_s = s.times(stage.times, stage.fl.skew_s)[sel]
+    return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], *stage.fl.flight_of(phase),
+                        stage.fps, opt.flight, phase, max_rate_rps=opt.max_rate_rps,
+                        min_markers=opt.min_markers, kind_logits=s.logits[sel],
+                        exposure_s=stage.exposure_s)
 
-    # The images and fit of each segment read from its smeared images, for
-    # the bounce check to ask them about the other segment's reading.
-    image_fits: dict[str, tuple[BallViews, SmearFit]] = {}
-    reading = threading.Lock()
+
+def spin_from_images(stage: SpinStage, sp: SpinResult, phase: str, arc: SmoothedArc,
+                     fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
+    """The segment's spin from its smeared images (stage 9), or the markers'
+    reading ``sp`` where that is the better one."""
+    opt, m = stage.opt, stage.markers
+    fl = stage.fl
+    with stage._read_lock:  # one segment's frames in order: a video then seeks once
+        views = sample_ball_views(stage.pairs.read, stage.rig, arc.at, fr, stage.times,
+                                  fl.skew_s, exposure_s,
+                                  (m.offsets_of[phase][0].smooth, m.offsets_of[phase][1].smooth)
+                                  if m.allow_for_rig else None)
+    s = m.sightings
+    sel = np.isin(s.frames, fr)
+    found = measure_smear(views, smear_axes(s.dirs_world[sel], s.weights[sel], sp,
+                                            stage.free_fits[phase]().spin_axis_across()),
+                          opt.max_rate_rps)
+    if found is None:
+        return sp
+    sm = spin_from_smear(found, *fl.flight_of(phase), opt.flight, phase, opt.min_markers)
+    chosen = prefer_reading(sp, sm, *fl.flight_of(phase), opt.flight, phase,
+                            opt.flight_check, stage.free_fits[phase])
+    if chosen is sm:
+        stage.image_fits[phase] = (views, found.fit)
+    return chosen
+
+
+def read_segment(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.int64]
+                 ) -> tuple[SpinResult, bool]:
+    """The segment's spin, and whether the markers near the silhouette gave it."""
+    opt, exposure_s = stage.opt, stage.exposure_s
+    sp = spin_from(stage, stage.markers.sightings, phase, fr)
+    limb_used = False
+    unmeasured = sp.omega_rad_s is None and "no_rotation" not in sp.flags
+    # A doubtful reading, where the smeared-image fit cannot be asked instead.
+    doubtful = sp.omega_rad_s is not None and _doubtful(sp) and not stage.smear_on
+    if opt.limb_weight > 0 and (unmeasured or doubtful):
+        # Markers that never leave the silhouette (near the spin axis, the
+        # axis across the view): use them, weakly, rather than measure
+        # nothing, or rather than a doubtful reading of the few that leave it.
+        sp_limb = spin_from(stage, stage.limb_sightings(), phase, fr)
+        if sp_limb.omega_rad_s is not None and (unmeasured or not sp_limb.flags):
+            sp_limb.warnings.insert(
+                0, f"{phase}: the markers away from the ball's silhouette gave "
+                   f"{'no' if unmeasured else 'a doubtful'} reading ({', '.join(sp.flags)}); "
+                   f"measured with the markers near it")
+            sp, limb_used = sp_limb, True
+    flag_marker_smear(sp, exposure_s, phase)
+    if stage.smear_on and exposure_s is not None and \
+            _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
+        sp = spin_from_images(stage, sp, phase, arc, fr, exposure_s)
+    if opt.flight_check:
+        check_against_flight(sp, *stage.fl.flight_of(phase), opt.flight, phase,
+                             free_fit=stage.free_fits[phase])
+    stage.segment_read()
+    return sp, limb_used
+
+
+def read_spins(stage: SpinStage) -> tuple[list[tuple[str, SpinResult]], bool]:
+    """Every segment's spin (stages 6–9), and whether the markers near the
+    silhouette were used for one. The segments are read side by side: a long
+    exposure's smeared-image fit takes a minute or two per segment, and most
+    of it is NumPy work that leaves the interpreter free (1.6x faster on 2
+    cores, the same numbers)."""
+    arcs = stage.fl.arcs
+    if stage.progress:
+        stage.progress("spin", 0, len(arcs))
+    with ThreadPoolExecutor(max_workers=max(1, min(2, len(arcs)))) as pool:
+        read = list(pool.map(lambda a: read_segment(stage, *a), arcs))
+    spins = [(phase, sp) for (phase, _, _), (sp, _) in zip(arcs, read, strict=True)]
+    return spins, any(used for _, used in read)
+
+
+def check_across_bounce(stage: SpinStage, spins: list[tuple[str, SpinResult]]
+                        ) -> tuple[list[tuple[str, SpinResult]], BounceSpin | None]:
+    """The two segments against the spin change the contact made (stage 10),
+    a doubtful or missing one filled in from a confident one."""
+    fl, opt = stage.fl, stage.opt
+    if fl.bounce is None or not opt.bounce_check or \
+            [p for p, _ in spins] != ["pre_bounce", "post_bounce"]:
+        return spins, None
 
     def rule_out(phase: str, omega: FloatArray) -> bool | None:
-        seen = image_fits.get(phase)
+        seen = stage.image_fits.get(phase)
         return None if seen is None else images_rule_out(*seen, omega)
 
-    def _spin_from_images(sp: SpinResult, phase: str, arc: SmoothedArc,
-                          fr: NDArray[np.int64], exposure_s: float) -> SpinResult:
-        with reading:  # one segment's frames in order: a video then seeks once, not per frame
-            views = sample_ball_views(pairs.read, rig, arc.at, fr, times, skew_s, exposure_s,
-                                      (offsets_of[phase][0].smooth, offsets_of[phase][1].smooth)
-                                      if allow_for_rig else None)
-        sel = np.isin(sightings.frames, fr)
-        m = measure_smear(views, smear_axes(sightings.dirs_world[sel], sightings.weights[sel],
-                                            sp, free_fits[phase]().spin_axis_across()),
-                          opt.max_rate_rps)
-        if m is None:
-            return sp
-        sm = spin_from_smear(m, *flight_of(phase), opt.flight, phase, opt.min_markers)
-        chosen = prefer_reading(sp, sm, *flight_of(phase), opt.flight, phase,
-                                opt.flight_check, free_fits[phase])
-        if chosen is sm:
-            image_fits[phase] = (views, m.fit)
-        return chosen
-
-    smear_stage_on = exposure_s is not None and opt.smear_fit and \
-        _exposure_can_smear(exposure_s, opt.max_rate_rps)
-
-    def read_segment(phase: str, arc: SmoothedArc, fr: NDArray[np.int64]
-                     ) -> tuple[SpinResult, bool]:
-        """The segment's spin, and whether the markers near the silhouette gave it."""
-        sp = spin_from(sightings, phase, fr)
-        limb_used = False
-        unmeasured = sp.omega_rad_s is None and "no_rotation" not in sp.flags
-        # A doubtful reading, where the smeared-image fit cannot be asked instead.
-        doubtful = sp.omega_rad_s is not None and _doubtful(sp) and not smear_stage_on
-        if opt.limb_weight > 0 and (unmeasured or doubtful):
-            # Markers that never leave the silhouette (near the spin axis, the
-            # axis across the view): use them, weakly, rather than measure
-            # nothing, or rather than a doubtful reading of the few that leave it.
-            sp_limb = spin_from(limb_sightings(), phase, fr)
-            if sp_limb.omega_rad_s is not None and (unmeasured or not sp_limb.flags):
-                sp_limb.warnings.insert(
-                    0, f"{phase}: the markers away from the ball's silhouette gave "
-                       f"{'no' if unmeasured else 'a doubtful'} reading ({', '.join(sp.flags)}); "
-                       f"measured with the markers near it")
-                sp, limb_used = sp_limb, True
-        flag_marker_smear(sp, exposure_s, phase)
-        if smear_stage_on and exposure_s is not None and \
-                _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
-            sp = _spin_from_images(sp, phase, arc, fr, exposure_s)
-        if opt.flight_check:
-            check_against_flight(sp, *flight_of(phase), opt.flight, phase,
-                                 free_fit=free_fits[phase])
-        segment_read()
-        return sp, limb_used
-
-    # The segments are read side by side: a long exposure's smeared-image fit
-    # takes a minute or two per segment, and most of it is NumPy work that
-    # leaves the interpreter free (1.6x faster on 2 cores, the same numbers).
-    with ThreadPoolExecutor(max_workers=max(1, min(2, len(arcs)))) as pool:
-        read = list(pool.map(lambda a: read_segment(*a), arcs))
-    for (phase, _, _), (sp, _) in zip(arcs, read, strict=True):
-        spins.append((phase, sp))
-        warnings.extend(sp.warnings)
-    limb_used = any(used for _, used in read)
-    bounce_spin = None
-    if bounce is not None and opt.bounce_check and \
-            [p for p, _ in spins] == ["pre_bounce", "post_bounce"]:
-        pre, post, bounce_spin = across_bounce(
-            spins[0][1], spins[1][1], (flight_of("pre_bounce"), flight_of("post_bounce")),
-            bounce.t, opt.flight, rig.ball_radius_m, rule_out)
-        spins = [("pre_bounce", pre), ("post_bounce", post)]
-        warnings.extend(bounce_spin.warnings if bounce_spin else [])
-    if limb_used:
-        sightings = limb_sightings()
-    # Without a bounce: does the one arc fly as one free flight (a serve whose
-    # contact is out of view), or is a bounce hidden in it (then it is doubt)?
-    single_arc_rms = None
-    if bounce is None and arcs:
-        single_arc_rms = free_fits[arcs[0][0]]().rms_m
-    timing["spin"] = time.perf_counter() - t2
-    if progress:
-        progress("done", 1, 1)
-    return Analysis(fps, n, dets, balls, inlier, bounce, arcs, sightings, spins, warnings,
-                    timing, det.name, rig, skew_s, times, offsets_of, bounce_spin, skew,
-                    single_arc_rms)
+    pre, post, bounce_spin = across_bounce(
+        spins[0][1], spins[1][1], (fl.flight_of("pre_bounce"), fl.flight_of("post_bounce")),
+        fl.bounce.t, opt.flight, stage.rig.ball_radius_m, rule_out)
+    return [("pre_bounce", pre), ("post_bounce", post)], bounce_spin
 
 
 def _rig_offset_warnings(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> list[str]:
