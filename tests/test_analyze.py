@@ -449,3 +449,38 @@ def test_a_long_exposure_is_measured_from_the_smeared_images(tmp_path):
     assert m_pre["spin_rps"] == pytest.approx(t_pre["spin_rps"], rel=0.01)
     ang = math.degrees(math.acos(np.clip(np.dot(m_pre["axis"], t_pre["axis"]), -1, 1)))
     assert ang < 3.0
+
+
+def test_a_serve_whose_contact_is_out_of_view_is_no_reason_for_doubt(serve):
+    """The capture cut before the bounce: one free flight, so "no bounce found"
+    is a note, not a flag; an arc that does not fly as one flight keeps it."""
+    from dataclasses import replace
+
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import MemoryPairs, analyze_frames
+
+    cap_dir, truth = serve
+    cap = open_capture(cap_dir)
+    last = truth["bounce"]["frame"] - 3
+    pairs = MemoryPairs([(cap.left.read(i), cap.right.read(i)) for i in range(last)])
+    a = analyze_frames(pairs, cap.rig, cap.meta.fps, cap.meta.frame_times("left")[:last])
+    assert a.bounce is None and a.single_arc_rms_m is not None and a.single_arc_rms_m < 0.005
+    (seg,) = a.result()["segments"]
+    assert seg["notes"] == ["bounce_not_found"] and "bounce_not_found" not in seg["flags"]
+    assert seg["reading"] == ("measured" if not seg["flags"] else "doubtful")
+    hidden = replace(a, single_arc_rms_m=0.06).result()["segments"][0]
+    assert "bounce_not_found" in hidden["flags"] and not hidden["confident"]
+    assert hidden["reading"] == "doubtful"
+
+
+def test_result_segments_say_what_their_number_is(analysed):
+    res, _ = analysed
+    for seg in res["segments"]:
+        assert seg["reading"] in ("measured", "calculated", "doubtful", "no_rotation", "none")
+        assert seg["reading"] == "measured" or not seg["confident"]
+        assert seg["alias_decided_by"] in ("markers", "images", "flight", "lift", None)
+        assert seg["runner_up"] is None or "alias_ambiguous" in seg["flags"]
+        for c in seg["candidates"]:
+            assert c["ruled_out_by"] in (None, "markers", "images", "flight")
+        if seg["method"] == "bounce":
+            assert seg["reading"] == "calculated" and seg["uncertainty_rps"] > 0

@@ -68,3 +68,46 @@ def test_ball_found_where_the_projection_says_despite_person_box_and_flicker(sce
 def test_unknown_detector_lists_the_known_ones():
     with pytest.raises(ValueError, match="available: classical"):
         make_detector("nope")
+
+
+def test_kind_logit_weighs_a_marker_s_score_against_the_other_kind_s():
+    from spinscope.pipeline.detection import MAX_KIND_LOGIT, kind_logit
+
+    assert kind_logit(0.9, None) > kind_logit(0.3, None) > 0  # the other kind did not fire
+    assert kind_logit(0.5, 0.5) == 0.0  # a blurred blob read both ways: no evidence
+    assert kind_logit(0.3, 0.8) < 0  # the other kind is the clearer
+    assert kind_logit(1.0, 0.0) == MAX_KIND_LOGIT  # capped
+    assert kind_logit(0.0, 1.0) == -MAX_KIND_LOGIT
+
+
+def test_sightings_carry_the_kind_evidence_of_each_marker():
+    from spinscope.pipeline.detection import (
+        BallDetection,
+        FrameDetections,
+        MarkerDetection,
+        ViewDetection,
+        kind_logit,
+    )
+    from spinscope.pipeline.stereo import marker_sightings
+    from spinscope.rig import project
+    from spinscope.sim.scene import reference_rig
+
+    rig = reference_rig()
+    centre = np.array([1.0, 0.76, 0.25])
+    views = []
+    for view in ("left", "right"):
+        u, v = project(rig, centre, view)[0]
+        if view == "left":  # one blob read as a dot (0.8) with the X channel at 0.2
+            markers = (MarkerDetection(u + 2, v, "dot", 0.8, 0.1, other_score=0.2),)
+        else:  # a detector without other-kind scores: a dot and an X on one blob
+            markers = (MarkerDetection(u + 1, v, "dot", 0.4, 0.1),
+                       MarkerDetection(u + 1.5, v, "x", 0.6, 0.1))
+        views.append(ViewDetection(BallDetection(u, v, 12.0), markers))
+    dets = FrameDetections([views[0]], [views[1]])
+    s = marker_sightings(rig, dets, np.array([0]), centre[None])
+    by = {(str(v), str(k)): float(g) for v, k, g in zip(s.views, s.kinds, s.logits, strict=True)}
+    assert by[("left", "dot")] == pytest.approx(kind_logit(0.8, 0.2))
+    assert by[("right", "dot")] == pytest.approx(kind_logit(0.4, 0.6))
+    assert by[("right", "x")] == pytest.approx(kind_logit(0.6, 0.4))
+    assert by[("right", "dot")] < 0 < by[("right", "x")]
+    assert len(s.subset(s.views == "left").logits) == 1

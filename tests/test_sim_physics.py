@@ -142,3 +142,34 @@ def test_orientation_turns_at_the_spin_rate():
     r1, r2 = fl.state(0.010)[3], fl.state(0.015)[3]
     dq = r2 * r1.inv()
     assert np.allclose(dq.as_rotvec(), w0 * 0.005, atol=1e-9)
+
+
+def test_the_lift_crisis_takes_the_lift_away_near_spin_parameter_one_half():
+    from spinscope.sim.physics import acceleration
+
+    v = np.array([8.0, 0.0, 0.0])
+    base = FlightParams(lift_max=None)
+    valley = replace(base, lift_crisis_depth=0.9)
+    g = np.array([0.0, 0.0, -base.gravity])
+
+    def lift(p, rps):
+        w = np.array([0.0, -2 * np.pi * rps, 0.0])
+        a = acceleration(v, w, p) - g
+        return a[2]  # topspin pushes down: the Magnus part alone is along z
+
+    at_half = 0.5 * 8.0 / (0.020 * 2 * np.pi)  # SP = rω/v = 0.5
+    assert lift(valley, at_half) == pytest.approx(0.1 * lift(base, at_half), rel=1e-6)
+    far = 3 * at_half  # SP = 1.5: out of the valley
+    assert lift(valley, far) == pytest.approx(lift(base, far), rel=1e-3)
+
+
+def test_draw_lift_spans_a_real_ball_s_range():
+    from spinscope.sim.physics import LIFT_RANGE, draw_lift
+
+    rng = np.random.default_rng(3)
+    draws = [draw_lift(rng) for _ in range(200)]
+    k = np.array([d.k_magnus for d in draws])
+    assert LIFT_RANGE[0] <= k.min() and k.max() <= LIFT_RANGE[1]
+    assert k.min() < 0.0008 and k.max() > 0.005  # weak and strong lift both drawn
+    deep = [d.lift_crisis_depth for d in draws]
+    assert 0.3 < np.mean(np.array(deep) > 0) < 0.7

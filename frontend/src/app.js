@@ -56,16 +56,17 @@ const FLAG_WORDS = {
   ill_conditioned_plane: "The markers were seen on one side of the ball only: the axis is uncertain.",
   no_rotation: "No rotation was found between frames.",
   rate_not_found: "No constant spin rate fits the marker positions.",
-  magnus_ambiguous: "The flight does not tell the spin direction apart: it may be reversed.",
+  magnus_ambiguous: "The images pick this spin, but the flight would need a lift no ball has: the direction or rate may be wrong.",
+  alias_ambiguous: "Two spins look alike at this frame rate (e.g. 151 and 38 rps) and nothing in the footage tells them apart; the other one is kept in the result. A shorter exposure or a ball whose two markers differ more would decide it.",
   high_marker_residual: "The markers scatter widely around the fitted rotation.",
   low_marker_support: "Few markers agree with the fitted rotation.",
-  markers_near_axis: "The markers sit close to the spin axis: the rate is uncertain.",
+  markers_near_axis: "The markers sit close to the spin axis: they only turn on the spot, so the images cannot show the rate.",
   marker_smear: "The markers smear during the exposure at this spin: record with a shorter exposure.",
   smear_ambiguous: "Another spin explains the smeared markers almost as well: record with a shorter exposure.",
   bounce_inconsistent: "The spin before and after the bounce do not fit the bounce between them: one of them is wrong.",
   from_bounce: "Not measured from this part of the flight: worked out from the other part and the bounce.",
   flight_disagrees: "The ball's flight does not curve the way this spin would make it: the axis is doubtful (or, where nothing is shown, the markers sat on the spin axis).",
-  bounce_not_found: "No bounce was found on the table.",
+  bounce_not_found: "No bounce was found, yet the flight does not look like one free flight: a bounce may hide in it.",
   high_reprojection_error: "The two cameras disagree about the ball frame by frame, beyond noise (check the detections and the camera sync).",
 };
 const flagWords = (f) => FLAG_WORDS[f] ?? f.replaceAll("_", " ");
@@ -110,7 +111,7 @@ function phaseCard(name, title, cls, seg) {
     return `<div class="panel phase ${cls}" data-phase="${name}"><h2>${title}</h2><p>Spin not measured.</p>${flags}</div>`;
   }
   return `<div class="panel phase ${cls}" data-phase="${name}">
-    <h2>${title}${seg.confident ? "" : ' <span class="err">(reduced accuracy)</span>'}</h2>
+    <h2>${title}${seg.confident ? "" : seg.method === "bounce" ? ' <span class="err">(calculated from the bounce, not measured)</span>' : ' <span class="err">(reduced accuracy)</span>'}</h2>
     <div class="row" style="align-items:center">
       <div><div class="big-number" data-testid="${name}-rps">${fmt(seg.spin_rps, 1)} <span class="unit">rps</span></div>
         <div>${fmt(seg.rpm, 0)} <span class="unit">rpm</span> · <b>${esc(seg.spin_type ?? "–")}</b></div></div>
