@@ -484,3 +484,24 @@ def test_result_segments_say_what_their_number_is(analysed):
             assert c["ruled_out_by"] in (None, "markers", "images", "flight")
         if seg["method"] == "bounce":
             assert seg["reading"] == "calculated" and seg["uncertainty_rps"] > 0
+
+
+@pytest.mark.slow
+def test_a_near_zero_spin_is_told_from_its_whole_turn_alias_by_the_smear(tmp_path):
+    # 2.5 rps and 228.5 rps put the markers in the same places at 226 FPS, and
+    # the flight cannot tell (any lift from none up is a ball's); at 1 ms the
+    # alias would smear each marker over 82°, which the images do not show.
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import analyze_capture
+    from spinscope.sim import machine
+
+    scale = 2.5 / abs(machine.wheel_model().spin_rps(3, 3))
+    res = simulate_capture(tmp_path / "serve", SimConfig(
+        top=3, bottom=3, spin_scale=scale, frames=200, seed=7), workers=2)
+    got = analyze_capture(open_capture(res.capture_dir))
+    pre = dict(got.spins)["pre_bounce"]
+    assert not pre.flags, pre.warnings
+    assert pre.alias_decided_by == "smear"
+    t_pre = res.truth["segments"][0]
+    assert np.linalg.norm(pre.omega_rad_s) / (2 * math.pi) == pytest.approx(
+        t_pre["spin_rps"], rel=0.03)

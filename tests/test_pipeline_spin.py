@@ -496,3 +496,46 @@ def test_a_spin_decaying_in_flight_is_read_at_its_mean_rate(rps0, decay):
     _assert_reads(res, mean_rps, axis, rel=0.005)
     assert "high_marker_residual" not in res.flags, res.warnings
     assert res.rotation.alpha_rad_s2 < 0  # the rate falls
+
+
+def _judge_preferring(rps, calls):
+    """A stand-in for the smeared images: explains a rotation near ``rps``
+    twice as well as any other."""
+    def judge(rotations):
+        calls.append([np.linalg.norm(r.omega_rad_s) / (2 * math.pi) for r in rotations])
+        return [1.0 if abs(np.linalg.norm(r.omega_rad_s) / (2 * math.pi) - rps) < 0.5 else 0.5
+                for r in rotations]
+    return judge
+
+
+@pytest.mark.parametrize("exposure_s, asked", [(1e-3, True), (1e-4, False)])
+def test_the_smeared_images_decide_what_the_flight_cannot(exposure_s, asked):
+    # No lift: 60 rps and its other sense (166 rps) fly alike; at 1 ms their
+    # markers' arcs are 22° and 60° long, which the images can tell; at
+    # 0.1 ms (2° and 6°) they are not asked.
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 60.0 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
+    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.00003)
+    calls = []
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)),
+                       exposure_s=exposure_s, smear_judge=_judge_preferring(60.0, calls))
+    assert bool(calls) == asked
+    if asked:
+        assert not res.flags and res.alias_decided_by == "smear", res.warnings
+        _assert_reads(res, 60.0, axis)
+        assert any(c.ruled_out_by == "smear" for c in res.candidates)
+    else:
+        assert "alias_ambiguous" in res.flags
+
+
+def test_smeared_images_that_explain_both_alike_decide_nothing():
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * 60.0 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
+    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.00003)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)),
+                       exposure_s=1e-3, smear_judge=lambda rots: [0.3] * len(rots))
+    assert "alias_ambiguous" in res.flags and res.alias_decided_by == "lift"

@@ -28,6 +28,7 @@ from .result import build_result
 from .smear import (
     BallViews,
     SmearFit,
+    explained_by,
     images_rule_out,
     measure_smear,
     sample_ball_views,
@@ -37,11 +38,14 @@ from .smear import (
 from .spin import (
     MAX_SMEAR_DEG,
     FreeFlight,
+    RotationFit,
+    SmearJudge,
     SpinResult,
     check_against_flight,
     flag_marker_smear,
     free_flight,
     measure_spin,
+    predicted_dots,
     prefer_reading,
 )
 from .stereo import (
@@ -464,6 +468,7 @@ class SpinStage:
     dets: FrameDetections | None = None
     free_fits: dict[str, FreeFlight] = field(default_factory=dict)
     image_fits: dict[str, tuple[BallViews, SmearFit]] = field(default_factory=dict)
+    views: dict[str, BallViews] = field(default_factory=dict)  # sampled once per segment
     segments_read: int = 0
     _limb: list[Sightings] = field(default_factory=list)
     _limb_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -501,8 +506,42 @@ class SpinStage:
                 self.progress("spin", self.segments_read, len(self.fl.arcs))
 
 
-def spin_from(stage: SpinStage, s: Sightings, phase: str, fr: NDArray[np.int64]
-              ) -> SpinResult:
+def ball_views(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.int64],
+               exposure_s: float) -> BallViews:
+    """The segment's ball images sampled for the smeared-image fit (once per
+    segment: the alias judge and the fit share them)."""
+    m, fl = stage.markers, stage.fl
+    with stage._read_lock:  # one segment's frames in order: a video then seeks once
+        if phase not in stage.views:
+            stage.views[phase] = sample_ball_views(
+                stage.pairs.read, stage.rig, arc.at, fr, stage.times, fl.skew_s, exposure_s,
+                (m.offsets_of[phase][0].smooth, m.offsets_of[phase][1].smooth)
+                if m.allow_for_rig else None)
+        return stage.views[phase]
+
+
+def smear_judge(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.int64]
+                ) -> SmearJudge | None:
+    """How well the segment's images explain each of some spins (rad/s): the
+    share of their variance the best smeared-marker fit near each explains.
+    None where the exposure is not known or the images cannot be fitted."""
+    exposure_s = stage.exposure_s
+    if exposure_s is None or not stage.opt.smear_fit:
+        return None
+
+    def judge(rotations: list[RotationFit]) -> list[float] | None:
+        views = ball_views(stage, phase, arc, fr, exposure_s)
+        if not views.y:
+            return None
+        at = np.array([views.t_ref])
+        return [max(explained_by(views, r.omega_rad_s, predicted_dots(r, at)[0]), 0.0)
+                for r in rotations]
+
+    return judge
+
+
+def spin_from(stage: SpinStage, s: Sightings, phase: str, arc: SmoothedArc,
+              fr: NDArray[np.int64]) -> SpinResult:
     """The segment's spin from the marker sightings of its frames ``fr``."""
     opt = stage.opt
     sel = np.isin(s.frames, fr)
@@ -510,7 +549,8 @@ def spin_from(stage: SpinStage, s: Sightings, phase: str, fr: NDArray[np.int64]
     return measure_spin(t_s, s.dirs_world[sel], s.weights[sel], *stage.fl.flight_of(phase),
                         stage.fps, opt.flight, phase, max_rate_rps=opt.max_rate_rps,
                         min_markers=opt.min_markers, kind_logits=s.logits[sel],
-                        exposure_s=stage.exposure_s)
+                        exposure_s=stage.exposure_s,
+                        smear_judge=smear_judge(stage, phase, arc, fr))
 
 
 def spin_from_images(stage: SpinStage, sp: SpinResult, phase: str, arc: SmoothedArc,
@@ -519,11 +559,7 @@ def spin_from_images(stage: SpinStage, sp: SpinResult, phase: str, arc: Smoothed
     reading ``sp`` where that is the better one."""
     opt, m = stage.opt, stage.markers
     fl = stage.fl
-    with stage._read_lock:  # one segment's frames in order: a video then seeks once
-        views = sample_ball_views(stage.pairs.read, stage.rig, arc.at, fr, stage.times,
-                                  fl.skew_s, exposure_s,
-                                  (m.offsets_of[phase][0].smooth, m.offsets_of[phase][1].smooth)
-                                  if m.allow_for_rig else None)
+    views = ball_views(stage, phase, arc, fr, exposure_s)
     s = m.sightings
     sel = np.isin(s.frames, fr)
     found = measure_smear(views, smear_axes(s.dirs_world[sel], s.weights[sel], sp,
@@ -543,7 +579,7 @@ def read_segment(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.
                  ) -> tuple[SpinResult, bool]:
     """The segment's spin, and whether the markers near the silhouette gave it."""
     opt, exposure_s = stage.opt, stage.exposure_s
-    sp = spin_from(stage, stage.markers.sightings, phase, fr)
+    sp = spin_from(stage, stage.markers.sightings, phase, arc, fr)
     limb_used = False
     unmeasured = sp.omega_rad_s is None and "no_rotation" not in sp.flags
     # A doubtful reading, where the smeared-image fit cannot be asked instead.
@@ -552,7 +588,7 @@ def read_segment(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.
         # Markers that never leave the silhouette (near the spin axis, the
         # axis across the view): use them, weakly, rather than measure
         # nothing, or rather than a doubtful reading of the few that leave it.
-        sp_limb = spin_from(stage, stage.limb_sightings(), phase, fr)
+        sp_limb = spin_from(stage, stage.limb_sightings(), phase, arc, fr)
         if sp_limb.omega_rad_s is not None and (unmeasured or not sp_limb.flags):
             sp_limb.warnings.insert(
                 0, f"{phase}: the markers away from the ball's silhouette gave "

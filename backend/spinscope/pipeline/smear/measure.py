@@ -21,6 +21,7 @@ from ..spin import (
     choose_direction,
     flight_rules_out,
 )
+from .model import SEARCH_RHO_RAD, _solve_darkness, coverage
 from .search import SmearCandidate, SmearFit, coarse_search, frame_phase_offsets, refine
 from .views import BallViews, FloatArray
 
@@ -298,3 +299,23 @@ def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArra
         f"{res.markers_used} of {len(agree)} camera frames agree within {AGREE_DEG:.0f}°, RMS "
         f"{m.phase_residual_deg:.0f}°), the exposure being too long for marker centres")
     return res
+
+
+def explained_by(views: BallViews, omega: FloatArray, dot_ref: FloatArray,
+                 rhos: Sequence[float] = (0.12, SEARCH_RHO_RAD, 0.3)) -> float:
+    """The share of the images' variance that markers turning at ω (rad/s,
+    (3,)) with the dot at ``dot_ref`` at ``views.t_ref`` explain, their
+    darkness solved linearly, at the best of a few marker sizes: no search,
+    for telling readings the marker centres give alike (the arcs' lengths
+    differ) quickly apart."""
+    rate = float(np.linalg.norm(omega))
+    if rate <= 0:
+        return 0.0
+    y = np.concatenate(views.y)
+    total = float(np.sum((y - y.mean()) ** 2))
+    best = -math.inf
+    for rho in rhos:
+        _, r = _solve_darkness(y, *coverage(views, rate, omega / rate, dot_ref, rho))
+        best = max(best, 1.0 - float(r @ r) / max(total, 1e-12))
+    return best
+

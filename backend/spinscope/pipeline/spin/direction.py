@@ -227,11 +227,24 @@ class AliasChoice:
     conflict: bool = False  # the images' choice needs a lift no ball has
 
 
+# The smeared images judge candidates (their rotations) by the share of the
+# images' variance each explains (None where they cannot say): a marker's arc
+# during the exposure is |ω|·exposure long, which no alias shares.
+SmearJudge = Callable[[list[RotationFit]], list[float] | None]
+# The images rule a candidate out where the best explains them this many
+# times better (the smeared-image fit's own margin).
+SMEAR_MARGIN = 1.2
+# ... and are asked only where two candidates' arcs differ by this much (deg).
+SMEAR_MIN_SWEEP_DIFF_DEG = 20.0
+
+
 def _choose_alias(pool: list[Sighted], t_traj: FloatArray, xyz_traj: FloatArray,
-                  w_traj: FloatArray, model: FlightModel) -> AliasChoice:
+                  w_traj: FloatArray, model: FlightModel, judge: SmearJudge | None = None,
+                  exposure_s: float | None = None) -> AliasChoice:
     """Rule candidates out by the markers, then the images (dot/X labels), then
-    the flight with the lift bounded; prefer by the lift's size only among
-    what is left (and say so)."""
+    the flight with the lift bounded, then (where ``judge`` can say) the
+    smeared images; prefer by the lift's size only among what is left (and
+    say so)."""
     max_used = max(c.markers_used for c, _, _ in pool)
     min_resid = min(c.residual_deg for c, _, _ in pool
                     if c.markers_used >= ALIAS_MARKER_SHARE * max_used)
@@ -266,18 +279,34 @@ def _choose_alias(pool: list[Sighted], t_traj: FloatArray, xyz_traj: FloatArray,
             return "markers"
         if by_images[i]:
             return "images"
-        return "flight" if out_flight[i] else None
+        if out_flight[i]:
+            return "flight"
+        return "smear" if i in by_smear else None
 
     def rank(i: int) -> float:
         c = flown[i]
         return magnus_implausibility(c, model) + 0.03 * c.residual_deg
 
     left.sort(key=rank)
+    by_smear: set[int] = set()
+    rivals = [i for i in left[1:]
+              if distinct_readings(flown[i].omega_rad_s, flown[left[0]].omega_rad_s)]
+    if rivals and judge is not None and exposure_s:
+        sweeps = [360.0 * flown[i].spin_rps * exposure_s for i in left]
+        if max(sweeps) - min(sweeps) >= SMEAR_MIN_SWEEP_DIFF_DEG:
+            explained = judge([pool[i][1] for i in left])
+            if explained is not None and max(explained) > 0:
+                top = max(explained)
+                by_smear = {i for i, e in zip(left, explained, strict=True)
+                            if e * SMEAR_MARGIN < top}
+                left = [i for i in left if i not in by_smear]
     chosen = left[0]
     rivals = [i for i in left[1:]
               if distinct_readings(flown[i].omega_rad_s, flown[chosen].omega_rad_s)]
     if rivals:
         decided = "lift"
+    elif by_smear:
+        decided = "smear"
     elif any(by_images[i] for i in live):
         decided = "images"
     elif any(out_flight[i] for i in live):

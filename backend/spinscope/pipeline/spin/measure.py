@@ -9,7 +9,7 @@ import numpy as np
 from ..flight import FlightModel
 from .axis import axis_candidates
 from .checks import MAX_PHASE_RESIDUAL_DEG, NEAR_AXIS_DEG, marker_residual_limit_deg
-from .direction import _alias_pool, _choose_alias
+from .direction import SmearJudge, _alias_pool, _choose_alias
 from .rate import _hypotheses_by_phase, _hypotheses_by_side, _Hypothesis
 from .reading import SpinResult
 from .sphere import TWO_PI, FloatArray, fit_plane
@@ -21,6 +21,7 @@ def measure_spin(
     fps: float, model: FlightModel, phase: str,
     max_rate_rps: float = 230.0, min_markers: int = 8,
     kind_logits: FloatArray | None = None, exposure_s: float | None = None,
+    smear_judge: SmearJudge | None = None,
 ) -> SpinResult:
     """Measure one segment's signed spin from its sightings and its trajectory.
 
@@ -37,8 +38,10 @@ def measure_spin(
     ``max_rate_rps`` — is a candidate. The marker fit rules out those that
     explain the sightings clearly worse, the detector's dot/X labels those they
     make unlikely, and the flight those that miss the arc with any real ball's
-    lift (0 to 1.2× the model's constant). A choice that only the size of the
-    lift makes is flagged ``alias_ambiguous`` and keeps its ``runner_up``.
+    lift (0 to 1.2× the model's constant); ``smear_judge``, where given, asks
+    the smeared images about what is left whose marker arcs during the
+    exposure differ. A choice that only the size of the lift makes is flagged
+    ``alias_ambiguous`` and keeps its ``runner_up``.
     """
     res = SpinResult(None, len(t_sight), None)
     if len(t_sight) < min_markers:
@@ -89,7 +92,7 @@ def measure_spin(
         res.warnings.append(f"{phase}: only {best_h.markers_used} sightings agree with one "
                             f"rotation; spin not measured")
         return res
-    choice = _choose_alias(pool, t_traj, xyz_traj, w_traj, model)
+    choice = _choose_alias(pool, t_traj, xyz_traj, w_traj, model, smear_judge, exposure_s)
     best, fit, signs = choice.best
     res.candidates = choice.candidates
     res.omega_rad_s = best.omega_rad_s

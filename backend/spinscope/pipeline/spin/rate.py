@@ -58,6 +58,9 @@ DRIFT_MIN_SPAN_S = 0.1
 
 
 DRIFT_MIN_SIGHTINGS = 18
+# A constant rate whose phase residual is within this factor of the drifting
+# one's (on as many sightings) explains the segment as well: no drift.
+DRIFT_MIN_GAIN = 1.15
 
 
 def _local_rates(t: FloatArray, i_idx: NDArray[np.int64], j_idx: NDArray[np.int64],
@@ -153,6 +156,20 @@ def ransac_rate(t: FloatArray, angles: FloatArray, max_rate_rad_s: float,
     pred = phase0 + w_est * (t - t_ref) + 0.5 * alpha * (t - t_ref) ** 2
     r = wrap(angles - pred)
     inl = np.abs(r) < 2.5 * tol_rad
+    if alpha != 0.0 and inl.sum() >= 3:
+        # The drift is kept only where the sightings show it: a constant rate
+        # refitted on the same inliers must keep fewer of them, or fit them
+        # clearly worse (a spin that does not decay gains nothing from it).
+        dt_in = t[inl] - t_ref
+        unwrapped = pred[inl] + r[inl]
+        ph_lin, w_lin = np.linalg.lstsq(np.stack([np.ones(len(dt_in)), dt_in], axis=1),
+                                        unwrapped, rcond=None)[0]
+        r_lin = wrap(angles - (ph_lin + w_lin * (t - t_ref)))
+        inl_lin = np.abs(r_lin) < 2.5 * tol_rad
+        rms = float(np.sqrt(np.mean(r[inl] ** 2)))
+        rms_lin = float(np.sqrt(np.mean(r_lin[inl_lin] ** 2))) if inl_lin.any() else math.pi
+        if inl_lin.sum() >= inl.sum() and rms_lin <= DRIFT_MIN_GAIN * rms:
+            phase0, w_est, alpha, r, inl = float(ph_lin), float(w_lin), 0.0, r_lin, inl_lin
     return RateFit(float(w_est), float(phase0), t_ref, inl,
                    float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else math.pi, alpha)
 
