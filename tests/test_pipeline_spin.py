@@ -378,17 +378,24 @@ def _labels(n):
     return np.full(n, LABEL_LOGIT)
 
 
-def test_the_half_turn_alias_is_a_candidate_and_the_labels_pick_it():
-    # The issue's serve: 151 rps topspin after the bounce, markers near the
-    # equator, weak lift. ω − fps/2 = 38 rps with every other frame's kinds
-    # swapped fits the markers alike and needs a lift near the default.
+def _half_turn_serve(**kw):
+    """The issue's serve: 151 rps topspin after the bounce, markers near the
+    equator (15 % of the detector's labels wrong), weak lift; read with ``kw``."""
     axis = np.array([0.0, -1.0, 0.0])
     omega = 2 * math.pi * 151.0 * axis
     t_s, u_s = _sightings(omega, n_frames=60, latitude_deg=3, noise_deg=1.5, mislabel=0.15,
                           seed=21, visible_frac=0.8)
     t_f, xyz = _weak_lift_flight(omega)
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "post_bounce", kind_logits=_labels(len(t_s)))
+    if kw.pop("labels", False):
+        kw["kind_logits"] = _labels(len(t_s))
+    return axis, measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                              FlightModel(), "post_bounce", **kw)
+
+
+def test_the_half_turn_alias_is_a_candidate_and_the_labels_pick_it():
+    # ω − fps/2 = 38 rps with every other frame's kinds swapped fits the
+    # markers alike and needs a lift near the default.
+    axis, res = _half_turn_serve(labels=True)
     rates = sorted(round(c.spin_rps) for c in res.candidates)
     assert 38 in rates and 151 in rates, rates  # both families are candidates
     assert np.linalg.norm(res.omega_rad_s) / (2 * math.pi) == pytest.approx(151.0, rel=0.01)
@@ -403,13 +410,7 @@ def test_the_half_turn_alias_is_a_candidate_and_the_labels_pick_it():
 def test_without_label_evidence_the_half_turn_choice_is_not_confident():
     # The same sightings with no dot/X evidence: only the lift's size could
     # choose between 151 and 38 rps, and that is no measurement.
-    axis = np.array([0.0, -1.0, 0.0])
-    omega = 2 * math.pi * 151.0 * axis
-    t_s, u_s = _sightings(omega, n_frames=60, latitude_deg=3, noise_deg=1.5, mislabel=0.15,
-                          seed=21, visible_frac=0.8)
-    t_f, xyz = _weak_lift_flight(omega)
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "post_bounce")
+    _, res = _half_turn_serve()
     assert "alias_ambiguous" in res.flags, (res.flags, res.warnings)
     assert res.alias_decided_by == "lift"
     assert res.runner_up is not None
@@ -419,41 +420,37 @@ def test_without_label_evidence_the_half_turn_choice_is_not_confident():
     assert any("shorter exposure" in w for w in res.warnings)
 
 
+def _topspin(rps, k_magnus, latitude_deg=30.0, seed=5, **kw):
+    """Sightings of a topspin ``rps`` (detector labels confident) and a flight
+    with lift ``k_magnus``, read with ``kw``: (axis, result)."""
+    axis = np.array([0.0, -1.0, 0.0])
+    omega = 2 * math.pi * rps * axis
+    t_s, u_s = _sightings(omega, latitude_deg=latitude_deg, noise_deg=1.5, seed=seed)
+    t_f, xyz = _weak_lift_flight(omega, k_magnus=k_magnus)
+    return axis, measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                              FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)), **kw)
+
+
 def test_a_sense_chosen_by_the_lift_alone_is_not_confident():
     # Lift near zero (the lift crisis): the flight cannot tell the sense of
     # rotation, and ω − 2π·fps is the other sense with the same markers.
-    axis = np.array([0.0, -1.0, 0.0])
-    omega = 2 * math.pi * 60.0 * axis
-    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
-    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.00003)
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    _, res = _topspin(60.0, 0.00003)
     assert "alias_ambiguous" in res.flags, res.flags
     assert res.runner_up is not None
     assert float(res.runner_up.omega_rad_s @ res.omega_rad_s) < 0  # the other sense
 
 
 def test_normal_lift_decides_the_sense_by_the_flight():
-    axis = np.array([0.0, -1.0, 0.0])
-    omega = 2 * math.pi * 60.0 * axis
-    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
-    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.004)
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    axis, res = _topspin(60.0, 0.004)
     assert not res.flags, res.warnings
     assert res.alias_decided_by == "flight"
-    assert np.linalg.norm(res.omega_rad_s - omega) / np.linalg.norm(omega) < 0.01
+    _assert_reads(res, 60.0, axis)
 
 
 def test_a_weak_lift_is_no_reason_for_doubt_when_the_markers_decide():
     # Markers off the equator rule the half-turn family out; a ball with a
     # tenth of the default lift still shows its sense clearly at 12 m/s.
-    axis = np.array([0.0, -1.0, 0.0])
-    omega = 2 * math.pi * 120.0 * axis
-    t_s, u_s = _sightings(omega, latitude_deg=35, noise_deg=1.5, seed=8)
-    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.0006)
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)))
+    axis, res = _topspin(120.0, 0.0006, latitude_deg=35, seed=8)
     assert not res.flags, res.warnings
     _assert_reads(res, 120.0, axis)
 
@@ -513,14 +510,9 @@ def test_the_smeared_images_decide_what_the_flight_cannot(exposure_s, asked):
     # No lift: 60 rps and its other sense (166 rps) fly alike; at 1 ms their
     # markers' arcs are 22° and 60° long, which the images can tell; at
     # 0.1 ms (2° and 6°) they are not asked.
-    axis = np.array([0.0, -1.0, 0.0])
-    omega = 2 * math.pi * 60.0 * axis
-    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
-    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.00003)
     calls = []
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)),
-                       exposure_s=exposure_s, smear_judge=_judge_preferring(60.0, calls))
+    axis, res = _topspin(60.0, 0.00003, exposure_s=exposure_s,
+                         smear_judge=_judge_preferring(60.0, calls))
     assert bool(calls) == asked
     if asked:
         assert not res.flags and res.alias_decided_by == "smear", res.warnings
@@ -531,11 +523,6 @@ def test_the_smeared_images_decide_what_the_flight_cannot(exposure_s, asked):
 
 
 def test_smeared_images_that_explain_both_alike_decide_nothing():
-    axis = np.array([0.0, -1.0, 0.0])
-    omega = 2 * math.pi * 60.0 * axis
-    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.5, seed=5)
-    t_f, xyz = _weak_lift_flight(omega, k_magnus=0.00003)
-    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
-                       FlightModel(), "pre_bounce", kind_logits=_labels(len(t_s)),
-                       exposure_s=1e-3, smear_judge=lambda rots: [0.3] * len(rots))
+    _, res = _topspin(60.0, 0.00003, exposure_s=1e-3,
+                      smear_judge=lambda rots: [0.3] * len(rots))
     assert "alias_ambiguous" in res.flags and res.alias_decided_by == "lift"
