@@ -387,3 +387,15 @@ def test_the_marker_edge_skips_only_where_tanh_is_minus_one_to_the_last_bit(rng)
     u = rng.uniform(-400.0, 2.0, (7, 1001))
     u.flat[::5] = rng.uniform(-25.0, 25.0, u.flat[::5].shape)  # around the cut, both sides
     assert np.array_equal(_tanh_edge(u), np.tanh(u))
+
+
+@pytest.mark.parametrize("exposure_s, residual_deg, asked", [
+    (3e-3, 11.2, True),   # unflagged at 85 rps (its smear allows 19°), yet beyond sharp markers
+    (3e-3, 6.0, False),   # sharp enough: the markers' reading stands
+    (1e-3, 11.2, False),  # no spin in range smears a marker at 1 ms: nothing to ask
+])
+def test_smeared_images_are_asked_when_markers_scatter_beyond_sharp_ones(exposure_s,
+                                                                         residual_deg, asked):
+    sp = SpinResult(np.array([0.0, 2 * math.pi * 85.0, 0.0]), 20, residual_deg)
+    assert not sp.flags
+    assert _smear_worth_fitting(sp, exposure_s, 230.0) == asked

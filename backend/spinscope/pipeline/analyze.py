@@ -36,6 +36,7 @@ from .smear import (
     spin_from_smear,
 )
 from .spin import (
+    MARKER_RESIDUAL_DEG,
     MAX_SMEAR_DEG,
     FreeFlight,
     RotationFit,
@@ -661,10 +662,15 @@ def _allow_for_rig(offsets: dict[str, tuple[ImageOffsets, ImageOffsets]]) -> boo
 
 def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float) -> bool:
     """Whether the exposure can smear a marker at some spin in range and the
-    marker centres gave no confident answer."""
+    marker centres gave no confident answer — or scatter more than sharp
+    markers do: the marker-scatter limit allows for the smear a reading's own
+    rate implies, and a wrong reading of smeared markers (85 rps for 165 at
+    3 ms, 11° RMS) implies enough smear to pass it, so the images are asked
+    whenever the scatter is beyond a sharp marker's."""
     if not _exposure_can_smear(exposure_s, max_rate_rps):
         return False
-    return sp.omega_rad_s is None or _doubtful(sp)
+    scattered = sp.residual_deg is not None and sp.residual_deg > MARKER_RESIDUAL_DEG
+    return sp.omega_rad_s is None or _doubtful(sp) or scattered
 
 
 def _doubtful(sp: SpinResult) -> bool:
