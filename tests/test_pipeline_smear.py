@@ -255,15 +255,15 @@ def test_thinned_views_keep_every_other_frame_and_instant():
     assert len(t) == 3 and t.tau_s.tolist() == [0, 2, 4, 6, 8] and t.normals[0].shape[0] == 5
 
 
-@pytest.mark.parametrize("exposure_s, flags, tried", [
-    (1.0e-3, ["high_marker_residual"], False),  # 240 rps turns a marker 86°: never smeared
-    (3.0e-3, ["high_marker_residual"], True),
-    (3.0e-3, [], False),  # the markers gave a confident answer
-    (3.0e-3, ["no_rotation"], False),
+@pytest.mark.parametrize("exposure_s, flags, residual_deg, tried", [
+    (1.0e-3, ["high_marker_residual"], 12.0, False),  # 240 rps turns a marker 86°: never smeared
+    (3.0e-3, ["high_marker_residual"], 12.0, True),
+    (3.0e-3, [], 6.0, False),  # the markers gave a confident, sharp answer
+    (3.0e-3, ["no_rotation"], 5.0, False),
 ])
 def test_the_images_are_fitted_only_where_smear_can_explain_a_doubtful_answer(
-        exposure_s, flags, tried):
-    sp = SpinResult(np.array([0.0, 100.0, 0.0]), 40, 12.0, flags=list(flags))
+        exposure_s, flags, residual_deg, tried):
+    sp = SpinResult(np.array([0.0, 100.0, 0.0]), 40, residual_deg, flags=list(flags))
     assert _smear_worth_fitting(sp, exposure_s, 240.0) == tried
 
 

@@ -669,7 +669,8 @@ def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float)
     whenever the scatter is beyond a sharp marker's."""
     if not _exposure_can_smear(exposure_s, max_rate_rps):
         return False
-    scattered = sp.residual_deg is not None and sp.residual_deg > MARKER_RESIDUAL_DEG
+    scattered = sp.residual_deg is not None and sp.residual_deg > MARKER_RESIDUAL_DEG and \
+        "no_rotation" not in sp.flags  # (its residual is the markers' spread, not a scatter)
     return sp.omega_rad_s is None or _doubtful(sp) or scattered
 
 
