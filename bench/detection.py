@@ -39,8 +39,8 @@ import cv2
 import numpy as np
 
 from spinscope.pipeline.analyze import AnalysisOptions
-from spinscope.pipeline.detection import ViewDetection, kind_logit, make_detector
-from spinscope.pipeline.stereo import SAME_BLOB_RADII
+from spinscope.pipeline.detection import ViewDetection, make_detector
+from spinscope.pipeline.stereo import SAME_BLOB_RADII, kind_evidence
 from spinscope.sim.physics import FlightParams
 from spinscope.sim.render import Appearance
 from spinscope.sim.scene import RigPlacement
@@ -98,10 +98,7 @@ def marker_blobs(d: ViewDetection) -> list[tuple[float, float, str, float]]:
         if any(math.hypot(m.u - u, m.v - v) <= SAME_BLOB_RADII * d.ball.radius_px
                for u, v, _, _ in out):
             continue  # the weaker reading of a blob already counted
-        near = [o.score for o in d.markers if o.kind != m.kind and
-                math.hypot(o.u - m.u, o.v - m.v) <= SAME_BLOB_RADII * d.ball.radius_px]
-        other = m.other_score if m.other_score is not None else (max(near) if near else None)
-        out.append((m.u, m.v, m.kind, kind_logit(m.score, other)))
+        out.append((m.u, m.v, m.kind, kind_evidence(m, d.markers, d.ball.radius_px)))
     return out
 
 

@@ -282,7 +282,7 @@ def analyze_frames(
     markers = place_markers(rig, dets, times, fl, opt, warnings)
     timing["reconstruct"] = time.perf_counter() - t1
     t2 = time.perf_counter()
-    stage = SpinStage(pairs, rig, fps, times, opt, exposure_s, fl, markers, progress, dets)
+    stage = SpinStage(pairs, rig, fps, times, opt, exposure_s, fl, markers, dets, progress)
     spins, limb_used = read_spins(stage)
     for _, sp in spins:
         warnings.extend(sp.warnings)
@@ -465,8 +465,8 @@ class SpinStage:
     exposure_s: float | None
     fl: Flight3D
     markers: MarkerPlacement
+    dets: FrameDetections
     progress: Progress | None = None
-    dets: FrameDetections | None = None
     free_fits: dict[str, FreeFlight] = field(default_factory=dict)
     image_fits: dict[str, tuple[BallViews, SmearFit]] = field(default_factory=dict)
     views: dict[str, BallViews] = field(default_factory=dict)  # sampled once per segment
@@ -493,7 +493,6 @@ class SpinStage:
         with self._limb_lock:
             if not self._limb:
                 m = self.markers
-                assert self.dets is not None
                 self._limb.append(_sightings(
                     self.rig, self.dets, m.frames_all, m.centres, m.centres_r,
                     m.offsets_all, self.opt.limb_weight, self.opt.single_view_markers))

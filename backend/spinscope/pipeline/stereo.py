@@ -500,7 +500,7 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
                 w = marker_weight(m.radial, limb_weight) * m.score
                 if w > 0:
                     rows.append((i, view, m.kind, m.u - du, m.v - dv, w,
-                                 _kind_evidence(m, d.markers, d.ball.radius_px)))
+                                 kind_evidence(m, d.markers, d.ball.radius_px)))
     if not rows:
         e = np.zeros((0, 3))
         return Sightings(np.zeros(0, np.int64), np.array([], str), np.array([], str), e,
@@ -536,7 +536,7 @@ def marker_sightings(rig: Rig, dets: FrameDetections, frames: NDArray[np.int64],
 SAME_BLOB_RADII = 0.35
 
 
-def _kind_evidence(m: MarkerDetection, markers: tuple[MarkerDetection, ...],
+def kind_evidence(m: MarkerDetection, markers: tuple[MarkerDetection, ...],
                    radius_px: float) -> float:
     """Log-odds that ``m`` is the kind it was reported as: its score against the
     other kind's at the same place (the detector's own, or a report of the

@@ -28,19 +28,14 @@ from .views import BallViews, FloatArray
 # Below this ratio of explained variance another reading is as good as the best.
 MIN_MARGIN = 1.2
 
-
 # A frame-view agrees with a reading when its own smear sits within this phase
 # of it; a reading needs at least this share of agreeing frame-views.
 AGREE_DEG = 25.0
-
-
 MIN_AGREEING_SHARE = 0.5
-
 
 # The smears of a good reading sit within this RMS phase of the fit (the
 # frame-by-frame phase of a faint arc scatters by 10–15°).
 MAX_SMEAR_PHASE_RESIDUAL_DEG = 20.0
-
 
 # Markers that turn on a circle smaller than this (px) about the axis hardly
 # move in the images: the rate cannot be read from them.

@@ -15,10 +15,8 @@ from .views import BallViews, FloatArray
 # Marker angular radius assumed by the coarse search (refined afterwards).
 SEARCH_RHO_RAD = 0.2
 
-
 # Largest marker the fit may assume: 18 mm across on a 40 mm ball.
 MAX_RHO_RAD = 0.45
-
 
 # Softness of the modelled marker's edge, in units of its radius.
 _EDGE = 0.06

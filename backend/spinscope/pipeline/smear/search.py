@@ -30,13 +30,8 @@ from .views import BallViews, FloatArray
 
 # Latitude × longitude cells of the search maps (5°).
 _N_LAT, _N_LON = 36, 72
-
-
 _LAT = (np.arange(_N_LAT) + 0.5) / _N_LAT * math.pi - math.pi / 2
-
-
 _LON = np.arange(_N_LON) / _N_LON * TWO_PI
-
 
 # Phase harmonics kept in the coherent sum (a ~20° marker has little above 24).
 _HARMONICS = 24

@@ -16,19 +16,15 @@ from .sphere import TWO_PI, FloatArray
 # cannot be trusted (well-placed markers scatter by 2–10°).
 MAX_PHASE_RESIDUAL_DEG = 35.0
 
-
 # Markers closer than this to the spin axis turn on a circle too small to show
 # the rate (on the far rig's 5–11 px ball, ≤ 1 px): never a measurement.
 NEAR_AXIS_DEG = 10.0
-
 
 # RMS scatter (deg) of sharp markers about a right rotation is under this;
 # a marker smeared over an arc during the exposure adds a share of its sweep
 # (the centre of a blurred arc sits off the arc, and the detector finds it less
 # exactly).
 MARKER_RESIDUAL_DEG = 10.0
-
-
 MARKER_RESIDUAL_PER_SWEEP = 0.1
 
 
@@ -67,8 +63,6 @@ def flag_marker_smear(res: SpinResult, exposure_s: float | None, phase: str) -> 
 # fits within 1.09× and 0.17 mm on all 43 benchmark segments; 8 of the hard
 # tier's 15 wrong marker readings miss by 3–126×.
 FLIGHT_MISS_RATIO = 2.0
-
-
 FLIGHT_MISS_M = 0.002
 
 

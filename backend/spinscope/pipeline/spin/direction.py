@@ -48,42 +48,29 @@ class Candidate:
 # SpinDOE's 159 measured arcs need a median 0.3× with their own spin).
 LIFT_MAX_REL = 1.2
 
-
 # The flight rules a candidate out only where its best flight with the lift so
 # bounded misses the arc by more than this multiple of the best candidate's
 # bounded flight, plus this margin: the other candidate is the yardstick.
 ALIAS_FLIGHT_RATIO = 1.5
-
-
 ALIAS_FLIGHT_M = 0.001
-
 
 # The markers rule a candidate out where it explains under this share of the
 # sightings the best explains, or its residual exceeds the best's by this
 # ratio plus this margin (degrees).
 ALIAS_MARKER_SHARE = 0.75
-
-
 ALIAS_RESIDUAL_RATIO = 1.5
-
-
 ALIAS_RESIDUAL_DEG = 3.0
-
 
 # The images rule a candidate out where the detector's dot/X labels are this
 # much less likely under it (nats, 100:1) than under the best ...
 IMAGE_LLR_DECIDES = math.log(100.0)
 
-
 # ... counting the sightings of one frame (two views, a blob read both ways)
 # as this many independent labels: they share their blur.
 LABEL_CORRELATION = 2.0
 
-
 # Two candidates this close (rate, axis) are one reading.
 SAME_RATE_REL = 0.03
-
-
 SAME_AXIS_DEG = 10.0
 
 
@@ -133,7 +120,7 @@ def flight_rules_out(rms_bounded: list[float]) -> list[bool]:
 
 
 def distinct_readings(a: FloatArray, b: FloatArray, rel: float = SAME_RATE_REL,
-             axis_deg: float = SAME_AXIS_DEG) -> bool:
+                      axis_deg: float = SAME_AXIS_DEG) -> bool:
     """Whether two spin vectors are different readings (rate or signed axis)."""
     ra, rb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
     if abs(ra - rb) > rel * max(ra, rb, 1e-9):

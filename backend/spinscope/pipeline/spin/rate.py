@@ -55,8 +55,6 @@ def _vote(dpsi: FloatArray, dt: FloatArray, max_rate_rad_s: float, tol_rad: floa
 # An arc this long (s) with this many sightings is voted on in thirds too,
 # so that a spin decaying in flight is followed from the start.
 DRIFT_MIN_SPAN_S = 0.1
-
-
 DRIFT_MIN_SIGHTINGS = 18
 # A constant rate whose phase residual is within this factor of the drifting
 # one's (on as many sightings) explains the segment as well: no drift.
