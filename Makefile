@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run demo test test-all lint bench models clean
+.PHONY: setup run demo test test-all lint bench models clean opencv-samples
 
 setup: $(VENV)/.installed frontend/node_modules/.installed
 
@@ -34,11 +34,29 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-test: lint
-	$(BIN)/pytest
+# Real stereo photographs for the calibration tests: OpenCV's own sample set
+# (13 pairs, 640×480, 9×6 board), from Debian's opencv-doc package, checked
+# against tests/data/opencv-samples.sha256.
+SAMPLES := .cache/opencv-samples
+opencv-samples: $(SAMPLES)/.installed
 
-test-all: lint
-	$(BIN)/pytest -m ''
+$(SAMPLES)/.installed: tests/data/opencv-samples.sha256
+	rm -rf $(SAMPLES) && mkdir -p $(SAMPLES)/deb
+	cd $(SAMPLES)/deb && (apt-get download -qq opencv-doc 2>/dev/null || \
+	  (apt-get update -qq && apt-get download -qq opencv-doc)) 2>&1 | grep -v "unsandboxed" || true
+	dpkg-deb --fsys-tarfile $(SAMPLES)/deb/opencv-doc_*.deb | tar -x -C $(SAMPLES)/deb \
+	  --wildcards './usr/share/doc/opencv-doc/examples/data/left[0-9]*.jpg' \
+	  './usr/share/doc/opencv-doc/examples/data/right[0-9]*.jpg'
+	mv $(SAMPLES)/deb/usr/share/doc/opencv-doc/examples/data/*.jpg $(SAMPLES)/
+	rm -rf $(SAMPLES)/deb
+	cd $(SAMPLES) && sha256sum --quiet -c $(CURDIR)/tests/data/opencv-samples.sha256
+	touch $@
+
+test: lint opencv-samples
+	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest
+
+test-all: lint opencv-samples
+	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest -m ''
 
 bench: setup
 	$(BIN)/python bench/simulate_speed.py

@@ -151,14 +151,24 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 
 def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "calibrate", help="stereo calibration from chessboard image pairs",
-        description="Find the chessboard in every left/right pair (paired by sorted file name), "
-        "calibrate both cameras and the pair, and write rig.json. The world frame is the left "
-        "camera until you set the table corners with 'spinscope corners'.")
+        "calibrate", help="stereo calibration from chessboard or ChArUco image pairs",
+        description="Find the board in every left/right pair (paired by sorted file name), "
+        "calibrate both cameras and the pair, check the result against itself (per-pair "
+        "reprojection and epipolar errors; pairs far off the rest are dropped with their "
+        "reason) and write rig.json. A rig whose stereo or epipolar RMS exceeds 1 px is not "
+        "written. The world frame is the left camera until you set the table corners with "
+        "'spinscope corners'.")
     p.add_argument("--left", required=True, type=Path, help="folder of left images")
     p.add_argument("--right", required=True, type=Path, help="folder of right images")
-    p.add_argument("--board", default="9x6", help="inner corners, COLSxROWS")
-    p.add_argument("--square-mm", type=float, default=25.0, help="square size in mm")
+    p.add_argument("--board", default="9x6",
+                   help="a chessboard's inner corners COLSxROWS (e.g. 9x6, with --square-mm), "
+                   "or a ChArUco board charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT in squares "
+                   "(e.g. charuco:7x5:40:30:DICT_4X4_50)")
+    p.add_argument("--square-mm", type=float, default=25.0,
+                   help="a chessboard's square size in mm (default 25)")
+    p.add_argument("--force", action="store_true",
+                   help="write the rig even when it fails the checks (the warning is stored "
+                   "in rig.json and shown wherever the rig is used)")
     p.add_argument("--out", required=True, type=Path, help="rig.json to write")
     p.set_defaults(func=_cmd_calibrate)
 
@@ -167,15 +177,16 @@ def _cmd_calibrate(a: argparse.Namespace) -> int:
     from .calibrate import CalibrationError, calibrate_folders, parse_board
 
     try:
-        board = parse_board(a.board)
-        if a.square_mm <= 0:
-            raise CalibrationError(f"--square-mm must be positive, got {a.square_mm}")
-        rep = calibrate_folders(a.left, a.right, board, a.square_mm / 1000.0)
+        board = parse_board(a.board, a.square_mm)
+        rep = calibrate_folders(a.left, a.right, board, force=a.force)
     except CalibrationError as exc:
         return _err(str(exc))
     save_rig(rep.rig, a.out)
     print(rep.summary())
-    print(f"wrote {a.out}")
+    if rep.warnings:
+        print(f"wrote {a.out} anyway (--force); the warning is stored in it")
+    else:
+        print(f"wrote {a.out}")
     return 0
 
 
@@ -214,6 +225,97 @@ def _cmd_corners(a: argparse.Namespace) -> int:
         print(f"warning: {w}")
     print(f"wrote {a.out or a.rig}")
     return 0
+
+
+def _add_rig(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("rig", help="check a rig, or find its table corners",
+                       description="Set-up tools for a calibrated rig.")
+    rs = p.add_subparsers(dest="rig_command", metavar="RIG_COMMAND")
+    p.set_defaults(func=lambda _a: (p.print_help(), 2)[1])
+    c = rs.add_parser(
+        "check", help="what this rig can measure, with advice",
+        description="The rig check before the first serve, from the rig and the table alone: "
+        "the ball's diameter in pixels at the near and the far end of the table per camera, "
+        "the depth error per pixel of detection error, the share of the table both cameras "
+        "see, the fastest spin measurable at the exposure (a marker must turn less than 90° "
+        "during one exposure), the rates that alias at the frame rate, the table's "
+        "triangulated size and the calibration's own report. Exit status 1 when an item "
+        "needs attention.")
+    c.add_argument("rig", type=Path, help="rig.json")
+    c.add_argument("--fps", type=float, default=226.0, help="frame rate (default 226)")
+    c.add_argument("--exposure-ms", type=float, default=1.0,
+                   help="exposure time in ms (default 1.0)")
+    c.add_argument("--json", action="store_true", help="print the check as JSON")
+    c.set_defaults(func=_cmd_rig_check)
+    k = rs.add_parser(
+        "corners", help="propose the four table corners from a left and a right frame",
+        description="Find the table's white edge lines in a left and a right frame of the "
+        "empty table, intersect them and name the corners c0..c3 as the world frame needs "
+        "them (c0 at the end nearer the cameras, c1 along the long side). Prints the "
+        "proposal with its score and the 'spinscope corners' command that accepts it; "
+        "--write fits the world frame at once.")
+    k.add_argument("rig", type=Path, help="rig.json")
+    k.add_argument("--left-image", required=True, type=Path, help="a left frame (the table "
+                   "in view, no one in front of it)")
+    k.add_argument("--right-image", required=True, type=Path, help="the right frame")
+    k.add_argument("--write", action="store_true",
+                   help="fit the world frame from the proposal and update RIG")
+    k.add_argument("--json", action="store_true", help="print the proposal as JSON")
+    k.set_defaults(func=_cmd_rig_corners)
+
+
+def _cmd_rig_check(a: argparse.Namespace) -> int:
+    import json
+
+    from .calibrate.check import check_rig
+
+    try:
+        rig = load_rig(a.rig)
+        chk = check_rig(rig, a.fps, a.exposure_ms / 1000.0)
+    except (RigError, ValueError) as exc:
+        return _err(str(exc))
+    print(json.dumps(chk.to_dict(), indent=1) if a.json else chk.summary())
+    return 0 if chk.ok else 1
+
+
+def _cmd_rig_corners(a: argparse.Namespace) -> int:
+    import json
+
+    import cv2
+    import numpy as np
+
+    from .calibrate.table import CornerProposalError, propose_corners
+
+    try:
+        rig = load_rig(a.rig)
+        imgs = []
+        for path in (a.left_image, a.right_image):
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                raise ValueError(f"cannot read the image {path}")
+            imgs.append(np.asarray(img, np.uint8))
+        prop = propose_corners(rig, imgs[0], imgs[1])
+    except (RigError, ValueError, CornerProposalError) as exc:
+        return _err(str(exc))
+    if a.json:
+        print(json.dumps(prop.to_dict(), indent=1))
+    else:
+        print(f"proposed table corners (score {prop.score:.2f}; they triangulate to the table "
+              f"within {prop.rms_mm:.1f} mm rms, at {100 * prop.scale:.2f} % of its size)")
+        for view in ("left", "right"):
+            pts = getattr(prop, view)
+            print(f"  {view:<5} " + "  ".join(f"c{i} ({u:.1f}, {v:.1f})"
+                                              for i, (u, v) in enumerate(pts)))
+        for n in prop.notes:
+            print(f"note: {n}")
+    flat = {v: ",".join(f"{x:.2f}" for x in getattr(prop, v).ravel()) for v in ("left", "right")}
+    if not a.write:
+        if not a.json:
+            print("check them on the frames (the dashboard's rig page shows them), then:")
+            print(f"  spinscope corners {a.rig} --left {flat['left']} --right {flat['right']}")
+        return 0
+    return _cmd_corners(argparse.Namespace(rig=a.rig, left=flat["left"], right=flat["right"],
+                                           out=None))
 
 
 # ---------------------------------------------------------------------------
@@ -381,6 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_analyze(sub)
     _add_calibrate(sub)
     _add_corners(sub)
+    _add_rig(sub)
     _add_curve(sub)
     from .service.server import add_commands
 

@@ -467,7 +467,15 @@ def rig_warnings(rig: Rig) -> list[str]:
     """What a rig's own table corners say about it, when it has them: the
     calibration's scale (the corners triangulate to a table of the wrong size)
     and, when ``world_from_left`` was given too, whether that frame still puts
-    the clicked corners on the table (a camera knocked since)."""
+    the clicked corners on the table (a camera knocked since). A calibration
+    written with ``--force`` despite failing its checks says so first."""
+    cal = rig.extra.get("calibration")
+    forced = [f"rig.json: written with --force although its calibration failed the checks: {w}"
+              for w in (cal.get("warnings") or [] if isinstance(cal, Mapping) else [])]
+    return forced + _table_warnings(rig)
+
+
+def _table_warnings(rig: Rig) -> list[str]:
     if rig.table_corners_px is None:
         return []
     try:

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from spinscope.calibrate.check import capture_warnings
 from spinscope.capture import Capture, CaptureError
 from spinscope.rig import Rig, rig_warnings
 
@@ -277,7 +278,10 @@ def analyze_frames(
     if progress:
         progress("reconstruct", 0, 1)
     t1 = time.perf_counter()
-    warnings = rig_warnings(rig)
+    # What the rig itself says (its table size, a forced calibration) and the rig
+    # check's warnings that apply to every capture (ball size, depth error, table in
+    # view).
+    warnings = rig_warnings(rig) + capture_warnings(rig)
     fl = rebuild_flight(rig, dets, times, opt, warnings)
     markers = place_markers(rig, dets, times, fl, opt, warnings)
     timing["reconstruct"] = time.perf_counter() - t1

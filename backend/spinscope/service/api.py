@@ -132,6 +132,12 @@ class CornersIn(BaseModel):
     right: list[list[float]] = Field(min_length=4, max_length=4)
 
 
+class ProposeIn(BaseModel):
+    serve_id: int = Field(description="the serve whose first kept frames show the table")
+    index: int | None = Field(default=None, ge=0, description="a frame index instead of the "
+                              "first kept full frame")
+
+
 class ViewIn(BaseModel):
     serve_ids: list[int] = Field(max_length=8, description="serves to show, overlaid")
 
@@ -684,11 +690,8 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
                 "limits": {k: {"top_max": t, "bottom_max": b}
                            for k, (t, b) in LEVEL_LIMITS.items()}}
 
-    @app.get("/api/serves/{serve_id}/frame/{view}.png", tags=["rigs"],
-             response_class=Response)
-    def serve_frame(serve_id: int, view: Literal["left", "right"], conn: Db, user: User,
-                    index: int | None = None) -> Response:
-        """A full frame of a serve (for clicking table corners, or review)."""
+    def _frame(conn: Any, serve_id: int, view: str, user: Any, index: int | None) -> Any:
+        """A full frame of a serve as a BGR array (404 when none is kept)."""
         import cv2
 
         s = _serve_for(conn, serve_id, user)
@@ -708,8 +711,50 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
                                         ) from exc
         if img is None:
             raise HTTPException(404, f"serve {serve_id}: the kept frame cannot be read")
+        return img
+
+    @app.get("/api/serves/{serve_id}/frame/{view}.png", tags=["rigs"],
+             response_class=Response)
+    def serve_frame(serve_id: int, view: Literal["left", "right"], conn: Db, user: User,
+                    index: int | None = None) -> Response:
+        """A full frame of a serve (for clicking table corners, or review)."""
+        import cv2
+
+        img = _frame(conn, serve_id, view, user, index)
         _ok, png = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
         return Response(png.tobytes(), media_type="image/png")
+
+    @app.get("/api/rigs/{rig_id}/check", tags=["rigs"])
+    def rig_check(rig_id: int, conn: Db, _u: User,
+                  fps: Annotated[float, Query(gt=0, le=100000)] = 226.0,
+                  exposure_ms: Annotated[float, Query(gt=0, le=1000)] = 1.0) -> dict[str, Any]:
+        """The rig check: ball size, depth error, table in view, fastest spin at the
+        exposure, aliasing rates, table size and the calibration's report, with advice."""
+        from spinscope.calibrate.check import check_rig
+
+        rig = rig_from_dict(json.loads(store.get(conn, "rigs", rig_id, "rig")["rig_json"]))
+        try:
+            return check_rig(rig, fps, exposure_ms / 1000.0).to_dict()
+        except ValueError as exc:
+            raise HTTPException(422, [{"loc": ["query", "exposure_ms"], "msg": str(exc),
+                                       "type": "value_error"}]) from exc
+
+    @app.post("/api/rigs/{rig_id}/corners/propose", tags=["rigs"])
+    async def rig_corners_propose(rig_id: int, body: ProposeIn, conn: Db,
+                                  user: User) -> dict[str, Any]:
+        """Table corners proposed from a serve's left and right frames, for the user to
+        confirm or drag before the world frame is fitted (``POST .../corners``)."""
+        from spinscope.calibrate.table import CornerProposalError, propose_corners
+
+        rig = rig_from_dict(json.loads(store.get(conn, "rigs", rig_id, "rig")["rig_json"]))
+        left = _frame(conn, body.serve_id, "left", user, body.index)
+        right = _frame(conn, body.serve_id, "right", user, body.index)
+        try:
+            prop = await run_in_threadpool(propose_corners, rig, left, right)
+        except CornerProposalError as exc:
+            raise HTTPException(422, f"no table corners found: {exc}; click them instead"
+                                ) from exc
+        return prop.to_dict()
 
     @app.post("/api/rigs/{rig_id}/corners", tags=["rigs"], status_code=201)
     def rig_corners(rig_id: int, body: CornersIn, conn: Db, _c: Coach) -> dict[str, Any]:
@@ -736,13 +781,20 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
               openapi_extra={"requestBody": {"content": {"application/zip": {
                   "schema": {"type": "string", "format": "binary"}}}, "required": True}})
     async def rig_calibrate(request: Request, conn: Db, _c: Coach, name: str,
-                            board: str = "9x6", square_mm: float = 25.0) -> dict[str, Any]:
-        """Stereo calibration from a zip of chessboard pairs (``left/`` and ``right/``)."""
+                            board: str = "9x6", square_mm: float = 25.0,
+                            force: bool = False) -> dict[str, Any]:
+        """Stereo calibration from a zip of board pairs (``left/`` and ``right/``).
+
+        ``board`` is a chessboard's inner corners (``9x6``, with ``square_mm``) or
+        ``charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT``. A rig that fails its checks
+        (stereo or epipolar RMS over 1 px) is refused with the report, unless
+        ``force``: then it is stored with the warning in it.
+        """
         from spinscope.calibrate import CalibrationError, calibrate_folders, parse_board
         from spinscope.rig import rig_to_dict
 
         try:
-            cols_rows = parse_board(board)
+            spec = parse_board(board, square_mm)
         except (CalibrationError, ValueError) as exc:
             raise HTTPException(422, [{"loc": ["query", "board"], "msg": str(exc),
                                        "type": "value_error"}]) from exc
@@ -758,18 +810,15 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
             right = next((p for p in root.rglob("right") if p.is_dir()), None)
             if left is None or right is None:
                 raise HTTPException(400, "the zip needs a left/ and a right/ folder of "
-                                         "chessboard images, paired by file name")
+                                         "board images, paired by file name")
             try:
-                rep = await run_in_threadpool(calibrate_folders, left, right, cols_rows,
-                                              square_mm / 1000)
+                rep = await run_in_threadpool(calibrate_folders, left, right, spec, None,
+                                              None, force)
             except CalibrationError as exc:
                 raise HTTPException(400, str(exc)) from exc
         row = store.add_rig(conn, name, rig_to_dict(rep.rig))
         return {"rig": {k: v for k, v in row.items() if k != "rig_json"},
-                "rms_left_px": rep.rms_left_px, "rms_right_px": rep.rms_right_px,
-                "rms_stereo_px": rep.rms_stereo_px, "used": rep.used,
-                "rejected": [{"name": n, "why": w} for n, w in rep.rejected],
-                "summary": rep.summary()}
+                **rep.to_dict(), "summary": rep.summary()}
 
     # -- 3D views (viser, proxied) ---------------------------------------------------------
 

@@ -128,3 +128,65 @@ def random_poses(rig: Rig, board: tuple[int, int], square_m: float, count: int,
         if ok and abs(math.degrees(math.acos(abs(normal_cam[2])))) < 60:
             made += 1
             yield pose
+
+
+def render_texture(rig: Rig, view: View, pose: BoardPose, texture: NDArray[np.uint8],
+                   metres_per_texel: float, origin_m: tuple[float, float] = (0.0, 0.0),
+                   background: float = 90.0, supersample: int = 2) -> NDArray[np.uint8]:
+    """A printed board (a grey ``texture``) on the plane of ``pose``, seen by ``view``.
+
+    Texel (col, row) covers board coordinates ``origin_m + (col, row)·metres_per_texel``
+    (board x right, y down, as ``board_corners_px``). Rendered at ``supersample``×
+    and averaged down, through the view's true lens.
+    """
+    W, H = rig.image_size
+    cam = rig.camera(view)
+    s = int(supersample)
+    # Sub-pixel sample positions, undistorted through the true lens.
+    offs = (np.arange(s) + 0.5) / s - 0.5
+    xy_full = _ray_map(cam.K.tobytes(), cam.dist.tobytes(), W, H)
+    if view == "left":
+        Rb, tb = pose.R, pose.t
+    else:
+        Rb, tb = rig.R @ pose.R, rig.R @ pose.t + rig.T
+    n = Rb[:, 2]
+    acc = np.zeros((H, W), np.float64)
+    gy, gx = np.gradient(xy_full[..., 0]), np.gradient(xy_full[..., 1])
+    for dy in offs:
+        for dx in offs:
+            # first-order shift of the undistorted ray for a sub-pixel offset
+            xy = xy_full.copy()
+            xy[..., 0] += gy[1] * dx + gy[0] * dy
+            xy[..., 1] += gx[1] * dx + gx[0] * dy
+            d = np.concatenate([xy, np.ones((H, W, 1))], axis=-1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                depth = (n @ tb) / (d @ n)
+            p = (depth[..., None] * d - tb) @ Rb
+            mx = ((p[..., 0] - origin_m[0]) / metres_per_texel - 0.5).astype(np.float32)
+            my = ((p[..., 1] - origin_m[1]) / metres_per_texel - 0.5).astype(np.float32)
+            mx[~(depth > 0)] = -1e6
+            val = cv2.remap(texture.astype(np.float32), mx, my, cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+            acc += np.where(val < 0, background, val)
+    img = acc / (s * s)
+    grey = np.clip(img, 0, 255).astype(np.uint8)
+    return np.asarray(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
+
+
+def charuco_texture(cols: int, rows: int, square_m: float, marker_m: float, dictionary: str,
+                    px_per_square: int = 60
+                    ) -> tuple[NDArray[np.uint8], float, tuple[float, float]]:
+    """OpenCV's own image of a ChArUco board, with a white margin of one square.
+
+    Returns (texture, metres per texel, origin) for :func:`render_texture`, in the
+    board frame of OpenCV's ``getChessboardCorners`` (corner i at its position).
+    """
+    dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    board = cv2.aruco.CharucoBoard((cols, rows), square_m, marker_m, dic)
+    img = board.generateImage((cols * px_per_square, rows * px_per_square), marginSize=0)
+    pad = px_per_square
+    tex = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    # Print contrast: not pure black and white.
+    printed = np.asarray(35 + tex.astype(np.float32) * (200 / 255), np.uint8)
+    mpt = square_m / px_per_square
+    return printed, mpt, (-square_m, -square_m)

@@ -1,0 +1,482 @@
+"""Table corners found for you: a proposal of c0..c3 in both views, with a score.
+
+Per view (:func:`find_table_outline`):
+
+1. The white edge lines stand out in the *darkest* colour channel (white is
+   bright in all three, a coloured table top or floor in at most two); a white
+   top-hat keeps what is brighter than its surroundings and thinner than the
+   structuring element.
+2. The largest bright component is the table's border (joined to the centre
+   line and the net's tape). Its outer contour, undistorted, is cut into four
+   straight lines by sequential RANSAC; the net tape's ends and the clamps
+   that interrupt the sides are outliers.
+3. Each line is refined on sub-pixel edges: along its normal, the steepest
+   fall from the white line to the outside, located by a parabola through the
+   gradient; a line is fitted to them in undistorted coordinates (straight
+   there) and adjacent lines are intersected.
+
+Across the views (:func:`propose_corners`): every pairing of the two
+quadrilaterals' corners and every labelling is triangulated and fitted onto
+the 2.74 × 1.525 m table; the best fit that keeps the cameras above the table
+names c0..c3 as the world frame needs them (c0 at the end nearer the cameras,
+c1 along the long side, z up). The score says how far the best fit is from
+the table and from the runner-up.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..rig import (
+    TABLE_LENGTH_M,
+    TABLE_WIDTH_M,
+    Camera,
+    Rig,
+    RigError,
+    View,
+    fit_corners,
+    normalized_to_px,
+    project,
+    rays_world,
+    undistort_px,
+    with_world_from_left,
+)
+
+FloatArray = NDArray[np.float64]
+VIEWS: tuple[View, View] = ("left", "right")
+
+#: sub-pixel edge samples this far outward / inward of the contour (pixels)
+EDGE_SEARCH_PX = 3.0
+EDGE_INWARD_PX = 1.5
+#: a white line narrower than this (pixels) is located by its peak, not its edge
+NARROW_PX = 3.0
+#: the white edge lines are 2 cm wide
+LINE_WIDTH_M = 0.02
+#: RANSAC inlier band for a table side (pixels, converted to normalised units)
+LINE_TOL_PX = 2.0
+
+
+class CornerProposalError(ValueError):
+    """No table outline could be found; the message says why and what helps."""
+
+
+@dataclass(frozen=True)
+class Outline:
+    """Four table corners found in one view (raw pixels, (4,2), going round the table)
+    and how well each side's edge fitted a straight line (rms, pixels)."""
+
+    corners_px: FloatArray
+    side_rms_px: FloatArray
+    side_points: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class CornerProposal:
+    """Proposed c0..c3 per view (raw pixels), the 3D fit behind them, and a score in 0–1."""
+
+    left: FloatArray
+    right: FloatArray
+    rms_mm: float
+    runner_up_mm: float
+    scale: float
+    score: float
+    side_rms_px: dict[str, list[float]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"left": np.round(self.left, 2).tolist(), "right": np.round(self.right, 2).tolist(),
+                "rms_mm": round(self.rms_mm, 2), "runner_up_mm": round(self.runner_up_mm, 2),
+                "table_scale": round(self.scale, 5), "score": round(self.score, 3),
+                "side_rms_px": self.side_rms_px, "notes": list(self.notes)}
+
+
+# ---------------------------------------------------------------------------
+# One view
+
+
+def white_mask(image: NDArray[np.uint8], kernel_px: int = 41) -> NDArray[np.uint8]:
+    """Thin bright-in-every-channel structures (the table's white lines), 0/1."""
+    low = image.min(axis=2) if image.ndim == 3 else image
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_px, kernel_px))
+    hat = cv2.morphologyEx(low, cv2.MORPH_TOPHAT, k).astype(np.float32)
+    hat = np.asarray(cv2.GaussianBlur(hat, (0, 0), 0.8), np.float32)
+    top = float(np.percentile(hat, 99.7))
+    # The far end's line is seen at a grazing angle, a pixel or so high: keep what
+    # stands clear of the noise, not only what is as bright as the near lines.
+    med = float(np.median(hat))
+    noise = 1.4826 * float(np.median(np.abs(hat - med)))
+    thr = max(0.15 * top, med + 8.0 * noise, 6.0)
+    return (hat > thr).astype(np.uint8)
+
+
+def _fit_line(xy: FloatArray) -> tuple[FloatArray, float]:
+    """Total-least-squares line (a, b, c) with a²+b² = 1 through points (N,2)."""
+    c0 = xy.mean(axis=0)
+    _, _, vt = np.linalg.svd(xy - c0)
+    n = vt[1]
+    return np.array([n[0], n[1], -n @ c0]), float(np.sqrt(np.mean(((xy - c0) @ n) ** 2)))
+
+
+def _ransac_lines(xy: FloatArray, tol: float, count: int, rng: np.random.Generator,
+                  min_points: int) -> list[NDArray[np.int64]]:
+    """Indices of the inliers of up to ``count`` lines, strongest first."""
+    remaining = np.arange(len(xy))
+    found: list[NDArray[np.int64]] = []
+    for _ in range(count):
+        if len(remaining) < min_points:
+            break
+        pts = xy[remaining]
+        best: NDArray[np.int64] = np.zeros(0, np.int64)
+        for _ in range(400):
+            i, j = rng.choice(len(pts), 2, replace=False)
+            d = pts[j] - pts[i]
+            nrm = np.hypot(*d)
+            if nrm < 1e-9:
+                continue
+            n = np.array([-d[1], d[0]]) / nrm
+            inl = np.flatnonzero(np.abs((pts - pts[i]) @ n) < tol)
+            if len(inl) > len(best):
+                best = inl
+        if len(best) < min_points:
+            break
+        # Refit and take the inliers of the refined line.
+        line, _ = _fit_line(pts[best])
+        inl = np.flatnonzero(np.abs(pts @ line[:2] + line[2]) < tol)
+        found.append(remaining[inl])
+        remaining = np.delete(remaining, inl)
+    return found
+
+
+def _intersect(a: FloatArray, b: FloatArray) -> FloatArray | None:
+    p = np.cross(a, b)
+    if abs(p[2]) < 1e-12:
+        return None
+    return np.asarray(p[:2] / p[2])
+
+
+def _subpixel_edges(low: NDArray[np.float32], px: FloatArray, outward: FloatArray,
+                    widths: FloatArray | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Refine edge points: along ``outward`` (unit, per point), the table's outer edge.
+
+    Where the white line is a few pixels wide, the edge is the steepest fall from
+    white to the outside. Where it is narrower than :data:`NARROW_PX` (the far
+    end's line, seen at a grazing angle, is a pixel or so high) the blur merges
+    its two edges and the steepest fall sits inside the line: there the edge is
+    the line's brightness peak plus half its width (``widths``, predicted from a
+    first fit of the table).
+    """
+    # The contour is the outermost bright pixel: the edge lies within a pixel or
+    # two of it, outward. Looking further inward would find the net's tape or the
+    # inner edge of the white line.
+    steps = np.arange(-EDGE_INWARD_PX, EDGE_SEARCH_PX + 0.01, 0.5)
+    samp = px[:, None, :] + steps[None, :, None] * outward[:, None, :]
+    vals = cv2.remap(low, samp[..., 0].astype(np.float32), samp[..., 1].astype(np.float32),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    rows = np.arange(len(px))
+
+    def parabola(y: FloatArray, k: NDArray[np.int64]) -> tuple[FloatArray, NDArray[np.bool_]]:
+        ok = (k > 0) & (k < y.shape[1] - 1)
+        kk = np.clip(k, 1, y.shape[1] - 2)
+        y0, y1, y2 = y[rows, kk - 1], y[rows, kk], y[rows, kk + 1]
+        den = y0 - 2 * y1 + y2
+        off = np.where(np.abs(den) > 1e-9, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
+        return steps[kk] + np.clip(off, -1, 1) * (steps[1] - steps[0]), ok
+
+    grad = -np.gradient(vals, axis=1)  # white inside → dark outside: positive
+    s_fall, ok_fall = parabola(grad, np.argmax(grad, axis=1))
+    s = s_fall
+    ok = ok_fall
+    if widths is not None:
+        narrow = widths < NARROW_PX
+        if np.any(narrow):
+            # the brightness peak nearest the contour (within a pixel and a half)
+            win = np.abs(steps) <= 1.5
+            masked = np.where(win[None, :], vals, -np.inf)
+            s_peak, ok_peak = parabola(np.where(np.isfinite(masked), masked, vals.min()),
+                                       np.argmax(masked, axis=1))
+            s = np.where(narrow, s_peak + 0.5 * widths, s_fall)
+            ok = np.where(narrow, ok_peak, ok_fall)
+    contrast = vals.max(axis=1) - vals.min(axis=1)
+    ok = ok & (contrast > 4)
+    return px + s[:, None] * outward, ok
+
+
+def table_region(mask: NDArray[np.uint8], bridge_px: int = 25) -> NDArray[np.uint8]:
+    """The table top with its border: the white lines closed over short gaps (the net
+    posts' clamps) and everything they enclose filled, 0/1."""
+    H, W = mask.shape
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (bridge_px, bridge_px))
+    closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
+    # Fill: what the image border cannot reach without crossing a line.
+    flood = (1 - closed).astype(np.uint8)
+    pad = np.ones((H + 2, W + 2), np.uint8)
+    pad[1:-1, 1:-1] = flood
+    ff = pad.copy()
+    cv2.floodFill(ff, None, (0, 0), 2)
+    outside = ff[1:-1, 1:-1] == 2
+    return (~outside).astype(np.uint8)
+
+
+def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
+                       line_width_px: Callable[[FloatArray], FloatArray] | None = None
+                       ) -> Outline:
+    """The table's four outer corners in one raw image (see the module's doc).
+
+    ``line_width_px`` maps edge points (N,2) to the white line's width there in
+    pixels (from a first fit of the table); without it every line is taken to
+    be wide enough to show both its edges.
+    """
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise CornerProposalError("a table frame must be a colour (BGR) image")
+    H, W = image.shape[:2]
+    mask = white_mask(image)
+    if mask.sum() < 200:
+        raise CornerProposalError("no white table lines found in the frame: is the table in "
+                                  "view and lit?")
+    # Bridge ever longer gaps in the border (net posts, a hand, a ball): a short
+    # bridge may enclose only part of the table (the near half, closed by the net's
+    # tape), so take the smallest bridge that encloses nearly the most.
+    found: list[tuple[int, NDArray[np.uint8]]] = []
+    for bridge in (15, 31, 51, 75):
+        region = table_region(mask, bridge)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
+        if n < 2:
+            continue
+        comp = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        area = int(stats[comp, cv2.CC_STAT_AREA])
+        if area >= 0.02 * W * H and area > 4 * mask.sum():
+            found.append((area, (labels == comp).astype(np.uint8)))
+    blob = None
+    if found:
+        most = max(a for a, _ in found)
+        blob = next(b for a, b in found if a >= 0.9 * most)
+    if blob is None:
+        raise CornerProposalError("no closed table border found: is the whole table in view, "
+                                  "with its white edge lines?")
+    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cont = max(contours, key=len).reshape(-1, 2).astype(float)
+    # Points at the image border are not table edges.
+    inside = (cont[:, 0] > 1) & (cont[:, 0] < W - 2) & (cont[:, 1] > 1) & (cont[:, 1] < H - 2)
+    cont = cont[inside]
+    f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
+    xy = undistort_px(camera, cont)
+    rng = np.random.default_rng(seed)
+    sides = _ransac_lines(xy, LINE_TOL_PX / f, 7, rng, min_points=max(15, len(xy) // 60))
+    if len(sides) < 4:
+        raise CornerProposalError(f"only {len(sides)} straight table edges found (need 4): "
+                                  "the table may be cut off by the image or hidden")
+    # Of the strongest lines, the four whose quadrilateral is most like the table
+    # seen through this lens (a 2.74 × 1.525 m rectangle), then the longest.
+    centroid = xy.mean(axis=0)
+    best: tuple[float, list[int], FloatArray] | None = None
+    for combo in itertools.combinations(range(len(sides)), 4):
+        lines = [_fit_line(xy[sides[i]])[0] for i in combo]
+        ang = [math.atan2(*(xy[sides[i]].mean(axis=0) - centroid)[::-1]) for i in combo]
+        order = list(np.argsort(ang))
+        quad = []
+        for a, b in zip(order, order[1:] + order[:1], strict=True):
+            p = _intersect(lines[a], lines[b])
+            if p is None:
+                break
+            quad.append(p)
+        if len(quad) < 4:
+            continue
+        q = np.array(quad)
+        if not _convex(q):
+            continue
+        support = sum(len(sides[combo[i]]) for i in range(4)) / len(xy)
+        cost = _rectangle_misfit_px(q, f) + 20.0 * (1.0 - support)
+        if best is None or cost < best[0]:
+            best = (cost, [combo[i] for i in order], q)
+    if best is None:
+        raise CornerProposalError("the table's edges found do not close into a quadrilateral")
+    _, side_idx, _q = best
+    # Sub-pixel refinement of each side on the image, then the final lines.
+    low = (image.min(axis=2)).astype(np.float32)
+    low = cv2.GaussianBlur(low, (0, 0), 0.7)
+    refined, rms = [], []
+    q_px = normalized_to_px(camera, _q)
+    centre_px = q_px.mean(axis=0)
+    rough = [_fit_line(xy[sides[si]])[0] for si in side_idx]
+    for k in range(len(side_idx)):
+        # Every contour point near this side's rough line, not just RANSAC's inliers.
+        near = np.abs(xy @ rough[k][:2] + rough[k][2]) * f < 2 * LINE_TOL_PX
+        a, b = _q[(k - 1) % 4], _q[k]  # this side runs between corners k-1 and k
+        t = (xy - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-18)
+        near &= (t > 0.03) & (t < 0.97)  # away from the corners' rounding
+        pts_px = cont[near]
+        if len(pts_px) < 10:
+            raise CornerProposalError("a table edge is too short to measure")
+        line_px, _ = _fit_line(pts_px)
+        nrm = line_px[:2]
+        if (pts_px.mean(axis=0) - centre_px) @ nrm < 0:
+            nrm = -nrm
+        widths = line_width_px(pts_px) if line_width_px is not None else None
+        edge, ok = _subpixel_edges(low, pts_px, np.broadcast_to(nrm, pts_px.shape).copy(),
+                                   widths)
+        if ok.sum() < 10:
+            raise CornerProposalError("a table edge has no contrast with its surroundings")
+        e_xy = undistort_px(camera, edge[ok])
+        line, _ = _fit_line(e_xy)
+        for _ in range(2):  # trimming against stray points (clamps, the net's tape)
+            d = np.abs(e_xy @ line[:2] + line[2]) * f
+            keep = d < max(3 * np.median(d) + 0.2, 0.5)
+            line, r = _fit_line(e_xy[keep])
+        refined.append(line)
+        rms.append(r * f)
+    corners = []
+    for k in range(4):
+        p = _intersect(refined[k], refined[(k + 1) % 4])
+        if p is None:
+            raise CornerProposalError("two table edges are parallel in the image")
+        corners.append(p)
+    c_px = normalized_to_px(camera, np.array(corners))
+    return Outline(c_px, np.array(rms), np.array([len(sides[i]) for i in side_idx]))
+
+
+def _rectangle_misfit_px(q: FloatArray, f: float) -> float:
+    """How far (pixels) a quadrilateral (undistorted, (4,2)) is from an image of the
+    table's rectangle, over both ways round (which pair of sides is the long one)."""
+    best = math.inf
+    L, Wd = TABLE_LENGTH_M, TABLE_WIDTH_M
+    for obj in (np.array([[0, 0, 0], [L, 0, 0], [L, Wd, 0], [0, Wd, 0]], float),
+                np.array([[0, 0, 0], [Wd, 0, 0], [Wd, L, 0], [0, L, 0]], float)):
+        for flip in (False, True):
+            pts = q[::-1] if flip else q
+            ok, rvec, tvec = cv2.solvePnP(obj, pts.reshape(-1, 1, 2), np.eye(3), None,
+                                          flags=cv2.SOLVEPNP_IPPE)
+            if not ok:
+                continue
+            proj, _ = cv2.projectPoints(obj, rvec, tvec, np.eye(3), None)
+            err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - pts) ** 2, axis=1)))) * f
+            best = min(best, err)
+    return best
+
+
+def _convex(q: FloatArray) -> bool:
+    s = [np.cross(q[(i + 1) % 4] - q[i], q[(i + 2) % 4] - q[(i + 1) % 4]) for i in range(4)]
+    return bool(all(v > 0 for v in s) or all(v < 0 for v in s))
+
+
+# ---------------------------------------------------------------------------
+# Both views: pairing and naming
+
+
+def _dihedral(n: int = 4) -> list[list[int]]:
+    out = []
+    for shift in range(n):
+        base = [(i + shift) % n for i in range(n)]
+        out.append(base)
+        out.append([base[0], *base[1:][::-1]])
+    return out
+
+
+def name_corners(rig: Rig, left: FloatArray, right: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, float, float, float]:
+    """Label two views' corner quadrilaterals c0..c3 from their 3D fit.
+
+    Returns (left c0..c3, right c0..c3, rms mm, runner-up rms mm among the other
+    pairings, triangulated scale).
+    """
+    fits = []
+    cam_mid = 0.5 * (np.zeros(3) - rig.R.T @ rig.T)  # rig (left camera) frame
+    for pl in _dihedral():
+        for pr in _dihedral():
+            try:
+                fit = fit_corners(rig, left[pl], right[pr])
+            except RigError:
+                continue
+            w = fit.world_from_left
+            cams = w.apply(np.stack([np.zeros(3), -rig.R.T @ rig.T]))
+            if np.any(cams[:, 2] <= 0) or not np.all(fit.corners_rig[:, 2] > 0):
+                continue  # mirrored (cameras under the table) or behind them
+            near = float(w.apply(cam_mid[None])[0, 0]) < TABLE_LENGTH_M / 2
+            fits.append((fit.rms_mm, near, tuple(pl), tuple(pr), fit.scale))
+    if not fits:
+        raise CornerProposalError("the two views' outlines do not triangulate to a table in "
+                                  "front of the cameras: is this the rig of these frames?")
+    fits.sort(key=lambda f: (round(f[0], 6), not f[1]))
+    best = fits[0]
+    # the half-turn relabelling fits identically: take the one with c0 nearer the cameras
+    twins = [f for f in fits if abs(f[0] - best[0]) < 1e-6 and f[1]]
+    if twins:
+        best = twins[0]
+    same = {(best[2], best[3])}
+    # the runner-up: the best fit that pairs the views' corners differently
+    def pairing(f: tuple[Any, ...]) -> tuple[int, ...]:
+        inv_l = np.argsort(f[2])
+        return tuple(np.asarray(f[3])[inv_l].tolist())
+
+    runner = min((f[0] for f in fits if pairing(f) != pairing(best)
+                  and (f[2], f[3]) not in same), default=math.inf)
+    return left[list(best[2])], right[list(best[3])], best[0], runner, best[4]
+
+
+def _width_predictor(placed: Rig, view: View) -> Callable[[FloatArray], FloatArray]:
+    """Pixels → the white line's width (px) there, from the placed table."""
+
+    def width(px: FloatArray) -> FloatArray:
+        o, d = rays_world(placed, view, px)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -o[2] / d[:, 2]
+        p = o + t[:, None] * d  # on the table plane
+        # inward, off the nearest edge
+        dist = np.stack([p[:, 0], TABLE_LENGTH_M - p[:, 0], p[:, 1], TABLE_WIDTH_M - p[:, 1]])
+        k = np.argmin(np.abs(dist), axis=0)
+        inward = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], float)[k]
+        a = project(placed, p, view)
+        b = project(placed, p + LINE_WIDTH_M * inward, view)
+        w = np.linalg.norm(b - a, axis=1)
+        return np.where(np.isfinite(w) & (t > 0), w, np.inf)
+
+    return width
+
+
+def propose_corners(rig: Rig, left_image: NDArray[np.uint8], right_image: NDArray[np.uint8]
+                    ) -> CornerProposal:
+    """Propose c0..c3 in both raw frames (see the module's doc)."""
+    for view, img in (("left", left_image), ("right", right_image)):
+        if img.shape[1] != rig.image_size[0] or img.shape[0] != rig.image_size[1]:
+            raise CornerProposalError(
+                f"the {view} frame is {img.shape[1]}×{img.shape[0]} but the rig's cameras are "
+                f"{rig.image_size[0]}×{rig.image_size[1]}")
+    outlines: dict[View, Outline] = {}
+    for view, img in ((VIEWS[0], left_image), (VIEWS[1], right_image)):
+        try:
+            outlines[view] = find_table_outline(img, rig.camera(view))
+        except CornerProposalError as exc:
+            raise CornerProposalError(f"{view} frame: {exc}") from exc
+    cl, cr, rms, runner, scale = name_corners(rig, outlines["left"].corners_px,
+                                              outlines["right"].corners_px)
+    # Second pass: with the table placed, the far lines' widths in pixels are known.
+    try:
+        placed = with_world_from_left(rig, fit_corners(rig, cl, cr).world_from_left)
+        for v2, img in ((VIEWS[0], left_image), (VIEWS[1], right_image)):
+            outlines[v2] = find_table_outline(
+                img, rig.camera(v2), line_width_px=_width_predictor(placed, v2))
+        cl, cr, rms, runner, scale = name_corners(rig, outlines["left"].corners_px,
+                                                  outlines["right"].corners_px)
+    except (CornerProposalError, RigError):
+        pass  # keep the first pass
+    notes = []
+    # 0–1: a fit within a few mm, clearly ahead of any other pairing, clean edges
+    edge = max(float(outlines[v].side_rms_px.max()) for v in ("left", "right"))
+    score = math.exp(-rms / 15.0) * (1 - math.exp(-(runner / max(rms, 1.0)) / 3.0)) \
+        * math.exp(-max(edge - 0.5, 0) / 2.0)
+    if rms > 15:
+        notes.append(f"the proposed corners fit the table only to {rms:.0f} mm: check them, "
+                     "or the calibration")
+    if edge > 1.5:
+        notes.append(f"a table edge is ragged ({edge:.1f} px rms from a straight line): "
+                     "something may cover it; check the corners next to it")
+    return CornerProposal(cl, cr, rms, runner, scale, float(np.clip(score, 0, 1)),
+                          {v: np.round(outlines[v].side_rms_px, 3).tolist()
+                           for v in ("left", "right")}, notes)
