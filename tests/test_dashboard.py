@@ -187,6 +187,78 @@ def test_rig_page_corner_clicks_give_the_residual(coach_page, captured, server) 
     shot(page, "rig")
 
 
+def test_rig_page_proposes_corners_the_user_sees_and_can_drag(coach_page, captured,
+                                                              server) -> None:
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/rig")
+    page.wait_for_selector("#load-frames")
+    page.click("#load-frames")
+    page.wait_for_function("!document.querySelector('#propose-corners').disabled")
+    page.click("#propose-corners")
+    page.wait_for_selector("[data-testid=proposal]", timeout=60_000)
+    text = page.inner_text("[data-testid=proposal]")
+    assert "score" in text and "within" in text, text
+    assert page.inner_text("#n-left") == "4/4" and page.inner_text("#n-right") == "4/4"
+    # The user sees them: the yellow cross of each proposed corner is on the canvas.
+    rig_id = captured["serve"]["rig_id"] or 1
+    prop = httpx.post(f"{server.url}/api/rigs/{rig_id}/corners/propose",
+                      json={"serve_id": captured["serve"]["id"]}, headers=server.h).json()
+    for view in ("left", "right"):
+        for u, v in prop[view]:
+            rgb = page.evaluate(f"""() => Array.from(document.querySelector('#cv-{view}')
+                .getContext('2d').getImageData({round(u) + 9}, {round(v)}, 1, 1).data)""")
+            assert rgb[:3] == [255, 255, 0], (view, u, v, rgb)
+    page.click("#fit-corners")
+    page.wait_for_selector("[data-testid=corner-residual]")
+    first = page.inner_text("[data-testid=corner-residual]")
+    rms_first = float(first.split("RMS residual ")[1].split()[0])
+    assert rms_first < 20.0, first
+    # Drag the left view's c0 some 25 image pixels: the fit takes the moved corner.
+    canvas = page.locator("#cv-left")
+    canvas.scroll_into_view_if_needed()
+    box = canvas.bounding_box()
+    scale = box["width"] / page.evaluate("document.querySelector('#cv-left').width")
+    u, v = prop["left"][0]
+    x0, y0 = box["x"] + u * scale, box["y"] + v * scale
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x0 + 25 * scale, y0 + 5 * scale, steps=5)
+    page.mouse.up()
+    assert page.inner_text("#n-left") == "4/4"  # moved, not a fifth corner
+    page.click("#fit-corners")
+    page.wait_for_function(f"""() => !document.querySelector('[data-testid=corner-residual]')
+        .textContent.includes('{first[:40]}')""")
+    moved = page.inner_text("[data-testid=corner-residual]")
+    assert "RMS residual" in moved or "do not form" in moved, moved
+    if "RMS residual" in moved:
+        assert float(moved.split("RMS residual ")[1].split()[0]) > rms_first + 5, moved
+    shot(page, "rig-proposal")
+
+
+def test_rig_page_checks_the_rig_and_shows_a_calibration_report(coach_page, tmp_path) -> None:
+    from test_rig_setup import board_zip
+
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/rig")
+    page.wait_for_selector("#run-check")
+    page.click("#run-check")
+    page.wait_for_selector("[data-testid=rig-check]")
+    table = page.inner_text("[data-testid=rig-check]")
+    for item in ("ball size", "depth error", "table in view", "fastest spin", "alias"):
+        assert item in table, table
+    zpath = tmp_path / "boards.zip"
+    zpath.write_bytes(board_zip())
+    page.fill("#cal-up input[name=name]", "bench")
+    page.fill("#cal-up input[name=square_mm]", "25")
+    page.set_input_files("#cal-up input[name=file]", str(zpath))
+    page.click("#cal-up button[type=submit]")
+    page.wait_for_selector("[data-testid=cal-report]", timeout=120_000)
+    rep = page.inner_text("[data-testid=cal-report]")
+    assert "stereo RMS" in rep and "epipolar RMS" in rep and "boards covered" in rep, rep
+    assert page.locator("[data-testid=cal-report] tbody tr").count() >= 8
+    shot(page, "rig-calibration")
+
+
 def test_calibration_page_draws_the_reference_curves(coach_page) -> None:
     page = coach_page
     page.goto(page.url.split("#")[0] + "#/calibration")

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..rig import (
+    NET_HEIGHT_M,
     TABLE_LENGTH_M,
     TABLE_WIDTH_M,
     Rig,
@@ -50,6 +51,11 @@ MAX_DEPTH_MM_PER_PX = 25.0
 MIN_TABLE_SHARE = 0.95
 #: a marker may turn this far during one exposure (degrees)
 MAX_TURN_PER_EXPOSURE_DEG = 90.0
+#: the net's white tape is this deep; the net reaches this far past each side
+NET_TAPE_M = 0.015
+NET_OVERHANG_M = 0.1525
+#: a corner seen this little under the tape merges with it in the image
+TAPE_MARGIN_M = 0.015
 #: the spins the machine serves and the analysis considers (rps)
 DEFAULT_MAX_RATE_RPS = 230.0
 
@@ -163,6 +169,28 @@ def table_seen(rig: Rig, n_long: int = 56, n_short: int = 32) -> tuple[float, di
         f"side y = {TABLE_WIDTH_M}": pts[:, 1] >= TABLE_WIDTH_M / 2,
     }
     return float(seen.mean()), {k: float(seen[m].mean()) for k, m in parts.items()}
+
+
+def far_corners_behind_net(rig: Rig, view: View) -> dict[str, float]:
+    """The far corners whose line of sight crosses the net (mesh or tape), with the
+    height (m) at which it crosses the net's plane."""
+    cam = rig.camera_center_world(view)
+    out = {}
+    mid_cam = 0.5 * (rig.camera_center_world("left") + rig.camera_center_world("right"))
+    far_x = TABLE_LENGTH_M if mid_cam[0] < TABLE_LENGTH_M / 2 else 0.0
+    for name, y in ((f"({far_x:g}, 0)", 0.0), (f"({far_x:g}, {TABLE_WIDTH_M})", TABLE_WIDTH_M)):
+        target = np.array([far_x, y, 0.0])
+        d = target - cam
+        if abs(d[0]) < 1e-9:
+            continue
+        s = (TABLE_LENGTH_M / 2 - cam[0]) / d[0]
+        if not 0 < s < 1:
+            continue
+        at = cam + s * d
+        if 0.0 <= at[2] <= NET_HEIGHT_M and -NET_OVERHANG_M <= at[1] <= TABLE_WIDTH_M + \
+                NET_OVERHANG_M:
+            out[name] = float(at[2])
+    return out
 
 
 def max_rate_at_exposure(exposure_s: float) -> float:
@@ -294,13 +322,36 @@ def _geometry_items(rig: Rig) -> list[CheckItem]:
                          f"{depth['near']:.1f} mm per px near, {depth['far']:.1f} mm per px far",
                          {e: round(v, 2) for e, v in depth.items()}, ok=ok, advice=advice))
 
+    hidden = {v: far_corners_behind_net(rig, v) for v in VIEWS}
+    tape = {v: [k for k, z in hidden[v].items() if z >= NET_HEIGHT_M - NET_TAPE_M - TAPE_MARGIN_M]
+            for v in VIEWS}
+    ok = not any(tape.values())
+    advice = None
+    if not ok:
+        worst = max(VIEWS, key=lambda v: len(tape[v]))
+        cam = rig.camera_center_world(worst)
+        # height at which the ray to the far edge clears the tape by 2 cm
+        run = (TABLE_LENGTH_M - cam[0])
+        need = (NET_HEIGHT_M + 0.02) * run / (TABLE_LENGTH_M / 2)
+        advice = (f"from the {worst} camera the far corners ({', '.join(tape[worst])}) sit "
+                  f"behind or just under the net's tape: raise the cameras to about "
+                  f"{need:.2f} m above the table (now {cam[2]:.2f} m) so the far end shows "
+                  f"above the net")
+    text = "; ".join(f"{v}: " + (", ".join(f"{k} behind the net"
+                                            f"{' tape' if k in tape[v] else ' mesh'}"
+                                            for k in hidden[v]) or "far end clear of the net")
+                     for v in VIEWS)
+    out.append(CheckItem("net", "far end behind the net", text,
+                         {v: {k: round(z, 4) for k, z in hidden[v].items()} for v in VIEWS},
+                         ok=ok, advice=advice))
+
     share, parts = table_seen(rig)
     ok = share >= MIN_TABLE_SHARE
     advice = None
     if not ok:
-        worst = min(parts, key=lambda k: parts[k])
-        advice = (f"both cameras see only {100 * share:.0f} % of the table; the {worst} is "
-                  f"the worst seen ({100 * parts[worst]:.0f} %): turn or move the cameras "
+        part = min(parts, key=lambda k: parts[k])
+        advice = (f"both cameras see only {100 * share:.0f} % of the table; the {part} is "
+                  f"the worst seen ({100 * parts[part]:.0f} %): turn or move the cameras "
                   f"until both see the whole table")
     out.append(CheckItem("table_seen", "table in view",
                          f"both cameras see {100 * share:.0f} % of the table",

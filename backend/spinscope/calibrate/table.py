@@ -55,7 +55,7 @@ VIEWS: tuple[View, View] = ("left", "right")
 
 #: sub-pixel edge samples this far outward / inward of the contour (pixels)
 EDGE_SEARCH_PX = 3.0
-EDGE_INWARD_PX = 1.5
+EDGE_INWARD_PX = 3.0
 #: a white line narrower than this (pixels) is located by its peak, not its edge
 NARROW_PX = 3.0
 #: the white edge lines are 2 cm wide
@@ -113,16 +113,18 @@ def white_mask(image: NDArray[np.uint8], kernel_px: int = 41) -> NDArray[np.uint
     # stands clear of the noise, not only what is as bright as the near lines.
     med = float(np.median(hat))
     noise = 1.4826 * float(np.median(np.abs(hat - med)))
-    thr = max(0.15 * top, med + 8.0 * noise, 6.0)
+    thr = max(0.10 * top, med + 8.0 * noise, 6.0)
     return (hat > thr).astype(np.uint8)
 
 
 def _fit_line(xy: FloatArray) -> tuple[FloatArray, float]:
     """Total-least-squares line (a, b, c) with a²+b² = 1 through points (N,2)."""
     c0 = xy.mean(axis=0)
-    _, _, vt = np.linalg.svd(xy - c0)
-    n = vt[1]
-    return np.array([n[0], n[1], -n @ c0]), float(np.sqrt(np.mean(((xy - c0) @ n) ** 2)))
+    d = xy - c0
+    cov = d.T @ d
+    _w, v = np.linalg.eigh(cov)
+    n = v[:, 0]  # the normal: the direction of least spread
+    return np.array([n[0], n[1], -n @ c0]), float(np.sqrt(np.mean((d @ n) ** 2)))
 
 
 def _ransac_lines(xy: FloatArray, tol: float, count: int, rng: np.random.Generator,
@@ -190,18 +192,26 @@ def _subpixel_edges(low: NDArray[np.float32], px: FloatArray, outward: FloatArra
         off = np.where(np.abs(den) > 1e-9, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
         return steps[kk] + np.clip(off, -1, 1) * (steps[1] - steps[0]), ok
 
+    def outermost_peak(y: FloatArray) -> NDArray[np.int64]:
+        """Per row, the most outward local maximum at least half the row's highest:
+        the table's own edge, not the net's tape or a line further in."""
+        top = y.max(axis=1, keepdims=True)
+        base = np.minimum(y[:, -1:], top)
+        strong = (y - base) >= 0.5 * (top - base)
+        local = np.zeros_like(strong)
+        local[:, 1:-1] = (y[:, 1:-1] >= y[:, :-2]) & (y[:, 1:-1] >= y[:, 2:])
+        cand = strong & local
+        idx = np.where(cand, np.arange(y.shape[1])[None, :], -1).max(axis=1)
+        return np.where(idx >= 0, idx, np.argmax(y, axis=1))
+
     grad = -np.gradient(vals, axis=1)  # white inside → dark outside: positive
-    s_fall, ok_fall = parabola(grad, np.argmax(grad, axis=1))
+    s_fall, ok_fall = parabola(grad, outermost_peak(grad))
     s = s_fall
     ok = ok_fall
     if widths is not None:
         narrow = widths < NARROW_PX
         if np.any(narrow):
-            # the brightness peak nearest the contour (within a pixel and a half)
-            win = np.abs(steps) <= 1.5
-            masked = np.where(win[None, :], vals, -np.inf)
-            s_peak, ok_peak = parabola(np.where(np.isfinite(masked), masked, vals.min()),
-                                       np.argmax(masked, axis=1))
+            s_peak, ok_peak = parabola(vals, outermost_peak(vals))
             s = np.where(narrow, s_peak + 0.5 * widths, s_fall)
             ok = np.where(narrow, ok_peak, ok_fall)
     contrast = vals.max(axis=1) - vals.min(axis=1)
@@ -226,14 +236,32 @@ def table_region(mask: NDArray[np.uint8], bridge_px: int = 25) -> NDArray[np.uin
 
 
 def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
-                       line_width_px: Callable[[FloatArray], FloatArray] | None = None
+                       line_width_px: Callable[[FloatArray, FloatArray], FloatArray] | None = None
                        ) -> Outline:
     """The table's four outer corners in one raw image (see the module's doc).
 
-    ``line_width_px`` maps edge points (N,2) to the white line's width there in
-    pixels (from a first fit of the table); without it every line is taken to
+    ``line_width_px`` maps edge points (N,2) and their side's outward image normal
+    to the white line's width there in pixels (from a first fit of the table);
+    without it every line is taken to
     be wide enough to show both its edges.
     """
+    return _refine_outline(image, camera, _rough_outline(image, camera, seed), line_width_px)
+
+
+@dataclass(frozen=True)
+class _Rough:
+    """The first look at one view: the outline's contour (raw and undistorted
+    points), the RANSAC lines (indices into them) and the four chosen, in order
+    round the table, with their intersections (undistorted)."""
+
+    cont: FloatArray
+    xy: FloatArray
+    sides: list[NDArray[np.int64]]
+    side_idx: list[int]
+    quad: FloatArray
+
+
+def _rough_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0) -> _Rough:
     if image.ndim != 3 or image.shape[2] != 3:
         raise CornerProposalError("a table frame must be a colour (BGR) image")
     H, W = image.shape[:2]
@@ -245,8 +273,13 @@ def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
     # bridge may enclose only part of the table (the near half, closed by the net's
     # tape), so take the smallest bridge that encloses nearly the most.
     found: list[tuple[int, NDArray[np.uint8]]] = []
+    # (closing and filling only where the lines are: the table is a part of the frame)
+    ys, xs = np.nonzero(mask)
+    y0, y1 = max(int(ys.min()) - 80, 0), min(int(ys.max()) + 81, H)
+    x0, x1 = max(int(xs.min()) - 80, 0), min(int(xs.max()) + 81, W)
     for bridge in (15, 31, 51, 75):
-        region = table_region(mask, bridge)
+        region = np.zeros_like(mask)
+        region[y0:y1, x0:x1] = table_region(mask[y0:y1, x0:x1], bridge)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
         if n < 2:
             continue
@@ -277,9 +310,12 @@ def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
     # seen through this lens (a 2.74 × 1.525 m rectangle), then the longest.
     centroid = xy.mean(axis=0)
     best: tuple[float, list[int], FloatArray] | None = None
+    tape_like = False
+    side_lines = [_fit_line(xy[idx])[0] for idx in sides]
+    side_ang = [math.atan2(*(xy[idx].mean(axis=0) - centroid)[::-1]) for idx in sides]
     for combo in itertools.combinations(range(len(sides)), 4):
-        lines = [_fit_line(xy[sides[i]])[0] for i in combo]
-        ang = [math.atan2(*(xy[sides[i]].mean(axis=0) - centroid)[::-1]) for i in combo]
+        lines = [side_lines[i] for i in combo]
+        ang = [side_ang[i] for i in combo]
         order = list(np.argsort(ang))
         quad = []
         for a, b in zip(order, order[1:] + order[:1], strict=True):
@@ -292,23 +328,49 @@ def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
         q = np.array(quad)
         if not _convex(q):
             continue
+        # A table edge ends at its corners; the net's tape runs on past both sides.
+        past = False
+        for j in range(4):
+            pts = xy[sides[combo[order[j]]]]
+            a_, b_ = q[j - 1], q[j]
+            t = (pts - a_) @ (b_ - a_) / max(float((b_ - a_) @ (b_ - a_)), 1e-18)
+            beyond = max(15, len(pts) // 20)
+            if (t < -0.05).sum() >= beyond and (t > 1.05).sum() >= beyond:
+                past = True
+        if past:
+            tape_like = True
+            continue
         support = sum(len(sides[combo[i]]) for i in range(4)) / len(xy)
         cost = _rectangle_misfit_px(q, f) + 20.0 * (1.0 - support)
         if best is None or cost < best[0]:
             best = (cost, [combo[i] for i in order], q)
     if best is None:
+        if tape_like:
+            raise CornerProposalError(
+                "the far end of the table is hidden: the line there runs on past both sides "
+                "(the net's tape, with the far corners behind it from this camera); raise the "
+                "cameras until the far end shows above the net, or click the corners yourself")
         raise CornerProposalError("the table's edges found do not close into a quadrilateral")
     _, side_idx, _q = best
-    # Sub-pixel refinement of each side on the image, then the final lines.
+    return _Rough(cont, xy, sides, side_idx, _q)
+
+
+def _refine_outline(image: NDArray[np.uint8], camera: Camera, rough: _Rough,
+                    line_width_px: Callable[[FloatArray, FloatArray], FloatArray] | None
+                    ) -> Outline:
+    """Sub-pixel refinement of each side on the image, then the final lines."""
+    cont, xy, sides, side_idx, _q = rough.cont, rough.xy, rough.sides, rough.side_idx, \
+        rough.quad
+    f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
     low = (image.min(axis=2)).astype(np.float32)
     low = cv2.GaussianBlur(low, (0, 0), 0.7)
     refined, rms = [], []
     q_px = normalized_to_px(camera, _q)
     centre_px = q_px.mean(axis=0)
-    rough = [_fit_line(xy[sides[si]])[0] for si in side_idx]
+    first = [_fit_line(xy[sides[si]])[0] for si in side_idx]
     for k in range(len(side_idx)):
-        # Every contour point near this side's rough line, not just RANSAC's inliers.
-        near = np.abs(xy @ rough[k][:2] + rough[k][2]) * f < 2 * LINE_TOL_PX
+        # Every contour point near this side's first line, not just RANSAC's inliers.
+        near = np.abs(xy @ first[k][:2] + first[k][2]) * f < 2 * LINE_TOL_PX
         a, b = _q[(k - 1) % 4], _q[k]  # this side runs between corners k-1 and k
         t = (xy - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-18)
         near &= (t > 0.03) & (t < 0.97)  # away from the corners' rounding
@@ -319,7 +381,7 @@ def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
         nrm = line_px[:2]
         if (pts_px.mean(axis=0) - centre_px) @ nrm < 0:
             nrm = -nrm
-        widths = line_width_px(pts_px) if line_width_px is not None else None
+        widths = line_width_px(pts_px, nrm) if line_width_px is not None else None
         edge, ok = _subpixel_edges(low, pts_px, np.broadcast_to(nrm, pts_px.shape).copy(),
                                    widths)
         if ok.sum() < 10:
@@ -362,7 +424,10 @@ def _rectangle_misfit_px(q: FloatArray, f: float) -> float:
 
 
 def _convex(q: FloatArray) -> bool:
-    s = [np.cross(q[(i + 1) % 4] - q[i], q[(i + 2) % 4] - q[(i + 1) % 4]) for i in range(4)]
+    s = []
+    for i in range(4):
+        a, b = q[(i + 1) % 4] - q[i], q[(i + 2) % 4] - q[(i + 1) % 4]
+        s.append(float(a[0] * b[1] - a[1] * b[0]))
     return bool(all(v > 0 for v in s) or all(v < 0 for v in s))
 
 
@@ -420,22 +485,25 @@ def name_corners(rig: Rig, left: FloatArray, right: FloatArray
     return left[list(best[2])], right[list(best[3])], best[0], runner, best[4]
 
 
-def _width_predictor(placed: Rig, view: View) -> Callable[[FloatArray], FloatArray]:
-    """Pixels → the white line's width (px) there, from the placed table."""
+def _width_predictor(placed: Rig, view: View
+                     ) -> Callable[[FloatArray, FloatArray], FloatArray]:
+    """(edge pixels, the side's outward image normal) → the white line's width (px)
+    across that side, from the placed table."""
 
-    def width(px: FloatArray) -> FloatArray:
+    def width(px: FloatArray, outward: FloatArray) -> FloatArray:
         o, d = rays_world(placed, view, px)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = -o[2] / d[:, 2]
         p = o + t[:, None] * d  # on the table plane
-        # inward, off the nearest edge
-        dist = np.stack([p[:, 0], TABLE_LENGTH_M - p[:, 0], p[:, 1], TABLE_WIDTH_M - p[:, 1]])
-        k = np.argmin(np.abs(dist), axis=0)
-        inward = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], float)[k]
         a = project(placed, p, view)
-        b = project(placed, p + LINE_WIDTH_M * inward, view)
-        w = np.linalg.norm(b - a, axis=1)
-        return np.where(np.isfinite(w) & (t > 0), w, np.inf)
+        # The line runs along this side: of the table's four inward directions, the
+        # one that moves across the side in the image, not along it.
+        best = np.zeros(len(px))
+        for inward in ([1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]):
+            b = project(placed, p + LINE_WIDTH_M * np.asarray(inward), view)
+            across = -(b - a) @ outward
+            best = np.maximum(best, np.where(np.isfinite(across), across, 0.0))
+        return np.where((t > 0) & (best > 0), best, np.inf)
 
     return width
 
@@ -449,9 +517,11 @@ def propose_corners(rig: Rig, left_image: NDArray[np.uint8], right_image: NDArra
                 f"the {view} frame is {img.shape[1]}×{img.shape[0]} but the rig's cameras are "
                 f"{rig.image_size[0]}×{rig.image_size[1]}")
     outlines: dict[View, Outline] = {}
+    roughs: dict[View, _Rough] = {}
     for view, img in ((VIEWS[0], left_image), (VIEWS[1], right_image)):
         try:
-            outlines[view] = find_table_outline(img, rig.camera(view))
+            roughs[view] = _rough_outline(img, rig.camera(view))
+            outlines[view] = _refine_outline(img, rig.camera(view), roughs[view], None)
         except CornerProposalError as exc:
             raise CornerProposalError(f"{view} frame: {exc}") from exc
     cl, cr, rms, runner, scale = name_corners(rig, outlines["left"].corners_px,
@@ -460,8 +530,8 @@ def propose_corners(rig: Rig, left_image: NDArray[np.uint8], right_image: NDArra
     try:
         placed = with_world_from_left(rig, fit_corners(rig, cl, cr).world_from_left)
         for v2, img in ((VIEWS[0], left_image), (VIEWS[1], right_image)):
-            outlines[v2] = find_table_outline(
-                img, rig.camera(v2), line_width_px=_width_predictor(placed, v2))
+            outlines[v2] = _refine_outline(img, rig.camera(v2), roughs[v2],
+                                           _width_predictor(placed, v2))
         cl, cr, rms, runner, scale = name_corners(rig, outlines["left"].corners_px,
                                                   outlines["right"].corners_px)
     except (CornerProposalError, RigError):

@@ -65,6 +65,16 @@ class Appearance:
     distractor: bool = False
     orange_object: bool = False
     brightness: float = 1.0
+    # The hall's look (defaults: the reference hall). ``table_bgr`` the playing
+    # surface's colour (linear BGR), ``light_falloff`` the share of light lost
+    # from the near end to the far end of the table, ``light_spot`` an extra
+    # lamp's peak gain over the table (centred at ``light_spot_xy``), and
+    # ``net_posts`` the two posts that hold the net beyond the table's sides.
+    table_bgr: tuple[float, float, float] = (0.32, 0.14, 0.06)
+    light_falloff: float = 0.0
+    light_spot: float = 0.0
+    light_spot_xy: tuple[float, float] = (1.37, 0.76)
+    net_posts: bool = False
 
 
 # ---------------------------------------------------------------------------
@@ -144,7 +154,7 @@ def render_background(rig: Rig, view: View, appearance: Appearance) -> Backgroun
         on = (x >= 0) & (x <= TABLE_LENGTH_M) & (y >= 0) & (y <= TABLE_WIDTH_M)
         line = ((x < 0.02) | (x > TABLE_LENGTH_M - 0.02) | (y < 0.02) | (y > TABLE_WIDTH_M - 0.02)
                 | (np.abs(y - TABLE_WIDTH_M / 2) < 0.0015))
-        table = np.where(line[:, None], [0.85, 0.85, 0.85], [0.32, 0.14, 0.06])
+        table = np.where(line[:, None], [0.85, 0.85, 0.85], list(appearance.table_bgr))
         paint(np.where(on, t, np.inf), table)
         # Table edge (the 25 mm thick top, seen at the near end and the sides).
         t_edge = _ray_box(np.broadcast_to(o, (n, 3)), d, np.array([0.0, 0.0, -0.025]),
@@ -169,6 +179,26 @@ def render_background(rig: Rig, view: View, appearance: Appearance) -> Backgroun
         col[front & tape] = 0.9
         mesh = front & ~tape
         col[mesh] = 0.45 * col[mesh] + 0.55 * np.array([0.05, 0.05, 0.05])
+        if appearance.net_posts:
+            # Posts 15.25 cm outside the sides, 2.5 cm square, from the clamp under
+            # the table top to the net's height, dark green.
+            for yc in (-0.1525, TABLE_WIDTH_M + 0.1525):
+                lo = np.array([TABLE_LENGTH_M / 2 - 0.0125, yc - 0.0125, -0.05])
+                hi = np.array([TABLE_LENGTH_M / 2 + 0.0125, yc + 0.0125, NET_HEIGHT_M + 0.01])
+                paint(_ray_box(np.broadcast_to(o, (n, 3)), d, lo, hi), (0.08, 0.20, 0.06))
+            # and the clamps' arms reaching over the table's edge onto its sides
+            for y0, y1 in ((-0.1525, 0.03), (TABLE_WIDTH_M - 0.03, TABLE_WIDTH_M + 0.1525)):
+                lo = np.array([TABLE_LENGTH_M / 2 - 0.02, y0, 0.0])
+                hi = np.array([TABLE_LENGTH_M / 2 + 0.02, y1, 0.025])
+                paint(_ray_box(np.broadcast_to(o, (n, 3)), d, lo, hi), (0.08, 0.20, 0.06))
+    if appearance.light_falloff or appearance.light_spot:
+        with np.errstate(invalid="ignore"):
+            hit = o + np.where(np.isfinite(depth), depth, 0.0)[:, None] * d
+        gain = 1.0 - appearance.light_falloff * np.clip(hit[:, 0] / TABLE_LENGTH_M, 0, 1)
+        sx, sy = appearance.light_spot_xy
+        gain = gain + appearance.light_spot * np.exp(
+            -((hit[:, 0] - sx) ** 2 + (hit[:, 1] - sy) ** 2) / (2 * 0.6 ** 2))
+        col *= gain[:, None]
     shade = 0.85 + 0.15 * np.clip(-d[:, 2], 0, 1)[:, None]  # gentle vignetting-like falloff
     rad = (col * shade * appearance.brightness).reshape(H, W, 3).astype(np.float32)
     rad = np.asarray(cv2.GaussianBlur(rad, (0, 0), 0.6), np.float32)
