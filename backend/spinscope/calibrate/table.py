@@ -211,7 +211,8 @@ def _subpixel_edges(low: NDArray[np.float32], px: FloatArray, outward: FloatArra
     if widths is not None:
         narrow = widths < NARROW_PX
         if np.any(narrow):
-            s_peak, ok_peak = parabola(vals, outermost_peak(vals))
+            v64 = np.asarray(vals, np.float64)
+            s_peak, ok_peak = parabola(v64, outermost_peak(v64))
             s = np.where(narrow, s_peak + 0.5 * widths, s_fall)
             ok = np.where(narrow, ok_peak, ok_fall)
     contrast = vals.max(axis=1) - vals.min(axis=1)
