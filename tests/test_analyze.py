@@ -505,3 +505,22 @@ def test_a_near_zero_spin_is_told_from_its_whole_turn_alias_by_the_smear(tmp_pat
     t_pre = res.truth["segments"][0]
     assert np.linalg.norm(pre.omega_rad_s) / (2 * math.pi) == pytest.approx(
         t_pre["spin_rps"], rel=0.03)
+
+
+def test_the_reference_rig_adds_no_rig_check_warning(analysed):
+    res, _ = analysed
+    assert not [w for w in res["warnings"] if w.startswith("rig check:")], res["warnings"]
+
+
+def test_a_capture_repeats_the_rig_checks_warnings(serve, tmp_path, monkeypatch):
+    """With the ball-size limit above the reference rig's 14 px far-end ball, the
+    result carries the rig check's advice (the same function the rig page shows)."""
+    import spinscope.calibrate.check as check
+
+    monkeypatch.setattr(check, "MIN_BALL_PX", 20.0)
+    cap, _ = serve
+    out = tmp_path / "result.json"
+    assert main(["analyze", str(cap), "--out", str(out)]) == 0
+    warns = json.loads(out.read_text())["warnings"]
+    hit = [w for w in warns if w.startswith("rig check: the ball is")]
+    assert len(hit) == 1 and "closer" in hit[0], warns

@@ -233,7 +233,8 @@ def test_one_pair_out_of_step_is_dropped_with_its_reason(rig):
 def test_pairs_all_out_of_step_are_refused(rig):
     found, board = _sightings(rig, 10, seed=2)
     shuffled = [(found[i][0], found[i][1], found[(i + 3) % 10][2]) for i in range(10)]
-    with pytest.raises(CalibrationError, match="usable image pairs"):
+    with pytest.raises(CalibrationError, match="usable image pairs.*not pairs taken at the "
+                                               "same moment"):
         calibrate_sightings(shuffled, board, rig.image_size)
 
 

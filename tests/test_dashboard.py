@@ -190,7 +190,10 @@ def test_rig_page_corner_clicks_give_the_residual(coach_page, captured, server) 
 def test_rig_page_proposes_corners_the_user_sees_and_can_drag(coach_page, captured,
                                                               server) -> None:
     page = coach_page
-    page.goto(page.url.split("#")[0] + "#/rig")
+    base = page.url.split("#")[0]
+    page.goto(base + "#/history")  # leave the rig page, so it is drawn afresh
+    page.wait_for_selector("#load-frames", state="detached")
+    page.goto(base + "#/rig")
     page.wait_for_selector("#load-frames")
     page.click("#load-frames")
     page.wait_for_function("!document.querySelector('#propose-corners').disabled")
@@ -208,6 +211,7 @@ def test_rig_page_proposes_corners_the_user_sees_and_can_drag(coach_page, captur
             rgb = page.evaluate(f"""() => Array.from(document.querySelector('#cv-{view}')
                 .getContext('2d').getImageData({round(u) + 9}, {round(v)}, 1, 1).data)""")
             assert rgb[:3] == [255, 255, 0], (view, u, v, rgb)
+    page.evaluate("document.getElementById('corner-out').innerHTML = ''")
     page.click("#fit-corners")
     page.wait_for_selector("[data-testid=corner-residual]")
     first = page.inner_text("[data-testid=corner-residual]")
@@ -225,9 +229,9 @@ def test_rig_page_proposes_corners_the_user_sees_and_can_drag(coach_page, captur
     page.mouse.move(x0 + 25 * scale, y0 + 5 * scale, steps=5)
     page.mouse.up()
     assert page.inner_text("#n-left") == "4/4"  # moved, not a fifth corner
+    page.evaluate("document.getElementById('corner-out').innerHTML = ''")
     page.click("#fit-corners")
-    page.wait_for_function(f"""() => !document.querySelector('[data-testid=corner-residual]')
-        .textContent.includes('{first[:40]}')""")
+    page.wait_for_selector("[data-testid=corner-residual]")
     moved = page.inner_text("[data-testid=corner-residual]")
     assert "RMS residual" in moved or "do not form" in moved, moved
     if "RMS residual" in moved:
@@ -239,7 +243,10 @@ def test_rig_page_checks_the_rig_and_shows_a_calibration_report(coach_page, tmp_
     from test_rig_setup import board_zip
 
     page = coach_page
-    page.goto(page.url.split("#")[0] + "#/rig")
+    base = page.url.split("#")[0]
+    page.goto(base + "#/history")
+    page.wait_for_selector("#run-check", state="detached")
+    page.goto(base + "#/rig")
     page.wait_for_selector("#run-check")
     page.click("#run-check")
     page.wait_for_selector("[data-testid=rig-check]")

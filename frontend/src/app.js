@@ -548,7 +548,7 @@ async function pageRig() {
     <p class="muted">A chessboard's inner corners (e.g. 9x6) with its square size, or a ChArUco board as charuco:7x5:40:30:DICT_4X4_50 (squares, square mm, marker mm, dictionary).</p>
     <label>Square (mm, chessboard) <input name="square_mm" type="number" value="25" step="0.1"></label>
     <label>Zip with left/ and right/ image folders <input type="file" name="file" accept=".zip" required></label>
-    <label><input type="checkbox" name="force"> write the rig even if it fails the checks (stored with the warning)</label>
+    <label class="check"><input type="checkbox" name="force"> write the rig even if it fails the checks (stored with the warning)</label>
     <button type="submit">Calibrate</button><div id="cal-out" aria-live="polite"></div></form></div></div>
   <div class="panel"><h2>Rig check</h2>
     <div class="row"><label>Rig <select id="check-rig">${rigs.map((r) => `<option value="${r.id}">${esc(r.name)} v${r.version}</option>`).join("")}</select></label>

@@ -172,8 +172,8 @@ def table_seen(rig: Rig, n_long: int = 56, n_short: int = 32) -> tuple[float, di
 
 
 def far_corners_behind_net(rig: Rig, view: View) -> dict[str, float]:
-    """The far corners whose line of sight crosses the net (mesh or tape), with the
-    height (m) at which it crosses the net's plane."""
+    """The far corners whose line of sight crosses the net (mesh or tape) or passes
+    just over its tape, with the height (m) at which it crosses the net's plane."""
     cam = rig.camera_center_world(view)
     out = {}
     mid_cam = 0.5 * (rig.camera_center_world("left") + rig.camera_center_world("right"))
@@ -187,8 +187,8 @@ def far_corners_behind_net(rig: Rig, view: View) -> dict[str, float]:
         if not 0 < s < 1:
             continue
         at = cam + s * d
-        if 0.0 <= at[2] <= NET_HEIGHT_M and -NET_OVERHANG_M <= at[1] <= TABLE_WIDTH_M + \
-                NET_OVERHANG_M:
+        if 0.0 <= at[2] <= NET_HEIGHT_M + TAPE_MARGIN_M and -NET_OVERHANG_M <= at[1] <= \
+                TABLE_WIDTH_M + NET_OVERHANG_M:
             out[name] = float(at[2])
     return out
 
@@ -334,13 +334,18 @@ def _geometry_items(rig: Rig) -> list[CheckItem]:
         run = (TABLE_LENGTH_M - cam[0])
         need = (NET_HEIGHT_M + 0.02) * run / (TABLE_LENGTH_M / 2)
         advice = (f"from the {worst} camera the far corners ({', '.join(tape[worst])}) sit "
-                  f"behind or just under the net's tape: raise the cameras to about "
-                  f"{need:.2f} m above the table (now {cam[2]:.2f} m) so the far end shows "
-                  f"above the net")
-    text = "; ".join(f"{v}: " + (", ".join(f"{k} behind the net"
-                                            f"{' tape' if k in tape[v] else ' mesh'}"
-                                            for k in hidden[v]) or "far end clear of the net")
-                     for v in VIEWS)
+                  f"at the net's tape (behind it, or too close above it to tell apart): "
+                  f"raise the cameras to about {need:.2f} m above the table (now "
+                  f"{cam[2]:.2f} m) so the far end shows above the net")
+
+    def where(z: float) -> str:
+        if z > NET_HEIGHT_M:
+            return "just over the net's tape"
+        return "behind the net's tape" if z >= NET_HEIGHT_M - NET_TAPE_M - TAPE_MARGIN_M \
+            else "behind the net's mesh"
+
+    text = "; ".join(f"{v}: " + (", ".join(f"{k} {where(z)}" for k, z in hidden[v].items())
+                                 or "far end clear of the net") for v in VIEWS)
     out.append(CheckItem("net", "far end behind the net", text,
                          {v: {k: round(z, 4) for k, z in hidden[v].items()} for v in VIEWS},
                          ok=ok, advice=advice))

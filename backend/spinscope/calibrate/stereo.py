@@ -352,7 +352,7 @@ def calibrate_sightings(
         pairs, renum, rej = agree_on_order(pairs, board, obj_all, K1, d1, K2, d2)
         renumbered = sorted({*renumbered, *renum})
         rejected += rej
-        _enough(pairs, board)
+        _enough(pairs, board, rejected)
         rms_s, R, T, pair_errors = _stereo(pairs, obj_all, size, K1, d1, K2, d2)
         # Drop the one pair farthest off the rest, then refit everything.
         worst = np.array([e.worst_px for e in pair_errors])
@@ -384,13 +384,17 @@ def calibrate_sightings(
     renumbered = [(n, w) for n, w in renumbered if n in used]
     calib: dict[str, Any] = {
         "rms_left_px": rms_l, "rms_right_px": rms_r, "rms_stereo_px": rms_s,
-        "epipolar_rms_px": epi_rms, "pairs_used": len(used), "board": board.describe(),
+        "epipolar_rms_px": epi_rms, "pairs_used": len(used),
         "world_frame": "left camera (corners not set)",
+        # "board" keeps its first meaning: the inner corners (cols, rows)
+        "board_description": board.describe(),
     }
     if isinstance(board, Chessboard):
-        calib["board_inner_corners"] = [board.cols, board.rows]
+        calib["board"] = [board.cols, board.rows]
         calib["square_m"] = board.square_m
     else:
+        calib["board"] = [board.cols - 1, board.rows - 1]
+        calib["square_m"] = board.square_m
         calib["charuco"] = {"squares": [board.cols, board.rows], "square_m": board.square_m,
                             "marker_m": board.marker_m, "dictionary": board.dictionary}
     rig = Rig(image_size=(int(size[0]), int(size[1])),
@@ -412,14 +416,24 @@ def calibrate_sightings(
     return rep
 
 
-def _enough(pairs: list[_Pair], board: Board) -> None:
-    if len(pairs) < MIN_PAIRS:
+def _enough(pairs: list[_Pair], board: Board, rejected: Sequence[tuple[str, str]] = ()
+            ) -> None:
+    if len(pairs) >= MIN_PAIRS:
+        return
+    disagree = sum("disagree" in why for _, why in rejected)
+    if disagree and disagree >= len(rejected) / 2:
+        hint = (f"{disagree} pairs disagree with each other on where the right camera is: "
+                "the left and right images are not pairs taken at the same moment (check "
+                "that they sort into the same order by file name), or the cameras moved "
+                "between pairs")
+    elif isinstance(board, Chessboard):
         hint = ("check --board (inner corners, e.g. 9x6 for a 10×7-square board) and that "
-                "the whole board is visible in both views" if isinstance(board, Chessboard)
-                else "check --board's squares, sizes and dictionary, and that at least "
-                     f"{MIN_CHARUCO_CORNERS} corners are seen by both cameras")
-        raise CalibrationError(f"calibrate: only {len(pairs)} usable image pairs (need ≥ "
-                               f"{MIN_PAIRS}); {hint}")
+                "the whole board is visible in both views")
+    else:
+        hint = ("check --board's squares, sizes and dictionary, and that at least "
+                f"{MIN_CHARUCO_CORNERS} corners are seen by both cameras")
+    raise CalibrationError(f"calibrate: only {len(pairs)} usable image pairs (need ≥ "
+                           f"{MIN_PAIRS}); {hint}")
 
 
 def calibrate_images(

@@ -313,6 +313,7 @@ def _rough_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0) -> _
     best: tuple[float, list[int], FloatArray] | None = None
     tape_like = False
     side_lines = [_fit_line(xy[idx])[0] for idx in sides]
+    reach = 1.5 * np.ptp(xy, axis=0)
     side_ang = [math.atan2(*(xy[idx].mean(axis=0) - centroid)[::-1]) for idx in sides]
     for combo in itertools.combinations(range(len(sides)), 4):
         lines = [side_lines[i] for i in combo]
@@ -327,8 +328,8 @@ def _rough_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0) -> _
         if len(quad) < 4:
             continue
         q = np.array(quad)
-        if not _convex(q):
-            continue
+        if not _convex(q) or np.any(np.abs(q - centroid) > reach):
+            continue  # (nearly parallel lines meet far outside the image)
         # A table edge ends at its corners; the net's tape runs on past both sides.
         past = False
         for j in range(4):
