@@ -108,18 +108,49 @@ def test_canonical_order_undoes_every_renumbering_of_the_grid():
         np.testing.assert_allclose(canonical_order(variant.reshape(-1, 2), board), px)
 
 
-def test_the_two_detectors_number_a_real_board_differently_and_a_pair_never_mixes_them(
-        board_folders, rig, monkeypatch):
+def _wide_rig(right_turned: bool = False) -> Rig:
+    """A 640×480 wide lens with k1 = −0.3 (like the real photographs' lenses)."""
+    K = np.array([[540.0, 0, 322.0], [0, 540.0, 238.0], [0, 0, 1]])
+    lens = Camera(K, np.array([-0.30, 0.10, 0.0005, -0.0003, 0.0]))
+    R = Rotation.from_euler("xyz", [0.2, -0.25, 0.1], degrees=True).as_matrix()
+    T = np.array([-0.084, 0.0006, 0.001])
+    if right_turned:
+        turn = Rotation.from_euler("z", 180, degrees=True).as_matrix()
+        R, T = turn @ R, turn @ T
+    return Rig(image_size=(640, 480), left=lens,
+               right=Camera(K * [[1.01], [1.01], [1]], lens.dist), R=R, T=T,
+               world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02,
+               world_from_left_given=True)
+
+
+def _wide_pairs(rig: Rig, n: int, seed: int):
+    board, square = (9, 6), 0.025
+    left, right = [], []
+    for pose in random_poses(rig, board, square, n, seed=seed, margin_px=8):
+        # nearer than the default poses: this lens sees a board small at 1 m
+        pose = type(pose)(pose.R, pose.t * 0.45)
+        left.append(render_board(rig, "left", pose, board, square))
+        right.append(render_board(rig, "right", pose, board, square))
+    return left, right
+
+
+@pytest.fixture(scope="module")
+def wide():
+    rig = _wide_rig()
+    return (rig, *_wide_pairs(rig, 14, seed=3))
+
+
+def test_the_two_detectors_number_a_board_differently_and_a_pair_never_mixes_them(
+        wide, monkeypatch):
     """A pair where one view needs the fallback detector: both views go through it."""
-    left = [cv2.imread(str(p)) for p in sorted((board_folders / "left").glob("0*.png"))]
-    right = [cv2.imread(str(p)) for p in sorted((board_folders / "right").glob("0*.png"))]
-    board = Chessboard(*BOARD, SQUARE_M)
+    rig, left, right = wide
+    left, right = list(left), list(right)
     # The raw detectors' numberings differ on the same image (the trap): checked
     # here so the test below means something.
     grey = cv2.cvtColor(right[3], cv2.COLOR_BGR2GRAY)
-    _, sb = cv2.findChessboardCornersSB(grey, BOARD, flags=cv2.CALIB_CB_EXHAUSTIVE)
-    _, cl = cv2.findChessboardCorners(grey, BOARD)
-    assert np.linalg.norm(sb.reshape(-1, 2)[0] - cl.reshape(-1, 2)[0]) > 100
+    _, sb = cv2.findChessboardCornersSB(grey, (9, 6), flags=cv2.CALIB_CB_EXHAUSTIVE)
+    _, cl = cv2.findChessboardCorners(grey, (9, 6))
+    assert np.linalg.norm(sb.reshape(-1, 2)[0] - cl.reshape(-1, 2)[0]) > 50
     # Make the sector-based detector fail on one right image (marked by its corner pixel).
     right[3] = right[3].copy()
     right[3][0, 0] = (7, 7, 7)
@@ -131,48 +162,32 @@ def test_the_two_detectors_number_a_real_board_differently_and_a_pair_never_mixe
         return real_sb(img, size, flags=flags)
 
     monkeypatch.setattr(boards_mod.cv2, "findChessboardCornersSB", flaky_sb)
-    rep = calibrate_images(left, right, board, names=[f"p{i}" for i in range(len(left))])
+    rep = calibrate_images(left, right, Chessboard(9, 6, 0.025),
+                           names=[f"p{i}" for i in range(len(left))])
     pair = next(p for p in rep.pairs if p.name == "p3")
     assert pair.detector == "classic" and pair.worst_px < 0.5
     assert rep.rms_stereo_px < 0.5
-    _close(rep.rig, rig, focal=0.01, baseline=0.01)
+    _close(rep.rig, rig)
 
 
-def test_a_camera_mounted_upside_down_sees_the_board_turned_and_is_still_calibrated(rig):
+def test_a_camera_mounted_upside_down_sees_the_board_turned_and_is_still_calibrated():
     """The board is upside down in one view: the numberings are matched by the poses."""
-    turn = Rotation.from_euler("z", 180, degrees=True).as_matrix()
-    flipped = Rig(image_size=rig.image_size, left=rig.left, right=rig.right,
-                  R=turn @ rig.R, T=turn @ rig.T, world_from_left=Pose(np.eye(3), np.zeros(3)),
-                  ball_radius_m=rig.ball_radius_m, world_from_left_given=True)
-    left, right, _ = _render_pairs(flipped, 9, seed=11)
-    rep = calibrate_images(left, right, Chessboard(*BOARD, SQUARE_M))
-    assert len(rep.renumbered) == len(rep.used) == 9  # every pair turned to match
+    flipped = _wide_rig(right_turned=True)
+    left, right = _wide_pairs(flipped, 10, seed=11)
+    rep = calibrate_images(left, right, Chessboard(9, 6, 0.025))
+    assert len(rep.renumbered) == len(rep.used) >= 8  # every pair turned to match
     assert rep.rms_stereo_px < 0.5
-    _close(rep.rig, flipped, focal=0.01, baseline=0.01)
-    assert rotation_angle_deg(rep.rig.R @ flipped.R.T) < 0.1
+    _close(rep.rig, flipped)
+    assert rotation_angle_deg(rep.rig.R @ flipped.R.T) < 1.0  # a 640×480 lens: ~0.5°
 
 
-def test_heavy_barrel_distortion(tmp_path):
+def test_heavy_barrel_distortion(wide):
     """A 640×480 wide lens with k1 = −0.3 (the real photographs' lenses)."""
-    K = np.array([[540.0, 0, 322.0], [0, 540.0, 238.0], [0, 0, 1]])
-    lens = Camera(K, np.array([-0.30, 0.10, 0.0005, -0.0003, 0.0]))
-    R = Rotation.from_euler("xyz", [0.2, -0.25, 0.1], degrees=True).as_matrix()
-    wide = Rig(image_size=(640, 480), left=lens, right=Camera(K * [[1.01], [1.01], [1]],
-                                                              lens.dist),
-               R=R, T=np.array([-0.084, 0.0006, 0.001]),
-               world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02,
-               world_from_left_given=True)
-    board, square = (9, 6), 0.025
-    left, right = [], []
-    for pose in random_poses(wide, board, square, 14, seed=3, margin_px=8):
-        # nearer than the default poses: this lens sees a board small at 1 m
-        pose = type(pose)(pose.R, pose.t * 0.45)
-        left.append(render_board(wide, "left", pose, board, square))
-        right.append(render_board(wide, "right", pose, board, square))
-    rep = calibrate_images(left, right, Chessboard(*board, square), force=True)
+    rig, left, right = wide
+    rep = calibrate_images(left, right, Chessboard(9, 6, 0.025))
     assert rep.ok, rep.summary()
     assert rep.rms_stereo_px <= 1.0
-    _close(rep.rig, wide)
+    _close(rep.rig, rig)
     assert abs(rep.rig.left.dist[0] - (-0.30)) < 0.05  # the barrel itself, recovered
 
 

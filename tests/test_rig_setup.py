@@ -141,6 +141,17 @@ def test_corner_proposal_lands_on_the_true_corners(halls):
         assert prop.rms_mm < 15 and prop.score > 0.3, prop.to_dict()
 
 
+def test_corner_proposal_refuses_a_far_end_hidden_at_the_net():
+    """A rig 0.54 m high, 3.1 m behind: the far corners sit at the net's tape. The
+    rig check says raise the cameras; the proposal refuses instead of guessing."""
+    hall = random_hall(27, clear_of_net=False)
+    net = check_rig(hall.rig).item("net")
+    assert not net.ok and "raise the cameras" in net.advice
+    frames = hall_frames(hall)
+    with pytest.raises(CornerProposalError, match="far end of the table is hidden"):
+        propose_corners(hall.rig, frames["left"], frames["right"])
+
+
 def test_corner_proposal_without_a_table_is_refused(rig):
     dark = np.full((1080, 1440, 3), 30, np.uint8)
     with pytest.raises(CornerProposalError, match="left frame: no white table lines"):
