@@ -11,7 +11,7 @@ import json
 import math
 import shutil
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -251,8 +251,24 @@ class VideoStream:
                     return np.array(img, dtype=np.uint8)
 
 
-def open_stream(base: Path, name: str) -> FrameStream:
+def confined_path(base: Path, name: str, field: str,
+                  roots: Sequence[Path] | None) -> Path:
+    """``base / name`` resolved (links followed); with ``roots``, it must lie inside one
+    of them, or :class:`CaptureError` names the field."""
     path = (base / name).resolve()
+    if roots is not None:
+        allowed = [Path(r).resolve() for r in roots]
+        if not any(path == r or path.is_relative_to(r) for r in allowed):
+            raise CaptureError(
+                f"capture.json: {field} ({name!r}) points outside the capture folder; a "
+                f"capture given to the service must hold its own frames and rig (a path "
+                f"relative to capture.json, without '..' out of it)")
+    return path
+
+
+def open_stream(base: Path, name: str, field: str = "frames",
+                roots: Sequence[Path] | None = None) -> FrameStream:
+    path = confined_path(base, name, field, roots)
     if path.is_dir():
         return ImageFolderStream(path)
     if path.is_file():
@@ -282,9 +298,15 @@ class Capture:
             yield i, self.left.read(i), self.right.read(i)
 
 
-def open_capture(folder: str | Path) -> Capture:
-    """Open and check a capture folder; raises :class:`CaptureError` with the reason."""
+def open_capture(folder: str | Path, confine: Sequence[str | Path] | None = None) -> Capture:
+    """Open and check a capture folder; raises :class:`CaptureError` with the reason.
+
+    With ``confine`` (folders), the frames and rig that capture.json names must
+    resolve inside one of them: the service passes the capture folder itself, so
+    an uploaded capture.json cannot point at the host's files.
+    """
     base = Path(folder)
+    roots = [Path(r) for r in confine] if confine is not None else None
     meta_path = base / "capture.json"
     if not meta_path.is_file():
         raise CaptureError(f"capture: {base} has no capture.json — is this a capture folder?")
@@ -294,11 +316,12 @@ def open_capture(folder: str | Path) -> Capture:
         raise CaptureError(f"capture.json: not valid JSON ({exc})") from exc
     meta = parse_capture_meta(obj)
     try:
-        rig = load_rig(meta.rig if isinstance(meta.rig, Mapping) else base / meta.rig)
+        rig = load_rig(meta.rig if isinstance(meta.rig, Mapping)
+                       else confined_path(base, meta.rig, "rig", roots))
     except RigError as exc:
         raise CaptureError(str(exc)) from exc
-    left = open_stream(base, meta.left)
-    right = open_stream(base, meta.right)
+    left = open_stream(base, meta.left, "left", roots)
+    right = open_stream(base, meta.right, "right", roots)
     if len(left) != len(right):
         raise CaptureError(f"capture: left has {len(left)} frames but right has {len(right)}; "
                            f"frame i of both streams must be the same instant")

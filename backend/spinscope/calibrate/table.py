@@ -349,9 +349,11 @@ def _rough_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0) -> _
     if best is None:
         if tape_like:
             raise CornerProposalError(
-                "the far end of the table is hidden: the line there runs on past both sides "
-                "(the net's tape, with the far corners behind it from this camera); raise the "
-                "cameras until the far end shows above the net, or click the corners yourself")
+                "the far end of the table is hidden: the only line found there runs on past "
+                "both sides (the net's tape). The far edge is behind the net from this camera, "
+                "or too dark to tell from its surroundings: raise the cameras until the far "
+                "end shows above the net (`spinscope rig check` says how high) or light it, "
+                "or click the corners yourself")
         raise CornerProposalError("the table's edges found do not close into a quadrilateral")
     _, side_idx, _q = best
     return _Rough(cont, xy, sides, side_idx, _q)

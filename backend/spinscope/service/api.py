@@ -414,7 +414,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
                               player_id: int | None, label: str, source: str,
                               move: bool) -> dict[str, Any]:
         try:
-            cap = open_capture(src)
+            cap = open_capture(src, confine=[src])
         except (CaptureError, RigError) as exc:
             raise HTTPException(400, f"not a usable capture: {exc}") from exc
         serve_info = cap.meta.serve
@@ -438,7 +438,13 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         root = settings.import_dir.resolve()
 
         def inside(field: str, rel: str) -> Path:
-            p = (root / rel).resolve()
+            if "\x00" in rel or len(rel) > 1024:
+                raise _field_error(field, "a path of at most 1024 characters, without NUL "
+                                          "bytes, relative to the imports folder")
+            try:
+                p = (root / rel).resolve()
+            except (OSError, ValueError, RuntimeError) as exc:
+                raise _field_error(field, f"not a usable path: {exc}") from exc
             if not p.is_relative_to(root):
                 raise _field_error(field, f"only files under {root} can be imported")
             if not p.exists():
@@ -702,7 +708,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
             img = cv2.imread(str(full[0]))
         else:
             try:
-                img = open_capture(cap_dir).stream(view).read(index or 0)
+                img = open_capture(cap_dir, confine=[cap_dir]).stream(view).read(index or 0)
             except (CaptureError, RigError, IndexError, ValueError) as exc:
                 if full:
                     img = cv2.imread(str(full[0]))
@@ -940,7 +946,25 @@ CSV_HEADER = ["serve id", "time (UTC)", "session id", "player", "top level", "bo
               "bounce x (m)", "bounce y (m)", "bounce frame", "warnings"]
 
 
+#: a text cell starting with one of these is a formula to a spreadsheet (OWASP's
+#: CSV-injection rule); it goes out with a leading apostrophe, which spreadsheets
+#: show as text
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_cell(v: Any) -> Any:
+    """A value as a CSV cell: text that a spreadsheet would run is neutralised;
+    numbers stay numbers (a negative axis component is not a formula)."""
+    if isinstance(v, str) and v.startswith(FORMULA_STARTS):
+        return "'" + v
+    return v
+
+
 def csv_row(s: dict[str, Any], res: dict[str, Any] | None, player: str) -> list[Any]:
+    return [csv_cell(v) for v in _csv_values(s, res, player)]
+
+
+def _csv_values(s: dict[str, Any], res: dict[str, Any] | None, player: str) -> list[Any]:
     row: list[Any] = [s["id"], datetime.fromtimestamp(s["created_at"], UTC).isoformat(
         timespec="seconds"), s["session_id"], player, s["top"], s["bottom"], s["angle_deg"],
         s["label"], s["status"]]

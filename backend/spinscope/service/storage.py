@@ -81,7 +81,7 @@ def prune_after_success(capture_dir: Path, result: dict[str, Any], settings: Set
 
 
 def _write_review(capture_dir: Path, result: dict[str, Any], settings: Settings) -> None:
-    cap = open_capture(capture_dir)
+    cap = open_capture(capture_dir, confine=[capture_dir])
     dets = {d["frame"]: d for d in result.get("detections", [])}
     frames = sorted(f for f, d in dets.items()
                     if d["left"].get("ball") is not None or d["right"].get("ball") is not None)

@@ -91,7 +91,7 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         options = AnalysisOptions(detector=settings.detector)
         det_opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
         detector = make_detector(settings.detector, **det_opts)
-        cap = open_capture(capture_dir)
+        cap = open_capture(capture_dir, confine=[capture_dir])
         analysis_rig = cap.rig
         analysis = analyze_capture(cap, options, detector=detector, progress=progress)
         result = analysis.result()
@@ -125,7 +125,7 @@ def _complete_capture(capture_dir: Path) -> bool:
     if not (capture_dir / "capture.json").is_file():
         return False
     try:
-        open_capture(capture_dir)
+        open_capture(capture_dir, confine=[capture_dir])
     except (CaptureError, RigError):
         return False
     return True
