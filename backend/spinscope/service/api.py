@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, status
+from fastapi import Path as Path_
 from fastapi.concurrency import run_in_threadpool
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
@@ -58,8 +59,10 @@ class LoginIn(BaseModel):
 
 
 class UserIn(BaseModel):
-    username: str = Field(min_length=1, max_length=64)
-    password: str = Field(min_length=8)
+    username: str = Field(min_length=1, max_length=64, description="stored trimmed and "
+                          "case-folded: 'Ann' and ' ann' are one user")
+    password: str = Field(min_length=10, max_length=256, description="at least 10 "
+                          "characters, not blank")
     role: Literal["coach", "player"]
     player_id: int | None = None
 
@@ -170,10 +173,16 @@ def db(request: Request) -> Iterator[sqlite3.Connection]:
 Db = Annotated[sqlite3.Connection, Depends(db)]
 
 
-def current_user(request: Request, conn: Db) -> auth.User:
+def request_token(request: Request) -> str:
+    """The bearer token however it was sent: the Authorization header, or ``?token=``."""
     header = request.headers.get("authorization", "")
-    token = header[7:].strip() if header.lower().startswith("bearer ") else \
-        request.query_params.get("token", "")
+    if header.lower().startswith("bearer "):
+        return header[7:].strip()
+    return request.query_params.get("token", "")
+
+
+def current_user(request: Request, conn: Db) -> auth.User:
+    token = request_token(request)
     user = auth.user_for_token(conn, token) if token else None
     if user is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "log in first: POST /api/auth/login",
@@ -246,11 +255,27 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
             conn.execute("PRAGMA user_version").fetchone()[0]), "jobs": counts,
             "disk": storage.disk_status(settings)}
 
-    @app.post("/api/auth/login", tags=["auth"])
-    def login(body: LoginIn, conn: Db) -> dict[str, Any]:
+    backoff = auth.Backoff()
+    app.state.login_backoff = backoff
+
+    @app.post("/api/auth/login", tags=["auth"],
+              responses={401: {"description": "wrong username or password"},
+                         429: {"description": "too many failed logins: wait Retry-After "
+                                              "seconds"}})
+    def login(body: LoginIn, request: Request, conn: Db) -> dict[str, Any]:
+        name = auth.normalise_username(body.username)
+        address = request.client.host if request.client else "?"
+        wait = backoff.retry_after(name, address)
+        if wait > 0:
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                                f"too many failed logins for this user or address: try again "
+                                f"in {auth.retry_after_header(wait)} s",
+                                headers={"Retry-After": auth.retry_after_header(wait)})
         token = auth.login(conn, body.username, body.password, settings.token_hours)
         if token is None:
+            backoff.failed(name, address)
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
+        backoff.succeeded(name)
         user = auth.user_for_token(conn, token)
         assert user is not None
         return {"token": token, "token_type": "bearer", "role": user.role,
@@ -258,7 +283,21 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
 
     @app.post("/api/auth/logout", tags=["auth"], status_code=204)
     def logout(request: Request, conn: Db, _user: User) -> Response:
-        auth.logout(conn, request.headers.get("authorization", "")[7:].strip())
+        """Revoke the token this request was made with (header or ``?token=``)."""
+        auth.logout(conn, request_token(request))
+        return Response(status_code=204)
+
+    @app.get("/api/tokens", tags=["auth"])
+    def tokens(conn: Db, _c: Coach) -> list[dict[str, Any]]:
+        """The live logins (never the tokens themselves), for a coach to revoke."""
+        return auth.list_tokens(conn)
+
+    @app.delete("/api/tokens/{token_id}", tags=["auth"], status_code=204,
+                responses={404: {"description": "no such live login"}})
+    def revoke(token_id: Annotated[int, Path_(ge=1, le=2**62)], conn: Db,
+               _c: Coach) -> Response:
+        if not auth.revoke_token(conn, token_id):
+            raise HTTPException(404, f"no live login {token_id}")
         return Response(status_code=204)
 
     @app.get("/api/me", tags=["auth"])
@@ -275,7 +314,11 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         try:
             u = auth.create_user(conn, body.username, body.password, body.role, body.player_id)
         except sqlite3.IntegrityError as exc:
-            raise HTTPException(409, f"username {body.username!r} is taken") from exc
+            raise HTTPException(409, f"username {auth.normalise_username(body.username)!r} is "
+                                     f"taken") from exc
+        except ValueError as exc:
+            field = "password" if "password" in str(exc) else "username"
+            raise _field_error(field, str(exc)) from exc
         return {"id": u.id, "username": u.username, "role": u.role, "player_id": u.player_id}
 
     # -- players, machines, rigs, sessions -----------------------------------------

@@ -9,14 +9,86 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import math
 import secrets
 import sqlite3
-from dataclasses import dataclass
+import threading
+import time
+from dataclasses import dataclass, field
+from functools import cache
 
 from .db import now, transaction
 
 SCRYPT = {"n": 2**14, "r": 8, "p": 1, "dklen": 32}
 ROLES = ("coach", "player")
+MIN_PASSWORD = 10
+
+
+def normalise_username(name: str) -> str:
+    """One spelling per user: whitespace trimmed and collapsed, case folded
+    (``" Admin"`` and ``admin`` are the same user)."""
+    return " ".join(name.split()).casefold()
+
+
+def password_problem(password: str) -> str | None:
+    """Why a password is refused, or None."""
+    if not password.strip():
+        return "a password must not be blank"
+    if len(password) < MIN_PASSWORD:
+        return f"a password needs at least {MIN_PASSWORD} characters"
+    return None
+
+
+@cache
+def _dummy_hash() -> str:
+    """A stored hash to check unknown users' passwords against: the same work as a
+    known user's (one scrypt), so the answer's timing does not tell them apart."""
+    return hash_password(secrets.token_urlsafe(16))
+
+
+@dataclass
+class Backoff:
+    """Failed logins per username and per address: after ``free`` failures within
+    ``window_s`` each further attempt must wait twice as long as the last (from
+    1 s, capped at ``cap_s``); a success clears the username's count.
+    In memory, per API process."""
+
+    free_per_user: int = 5
+    free_per_address: int = 20
+    window_s: float = 900.0
+    cap_s: float = 900.0
+    _fails: dict[str, list[float]] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def _wait(self, key: str, free: int, t: float) -> float:
+        times = [x for x in self._fails.get(key, []) if t - x < self.window_s]
+        self._fails[key] = times
+        extra = len(times) - free
+        if extra < 0:
+            return 0.0
+        delay = min(self.cap_s, 2.0 ** extra)
+        return max(0.0, times[-1] + delay - t)
+
+    def retry_after(self, username: str, address: str) -> float:
+        """Seconds to wait before this attempt may be checked (0: go ahead)."""
+        t = time.monotonic()
+        with self._lock:
+            return max(self._wait("u:" + username, self.free_per_user, t),
+                       self._wait("a:" + address, self.free_per_address, t))
+
+    def failed(self, username: str, address: str) -> None:
+        t = time.monotonic()
+        with self._lock:
+            for key in ("u:" + username, "a:" + address):
+                self._fails.setdefault(key, []).append(t)
+
+    def succeeded(self, username: str) -> None:
+        with self._lock:
+            self._fails.pop("u:" + username, None)
+
+
+def retry_after_header(seconds: float) -> str:
+    return str(max(1, math.ceil(seconds)))
 
 
 @dataclass(frozen=True)
@@ -57,8 +129,12 @@ def create_user(conn: sqlite3.Connection, username: str, password: str, role: st
                 player_id: int | None = None) -> User:
     if role not in ROLES:
         raise ValueError(f"role must be coach or player, got {role!r}")
-    if len(password) < 8:
-        raise ValueError("password must be at least 8 characters")
+    problem = password_problem(password)
+    if problem:
+        raise ValueError(problem)
+    username = normalise_username(username)
+    if not username:
+        raise ValueError("a username must not be blank")
     with transaction(conn):
         cur = conn.execute(
             "INSERT INTO users (username, role, password_hash, player_id, created_at) "
@@ -86,9 +162,9 @@ def ensure_admin(conn: sqlite3.Connection, password: str | None) -> str | None:
 
 def login(conn: sqlite3.Connection, username: str, password: str, hours: float) -> str | None:
     row = conn.execute("SELECT id, password_hash FROM users WHERE username = ?",
-                       (username,)).fetchone()
+                       (normalise_username(username),)).fetchone()
     if row is None:
-        verify_password(password, hash_password("timing-equaliser"))
+        verify_password(password, _dummy_hash())
         return None
     if not verify_password(password, row["password_hash"]):
         return None
@@ -113,3 +189,18 @@ def user_for_token(conn: sqlite3.Connection, token: str) -> User | None:
 def logout(conn: sqlite3.Connection, token: str) -> None:
     with transaction(conn):
         conn.execute("DELETE FROM tokens WHERE token_hash = ?", (_token_hash(token),))
+
+
+def list_tokens(conn: sqlite3.Connection) -> list[dict[str, object]]:
+    """The live login tokens (never the tokens themselves): id, user, expiry."""
+    rows = conn.execute(
+        "SELECT t.rowid AS id, u.id AS user_id, u.username, u.role, t.expires_at "
+        "FROM tokens t JOIN users u ON u.id = t.user_id WHERE t.expires_at > ? "
+        "ORDER BY t.expires_at", (now(),)).fetchall()
+    return [dict(r) for r in rows]
+
+
+def revoke_token(conn: sqlite3.Connection, token_id: int) -> bool:
+    with transaction(conn):
+        cur = conn.execute("DELETE FROM tokens WHERE rowid = ?", (token_id,))
+    return cur.rowcount > 0

@@ -8,6 +8,7 @@ data directory: ``DATA/spinscope.db`` and ``DATA/sessions/``.
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -152,3 +153,35 @@ def check(s: Settings) -> None:
         raise SettingsError("max_attempts must be ≥ 1")
     if s.lease_s <= 1:
         raise SettingsError("lease_s must be > 1 second")
+    for name in ("lease_s", "crop_margin", "disk_warn_gb", "token_hours"):
+        v = getattr(s, name)
+        if not math.isfinite(v):
+            raise SettingsError(f"{name} must be a finite number, got {v}")
+    if not 0 < s.token_hours <= 24 * 90:
+        raise SettingsError(f"token_hours must be above 0 and at most 2160 (90 days), got "
+                            f"{s.token_hours}")
+    if s.crop_margin < 1:
+        raise SettingsError(f"crop_margin must be ≥ 1 (times the ball's diameter), got "
+                            f"{s.crop_margin}")
+    if s.disk_warn_gb < 0:
+        raise SettingsError(f"disk_warn_gb must be ≥ 0, got {s.disk_warn_gb}")
+    if s.keep_full_frames < 0:
+        raise SettingsError(f"keep_full_frames must be ≥ 0, got {s.keep_full_frames}")
+    if not 1 <= s.max_upload_mb <= 1 << 20:
+        raise SettingsError(f"max_upload_mb must be 1–1048576, got {s.max_upload_mb}")
+    if not 1 <= s.sim_frames <= 100_000:
+        raise SettingsError(f"sim_frames must be 1–100000, got {s.sim_frames}")
+    if s.sim_seed is not None and not 0 <= s.sim_seed < 2**32:
+        raise SettingsError(f"sim_seed must be 0–4294967295, got {s.sim_seed}")
+    if not 0 <= s.viewer_port < 65536:
+        raise SettingsError(f"viewer_port must be 0–65535, got {s.viewer_port}")
+    for origin in s.cors_origins:
+        if not (origin.startswith(("http://", "https://")) and "/" not in origin[8:]):
+            raise SettingsError(f"cors_origins: {origin!r} is not an origin such as "
+                                f"https://club.example:8443 (scheme, host, port; no path)")
+    if s.admin_password is not None:
+        from .auth import password_problem
+
+        problem = password_problem(s.admin_password)
+        if problem:
+            raise SettingsError(f"admin_password: {problem}")
