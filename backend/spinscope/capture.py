@@ -314,6 +314,9 @@ def open_capture(folder: str | Path, confine: Sequence[str | Path] | None = None
         obj = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise CaptureError(f"capture.json: not valid JSON ({exc})") from exc
+    except RecursionError as exc:
+        raise CaptureError("capture.json: nested too deeply to be a capture description"
+                           ) from exc
     meta = parse_capture_meta(obj)
     try:
         rig = load_rig(meta.rig if isinstance(meta.rig, Mapping)

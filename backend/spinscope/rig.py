@@ -661,6 +661,8 @@ def load_rig(source: str | Path | Mapping[str, Any]) -> Rig:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise RigError(f"rig.json: {path} is not valid JSON ({exc})") from exc
+    except RecursionError as exc:
+        raise RigError(f"rig.json: {path} is nested too deeply to be a rig") from exc
     try:
         return rig_from_dict(obj)
     except RigError as exc:

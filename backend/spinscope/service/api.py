@@ -13,12 +13,17 @@ from __future__ import annotations
 import asyncio
 import csv
 import datetime as dt
+import errno
 import io
 import json
+import logging
+import math
+import secrets
 import shutil
 import sqlite3
 import tempfile
 import zipfile
+import zlib
 from collections.abc import AsyncIterator, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -27,9 +32,11 @@ from typing import Annotated, Any, Literal
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, status
 from fastapi import Path as Path_
 from fastapi.concurrency import run_in_threadpool
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from spinscope import __version__
 from spinscope.capture import CaptureError, open_capture, write_video_capture
@@ -45,6 +52,8 @@ from .db import connect, migrate, now, transaction
 from .jobs import SQLiteJobQueue
 from .settings import Settings
 
+log = logging.getLogger("spinscope.service")
+
 Level = Annotated[float, Field(ge=0.0, le=9.9, description="wheel level 0.0–9.9")]
 Angle = Annotated[float, Field(ge=-45.0, le=45.0, description="head angle, degrees")]
 
@@ -53,12 +62,32 @@ Angle = Annotated[float, Field(ge=-45.0, le=45.0, description="head angle, degre
 # Request bodies
 
 
-class LoginIn(BaseModel):
+#: the largest integer a request may carry (SQLite's integers are 64-bit)
+MAX_INT = 2**62
+
+
+class Body(BaseModel):
+    """A request body: finite numbers only (no NaN, Infinity or 1e400), and no
+    integer beyond :data:`MAX_INT`."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _bounded(cls, v: Any) -> Any:
+        items = v if isinstance(v, list) else [v]
+        for x in items:
+            if isinstance(x, int) and not isinstance(x, bool) and abs(x) > MAX_INT:
+                raise ValueError(f"an integer beyond ±2^62 is no id, count or level: {x}")
+        return v
+
+
+class LoginIn(Body):
     username: str
     password: str
 
 
-class UserIn(BaseModel):
+class UserIn(Body):
     username: str = Field(min_length=1, max_length=64, description="stored trimmed and "
                           "case-folded: 'Ann' and ' ann' are one user")
     password: str = Field(min_length=10, max_length=256, description="at least 10 "
@@ -67,29 +96,41 @@ class UserIn(BaseModel):
     player_id: int | None = None
 
 
-class PlayerIn(BaseModel):
+class PlayerIn(Body):
     name: str = Field(min_length=1, max_length=100)
     handedness: Literal["left", "right"] | None = None
     notes: str = ""
 
 
-class PlayerPatch(BaseModel):
-    name: str | None = Field(default=None, min_length=1, max_length=100)
-    handedness: Literal["left", "right"] | None = None
-    notes: str | None = None
+class PlayerPatch(Body):
+    name: str | None = Field(default=None, min_length=1, max_length=100,
+                             description="leave out to keep; null is refused")
+    handedness: Literal["left", "right"] | None = Field(default=None,
+                                                        description="null clears it")
+    notes: str | None = Field(default=None, description="leave out to keep; \"\" clears")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_null_name(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key in ("name", "notes"):
+                if key in data and data[key] is None:
+                    raise ValueError(f"{key} cannot be null: leave it out to keep it"
+                                     + (" or send \"\" to clear it" if key == "notes" else ""))
+        return data
 
 
-class MachineIn(BaseModel):
+class MachineIn(Body):
     name: str = Field(min_length=1, max_length=100)
     notes: str = ""
 
 
-class RigIn(BaseModel):
+class RigIn(Body):
     name: str = Field(min_length=1, max_length=100)
     rig: dict[str, Any] = Field(description="a rig.json object (FORMATS.md)")
 
 
-class SessionIn(BaseModel):
+class SessionIn(Body):
     date: dt.date | None = None
     coach: str = ""
     rig_id: int | None = None
@@ -97,7 +138,7 @@ class SessionIn(BaseModel):
     notes: str = ""
 
 
-class CaptureIn(BaseModel):
+class CaptureIn(Body):
     session_id: int
     player_id: int | None = None
     top: Level
@@ -107,11 +148,12 @@ class CaptureIn(BaseModel):
     frames: int | None = Field(default=None, ge=50, le=2000)
     fps: float = Field(default=226.0, gt=0, le=10000)
     exposure_ms: float = Field(default=1.0, gt=0, le=20)
-    seed: int | None = Field(default=None, description="simulated rig only: repeatable serve "
+    seed: int | None = Field(default=None, ge=0, le=2**32 - 1,
+                             description="simulated rig only: repeatable serve "
                                  "(default: the sim_seed setting + the serve's id, else the clock)")
 
 
-class ImportIn(BaseModel):
+class ImportIn(Body):
     session_id: int
     player_id: int | None = None
     path: str | None = Field(default=None, description="a capture folder, relative to "
@@ -129,23 +171,23 @@ class ImportIn(BaseModel):
     label: str = ""
 
 
-class CornersIn(BaseModel):
+class CornersIn(Body):
     left: list[list[float]] = Field(min_length=4, max_length=4,
                                     description="[u, v] of c0..c3 in the raw left image")
     right: list[list[float]] = Field(min_length=4, max_length=4)
 
 
-class ProposeIn(BaseModel):
+class ProposeIn(Body):
     serve_id: int = Field(description="the serve whose first kept frames show the table")
     index: int | None = Field(default=None, ge=0, description="a frame index instead of the "
                               "first kept full frame")
 
 
-class ViewIn(BaseModel):
+class ViewIn(Body):
     serve_ids: list[int] = Field(max_length=8, description="serves to show, overlaid")
 
 
-class PlanIn(BaseModel):
+class PlanIn(Body):
     machine_id: int
     spin_type: Literal["topspin", "backspin", "no-spin"]
     rps: float = Field(ge=0, le=300)
@@ -211,6 +253,14 @@ def _rig_out(row: Any) -> dict[str, Any]:
     return {**row, "rig_json": obj, "warnings": rig_warnings(rig_from_dict(obj))}
 
 
+def _logged_500(exc: BaseException) -> JSONResponse:
+    """An unexpected error: logged with an id the answer gives, so a report can find it."""
+    ref = secrets.token_hex(4)
+    log.error("internal error %s: %r", ref, exc, exc_info=exc)
+    return JSONResponse({"detail": f"internal error {ref}: logged on the server"},
+                        status_code=500)
+
+
 def _field_error(field: str, msg: str) -> HTTPException:
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                          detail=[{"loc": ["body", field], "msg": msg, "type": "value_error"}])
@@ -244,6 +294,55 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
     @app.exception_handler(store.NotFound)
     async def not_found(_request: Request, exc: store.NotFound) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        """FastAPI's 422, with the offending input made printable (a NaN or an
+        infinity in it would make the answer itself fail)."""
+
+        def clean(v: Any) -> Any:
+            if isinstance(v, float) and not math.isfinite(v):
+                return str(v)
+            if isinstance(v, dict):
+                return {k: clean(x) for k, x in v.items()}
+            if isinstance(v, list | tuple):
+                return [clean(x) for x in v]
+            return v
+
+        errors = [{k: clean(v) for k, v in e.items() if k != "ctx"} | (
+            {"ctx": {k: str(v) for k, v in e["ctx"].items()}} if "ctx" in e else {})
+            for e in exc.errors()]
+        return JSONResponse({"detail": jsonable_encoder(errors)}, status_code=422)
+
+    # Errors that bad input or a busy host cause, answered with their reason
+    # rather than a bare 500.
+    @app.exception_handler(OverflowError)
+    async def too_large(_request: Request, exc: OverflowError) -> JSONResponse:
+        return JSONResponse({"detail": f"a number in the request is too large ({exc}); ids "
+                                       f"and counts are below 2^62"}, status_code=422)
+
+    @app.exception_handler(RecursionError)
+    async def too_deep(_request: Request, _exc: RecursionError) -> JSONResponse:
+        return JSONResponse({"detail": "the JSON is nested too deeply to be a spinscope "
+                                       "document"}, status_code=400)
+
+    @app.exception_handler(sqlite3.OperationalError)
+    async def db_trouble(_request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
+        msg = str(exc)
+        if "locked" in msg or "busy" in msg:
+            return JSONResponse({"detail": "the database is busy; try again shortly"},
+                                status_code=503, headers={"Retry-After": "2"})
+        if "disk" in msg or "full" in msg:
+            return JSONResponse({"detail": f"the database cannot write: {msg}; free disk "
+                                           f"space on the data volume"}, status_code=507)
+        return _logged_500(exc)
+
+    @app.exception_handler(OSError)
+    async def os_trouble(_request: Request, exc: OSError) -> JSONResponse:
+        if exc.errno == errno.ENOSPC:
+            return JSONResponse({"detail": "the data volume is full: free disk space (delete "
+                                           "old recordings) and try again"}, status_code=507)
+        return _logged_500(exc)
 
     # -- health & auth ------------------------------------------------------------
 
@@ -1063,5 +1162,10 @@ def _safe_extract_dir(zpath: Path, dest: Path, max_bytes: int) -> Path:
             if total > max_bytes:
                 raise HTTPException(413, "the zip unpacks to more than the upload limit allows")
         dest.mkdir(parents=True)
-        zf.extractall(dest)
+        try:
+            zf.extractall(dest)
+        except (zipfile.BadZipFile, zlib.error, EOFError, ValueError,
+                NotImplementedError) as exc:
+            shutil.rmtree(dest, ignore_errors=True)
+            raise HTTPException(400, f"the zip is damaged ({exc}); nothing was kept") from exc
     return dest
