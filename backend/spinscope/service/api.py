@@ -282,6 +282,10 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
     app = FastAPI(title="spinscope", version=__version__, docs_url="/api/docs",
                   openapi_url="/api/openapi.json", redoc_url=None,
                   description=__doc__)
+    from .limits import BodyLimit
+
+    app.add_middleware(BodyLimit, upload_paths={"/api/serves/upload", "/api/rigs/calibrate"},
+                       upload_bytes=settings.max_upload_mb << 20)
     app.state.settings = settings
     app.state.viewer = viewer
     if settings.cors_origins:
@@ -348,11 +352,15 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
 
     @app.get("/api/health", tags=["service"])
     def health(conn: Db) -> dict[str, Any]:
+        """Liveness for a monitor (no login): job counts and disk space, from the
+        database and one statvfs, never a walk over the recordings."""
         counts = dict(conn.execute("SELECT status, COUNT(*) FROM jobs GROUP BY status")
                       .fetchall())
+        recorded = int(conn.execute("SELECT COALESCE(SUM(disk_bytes), 0) FROM serves")
+                       .fetchone()[0])
         return {"status": "ok", "version": __version__, "schema": int(
             conn.execute("PRAGMA user_version").fetchone()[0]), "jobs": counts,
-            "disk": storage.disk_status(settings)}
+            "disk": storage.disk_status(settings, sessions_bytes=recorded)}
 
     backoff = auth.Backoff()
     app.state.login_backoff = backoff
@@ -520,7 +528,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         return serve_id, cap
 
     def _queued(conn: sqlite3.Connection, serve_id: int, job_id: int) -> dict[str, Any]:
-        disk = storage.disk_status(settings)
+        disk = storage.disk_status(settings, sessions_bytes=0)  # only the free space counts
         return {"serve": store.serve_with_result(conn, serve_id),
                 "job": queue(conn).get(job_id).to_dict(),  # type: ignore[union-attr]
                 "warnings": [disk["message"]] if disk["warn"] else []}

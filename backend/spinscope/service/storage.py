@@ -46,10 +46,15 @@ def free_bytes(path: Path) -> int:
     return shutil.disk_usage(p).free
 
 
-def disk_status(settings: Settings) -> dict[str, Any]:
+def disk_status(settings: Settings, sessions_bytes: int | None = None) -> dict[str, Any]:
+    """Free space and what the recordings take. ``sessions_bytes`` from the database
+    (each serve's recorded size) spares walking every file; without it the folder
+    is walked."""
     free = free_bytes(settings.data)
     warn = free < settings.disk_warn_gb * 1e9
-    return {"free_bytes": free, "sessions_bytes": disk_bytes(settings.sessions_dir),
+    if sessions_bytes is None:
+        sessions_bytes = disk_bytes(settings.sessions_dir)
+    return {"free_bytes": free, "sessions_bytes": sessions_bytes,
             "warn": warn, "message": (f"only {free / 1e9:.1f} GB free under {settings.data}: "
                                       f"delete or archive old sessions") if warn else None}
 
