@@ -22,6 +22,7 @@ import secrets
 import shutil
 import sqlite3
 import tempfile
+import time
 import zipfile
 import zlib
 from collections.abc import AsyncIterator, Iterator
@@ -985,11 +986,42 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
             app.state.viewer = Viewer(settings.viewer_port)
         return app.state.viewer
 
+    def view_open(token: str, cookie: str | None, conn: sqlite3.Connection) -> Any:
+        """The view, when this browser may open it: its credential cookie, and the
+        login it was made with still live (logout closes it) and not idle."""
+        v = get_viewer().view(token)
+        if v is None or not cookie or not secrets.compare_digest(cookie, v.credential):
+            return None
+        row = conn.execute("SELECT user_id FROM tokens WHERE token_hash = ? AND expires_at > ?",
+                           (v.login_hash, now())).fetchone()
+        if row is None or row["user_id"] != v.user_id or v.idle():
+            return None
+        v.last_used = time.time()
+        return v
+
+    def origin_allowed(headers: Any) -> bool:
+        origin = headers.get("origin")
+        if origin is None:
+            return True  # not a browser: the credential cookie still has to match
+        host = headers.get("host", "")
+        own = {f"http://{host}", f"https://{host}"}
+        return origin in own or origin in settings.cors_origins
+
     @app.post("/api/views", tags=["views"], status_code=201)
-    def new_view(user: User) -> dict[str, Any]:
-        """A 3D view of one's own: embed ``url`` in a frame, then PUT serves into it."""
-        token = get_viewer().new_view(user.id)
-        return {"token": token, "url": f"/viser/v/{token}/"}
+    def new_view(request: Request, user: User) -> JSONResponse:
+        """A 3D view of one's own: embed ``url`` in a frame, then PUT serves into it.
+
+        The answer sets the view's credential as an HttpOnly, SameSite=Strict
+        cookie on the view's path; the page and its websocket need it and the
+        login it was made with (logging out closes the view, as do 10 idle
+        minutes)."""
+        v = get_viewer().new_view(user.id, auth.token_hash(request_token(request)))
+        resp = JSONResponse({"token": v.token, "url": f"/viser/v/{v.token}/"},
+                            status_code=201)
+        resp.set_cookie("spinscope_view", v.credential, path=f"/viser/v/{v.token}",
+                        httponly=True, samesite="strict", max_age=int(settings.token_hours
+                                                                      * 3600))
+        return resp
 
     @app.put("/api/views/{token}", tags=["views"])
     def set_view(token: str, body: ViewIn, conn: Db, user: User) -> dict[str, Any]:
@@ -1010,9 +1042,9 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         return {"token": token, "serve_ids": body.serve_ids, "clients": len(v.clients)}
 
     @app.get("/viser/v/{token}/", include_in_schema=False)
-    def viser_page(token: str) -> FileResponse:
-        if get_viewer().view(token) is None:
-            raise HTTPException(404, "no such view")
+    def viser_page(token: str, request: Request, conn: Db) -> FileResponse:
+        if view_open(token, request.cookies.get("spinscope_view"), conn) is None:
+            raise HTTPException(404, "no such view for this login (open the serve again)")
         import viser
 
         return FileResponse(Path(viser.__file__).parent / "client" / "build" / "index.html")
@@ -1023,12 +1055,20 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         import websockets
 
         viewer = get_viewer()
-        if viewer.view(token) is None:
+        if not origin_allowed(ws.headers):
+            await ws.close(code=4403)
+            return
+        conn = connect(settings.db_path)
+        try:
+            v = view_open(token, ws.cookies.get("spinscope_view"), conn)
+        finally:
+            conn.close()
+        if v is None:
             await ws.close(code=4404)
             return
         proto = ws.headers.get("sec-websocket-protocol")
         protos = [p.strip() for p in proto.split(",")] if proto else None
-        async with websockets.connect(f"ws://127.0.0.1:{viewer.port}/{token}",
+        async with websockets.connect(f"ws://127.0.0.1:{viewer.port}/{v.upstream}",
                                       subprotocols=protos,  # type: ignore[arg-type]
                                       max_size=None, compression=None) as up:
             await ws.accept(subprotocol=up.subprotocol)
@@ -1043,6 +1083,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
             async def upward() -> None:
                 while True:
                     msg = await ws.receive()
+                    v.last_used = time.time()
                     if msg["type"] == "websocket.disconnect":
                         return
                     if msg.get("bytes") is not None:

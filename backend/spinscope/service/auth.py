@@ -121,7 +121,7 @@ def verify_password(password: str, stored: str) -> bool:
     return hmac.compare_digest(got, bytes.fromhex(dk))
 
 
-def _token_hash(token: str) -> str:
+def token_hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
@@ -172,7 +172,7 @@ def login(conn: sqlite3.Connection, username: str, password: str, hours: float) 
     with transaction(conn):
         conn.execute("DELETE FROM tokens WHERE expires_at < ?", (now(),))
         conn.execute("INSERT INTO tokens (token_hash, user_id, expires_at) VALUES (?, ?, ?)",
-                     (_token_hash(token), row["id"], now() + hours * 3600))
+                     (token_hash(token), row["id"], now() + hours * 3600))
     return token
 
 
@@ -180,7 +180,7 @@ def user_for_token(conn: sqlite3.Connection, token: str) -> User | None:
     row = conn.execute(
         "SELECT u.id, u.username, u.role, u.player_id FROM tokens t JOIN users u "
         "ON u.id = t.user_id WHERE t.token_hash = ? AND t.expires_at > ?",
-        (_token_hash(token), now())).fetchone()
+        (token_hash(token), now())).fetchone()
     if row is None:
         return None
     return User(row["id"], row["username"], row["role"], row["player_id"])
@@ -188,7 +188,7 @@ def user_for_token(conn: sqlite3.Connection, token: str) -> User | None:
 
 def logout(conn: sqlite3.Connection, token: str) -> None:
     with transaction(conn):
-        conn.execute("DELETE FROM tokens WHERE token_hash = ?", (_token_hash(token),))
+        conn.execute("DELETE FROM tokens WHERE token_hash = ?", (token_hash(token),))
 
 
 def list_tokens(conn: sqlite3.Connection) -> list[dict[str, object]]:

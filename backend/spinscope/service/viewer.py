@@ -38,13 +38,29 @@ OVERLAY = [(255, 140, 0), (0, 160, 255), (40, 200, 90), (220, 50, 160), (240, 22
 NET_HEIGHT_M = 0.1525
 
 
+#: a view nobody has used for this long needs a new one (seconds)
+VIEW_IDLE_S = 600.0
+
+
 @dataclass
 class View:
+    """One 3D view: ``token`` names it in URLs; ``credential`` (an HttpOnly cookie
+    on the view's path) and a live login (``login_hash``) of ``user_id`` are what
+    open it; ``upstream`` is the path the proxy uses on viser's loopback port,
+    never shown to a browser, so the bare token opens nothing there."""
+
     token: str
     user_id: int
+    login_hash: str = ""
+    credential: str = field(default_factory=lambda: secrets.token_urlsafe(24))
+    upstream: str = field(default_factory=lambda: secrets.token_urlsafe(24))
     serves: list[dict[str, Any]] = field(default_factory=list)  # {id, result, rig}
     clients: list[Any] = field(default_factory=list)
     created: float = field(default_factory=time.time)
+    last_used: float = field(default_factory=time.time)
+
+    def idle(self, now: float | None = None) -> bool:
+        return not self.clients and (now or time.time()) - self.last_used > VIEW_IDLE_S
 
 
 class Viewer:
@@ -65,16 +81,19 @@ class Viewer:
 
     # -- views ---------------------------------------------------------------
 
-    def new_view(self, user_id: int) -> str:
+    def new_view(self, user_id: int, login_hash: str = "") -> View:
         token = secrets.token_urlsafe(18)
         with self.lock:
-            # Views of clients long gone are dropped after a day.
-            old = [k for k, v in self.views.items() if not v.clients and
-                   time.time() - v.created > 86400]
-            for k in old:
+            # Views idle past their time are dropped.
+            for k in [k for k, v in self.views.items() if v.idle()]:
                 self.views.pop(k)
-            self.views[token] = View(token, user_id)
-        return token
+            v = View(token, user_id, login_hash)
+            self.views[token] = v
+        return v
+
+    def by_upstream(self, path: str) -> View | None:
+        return next((v for v in self.views.values()
+                     if secrets.compare_digest(v.upstream, path)), None)
 
     def view(self, token: str) -> View | None:
         return self.views.get(token)
@@ -93,8 +112,8 @@ class Viewer:
         return path.strip("/").split("?")[0] or None
 
     def _connect(self, client: Any) -> None:
-        token = self._token_of(client)
-        v = self.views.get(token or "")
+        path = self._token_of(client)
+        v = self.by_upstream(path or "")
         if v is None:  # not through the service's proxy: show nothing
             log.warning("viser client %s without a view; ignored", client.client_id)
             return

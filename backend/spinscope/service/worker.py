@@ -14,12 +14,14 @@ retried up to ``max_attempts``. The recording is never deleted on failure.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
 import shutil
 import signal
 import socket
+import sqlite3
 import threading
 import time
 import traceback
@@ -138,6 +140,14 @@ def _rig_name(conn: Any, serve: dict[str, Any]) -> str:
     return str(row["name"]) if row else "capture rig"
 
 
+def transient(exc: BaseException) -> bool:
+    """A database error that passes: another process holds the lock, or the disk is
+    full for now. A worker waits these out instead of exiting."""
+    msg = str(exc).lower()
+    return isinstance(exc, sqlite3.OperationalError) and any(
+        k in msg for k in ("locked", "busy", "disk is full", "disk i/o"))
+
+
 def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:
     """Process one job and record how it ended."""
     try:
@@ -147,6 +157,14 @@ def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         log.warning("%s", exc)
     except PERMANENT as exc:
         _failed(queue, job, worker, f"{type(exc).__name__}: {exc}", retry=False)
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            # The real reason, kept: not "the worker stopped".
+            _failed(queue, job, worker, f"no space left on the data volume ({exc}): free "
+                                        f"disk space, then retry the job", retry=False)
+        else:
+            log.error("job %s crashed:\n%s", job.id, traceback.format_exc())
+            _failed(queue, job, worker, f"unexpected {type(exc).__name__}: {exc}", retry=True)
     except Exception as exc:
         log.error("job %s crashed:\n%s", job.id, traceback.format_exc())
         _failed(queue, job, worker, f"unexpected {type(exc).__name__}: {exc}", retry=True)
@@ -156,6 +174,13 @@ def _failed(queue: SQLiteJobQueue, job: Job, worker: str, error: str, retry: boo
     try:
         final = queue.fail(job.id, worker, error, retry)
     except LeaseLost:
+        return
+    except sqlite3.OperationalError as exc:
+        if not transient(exc):
+            raise
+        # (the lease runs out and the job is requeued; its reason is logged here)
+        log.error("job %s failed (%s) but the database could not record it: %s", job.id,
+                  error, exc)
         return
     status = "failed" if final else "queued"
     store.update(queue.conn, "serves", job.serve_id,
@@ -175,8 +200,18 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     queue = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
     worker = f"{socket.gethostname()}:{os.getpid()}"
     done = 0
+    delay = 1.0
     while not stop.is_set():
-        job = queue.claim(worker)
+        try:
+            job = queue.claim(worker)
+        except sqlite3.OperationalError as exc:
+            if not transient(exc):
+                raise
+            log.warning("database unavailable (%s); trying again in %.0f s", exc, delay)
+            stop.wait(delay)
+            delay = min(2 * delay, 30.0)
+            continue
+        delay = 1.0
         if job is None:
             stop.wait(poll_s)
             continue
