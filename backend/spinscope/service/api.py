@@ -721,6 +721,57 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
     def get_serve(serve_id: int, conn: Db, user: User) -> dict[str, Any]:
         return _serve_for(conn, serve_id, user)
 
+    def _not_busy(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any]:
+        s = store.get(conn, "serves", serve_id, "serve")
+        job = store.running_job(conn, serve_id)
+        if job is not None:
+            raise HTTPException(409, f"serve {serve_id} is being processed (job {job}); "
+                                     f"wait for it to finish, then delete")
+        return s
+
+    def _inside_sessions(path_text: str | None) -> Path | None:
+        if not path_text:
+            return None
+        p = Path(path_text).resolve()
+        root = settings.sessions_dir.resolve()
+        return p if p.is_relative_to(root) and p != root else None
+
+    @app.delete("/api/serves/{serve_id}", tags=["serves"],
+                responses={404: {"description": "no such serve"},
+                           409: {"description": "the serve is being processed"}})
+    def delete_serve(serve_id: int, conn: Db, _c: Coach) -> dict[str, Any]:
+        """Delete a serve: its recording, its result and its row (coach only)."""
+        s = _not_busy(conn, serve_id)
+        folder = _inside_sessions(s["capture_dir"])
+        freed = storage.disk_bytes(folder) if folder is not None else 0
+        store.delete_serve(conn, serve_id)
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+        return {"deleted": serve_id, "freed_bytes": freed}
+
+    @app.delete("/api/serves/{serve_id}/recording", tags=["serves"],
+                responses={404: {"description": "no such serve"},
+                           409: {"description": "the serve is being processed"}})
+    def delete_recording(serve_id: int, conn: Db, _c: Coach) -> dict[str, Any]:
+        """Delete a serve's frames (coach only), keeping its result and its row; the
+        serve can no longer be re-analysed."""
+        s = _not_busy(conn, serve_id)
+        folder = _inside_sessions(s["capture_dir"])
+        if folder is None or not folder.is_dir():
+            return {"serve": serve_id, "freed_bytes": 0}
+        keep = {"capture.json", "rig.json", "result.json"}
+        before = storage.disk_bytes(folder)
+        for p in folder.iterdir():
+            if p.name in keep:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+        after = storage.disk_bytes(folder)
+        store.update(conn, "serves", serve_id, {"disk_bytes": after, "updated_at": now()})
+        return {"serve": serve_id, "freed_bytes": before - after}
+
     @app.get("/api/serves/{serve_id}/result.json", tags=["serves"])
     def get_result(serve_id: int, conn: Db, user: User) -> FileResponse:
         s = _serve_for(conn, serve_id, user)

@@ -229,3 +229,16 @@ def serve_with_result(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any]
 def session_disk_use(conn: sqlite3.Connection, session_id: int) -> int:
     return int(conn.execute("SELECT COALESCE(SUM(disk_bytes), 0) FROM serves "
                             "WHERE session_id = ?", (session_id,)).fetchone()[0])
+
+
+def running_job(conn: sqlite3.Connection, serve_id: int) -> int | None:
+    """The id of a queued or running job of this serve, if any."""
+    row = conn.execute("SELECT id FROM jobs WHERE serve_id = ? AND status IN ('queued', "
+                       "'running') LIMIT 1", (serve_id,)).fetchone()
+    return None if row is None else int(row[0])
+
+
+def delete_serve(conn: sqlite3.Connection, serve_id: int) -> None:
+    """The serve's row with its jobs and segments (by the schema's cascades)."""
+    with transaction(conn):
+        conn.execute("DELETE FROM serves WHERE id = ?", (serve_id,))
