@@ -135,8 +135,12 @@ def cmd_serve(a: argparse.Namespace) -> int:
     # its workers running. This one unwinds through the finally instead.
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
+        # Slow or idle clients: idle keep-alive connections close after 5 s, a
+        # request's headers may not exceed 16 kB, and beyond 256 open connections
+        # new ones get a 503 instead of queueing (bodies are limited by BodyLimit).
         uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                    log_level="warning")
+                    log_level="warning", timeout_keep_alive=5, limit_concurrency=256,
+                    h11_max_incomplete_event_size=16 * 1024)
     finally:
         pool.shutdown()
     return 0
