@@ -32,13 +32,15 @@ from spinscope.calibrate import (
     calibrate_images,
     parse_board,
 )
-from spinscope.rig import Camera, Pose, Rig, rotation_angle_deg
+from spinscope.calibrate.reference import opencv_reference_rig
+from spinscope.rig import Pose, Rig, rotation_angle_deg
 from spinscope.sim.chessboard import (
     board_corners_px,
     charuco_texture,
     random_poses,
     render_board,
     render_texture,
+    wide_lens_rig,
 )
 from spinscope.sim.scene import reference_rig
 
@@ -46,16 +48,6 @@ from spinscope.sim.scene import reference_rig
 def _bare(rig: Rig, R: Any = None, T: Any = None) -> Rig:
     return Rig(image_size=rig.image_size, left=rig.left, right=rig.right,
                R=rig.R if R is None else R, T=rig.T if T is None else T,
-               world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02)
-
-
-def wide_rig() -> Rig:
-    K = np.array([[540.0, 0, 322.0], [0, 540.0, 238.0], [0, 0, 1]])
-    lens = Camera(K, np.array([-0.30, 0.10, 0.0005, -0.0003, 0.0]))
-    R = Rotation.from_euler("xyz", [0.2, -0.25, 0.1], degrees=True).as_matrix()
-    return Rig(image_size=(640, 480), left=lens,
-               right=Camera(K * [[1.01], [1.01], [1]], lens.dist), R=R,
-               T=np.array([-0.084, 0.0006, 0.001]),
                world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02)
 
 
@@ -67,27 +59,6 @@ def chess_pairs(rig: Rig, n: int, seed: int, board=(9, 6), square=0.05, near=1.0
         L.append(render_board(rig, "left", pose, board, square))
         R.append(render_board(rig, "right", pose, board, square))
     return L, R
-
-
-def opencv_reference(lefts: list[Path], rights: list[Path]) -> Rig:
-    obj = np.zeros((54, 3), np.float32)
-    obj[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 0.025
-    pl, pr = [], []
-    for a, b in zip(lefts, rights, strict=True):
-        for path, out in ((a, pl), (b, pr)):
-            g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            _ok, c = cv2.findChessboardCorners(
-                g, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
-            out.append(cv2.cornerSubPix(g, c, (11, 11), (-1, -1), (3, 30, 0.01)))
-    objs = [obj] * len(pl)
-    _, K1, d1, _, _ = cv2.calibrateCamera(objs, pl, (640, 480), None, None)
-    _, K2, d2, _, _ = cv2.calibrateCamera(objs, pr, (640, 480), None, None)
-    _, K1, d1, K2, d2, R, T, _, _ = cv2.stereoCalibrate(objs, pl, pr, K1, d1, K2, d2,
-                                                        (640, 480),
-                                                        flags=cv2.CALIB_FIX_INTRINSIC)
-    return Rig(image_size=(640, 480), left=Camera(K1, d1.ravel()[:5]),
-               right=Camera(K2, d2.ravel()[:5]), R=R, T=T.ravel(),
-               world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02)
 
 
 def compare(name: str, run, ref: Rig) -> dict[str, Any]:
@@ -146,7 +117,7 @@ def main() -> int:
     L3, R3 = chess_pairs(flipped, 9, 11)
     rows.append(compare("right camera upside down",
                         lambda: calibrate_images(L3, R3, Chessboard(9, 6, 0.05)), flipped))
-    wide = wide_rig()
+    wide = wide_lens_rig()
     L4, R4 = chess_pairs(wide, 14, 3, square=0.025, near=0.45, margin=8)
     rows.append(compare("640x480, k1 = -0.30 barrel",
                         lambda: calibrate_images(L4, R4, Chessboard(9, 6, 0.025)), wide))
@@ -167,7 +138,7 @@ def main() -> int:
     lefts = sorted(a.samples.glob("left[0-9][0-9].jpg"))
     rights = sorted(a.samples.glob("right[0-9][0-9].jpg"))
     if len(lefts) == 13 and len(rights) == 13:
-        ref = opencv_reference(lefts, rights)
+        ref, _ = opencv_reference_rig(lefts, rights)
         il = [cv2.imread(str(p)) for p in lefts]
         ir = [cv2.imread(str(p)) for p in rights]
         rows.append(compare("OpenCV's real photographs vs its recipe",

@@ -15,7 +15,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from spinscope.calibrate import (
     CalibrationError,
@@ -29,14 +28,16 @@ from spinscope.calibrate import (
     parse_board,
 )
 from spinscope.calibrate import boards as boards_mod
+from spinscope.calibrate.reference import opencv_reference_rig
 from spinscope.cli import main
-from spinscope.rig import Camera, Pose, Rig, load_rig, rig_warnings, rotation_angle_deg
+from spinscope.rig import Rig, load_rig, rig_warnings, rotation_angle_deg
 from spinscope.sim.chessboard import (
     board_corners_px,
     charuco_texture,
     random_poses,
     render_board,
     render_texture,
+    wide_lens_rig,
 )
 
 BOARD = (9, 6)
@@ -108,21 +109,6 @@ def test_canonical_order_undoes_every_renumbering_of_the_grid():
         np.testing.assert_allclose(canonical_order(variant.reshape(-1, 2), board), px)
 
 
-def _wide_rig(right_turned: bool = False) -> Rig:
-    """A 640×480 wide lens with k1 = −0.3 (like the real photographs' lenses)."""
-    K = np.array([[540.0, 0, 322.0], [0, 540.0, 238.0], [0, 0, 1]])
-    lens = Camera(K, np.array([-0.30, 0.10, 0.0005, -0.0003, 0.0]))
-    R = Rotation.from_euler("xyz", [0.2, -0.25, 0.1], degrees=True).as_matrix()
-    T = np.array([-0.084, 0.0006, 0.001])
-    if right_turned:
-        turn = Rotation.from_euler("z", 180, degrees=True).as_matrix()
-        R, T = turn @ R, turn @ T
-    return Rig(image_size=(640, 480), left=lens,
-               right=Camera(K * [[1.01], [1.01], [1]], lens.dist), R=R, T=T,
-               world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02,
-               world_from_left_given=True)
-
-
 def _wide_pairs(rig: Rig, n: int, seed: int):
     board, square = (9, 6), 0.025
     left, right = [], []
@@ -136,7 +122,7 @@ def _wide_pairs(rig: Rig, n: int, seed: int):
 
 @pytest.fixture(scope="module")
 def wide():
-    rig = _wide_rig()
+    rig = wide_lens_rig()
     return (rig, *_wide_pairs(rig, 14, seed=3))
 
 
@@ -172,7 +158,7 @@ def test_the_two_detectors_number_a_board_differently_and_a_pair_never_mixes_the
 
 def test_a_camera_mounted_upside_down_sees_the_board_turned_and_is_still_calibrated():
     """The board is upside down in one view: the numberings are matched by the poses."""
-    flipped = _wide_rig(right_turned=True)
+    flipped = wide_lens_rig(right_turned=True)
     left, right = _wide_pairs(flipped, 10, seed=11)
     rep = calibrate_images(left, right, Chessboard(9, 6, 0.025))
     assert len(rep.renumbered) == len(rep.used) >= 8  # every pair turned to match
@@ -307,29 +293,8 @@ def _opencv_samples() -> tuple[list[Path], list[Path]]:
 
 
 def _opencv_reference(lefts, rights):
-    """OpenCV's own recipe: the classic detector in every image, then calibrateCamera ×2
-    and stereoCalibrate (intrinsics fixed), as in its calibration tutorial."""
-    obj = np.zeros((54, 3), np.float32)
-    obj[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 25.0 / 1000
-    pl, pr = [], []
-    for a, b in zip(lefts, rights, strict=True):
-        for path, out in ((a, pl), (b, pr)):
-            g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            ok, c = cv2.findChessboardCorners(
-                g, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
-            assert ok
-            out.append(cv2.cornerSubPix(g, c, (11, 11), (-1, -1), (3, 30, 0.01)))
-    objs = [obj] * len(pl)
-    _, K1, d1, _, _ = cv2.calibrateCamera(objs, pl, (640, 480), None, None)
-    _, K2, d2, _, _ = cv2.calibrateCamera(objs, pr, (640, 480), None, None)
-    rms, K1, d1, K2, d2, R, T, _, _ = cv2.stereoCalibrate(objs, pl, pr, K1, d1, K2, d2,
-                                                          (640, 480),
-                                                          flags=cv2.CALIB_FIX_INTRINSIC)
-    ref = Rig(image_size=(640, 480), left=Camera(K1, d1.ravel()[:5]),
-              right=Camera(K2, d2.ravel()[:5]), R=R, T=T.ravel(),
-              world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02,
-              world_from_left_given=True)
-    return ref, float(rms)
+    """OpenCV's own recipe (see spinscope.calibrate.reference), as in its tutorial."""
+    return opencv_reference_rig(lefts, rights)
 
 
 def test_real_stereo_photographs_match_opencvs_reference_calibration(tmp_path, capsys):

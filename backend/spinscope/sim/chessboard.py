@@ -190,3 +190,21 @@ def charuco_texture(cols: int, rows: int, square_m: float, marker_m: float, dict
     printed = np.asarray(35 + tex.astype(np.float32) * (200 / 255), np.uint8)
     mpt = square_m / px_per_square
     return printed, mpt, (-square_m, -square_m)
+
+
+def wide_lens_rig(right_turned: bool = False) -> Rig:
+    """A 640×480 stereo pair with wide lenses (k1 = −0.30, like OpenCV's sample
+    photographs), 84 mm apart; ``right_turned``: the right camera mounted upside down."""
+    K = np.array([[540.0, 0, 322.0], [0, 540.0, 238.0], [0, 0, 1]])
+    lens = Camera(K, np.array([-0.30, 0.10, 0.0005, -0.0003, 0.0]))
+    R = Rotation.from_euler("xyz", [0.2, -0.25, 0.1], degrees=True).as_matrix()
+    T = np.array([-0.084, 0.0006, 0.001])
+    if right_turned:
+        turn = Rotation.from_euler("z", 180, degrees=True).as_matrix()
+        R, T = turn @ R, turn @ T
+    from spinscope.rig import Pose
+
+    return Rig(image_size=(640, 480), left=lens,
+               right=Camera(K * [[1.01], [1.01], [1]], lens.dist), R=R, T=T,
+               world_from_left=Pose(np.eye(3), np.zeros(3)), ball_radius_m=0.02,
+               world_from_left_given=True)
