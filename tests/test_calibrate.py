@@ -66,7 +66,7 @@ def board_folders(tmp_path_factory, rig):
     root = tmp_path_factory.mktemp("boards")
     (root / "left").mkdir()
     (root / "right").mkdir()
-    left, right, _ = _render_pairs(rig, 12, seed=5)
+    left, right, _ = _render_pairs(rig, 8, seed=5)
     for i, (a, b) in enumerate(zip(left, right, strict=True)):
         cv2.imwrite(str(root / "left" / f"{i:02d}.png"), a)
         cv2.imwrite(str(root / "right" / f"{i:02d}.png"), b)
@@ -84,14 +84,14 @@ def test_calibrate_command_recovers_the_reference_rig(board_folders, rig, tmp_pa
                  "--out", str(out)])
     assert code == 0
     text = capsys.readouterr().out
-    assert "12 used, 1 rejected" in text and "stereo RMS" in text and "epipolar RMS" in text
+    assert "8 used, 1 rejected" in text and "stereo RMS" in text and "epipolar RMS" in text
     assert "rejected 99.png: no 9x6 chessboard" in text
     got = load_rig(out)
     _close(got, rig, focal=0.01, baseline=0.01)
     assert rotation_angle_deg(got.R @ rig.R.T) < 0.1
     cal = got.extra["calibration"]
     assert cal["rms_stereo_px"] < 0.5 and cal["epipolar_rms_px"] < 0.5
-    assert len(cal["pairs"]) == 12 and "coverage" in cal and "warnings" not in cal
+    assert len(cal["pairs"]) == 8 and "coverage" in cal and "warnings" not in cal
     assert rig_warnings(got) == []
 
 

@@ -95,6 +95,7 @@ def test_kill_9_of_a_worker_mid_job_loses_nothing(server: Server, data: Path,
     assert serve["status"] == "done" and serve["result"]["segments"]["pre_bounce"]["spin_rps"]
 
 
+@pytest.mark.slow  # 45 s: two API processes and a worker; make test-all runs it
 def test_two_api_processes_share_one_queue_without_duplicates(server: Server, data: Path,
                                                               short_capture) -> None:
     cap, _ = short_capture

@@ -237,10 +237,10 @@ def _add_rig(sub: argparse._SubParsersAction) -> None:
         description="The rig check before the first serve, from the rig and the table alone: "
         "the ball's diameter in pixels at the near and the far end of the table per camera, "
         "the depth error per pixel of detection error, whether the far corners hide at the "
-        "net's tape, the share of the table both cameras see, the fastest spin measurable at the exposure (a marker must turn less than 90° "
-        "during one exposure), the rates that alias at the frame rate, the table's "
-        "triangulated size and the calibration's own report. Exit status 1 when an item "
-        "needs attention.")
+        "net's tape, the share of the table both cameras see, the fastest spin measurable "
+        "at the exposure (a marker must turn less than 90° during one exposure), the rates "
+        "that alias at the frame rate, the table's triangulated size and the "
+        "calibration's own report. Exit status 1 when an item needs attention.")
     c.add_argument("rig", type=Path, help="rig.json")
     c.add_argument("--fps", type=float, default=226.0, help="frame rate (default 226)")
     c.add_argument("--exposure-ms", type=float, default=1.0,

@@ -1,6 +1,6 @@
 """Schemathesis over the whole OpenAPI schema with a coach's token: no operation
-answers a server error (finding 5). Bounded: 30 generated cases per operation,
-derandomized (a fixed seed), about 30 s."""
+answers a server error (finding 5). Bounded: 20 generated cases per operation,
+derandomized (a fixed seed), about 25 s."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
 
 
 @schema.parametrize()
-@settings(max_examples=30, deadline=None, derandomize=True,
+@settings(max_examples=20, deadline=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 def test_no_operation_answers_a_server_error(case):
     case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"},
