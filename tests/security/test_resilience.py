@@ -81,3 +81,31 @@ def test_a_job_failed_by_a_full_disk_keeps_that_reason(tmp_path, monkeypatch):
     assert job["status"] == "failed" and "no space left" in job["error"].lower(), dict(job)
     serve = conn.execute("SELECT status, error FROM serves WHERE id = 1").fetchone()
     assert serve["status"] == "failed" and "no space left" in serve["error"].lower()
+
+
+def test_a_request_under_a_held_write_lock_is_a_503_with_retry_after(tmp_path, monkeypatch):
+    """Logins under a write lock held for 36 s returned a bare 500 after 30 s."""
+    import time
+
+    from fastapi.testclient import TestClient
+
+    from spinscope.service import api as api_mod
+    from spinscope.service.api import create_app
+    from spinscope.service.server import prepare_data
+
+    monkeypatch.setattr(api_mod, "REQUEST_BUSY_S", 1.0)
+    s = load_settings({"data": tmp_path / "data", "admin_password": "coach-pass-1"}, env={})
+    prepare_data(s)
+    c = TestClient(create_app(s))
+    holder = connect(s.db_path)
+    holder.execute("BEGIN IMMEDIATE")  # another process's write lock
+    try:
+        t = time.perf_counter()
+        r = c.post("/api/auth/login", json={"username": "admin", "password": "coach-pass-1"})
+        waited = time.perf_counter() - t
+    finally:
+        holder.execute("ROLLBACK")
+    assert r.status_code == 503 and r.headers["Retry-After"] == "2", r.text
+    assert "busy" in r.json()["detail"] and waited < 10
+    assert c.post("/api/auth/login", json={"username": "admin",
+                                           "password": "coach-pass-1"}).status_code == 200

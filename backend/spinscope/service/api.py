@@ -205,8 +205,12 @@ class PlanIn(Body):
 # Dependencies (the app's settings live in app.state)
 
 
+#: a request waits this long for another process's write lock, then gets a 503
+REQUEST_BUSY_S = 10.0
+
+
 def db(request: Request) -> Iterator[sqlite3.Connection]:
-    conn = connect(request.app.state.settings.db_path)
+    conn = connect(request.app.state.settings.db_path, busy_s=REQUEST_BUSY_S)
     try:
         yield conn
     finally:

@@ -133,15 +133,20 @@ class SchemaError(RuntimeError):
     pass
 
 
-def connect(path: Path) -> sqlite3.Connection:
-    """A connection in autocommit mode (writes use :func:`transaction`)."""
+def connect(path: Path, busy_s: float = 30.0) -> sqlite3.Connection:
+    """A connection in autocommit mode (writes use :func:`transaction`).
+
+    ``busy_s``: how long a statement keeps retrying while another process holds
+    the write lock before it fails with "database is locked" (SQLite retries
+    with its own backoff). Workers wait long; a request waits a few seconds and
+    is answered 503 with Retry-After."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    conn = sqlite3.connect(str(path), timeout=30.0, isolation_level=None,
+    conn = sqlite3.connect(str(path), timeout=busy_s, isolation_level=None,
                            check_same_thread=False)
     conn.row_factory = sqlite3.Row
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA foreign_keys=ON")
-    conn.execute("PRAGMA busy_timeout=30000")
+    conn.execute(f"PRAGMA busy_timeout={int(busy_s * 1000)}")
     conn.execute("PRAGMA synchronous=NORMAL")
     return conn
 
