@@ -345,7 +345,7 @@ BETTER_ORDER_SHARE = 0.5
 TABLE_DIAGONAL_MM = 1000.0 * math.hypot(TABLE_LENGTH_M, TABLE_WIDTH_M)
 
 
-def _cameras_below(rig: Rig, pose: Pose) -> bool:
+def cameras_below(rig: Rig, pose: Pose) -> bool:
     return min(pose.apply(np.zeros(3))[2], pose.apply(-rig.R.T @ rig.T)[2]) <= 0
 
 
@@ -404,7 +404,7 @@ def world_from_corners(
     # A mirrored order (c3, c2, c1, c0) fits as well but puts the table upside
     # down, with the cameras below it.
     shape_mm = shape_residual_mm(fit.corners_rig)
-    if _cameras_below(rig, pose) and (rms <= limit_mm or
+    if cameras_below(rig, pose) and (rms <= limit_mm or
                                       shape_mm <= CALIBRATION_SHAPE_SHARE * TABLE_DIAGONAL_MM):
         raise RigError(
             "table_corners_px: the clicked corners are mirrored (the fitted table has the "
@@ -428,7 +428,7 @@ def world_from_corners(
             alt = fit_corners(rig, al, ar)
         except RigError:
             continue
-        if _cameras_below(rig, alt.world_from_left) or not np.all(alt.corners_rig[:, 2] > 0):
+        if cameras_below(rig, alt.world_from_left) or not np.all(alt.corners_rig[:, 2] > 0):
             continue
         if better is None or alt.rms_mm < better[0]:
             better = (alt.rms_mm, name)
@@ -472,10 +472,11 @@ def rig_warnings(rig: Rig) -> list[str]:
     cal = rig.extra.get("calibration")
     forced = [f"rig.json: written with --force although its calibration failed the checks: {w}"
               for w in (cal.get("warnings") or [] if isinstance(cal, Mapping) else [])]
-    return forced + _table_warnings(rig)
+    return forced + table_warnings(rig)
 
 
-def _table_warnings(rig: Rig) -> list[str]:
+def table_warnings(rig: Rig) -> list[str]:
+    """What the table corners alone say about a rig (see :func:`rig_warnings`)."""
     if rig.table_corners_px is None:
         return []
     try:

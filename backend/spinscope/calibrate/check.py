@@ -30,8 +30,9 @@ from ..rig import (
     TABLE_WIDTH_M,
     Rig,
     View,
+    fit_corners,
     project,
-    rig_warnings,
+    table_warnings,
     triangulate,
 )
 
@@ -54,8 +55,11 @@ MAX_TURN_PER_EXPOSURE_DEG = 90.0
 #: the net's white tape is this deep; the net reaches this far past each side
 NET_TAPE_M = 0.015
 NET_OVERHANG_M = 0.1525
-#: a corner seen this little under the tape merges with it in the image
+#: a corner seen this little under (or over) the tape merges with it in the image
 TAPE_MARGIN_M = 0.015
+#: a far corner whose line of sight crosses the net's plane this high or higher
+#: (up to the tape's top plus the margin) sits at the tape
+TAPE_ZONE_LOW_M = NET_HEIGHT_M - NET_TAPE_M - TAPE_MARGIN_M
 #: the spins the machine serves and the analysis considers (rps)
 DEFAULT_MAX_RATE_RPS = 230.0
 
@@ -171,13 +175,19 @@ def table_seen(rig: Rig, n_long: int = 56, n_short: int = 32) -> tuple[float, di
     return float(seen.mean()), {k: float(seen[m].mean()) for k, m in parts.items()}
 
 
+def far_end_x(rig: Rig) -> float:
+    """The x of the table's end farther from the cameras (world), whichever way the
+    rig faces."""
+    mid_cam = 0.5 * (rig.camera_center_world("left") + rig.camera_center_world("right"))
+    return TABLE_LENGTH_M if mid_cam[0] < TABLE_LENGTH_M / 2 else 0.0
+
+
 def far_corners_behind_net(rig: Rig, view: View) -> dict[str, float]:
     """The far corners whose line of sight crosses the net (mesh or tape) or passes
     just over its tape, with the height (m) at which it crosses the net's plane."""
     cam = rig.camera_center_world(view)
     out = {}
-    mid_cam = 0.5 * (rig.camera_center_world("left") + rig.camera_center_world("right"))
-    far_x = TABLE_LENGTH_M if mid_cam[0] < TABLE_LENGTH_M / 2 else 0.0
+    far_x = far_end_x(rig)
     for name, y in ((f"({far_x:g}, 0)", 0.0), (f"({far_x:g}, {TABLE_WIDTH_M})", TABLE_WIDTH_M)):
         target = np.array([far_x, y, 0.0])
         d = target - cam
@@ -267,10 +277,8 @@ def _calibration_items(rig: Rig) -> list[CheckItem]:
         out.append(CheckItem("calibration", "calibration", text,
                              {"rms_stereo_px": rms, "epipolar_rms_px": epi,
                               "coverage_missing": missing}, ok=ok, advice=advice))
-    table = [w for w in rig_warnings(rig) if "--force" not in w]
     if rig.table_corners_px is not None:
-        from ..rig import fit_corners
-
+        table = table_warnings(rig)
         try:
             fit = fit_corners(rig, rig.table_corners_px["left"], rig.table_corners_px["right"])
             text = (f"the corners triangulate to a table at {100 * fit.scale:.2f} % of its "
@@ -286,12 +294,9 @@ def _calibration_items(rig: Rig) -> list[CheckItem]:
 def _geometry_items(rig: Rig) -> list[CheckItem]:
     out = []
     y_mid = TABLE_WIDTH_M / 2
-    ends = {"near": np.array([0.0, y_mid, BALL_HEIGHT_M]),
-            "far": np.array([TABLE_LENGTH_M, y_mid, BALL_HEIGHT_M])}
-    # "near" is the end nearer the cameras, whichever way the rig faces.
-    mid_cam = 0.5 * (rig.camera_center_world("left") + rig.camera_center_world("right"))
-    if np.linalg.norm(ends["near"] - mid_cam) > np.linalg.norm(ends["far"] - mid_cam):
-        ends = {"near": ends["far"], "far": ends["near"]}
+    far_x = far_end_x(rig)
+    ends = {"near": np.array([TABLE_LENGTH_M - far_x, y_mid, BALL_HEIGHT_M]),
+            "far": np.array([far_x, y_mid, BALL_HEIGHT_M])}
     sizes = {v: {e: ball_diameter_px(rig, v, p) for e, p in ends.items()} for v in VIEWS}
     smallest_view = min(VIEWS, key=lambda v: sizes[v]["far"])
     small = sizes[smallest_view]["far"]
@@ -323,8 +328,7 @@ def _geometry_items(rig: Rig) -> list[CheckItem]:
                          {e: round(v, 2) for e, v in depth.items()}, ok=ok, advice=advice))
 
     hidden = {v: far_corners_behind_net(rig, v) for v in VIEWS}
-    tape = {v: [k for k, z in hidden[v].items() if z >= NET_HEIGHT_M - NET_TAPE_M - TAPE_MARGIN_M]
-            for v in VIEWS}
+    tape = {v: [k for k, z in hidden[v].items() if z >= TAPE_ZONE_LOW_M] for v in VIEWS}
     ok = not any(tape.values())
     advice = None
     if not ok:
@@ -341,8 +345,7 @@ def _geometry_items(rig: Rig) -> list[CheckItem]:
     def where(z: float) -> str:
         if z > NET_HEIGHT_M:
             return "just over the net's tape"
-        return "behind the net's tape" if z >= NET_HEIGHT_M - NET_TAPE_M - TAPE_MARGIN_M \
-            else "behind the net's mesh"
+        return "behind the net's tape" if z >= TAPE_ZONE_LOW_M else "behind the net's mesh"
 
     text = "; ".join(f"{v}: " + (", ".join(f"{k} {where(z)}" for k, z in hidden[v].items())
                                  or "far end clear of the net") for v in VIEWS)

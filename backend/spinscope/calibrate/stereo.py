@@ -366,9 +366,10 @@ def calibrate_sightings(
                                      f"epipolar {e.epipolar_px:.2f} px (the others' median "
                                      f"{np.median(worst):.2f} px); a blurred or moved board?"))
             pairs = [p for p in pairs if p.name != e.name]
-    epi_all = np.concatenate([
-        epipolar_errors_px(K1, d1, K2, d2, R, T, *p.points(obj_all)[1:]) for p in pairs])
-    epi_rms = float(np.sqrt(np.mean(epi_all ** 2)))
+    # (the loop ends on a fit that dropped nothing: pair_errors are the pairs kept)
+    n = np.array([e.corners for e in pair_errors], float)
+    epi_rms = float(np.sqrt(np.sum(n * np.array([e.epipolar_px for e in pair_errors]) ** 2)
+                            / np.sum(n)))
 
     cov = {view: coverage([(p.left if view == "left" else p.right).px for p in pairs], size)
            for view in ("left", "right")}
@@ -387,14 +388,12 @@ def calibrate_sightings(
         "epipolar_rms_px": epi_rms, "pairs_used": len(used),
         "world_frame": "left camera (corners not set)",
         # "board" keeps its first meaning: the inner corners (cols, rows)
-        "board_description": board.describe(),
+        "board_description": board.describe(), "square_m": board.square_m,
     }
     if isinstance(board, Chessboard):
         calib["board"] = [board.cols, board.rows]
-        calib["square_m"] = board.square_m
     else:
         calib["board"] = [board.cols - 1, board.rows - 1]
-        calib["square_m"] = board.square_m
         calib["charuco"] = {"squares": [board.cols, board.rows], "square_m": board.square_m,
                             "marker_m": board.marker_m, "dictionary": board.dictionary}
     rig = Rig(image_size=(int(size[0]), int(size[1])),

@@ -42,6 +42,7 @@ from ..rig import (
     Rig,
     RigError,
     View,
+    cameras_below,
     fit_corners,
     normalized_to_px,
     project,
@@ -230,9 +231,8 @@ def table_region(mask: NDArray[np.uint8], bridge_px: int = 25) -> NDArray[np.uin
     flood = (1 - closed).astype(np.uint8)
     pad = np.ones((H + 2, W + 2), np.uint8)
     pad[1:-1, 1:-1] = flood
-    ff = pad.copy()
-    cv2.floodFill(ff, None, (0, 0), 2)
-    outside = ff[1:-1, 1:-1] == 2
+    cv2.floodFill(pad, None, (0, 0), 2)
+    outside = pad[1:-1, 1:-1] == 2
     return (~outside).astype(np.uint8)
 
 
@@ -243,18 +243,19 @@ def find_table_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0,
 
     ``line_width_px`` maps edge points (N,2) and their side's outward image normal
     to the white line's width there in pixels (from a first fit of the table);
-    without it every line is taken to
-    be wide enough to show both its edges.
+    without it every line is taken to be wide enough to show both its edges.
     """
-    return _refine_outline(image, camera, _rough_outline(image, camera, seed), line_width_px)
+    return _refine_outline(camera, _rough_outline(image, camera, seed), line_width_px)
 
 
 @dataclass(frozen=True)
 class _Rough:
     """The first look at one view: the outline's contour (raw and undistorted
     points), the RANSAC lines (indices into them) and the four chosen, in order
-    round the table, with their intersections (undistorted)."""
+    round the table, with their intersections (undistorted); ``low`` the image's
+    darkest channel, lightly blurred, that the edges are measured on."""
 
+    low: NDArray[np.float32]
     cont: FloatArray
     xy: FloatArray
     sides: list[NDArray[np.int64]]
@@ -356,18 +357,18 @@ def _rough_outline(image: NDArray[np.uint8], camera: Camera, seed: int = 0) -> _
                 "or click the corners yourself")
         raise CornerProposalError("the table's edges found do not close into a quadrilateral")
     _, side_idx, _q = best
-    return _Rough(cont, xy, sides, side_idx, _q)
+    low = np.asarray(cv2.GaussianBlur(image.min(axis=2).astype(np.float32), (0, 0), 0.7),
+                     np.float32)
+    return _Rough(low, cont, xy, sides, side_idx, _q)
 
 
-def _refine_outline(image: NDArray[np.uint8], camera: Camera, rough: _Rough,
+def _refine_outline(camera: Camera, rough: _Rough,
                     line_width_px: Callable[[FloatArray, FloatArray], FloatArray] | None
                     ) -> Outline:
     """Sub-pixel refinement of each side on the image, then the final lines."""
-    cont, xy, sides, side_idx, _q = rough.cont, rough.xy, rough.sides, rough.side_idx, \
-        rough.quad
+    low, cont, xy, sides, side_idx, _q = rough.low, rough.cont, rough.xy, rough.sides, \
+        rough.side_idx, rough.quad
     f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
-    low = (image.min(axis=2)).astype(np.float32)
-    low = cv2.GaussianBlur(low, (0, 0), 0.7)
     refined, rms = [], []
     q_px = normalized_to_px(camera, _q)
     centre_px = q_px.mean(axis=0)
@@ -464,8 +465,7 @@ def name_corners(rig: Rig, left: FloatArray, right: FloatArray
             except RigError:
                 continue
             w = fit.world_from_left
-            cams = w.apply(np.stack([np.zeros(3), -rig.R.T @ rig.T]))
-            if np.any(cams[:, 2] <= 0) or not np.all(fit.corners_rig[:, 2] > 0):
+            if cameras_below(rig, w) or not np.all(fit.corners_rig[:, 2] > 0):
                 continue  # mirrored (cameras under the table) or behind them
             near = float(w.apply(cam_mid[None])[0, 0]) < TABLE_LENGTH_M / 2
             fits.append((fit.rms_mm, near, tuple(pl), tuple(pr), fit.scale))
@@ -478,14 +478,13 @@ def name_corners(rig: Rig, left: FloatArray, right: FloatArray
     twins = [f for f in fits if abs(f[0] - best[0]) < 1e-6 and f[1]]
     if twins:
         best = twins[0]
-    same = {(best[2], best[3])}
     # the runner-up: the best fit that pairs the views' corners differently
+
     def pairing(f: tuple[Any, ...]) -> tuple[int, ...]:
         inv_l = np.argsort(f[2])
         return tuple(np.asarray(f[3])[inv_l].tolist())
 
-    runner = min((f[0] for f in fits if pairing(f) != pairing(best)
-                  and (f[2], f[3]) not in same), default=math.inf)
+    runner = min((f[0] for f in fits if pairing(f) != pairing(best)), default=math.inf)
     return left[list(best[2])], right[list(best[3])], best[0], runner, best[4]
 
 
@@ -525,7 +524,7 @@ def propose_corners(rig: Rig, left_image: NDArray[np.uint8], right_image: NDArra
     for view, img in ((VIEWS[0], left_image), (VIEWS[1], right_image)):
         try:
             roughs[view] = _rough_outline(img, rig.camera(view))
-            outlines[view] = _refine_outline(img, rig.camera(view), roughs[view], None)
+            outlines[view] = _refine_outline(rig.camera(view), roughs[view], None)
         except CornerProposalError as exc:
             raise CornerProposalError(f"{view} frame: {exc}") from exc
     cl, cr, rms, runner, scale = name_corners(rig, outlines["left"].corners_px,
@@ -533,8 +532,8 @@ def propose_corners(rig: Rig, left_image: NDArray[np.uint8], right_image: NDArra
     # Second pass: with the table placed, the far lines' widths in pixels are known.
     try:
         placed = with_world_from_left(rig, fit_corners(rig, cl, cr).world_from_left)
-        for v2, img in ((VIEWS[0], left_image), (VIEWS[1], right_image)):
-            outlines[v2] = _refine_outline(img, rig.camera(v2), roughs[v2],
+        for v2 in VIEWS:
+            outlines[v2] = _refine_outline(rig.camera(v2), roughs[v2],
                                            _width_predictor(placed, v2))
         cl, cr, rms, runner, scale = name_corners(rig, outlines["left"].corners_px,
                                                   outlines["right"].corners_px)

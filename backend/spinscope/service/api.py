@@ -49,7 +49,7 @@ from spinscope.rig import RigError, rig_from_dict, rig_warnings
 
 from . import auth, storage, store
 from .cameras import CaptureRequest
-from .db import connect, migrate, now, transaction
+from .db import connect, migrate, now, passing_trouble, transaction
 from .jobs import SQLiteJobQueue
 from .settings import Settings
 
@@ -266,9 +266,10 @@ def _logged_500(exc: BaseException) -> JSONResponse:
                         status_code=500)
 
 
-def _field_error(field: str, msg: str) -> HTTPException:
+def _field_error(field: str, msg: str, where: str = "body") -> HTTPException:
+    """A 422 naming the bad field, as FastAPI's own (``where``: body or query)."""
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                         detail=[{"loc": ["body", field], "msg": msg, "type": "value_error"}])
+                         detail=[{"loc": [where, field], "msg": msg, "type": "value_error"}])
 
 
 FRONTEND = Path(__file__).resolve().parents[3] / "frontend"
@@ -337,12 +338,12 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
 
     @app.exception_handler(sqlite3.OperationalError)
     async def db_trouble(_request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
-        msg = str(exc)
-        if "locked" in msg or "busy" in msg:
+        trouble = passing_trouble(exc)
+        if trouble == "busy":
             return JSONResponse({"detail": "the database is busy; try again shortly"},
                                 status_code=503, headers={"Retry-After": "2"})
-        if "disk" in msg or "full" in msg:
-            return JSONResponse({"detail": f"the database cannot write: {msg}; free disk "
+        if trouble == "disk":
+            return JSONResponse({"detail": f"the database cannot write: {exc}; free disk "
                                            f"space on the data volume"}, status_code=507)
         return _logged_500(exc)
 
@@ -948,8 +949,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         try:
             return check_rig(rig, fps, exposure_ms / 1000.0).to_dict()
         except ValueError as exc:
-            raise HTTPException(422, [{"loc": ["query", "exposure_ms"], "msg": str(exc),
-                                       "type": "value_error"}]) from exc
+            raise _field_error("exposure_ms", str(exc), "query") from exc
 
     @app.post("/api/rigs/{rig_id}/corners/propose", tags=["rigs"])
     async def rig_corners_propose(rig_id: int, body: ProposeIn, conn: Db,
@@ -1008,8 +1008,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
         try:
             spec = parse_board(board, square_mm)
         except (CalibrationError, ValueError) as exc:
-            raise HTTPException(422, [{"loc": ["query", "board"], "msg": str(exc),
-                                       "type": "value_error"}]) from exc
+            raise _field_error("board", str(exc), "query") from exc
         body = await request.body()
         if len(body) > settings.max_upload_mb * 1024 * 1024:
             raise HTTPException(413, f"upload larger than {settings.max_upload_mb} MB")

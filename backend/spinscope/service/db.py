@@ -151,6 +151,20 @@ def connect(path: Path, busy_s: float = 30.0) -> sqlite3.Connection:
     return conn
 
 
+def passing_trouble(exc: BaseException) -> str | None:
+    """Which passing database trouble ``exc`` is: ``"busy"`` (another process holds
+    the write lock), ``"disk"`` (the disk is full or failing), or None for a real
+    fault. Workers wait the passing ones out; the API answers them 503 / 507."""
+    if not isinstance(exc, sqlite3.OperationalError):
+        return None
+    msg = str(exc).lower()
+    if "locked" in msg or "busy" in msg:
+        return "busy"
+    if "disk is full" in msg or "disk i/o" in msg:
+        return "disk"
+    return None
+
+
 @contextmanager
 def transaction(conn: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
     conn.execute("BEGIN IMMEDIATE")

@@ -36,7 +36,7 @@ from spinscope.rig import RigError, rig_to_dict
 
 from . import storage, store
 from .cameras import CameraError, CaptureRequest, make_camera_rig
-from .db import connect, migrate, now, transaction
+from .db import connect, migrate, now, passing_trouble, transaction
 from .jobs import Job, LeaseLost, SQLiteJobQueue
 from .settings import Settings
 
@@ -141,11 +141,9 @@ def _rig_name(conn: Any, serve: dict[str, Any]) -> str:
 
 
 def transient(exc: BaseException) -> bool:
-    """A database error that passes: another process holds the lock, or the disk is
-    full for now. A worker waits these out instead of exiting."""
-    msg = str(exc).lower()
-    return isinstance(exc, sqlite3.OperationalError) and any(
-        k in msg for k in ("locked", "busy", "disk is full", "disk i/o"))
+    """A database error that passes (:func:`db.passing_trouble`): a worker waits it
+    out instead of exiting."""
+    return passing_trouble(exc) is not None
 
 
 def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:
