@@ -38,16 +38,20 @@ class BoardPose:
     t: FloatArray
 
 
+def _board_in_camera(rig: Rig, view: View, pose: BoardPose) -> tuple[FloatArray, FloatArray]:
+    """The board's pose in ``view``'s camera frame: ``X_cam = R @ p_board + t``."""
+    if view == "left":
+        return pose.R, pose.t
+    return rig.R @ pose.R, rig.R @ pose.t + rig.T
+
+
 def render_board(rig: Rig, view: View, pose: BoardPose, board: tuple[int, int],
                  square_m: float) -> NDArray[np.uint8]:
     """Grey-on-BGR image of a chessboard with ``board`` inner corners seen by ``view``."""
     W, H = rig.image_size
     cam = rig.camera(view)
     xy = _ray_map(cam.K.tobytes(), cam.dist.tobytes(), W, H)
-    if view == "left":
-        Rb, tb = pose.R, pose.t
-    else:
-        Rb, tb = rig.R @ pose.R, rig.R @ pose.t + rig.T
+    Rb, tb = _board_in_camera(rig, view, pose)
     n = Rb[:, 2]
     d = np.concatenate([xy, np.ones((H, W, 1))], axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -145,10 +149,7 @@ def render_texture(rig: Rig, view: View, pose: BoardPose, texture: NDArray[np.ui
     # Sub-pixel sample positions, undistorted through the true lens.
     offs = (np.arange(s) + 0.5) / s - 0.5
     xy_full = _ray_map(cam.K.tobytes(), cam.dist.tobytes(), W, H)
-    if view == "left":
-        Rb, tb = pose.R, pose.t
-    else:
-        Rb, tb = rig.R @ pose.R, rig.R @ pose.t + rig.T
+    Rb, tb = _board_in_camera(rig, view, pose)
     n = Rb[:, 2]
     acc = np.zeros((H, W), np.float64)
     gy, gx = np.gradient(xy_full[..., 0]), np.gradient(xy_full[..., 1])
