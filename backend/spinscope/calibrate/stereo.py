@@ -344,6 +344,7 @@ def calibrate_sightings(
 
     renumbered: list[tuple[str, str]] = []
     pair_errors: list[PairError] = []
+    out_of_step = 0  # pairs whose views disagree with the others under any numbering
     dropped_any = True
     while dropped_any:
         objs_l = [p.points(obj_all) for p in pairs]
@@ -352,7 +353,8 @@ def calibrate_sightings(
         pairs, renum, rej = agree_on_order(pairs, board, obj_all, K1, d1, K2, d2)
         renumbered = sorted({*renumbered, *renum})
         rejected += rej
-        _enough(pairs, board, rejected)
+        out_of_step += len(rej)
+        _enough(pairs, board, out_of_step, len(rejected))
         rms_s, R, T, pair_errors = _stereo(pairs, obj_all, size, K1, d1, K2, d2)
         # Drop the one pair farthest off the rest, then refit everything.
         worst = np.array([e.worst_px for e in pair_errors])
@@ -415,13 +417,14 @@ def calibrate_sightings(
     return rep
 
 
-def _enough(pairs: list[_Pair], board: Board, rejected: Sequence[tuple[str, str]] = ()
+def _enough(pairs: list[_Pair], board: Board, out_of_step: int = 0, rejected: int = 0
             ) -> None:
+    """Refuse with a hint when fewer than :data:`MIN_PAIRS` are left; ``out_of_step``
+    of the ``rejected`` pairs disagreed with the others on the rig."""
     if len(pairs) >= MIN_PAIRS:
         return
-    disagree = sum("disagree" in why for _, why in rejected)
-    if disagree and disagree >= len(rejected) / 2:
-        hint = (f"{disagree} pairs disagree with each other on where the right camera is: "
+    if out_of_step and out_of_step >= rejected / 2:
+        hint = (f"{out_of_step} pairs disagree with each other on where the right camera is: "
                 "the left and right images are not pairs taken at the same moment (check "
                 "that they sort into the same order by file name), or the cameras moved "
                 "between pairs")
