@@ -231,3 +231,16 @@ def test_a_doubtful_reading_whose_axis_strays_from_the_arc_is_still_filled_in(
     # Two confident readings are still never compared over an arc that strays.
     pre, post, b = across_bounce(_reading(w_pre), _reading(along), flights, t_c, model, R)
     assert b is None and not pre.flags and not post.flags
+
+
+@pytest.mark.parametrize("scale, kept", [(1.01, True), (1.3, False)])
+def test_a_reading_doubtful_only_for_its_rate_is_kept_where_the_bounce_agrees(
+        topspin, scale, kept):
+    # A slow spin's own reading (flagged for its ±) is the better number where
+    # the bounce agrees with it; where the bounce contradicts it, it is replaced.
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    own = _reading(scale * w_post, ["rate_uncertain"])
+    own.rate_uncertainty_rad_s = 2 * math.pi * 0.5
+    _pre, post, _b = across_bounce(_reading(w_pre), own, flights, t_c, FlightModel(), R)
+    assert (post is own) is kept
+    assert post.flags == (["rate_uncertain"] if kept else ["from_bounce"])

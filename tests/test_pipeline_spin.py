@@ -526,3 +526,52 @@ def test_smeared_images_that_explain_both_alike_decide_nothing():
     _, res = _topspin(60.0, 0.00003, exposure_s=1e-3,
                       smear_judge=lambda rots: [0.3] * len(rots))
     assert "alias_ambiguous" in res.flags and res.alias_decided_by == "lift"
+
+
+def test_rate_uncertainty_counts_independent_phases_not_frames():
+    from spinscope.pipeline.spin.checks import rate_uncertainty_rad_s
+    t = np.arange(82) / FPS  # 0.36 s, as a near-still serve's arc before the bounce
+    slow = rate_uncertainty_rad_s(t, 2 * math.pi * 2.5, 12.5, 257)
+    fast = rate_uncertainty_rad_s(t, 2 * math.pi * 60.0, 12.5, 257)
+    # Under one turn: ~11 independent phases, not 257 sightings.
+    assert 0.03 < slow / (2 * math.pi * 2.5) < 0.05
+    assert fast / (2 * math.pi * 60.0) < 0.002
+    assert rate_uncertainty_rad_s(t[:1], 1.0, 5.0, 1) == math.inf
+
+
+def _biased_slow_sightings(rps, bias_deg, n_frames=82, seed=3):
+    """Sightings of a spin whose detected phase is off by an error that holds
+    while the marker sits at one place on the ball's image and changes as it
+    turns (a new random offset every 30° of turn, blended between)."""
+    rng = np.random.default_rng(seed)
+    axis = np.array([0.0, -1.0, 0.0])
+    e1 = np.array([1.0, 0.0, 0.0])
+    lat = math.radians(25.0)
+    u0 = math.sin(lat) * axis + math.cos(lat) * e1
+    t = np.arange(n_frames) / FPS
+    turn = 360.0 * rps * t
+    knots = np.arange(0.0, turn[-1] + 60.0, 30.0)
+    bias = np.interp(turn, knots, rng.normal(scale=bias_deg, size=len(knots)))
+    phase = 2 * math.pi * rps * t + np.radians(bias)
+    phase = phase + rng.normal(scale=math.radians(3.0), size=n_frames)
+    u = np.array([rotate_about(u0, axis, np.array([p]))[0] for p in phase])
+    return t, u, axis
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+@pytest.mark.parametrize("rps, flagged", [(2.5, True), (30.0, False)])
+def test_a_slow_spin_seen_for_under_a_turn_is_not_confident(rps, flagged, seed):
+    t_s, u_s, axis = _biased_slow_sightings(rps, bias_deg=6.0, seed=seed)
+    omega = 2 * math.pi * rps * axis
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce")
+    assert res.omega_rad_s is not None, res.warnings
+    got = np.linalg.norm(res.omega_rad_s)
+    assert res.rate_uncertainty_rad_s is not None
+    assert ("rate_uncertain" in res.flags) is flagged, res.warnings
+    assert not (set(res.flags) - {"rate_uncertain", "alias_ambiguous"}), res.warnings
+    # The ± holds the truth: the bias moves a slow reading by a few %.
+    assert abs(got - 2 * math.pi * rps) < 3 * res.rate_uncertainty_rad_s
+    if flagged:
+        assert any("± " in w and "turn" in w for w in res.warnings)

@@ -61,6 +61,7 @@ const FLAG_WORDS = {
   high_marker_residual: "The markers scatter widely around the fitted rotation.",
   low_marker_support: "Few markers agree with the fitted rotation.",
   markers_near_axis: "The markers sit close to the spin axis: they only turn on the spot, so the images cannot show the rate.",
+  rate_uncertain: "A slow spin seen for under a turn or two: the rate is shown with its ± and may be a few % off. A longer view of the flight or more spin would pin it.",
   marker_smear: "The markers smear during the exposure at this spin: record with a shorter exposure.",
   smear_ambiguous: "Another spin explains the smeared markers almost as well: record with a shorter exposure.",
   bounce_inconsistent: "The spin before and after the bounce do not fit the bounce between them: one of them is wrong.",

@@ -200,6 +200,9 @@ def build_result(a: Analysis) -> dict[str, Any]:
         if sp.method == "bounce" and a.bounce_spin is not None and \
                 a.bounce_spin.tolerance_rad_s is not None:
             entry["uncertainty_rps"] = _r(a.bounce_spin.tolerance_rad_s / (2 * math.pi), 3)
+        elif sp.rate_uncertainty_rad_s is not None and math.isfinite(sp.rate_uncertainty_rad_s):
+            # The rate's standard uncertainty from the marker fit (spin.checks).
+            entry["uncertainty_rps"] = _r(sp.rate_uncertainty_rad_s / (2 * math.pi), 3)
         entry["alias_decided_by"] = sp.alias_decided_by
         entry["runner_up"] = None if sp.runner_up is None else {
             "spin_rps": _r(sp.runner_up.spin_rps, 3),

@@ -4,6 +4,7 @@ flight, and the choice between the markers' and the smeared images' reading."""
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -33,6 +34,71 @@ def marker_residual_limit_deg(spin_rps: float, exposure_s: float | None) -> floa
     :data:`MARKER_RESIDUAL_DEG`, plus a share of the sweep during the exposure."""
     sweep = 360.0 * spin_rps * (exposure_s or 0.0)
     return MARKER_RESIDUAL_DEG + MARKER_RESIDUAL_PER_SWEEP * sweep
+
+
+# A marker's detection error does not change from frame to frame while the
+# marker sits at the same place on the ball's image: it changes as the marker
+# turns by about its own width (a 10 mm marker on a 40 mm ball: ~30°). So a
+# segment has about one independent phase error per this much turn, however
+# many frames saw it.
+PHASE_DECORRELATION_DEG = 30.0
+
+# What no scatter shows: a detection bias that drifts with the marker's place
+# on the image (foreshortening, the light) tilts a fitted phase line by up to
+# this much over the segment (deg, one standard uncertainty).
+PHASE_BIAS_DEG = 5.0
+
+# A reading whose rate's standard uncertainty exceeds this share of the rate
+# cannot promise the 3 % a confident reading must hold (2 σ), and is flagged.
+MAX_RATE_UNCERTAINTY_REL = 0.015
+
+
+def rate_uncertainty_rad_s(t: FloatArray, rate_rad_s: float, phase_residual_deg: float,
+                           sightings: int) -> float:
+    """Standard uncertainty (rad/s) of a rate fitted to marker phases.
+
+    ``t`` (M,) the sightings' times, ``phase_residual_deg`` their RMS scatter of
+    phase about the axis. A least-squares slope over a span T from n
+    independent phases of scatter σ is uncertain by σ·√(12/n)/T; the phases of
+    one marker are independent only once it has turned by
+    :data:`PHASE_DECORRELATION_DEG`, so n is the turn over that (at least 2),
+    and never more than the sightings or the distinct frames. A bias that
+    drifts across the segment, which the scatter cannot show, adds
+    :data:`PHASE_BIAS_DEG` over T in quadrature.
+    """
+    t = np.asarray(t, float)
+    if len(t) < 2 or rate_rad_s <= 0.0:
+        return math.inf
+    span = float(t.max() - t.min())
+    if span <= 0.0:
+        return math.inf
+    sweep_deg = math.degrees(rate_rad_s * span)
+    n = min(max(sweep_deg / PHASE_DECORRELATION_DEG, 2.0), float(sightings),
+            float(len(np.unique(np.round(t, 9)))))
+    scatter = math.radians(phase_residual_deg) * math.sqrt(12.0 / max(n, 2.0)) / span
+    return math.hypot(scatter, math.radians(PHASE_BIAS_DEG) / span)
+
+
+def flag_rate_uncertain(res: SpinResult, t: FloatArray, phase: str) -> None:
+    """Set ``res.rate_uncertainty_rad_s`` from its marker fit, flagging
+    ``rate_uncertain`` where it is over :data:`MAX_RATE_UNCERTAINTY_REL` of the
+    rate (a slow spin seen for under a turn or two: too few independent
+    phases to pin its rate to 3 %)."""
+    if res.omega_rad_s is None or res.phase_residual_deg is None:
+        return
+    rate = float(np.linalg.norm(res.omega_rad_s))
+    sigma = rate_uncertainty_rad_s(t, rate, res.phase_residual_deg, res.markers_used)
+    res.rate_uncertainty_rad_s = sigma
+    if rate > 0.0 and sigma > MAX_RATE_UNCERTAINTY_REL * rate:
+        span = float(np.ptp(t))
+        turns = rate * span / TWO_PI
+        res.flags.append("rate_uncertain")
+        res.warnings.append(
+            f"{phase}: {rate / TWO_PI:.2f} ± {sigma / TWO_PI:.2f} rps — the markers were "
+            f"followed for {turns:.1f} turn{'s' if turns >= 1.05 else ''} ({span:.2f} s) "
+            f"with {res.phase_residual_deg:.0f}° of phase scatter, too little to hold the "
+            f"rate to 3 %; a longer view of the flight (cameras that see more of it) or a "
+            f"faster spin would")
 
 
 # A marker that turns more than this during one exposure is a smeared arc, not

@@ -8,7 +8,12 @@ import numpy as np
 
 from ..flight import FlightModel
 from .axis import axis_candidates
-from .checks import MAX_PHASE_RESIDUAL_DEG, NEAR_AXIS_DEG, marker_residual_limit_deg
+from .checks import (
+    MAX_PHASE_RESIDUAL_DEG,
+    NEAR_AXIS_DEG,
+    flag_rate_uncertain,
+    marker_residual_limit_deg,
+)
 from .direction import SmearJudge, _alias_pool, _choose_alias
 from .rate import _hypotheses_by_phase, _hypotheses_by_side, _Hypothesis
 from .reading import SpinResult
@@ -159,6 +164,8 @@ def measure_spin(
             f"{phase}: the markers sit {math.degrees(colat):.0f}° from the spin axis, so "
             f"their phase scatters by {res.phase_residual_deg:.0f}° (over "
             f"{MAX_PHASE_RESIDUAL_DEG:.0f}°); the rate is uncertain")
+    else:
+        flag_rate_uncertain(res, t, phase)
     if res.markers_used < 2 * min_markers:
         res.flags.append("low_marker_support")
     return res

@@ -27,6 +27,7 @@ class SpinResult:
     marker_axis_deg: float | None = None  # the markers' angle from the spin axis
     rate_drift_rad_s2: float = 0.0  # d|ω|/dt fitted (a spin decaying in flight)
     rate_time_s: float | None = None  # when omega_rad_s holds, where it drifts
+    rate_uncertainty_rad_s: float | None = None  # the rate's standard uncertainty
 
     def omega_at(self, t: float) -> FloatArray | None:
         """The reading at time ``t``: ``omega_rad_s`` carried along its fitted
