@@ -44,9 +44,13 @@ def marker_residual_limit_deg(spin_rps: float, exposure_s: float | None) -> floa
 PHASE_DECORRELATION_DEG = 30.0
 
 # What no scatter shows: a detection bias that drifts with the marker's place
-# on the image (foreshortening, the light) tilts a fitted phase line by up to
-# this much over the segment (deg, one standard uncertainty).
-PHASE_BIAS_DEG = 5.0
+# on the image (foreshortening, the light) tilts a fitted phase line by about
+# this much over the segment (deg, one standard uncertainty). On the clean
+# tier's near-still serve (2.5 rps, 0.9 turn before the bounce) the phase
+# errors drifted by 3.3° and 0.3° over the arc on the draws whose markers
+# scattered 1.3° (draws 0 and 8), by 10.5° on the one that scattered 5.3°
+# (draw 16, which the scatter term covers).
+PHASE_BIAS_DEG = 4.0
 
 # A reading whose rate's standard uncertainty exceeds this share of the rate
 # cannot promise the 3 % a confident reading must hold (2 σ), and is flagged.
