@@ -206,7 +206,7 @@ def test_corner_proposal_on_twenty_halls():
 
 @pytest.fixture
 def api(tmp_path):
-    from spinscope.service.api import create_app
+    from spinscope.service.app import create_app
     from spinscope.service.server import prepare_data
     from spinscope.service.settings import load_settings
 

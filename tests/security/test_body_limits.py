@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from spinscope.service.api import create_app
+from spinscope.service.app import create_app
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 

@@ -17,7 +17,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from spinscope.capture import CaptureError, open_capture
-from spinscope.service.api import create_app
+from spinscope.service.app import create_app
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 

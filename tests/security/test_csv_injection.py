@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from spinscope.service.api import create_app, csv_cell
+from spinscope.service.app import create_app
+from spinscope.service.export import csv_cell
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 

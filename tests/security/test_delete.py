@@ -8,7 +8,7 @@ from pathlib import Path
 from fastapi.testclient import TestClient
 
 from spinscope.service import store
-from spinscope.service.api import create_app
+from spinscope.service.app import create_app
 from spinscope.service.db import connect, now
 from spinscope.service.jobs import SQLiteJobQueue
 from spinscope.service.server import prepare_data

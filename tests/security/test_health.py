@@ -8,7 +8,7 @@ from pathlib import Path
 from fastapi.testclient import TestClient
 
 from spinscope.service import storage
-from spinscope.service.api import create_app
+from spinscope.service.app import create_app
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 

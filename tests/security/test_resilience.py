@@ -89,8 +89,8 @@ def test_a_request_under_a_held_write_lock_is_a_503_with_retry_after(tmp_path, m
 
     from fastapi.testclient import TestClient
 
-    from spinscope.service import api as api_mod
-    from spinscope.service.api import create_app
+    from spinscope.service import deps as api_mod
+    from spinscope.service.app import create_app
     from spinscope.service.server import prepare_data
 
     monkeypatch.setattr(api_mod, "REQUEST_BUSY_S", 1.0)

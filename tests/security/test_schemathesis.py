@@ -1,6 +1,7 @@
-"""Schemathesis over the whole OpenAPI schema with a coach's token: no operation
-answers a server error (finding 5). Bounded: 20 generated cases per operation,
-derandomized (a fixed seed), about 25 s."""
+"""Schemathesis over the whole OpenAPI schema with a coach's token (finding 5):
+no operation answers a server error, and every answer is one the schema
+documents — its status code, its content type, its headers and its body.
+Bounded: 20 generated cases per operation, derandomized (a fixed seed)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,18 @@ from pathlib import Path
 import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
-from schemathesis.checks import not_a_server_error
+from schemathesis.checks import (
+    allow_header_conformance,
+    content_type_conformance,
+    negative_data_rejection,
+    not_a_server_error,
+    positive_data_acceptance,
+    response_headers_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
 
-from spinscope.service.api import create_app
+from spinscope.service.app import create_app
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 
@@ -42,6 +52,23 @@ schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
 @schema.parametrize()
 @settings(max_examples=20, deadline=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
-def test_no_operation_answers_a_server_error(case):
+def test_every_operation_answers_as_its_schema_says(case):
     case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"},
-                           checks=[not_a_server_error])
+                           checks=[not_a_server_error, status_code_conformance,
+                                   content_type_conformance, response_headers_conformance,
+                                   response_schema_conformance, allow_header_conformance,
+                                   negative_data_rejection, positive_data_acceptance])
+
+
+negative = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
+negative.config.generation.update(modes=[schemathesis.GenerationMode.NEGATIVE])
+
+
+@negative.parametrize()
+@settings(max_examples=10, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
+def test_requests_the_schema_forbids_are_refused_with_a_documented_4xx(case):
+    case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"},
+                           checks=[not_a_server_error, negative_data_rejection,
+                                   status_code_conformance, content_type_conformance,
+                                   response_schema_conformance])

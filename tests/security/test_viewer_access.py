@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from spinscope.service import viewer as viewer_mod
-from spinscope.service.api import create_app
+from spinscope.service.app import create_app
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 

@@ -121,7 +121,7 @@ def _start(a: argparse.Namespace) -> Settings | None:
 def cmd_serve(a: argparse.Namespace) -> int:
     import uvicorn
 
-    from .api import create_app
+    from .app import create_app
 
     settings = _start(a)
     if settings is None:

@@ -162,13 +162,8 @@ def store_result(conn: sqlite3.Connection, serve_id: int, result: dict[str, Any]
                      f"({', '.join('?' for _ in cols)})", (serve_id, *row.values()))
 
 
-def result_summary(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any] | None:
-    r = conn.execute("SELECT * FROM results WHERE serve_id = ?", (serve_id,)).fetchone()
-    if r is None:
-        return None
-    segs = conn.execute("SELECT * FROM segments WHERE serve_id = ? ORDER BY phase DESC",
-                        (serve_id,)).fetchall()
-    out = {
+def _summary(r: sqlite3.Row, segs: list[sqlite3.Row]) -> dict[str, Any]:
+    out: dict[str, Any] = {
         "bounce": json.loads(r["bounce_json"]) if r["bounce_json"] else None,
         "detection": json.loads(r["detection_json"]),
         "warnings": json.loads(r["warnings_json"]),
@@ -186,6 +181,27 @@ def result_summary(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any] | 
         d["confident"] = bool(d["confident"])
         out["segments"][d.pop("phase")] = d
     return out
+
+
+def result_summary(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any] | None:
+    """A serve's stored result: segments by phase (with the derived values),
+    bounce, detection, warnings; None before it has one."""
+    return result_summaries(conn, [serve_id]).get(serve_id)
+
+
+def result_summaries(conn: sqlite3.Connection, serve_ids: list[int]
+                     ) -> dict[int, dict[str, Any]]:
+    """:func:`result_summary` of many serves in two queries (a page of the history)."""
+    if not serve_ids:
+        return {}
+    marks = ", ".join("?" for _ in serve_ids)
+    results = conn.execute(f"SELECT * FROM results WHERE serve_id IN ({marks})",
+                           serve_ids).fetchall()
+    segs: dict[int, list[sqlite3.Row]] = {}
+    for g in conn.execute(f"SELECT * FROM segments WHERE serve_id IN ({marks}) "
+                          f"ORDER BY serve_id, phase DESC", serve_ids):
+        segs.setdefault(int(g["serve_id"]), []).append(g)
+    return {int(r["serve_id"]): _summary(r, segs.get(int(r["serve_id"]), [])) for r in results}
 
 
 # -- serves --------------------------------------------------------------------
@@ -242,3 +258,108 @@ def delete_serve(conn: sqlite3.Connection, serve_id: int) -> None:
     """The serve's row with its jobs and segments (by the schema's cascades)."""
     with transaction(conn):
         conn.execute("DELETE FROM serves WHERE id = ?", (serve_id,))
+
+
+def new_serve(conn: sqlite3.Connection, session_id: int, player_id: int | None, source: str,
+              levels: tuple[float | None, float | None, float | None], label: str,
+              sessions_dir: Path) -> tuple[int, Path]:
+    """A queued serve row and its recording folder's path (inside the caller's
+    transaction); the session and player must exist."""
+    sess = get(conn, "practice_sessions", session_id, "session")
+    if player_id is not None:
+        get(conn, "players", player_id, "player")
+    t = now()
+    cur = conn.execute(
+        "INSERT INTO serves (session_id, player_id, top, bottom, angle_deg, label, source, "
+        "rig_id, status, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', "
+        "?, ?)", (session_id, player_id, *levels, label, source, sess["rig_id"], t, t))
+    serve_id = int(cur.lastrowid or 0)
+    cap = sessions_dir / f"session-{session_id:05d}" / f"serve-{serve_id:06d}"
+    conn.execute("UPDATE serves SET capture_dir = ? WHERE id = ?", (str(cap), serve_id))
+    return serve_id, cap
+
+
+def set_disk_bytes(conn: sqlite3.Connection, serve_id: int, n: int) -> None:
+    """A serve's recorded size (inside the caller's transaction)."""
+    conn.execute("UPDATE serves SET disk_bytes = ? WHERE id = ?", (n, serve_id))
+
+
+# -- listings --------------------------------------------------------------------
+
+
+def list_players(conn: sqlite3.Connection, only: int | None = None,
+                 everyone: bool = True) -> list[dict[str, Any]]:
+    """All players by name, or (``everyone`` False) the one with id ``only``."""
+    if everyone:
+        return [dict(r) for r in conn.execute("SELECT * FROM players ORDER BY name")]
+    return [dict(r) for r in conn.execute("SELECT * FROM players WHERE id = ?", (only,))]
+
+
+def player_names(conn: sqlite3.Connection) -> dict[int, str]:
+    return {r["id"]: r["name"] for r in conn.execute("SELECT id, name FROM players")}
+
+
+def list_machines(conn: sqlite3.Connection) -> list[dict[str, Any]]:
+    return [dict(r) for r in conn.execute("SELECT * FROM machines ORDER BY id")]
+
+
+def list_rigs(conn: sqlite3.Connection) -> list[dict[str, Any]]:
+    return [dict(r) for r in conn.execute(
+        "SELECT id, name, version, sha256, created_at FROM rigs ORDER BY name, version")]
+
+
+def list_sessions(conn: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Every practice session, newest first, with its serve count and recorded bytes."""
+    return [dict(r) for r in conn.execute(
+        "SELECT ps.*, COUNT(s.id) AS serves, COALESCE(SUM(s.disk_bytes), 0) AS disk_bytes "
+        "FROM practice_sessions ps LEFT JOIN serves s ON s.session_id = ps.id "
+        "GROUP BY ps.id ORDER BY ps.date DESC, ps.id DESC")]
+
+
+def session_serve_count(conn: sqlite3.Connection, session_id: int) -> int:
+    return int(conn.execute("SELECT COUNT(*) FROM serves WHERE session_id = ?",
+                            (session_id,)).fetchone()[0])
+
+
+def disk_use_by_session(conn: sqlite3.Connection) -> list[dict[str, Any]]:
+    return [dict(r) for r in conn.execute(
+        "SELECT session_id, COUNT(*) AS serves, COALESCE(SUM(disk_bytes), 0) AS disk_bytes "
+        "FROM serves GROUP BY session_id ORDER BY session_id")]
+
+
+def job_ids(conn: sqlite3.Connection, status: str | None, limit: int) -> list[int]:
+    """The newest jobs' ids, of one status or all."""
+    sql = "SELECT id FROM jobs" + (" WHERE status = ?" if status else "") + \
+        " ORDER BY id DESC LIMIT ?"
+    return [int(r[0]) for r in conn.execute(sql, (status, limit) if status else (limit,))]
+
+
+def confident_samples(conn: sqlite3.Connection, machine_id: int) -> list[sqlite3.Row]:
+    """(top, bottom, angle_deg, phase, spin_rps) of every confident segment of a
+    machine's serves: the points its calibration curve is fitted to."""
+    return conn.execute(
+        "SELECT s.top, s.bottom, s.angle_deg, g.phase, g.spin_rps FROM serves s "
+        "JOIN practice_sessions ps ON ps.id = s.session_id JOIN segments g "
+        "ON g.serve_id = s.id WHERE ps.machine_id = ? AND g.spin_rps IS NOT NULL "
+        "AND g.confident = 1 AND s.top IS NOT NULL", (machine_id,)).fetchall()
+
+
+# -- the service's own figures ------------------------------------------------------
+
+
+def health_figures(conn: sqlite3.Connection) -> tuple[dict[str, int], int, int]:
+    """Job counts per status, the recordings' bytes and the schema version: three
+    indexed queries, never a walk over the files."""
+    counts = {str(k): int(v) for k, v in conn.execute(
+        "SELECT status, COUNT(*) FROM jobs GROUP BY status").fetchall()}
+    recorded = int(conn.execute("SELECT COALESCE(SUM(disk_bytes), 0) FROM serves")
+                   .fetchone()[0])
+    version = int(conn.execute("PRAGMA user_version").fetchone()[0])
+    return counts, recorded, version
+
+
+def live_login_user(conn: sqlite3.Connection, token_hash: str) -> int | None:
+    """The user of a login token that has not expired nor been revoked."""
+    row = conn.execute("SELECT user_id FROM tokens WHERE token_hash = ? AND expires_at > ?",
+                       (token_hash, now())).fetchone()
+    return None if row is None else int(row["user_id"])

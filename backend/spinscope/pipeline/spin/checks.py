@@ -102,7 +102,7 @@ def flag_rate_uncertain(res: SpinResult, t: FloatArray, phase: str) -> None:
             f"followed for {turns:.1f} turn{'s' if turns >= 1.05 else ''} ({span:.2f} s) "
             f"with {res.phase_residual_deg:.0f}° of phase scatter, too little to hold the "
             f"rate to 3 %; a longer view of the flight (cameras that see more of it) or a "
-            f"faster spin would")
+            f"faster spin would pin it")
 
 
 # A marker that turns more than this during one exposure is a smeared arc, not

@@ -1,4 +1,4 @@
-"""The service API on a temporary data directory: auth, validation, uploads, curves, CSV."""
+"""The serves router: capture, import, upload, listing, CSV export, results."""
 
 from __future__ import annotations
 
@@ -11,89 +11,18 @@ import zipfile
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
+from api_helpers import PASSWORD, login, make_session, zip_dir
 from fastapi.testclient import TestClient
 
-from spinscope.curve import curve_report, reference_samples
-from spinscope.derived import breakdown
-from spinscope.machine import allowed
-from spinscope.service import auth
-from spinscope.service.api import create_app
-from spinscope.service.db import connect
+from spinscope.service.app import create_app
 from spinscope.service.server import prepare_data
-from spinscope.service.settings import SettingsError, load_settings
+from spinscope.service.settings import load_settings
 from spinscope.service.worker import worker_main
 
-PASSWORD = "coach-pass-1"
 
-
-@pytest.fixture
-def settings(tmp_path: Path):
-    s = load_settings({"data": tmp_path / "data", "admin_password": PASSWORD, "lease_s": 3},
-                      env={})
-    prepare_data(s)
-    return s
-
-
-@pytest.fixture
-def client(settings) -> TestClient:
-    return TestClient(create_app(settings))
-
-
-def login(client: TestClient, user: str = "admin", password: str = PASSWORD) -> dict[str, str]:
-    r = client.post("/api/auth/login", json={"username": user, "password": password})
-    assert r.status_code == 200, r.text
-    return {"Authorization": f"Bearer {r.json()['token']}"}
-
-
-@pytest.fixture
-def coach(client: TestClient) -> dict[str, str]:
-    return login(client)
-
-
-def make_session(client: TestClient, h: dict[str, str]) -> int:
-    r = client.post("/api/sessions", json={"machine_id": 1, "notes": "test"}, headers=h)
-    assert r.status_code == 201, r.text
-    return int(r.json()["id"])
-
-
-def zip_dir(folder: Path, prefix: str = "") -> bytes:
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
-        for p in sorted(folder.rglob("*")):
-            if p.is_file():
-                zf.write(p, prefix + str(p.relative_to(folder)))
-    return buf.getvalue()
-
-
-# -- auth ------------------------------------------------------------------------
-
-
-def test_unauthenticated_is_401_and_wrong_password_too(client: TestClient) -> None:
-    assert client.get("/api/serves").status_code == 401
-    assert client.get("/api/serves", headers={"Authorization": "Bearer nope"}).status_code == 401
-    r = client.post("/api/auth/login", json={"username": "admin", "password": "wrong-one"})
-    assert r.status_code == 401
-    assert client.get("/api/health").status_code == 200  # the health check needs no login
-
-
-def test_password_is_hashed_with_a_kdf(settings) -> None:
-    conn = connect(settings.db_path)
-    stored = conn.execute("SELECT password_hash FROM users").fetchone()[0]
-    assert stored.startswith("scrypt$") and PASSWORD not in stored
-    assert auth.verify_password(PASSWORD, stored) and not auth.verify_password("x", stored)
-
-
-def test_first_admin_password_is_printed_once(tmp_path: Path, capsys) -> None:
-    s = load_settings({"data": tmp_path / "d2"}, env={})
-    prepare_data(s)
-    out = capsys.readouterr().out
-    assert "created user 'admin' with password" in out
-    password = out.split("password ")[1].split()[0]
-    prepare_data(s)
-    assert "created user" not in capsys.readouterr().out
-    assert login(TestClient(create_app(s)), "admin", password)
+def _outside(settings) -> set[Path]:
+    return set(settings.data.parent.rglob("*")) - set(settings.data.rglob("*"))
 
 
 def test_player_reads_own_serves_only(client: TestClient, coach, settings) -> None:
@@ -141,9 +70,6 @@ def test_sim_seed_makes_simulated_serves_repeatable(tmp_path: Path) -> None:
     assert seeds == [500 + ids[0], 500 + ids[1], 7]
 
 
-# -- validation ------------------------------------------------------------------
-
-
 @pytest.mark.parametrize("body, field", [
     ({"top": 10.5, "bottom": 2}, "top"),
     ({"top": 8, "bottom": -1}, "bottom"),
@@ -165,30 +91,6 @@ def test_unknown_ids_are_404(client, coach) -> None:
     r = client.post("/api/serves/capture", json={"session_id": 999, "top": 8, "bottom": 2},
                     headers=coach)
     assert r.status_code == 404 and "session 999" in r.json()["detail"]
-
-
-def test_rigs_are_versioned_and_validated(client, coach, short_capture) -> None:
-    cap, _truth = short_capture
-    rig = json.loads((cap / "rig.json").read_text())
-    r1 = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()
-    again = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()
-    assert again["id"] == r1["id"] and r1["version"] == 1 and r1["warnings"] == []
-    rig["T"] = [1.03 * x for x in rig["T"]]  # a baseline 3 % long: the table comes out big
-    r2 = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach).json()
-    assert r2["version"] == 2
-    assert len(r2["warnings"]) == 1 and "3.0 % larger" in r2["warnings"][0]
-    assert client.get(f"/api/rigs/{r2['id']}", headers=coach).json()["warnings"] == \
-        r2["warnings"]
-    del rig["left"]["K"]
-    bad = client.post("/api/rigs", json={"name": "hall", "rig": rig}, headers=coach)
-    assert bad.status_code == 422 and "K" in json.dumps(bad.json())
-
-
-# -- uploads -----------------------------------------------------------------------
-
-
-def _outside(settings) -> set[Path]:
-    return set(settings.data.parent.rglob("*")) - set(settings.data.rglob("*"))
 
 
 def test_bad_uploads_are_4xx_and_write_nothing(client, coach, settings) -> None:
@@ -282,78 +184,6 @@ def test_corrupt_capture_fails_with_its_reason_and_keeps_the_recording(
     assert s["status"] == "failed" and "000050" in s["error"]
     assert s["job"]["attempts"] == 1  # a bad recording is not retried
     assert len(list((Path(s["capture_dir"]) / "left").glob("*.png"))) == 110
-
-
-# -- curves --------------------------------------------------------------------------
-
-
-def test_reference_curve_and_planner(client, coach) -> None:
-    r = client.get("/api/curves?machine_id=1&phase=pre", headers=coach).json()
-    cli = curve_report(reference_samples(), "pre")
-    assert r["quadratic"]["coefficients"] == cli["coefficients"] and r["n"] == 30
-    p = client.post("/api/curves/plan", json={"machine_id": 1, "spin_type": "backspin",
-                                             "rps": 40}, headers=coach).json()
-    assert len(p["plans"]) == 5
-    for plan in p["plans"]:
-        assert plan["bottom"] > plan["top"] and allowed(plan["top"], plan["bottom"])
-        assert abs(plan["rps"] - 40) < 2 * plan["rps_std"]
-    r = client.post("/api/curves/plan", json={"machine_id": 1, "spin_type": "curl",
-                                             "rps": 40}, headers=coach)
-    assert r.status_code == 422
-
-
-def test_curve_needs_enough_serves(client, coach) -> None:
-    m = client.post("/api/machines", json={"name": "hall machine"}, headers=coach).json()
-    r = client.get(f"/api/curves?machine_id={m['id']}", headers=coach).json()
-    assert "at least 3" in r["quadratic"]["error"] and r["n"] == 0
-    r = client.post("/api/curves/plan", json={"machine_id": m["id"], "spin_type": "topspin",
-                                             "rps": 50}, headers=coach)
-    assert r.status_code == 409
-
-
-# -- derived values and settings ----------------------------------------------------------
-
-
-def test_breakdown_of_known_spins() -> None:
-    d = [-1.0, 0.0, 0.0]  # served from the far end towards x = 0
-    top = breakdown([0.0, -50.0, 0.0], d, speed_mps=8.0)
-    assert top.spin_type == "topspin" and top.topspin_rps == pytest.approx(50)
-    assert top.clock == "9:00" and top.rpm == pytest.approx(3000)
-    assert top.spin_ratio == pytest.approx(2 * np.pi * 50 * 0.02 / 8.0)
-    back = breakdown([0.0, 30.0, 0.0], d)
-    assert back.spin_type == "backspin" and back.clock == "3:00"
-    side = breakdown([0.0, 0.0, 40.0], d)
-    assert side.spin_type == "sidespin" and side.sidespin_rps == pytest.approx(40)
-    assert side.clock == "12:00"
-    mixed = breakdown([0.0, -30.0, 30.0], d)
-    assert mixed.spin_type == "mixed" and mixed.clock == "10:30"
-    gyro = breakdown([-20.0, 0.0, 0.0], d)
-    assert gyro.gyro_rps == pytest.approx(20) and gyro.spin_type == "mixed"
-    assert breakdown([0.1, 0.0, 0.0], d).spin_type == "none"
-
-
-def test_settings_sources_and_errors(tmp_path: Path) -> None:
-    cfg = tmp_path / "spinscope.toml"
-    cfg.write_text('port = 9000\nworkers = 3\nkeep_frames = "all"\n')
-    s = load_settings({}, env={"SPINSCOPE_CONFIG": str(cfg), "SPINSCOPE_WORKERS": "2"})
-    assert (s.port, s.workers, s.keep_frames) == (9000, 2, "all")
-    s = load_settings({"workers": 5}, env={"SPINSCOPE_WORKERS": "2"})
-    assert s.workers == 5
-    with pytest.raises(SettingsError, match="keep_frames"):
-        load_settings({}, env={"SPINSCOPE_KEEP_FRAMES": "some"})
-    with pytest.raises(SettingsError, match="port"):
-        load_settings({}, env={"SPINSCOPE_PORT": "eighty"})
-    cfg.write_text("colour = 'red'\n")
-    with pytest.raises(SettingsError, match="unknown setting"):
-        load_settings({}, env={}, config_file=cfg)
-
-
-def test_openapi_lists_the_resources(client) -> None:
-    paths = client.get("/api/openapi.json").json()["paths"]
-    for p in ("/api/serves", "/api/serves/capture", "/api/serves/upload", "/api/jobs/{job_id}",
-              "/api/jobs/{job_id}/events", "/api/curves", "/api/curves/plan", "/api/rigs",
-              "/api/players", "/api/sessions", "/api/serves/export.csv"):
-        assert p in paths
 
 
 def test_two_videos_and_a_rig_import_as_one_capture(client, coach, settings, short_capture,
