@@ -19,9 +19,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from collections import Counter
@@ -30,14 +27,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from live_server import live_server
+
 PASSWORD = "bench-pass-1"
 TARGET_P99_MS = 300.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def seed_serves(data: Path, n: int) -> None:
@@ -139,23 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     data = Path(tempfile.mkdtemp(prefix="spinscope-load-"))
     seed_serves(data, args.serves)
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "SPINSCOPE_ADMIN_PASSWORD": PASSWORD}
-    log = (data / "server.log").open("w")
-    proc = subprocess.Popen([sys.executable, "-m", "spinscope", "serve", "--data", str(data),
-                             "--port", str(port), "--workers", "1", "--sim-frames", "300"],
-                            env=env, stdout=log, stderr=subprocess.STDOUT)
-    try:
-        for _ in range(300):
-            try:
-                httpx.get(f"{url}/api/health", timeout=1)
-                break
-            except httpx.HTTPError:
-                time.sleep(0.2)
-        tok = httpx.post(f"{url}/api/auth/login",
-                         json={"username": "admin", "password": PASSWORD}).json()["token"]
-        h = {"Authorization": f"Bearer {tok}"}
+    with live_server(data, PASSWORD, "--workers", "1", "--sim-frames", "300") as live:
+        url, h, tok, port = live.url, live.headers, live.token, live.port
         sid = httpx.post(f"{url}/api/sessions", json={}, headers=h).json()["id"]
         for seed in range(3):  # ~1 min each on the simulated rig: the worker stays busy
             httpx.post(f"{url}/api/serves/capture", headers=h, timeout=30, json={
@@ -188,13 +166,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"target p99 < {TARGET_P99_MS:.0f} ms and 0 errors on both, while a job runs: "
               f"{'met' if met else 'NOT met'}")
         return 0 if met else 1
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
 
 
 if __name__ == "__main__":

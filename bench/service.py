@@ -14,22 +14,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import httpx
 
+from live_server import live_server
+
 PASSWORD = "bench-pass-1"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait(url: str, h: dict[str, str], job_ids: list[int], timeout: float) -> dict[int, dict]:
@@ -56,24 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detector", default="learned")
     args = ap.parse_args(argv)
     data = Path(tempfile.mkdtemp(prefix="spinscope-bench-"))
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "SPINSCOPE_ADMIN_PASSWORD": PASSWORD}
-    log = (data / "server.log").open("w")
-    proc = subprocess.Popen([sys.executable, "-m", "spinscope", "serve", "--data", str(data),
-                             "--port", str(port), "--workers", str(args.workers),
-                             "--sim-frames", str(args.frames), "--detector", args.detector],
-                            env=env, stdout=log, stderr=subprocess.STDOUT)
-    try:
-        for _ in range(300):
-            try:
-                httpx.get(f"{url}/api/health", timeout=1)
-                break
-            except httpx.HTTPError:
-                time.sleep(0.2)
-        tok = httpx.post(f"{url}/api/auth/login",
-                         json={"username": "admin", "password": PASSWORD}).json()["token"]
-        h = {"Authorization": f"Bearer {tok}"}
+    with live_server(data, PASSWORD, "--workers", str(args.workers), "--sim-frames",
+                     str(args.frames), "--detector", args.detector) as live:
+        url, h = live.url, live.headers
         sid = httpx.post(f"{url}/api/sessions", json={}, headers=h).json()["id"]
 
         def capture(seed: int) -> int:
@@ -105,10 +83,6 @@ def main(argv: list[str] | None = None) -> int:
         simulate_capture(data / "render-only", SimConfig(frames=args.frames, seed=5), workers=1)
         print(f"of which rendering one simulated serve alone takes {time.perf_counter() - t2:.1f}"
               f" s (one process): time a real camera does not spend")
-    finally:
-        proc.terminate()
-        proc.wait(30)
-        log.close()
     return 0
 
 

@@ -17,7 +17,8 @@ import time
 from dataclasses import dataclass, field
 from functools import cache
 
-from .db import now, transaction
+from . import store
+from .db import now
 
 SCRYPT = {"n": 2**14, "r": 8, "p": 1, "dklen": 32}
 ROLES = ("coach", "player")
@@ -135,11 +136,8 @@ def create_user(conn: sqlite3.Connection, username: str, password: str, role: st
     username = normalise_username(username)
     if not username:
         raise ValueError("a username must not be blank")
-    with transaction(conn):
-        cur = conn.execute(
-            "INSERT INTO users (username, role, password_hash, player_id, created_at) "
-            "VALUES (?, ?, ?, ?, ?)", (username, role, hash_password(password), player_id, now()))
-    return User(int(cur.lastrowid or 0), username, role, player_id)
+    uid = store.insert_user(conn, username, role, hash_password(password), player_id)
+    return User(uid, username, role, player_id)
 
 
 def ensure_admin(conn: sqlite3.Connection, password: str | None) -> str | None:
@@ -148,7 +146,7 @@ def ensure_admin(conn: sqlite3.Connection, password: str | None) -> str | None:
     Returns the generated password to print once, or None when a password was
     given or users already exist.
     """
-    if conn.execute("SELECT 1 FROM users LIMIT 1").fetchone():
+    if store.any_user(conn):
         return None
     generated = None
     if not password:
@@ -161,46 +159,32 @@ def ensure_admin(conn: sqlite3.Connection, password: str | None) -> str | None:
 
 
 def login(conn: sqlite3.Connection, username: str, password: str, hours: float) -> str | None:
-    row = conn.execute("SELECT id, password_hash FROM users WHERE username = ?",
-                       (normalise_username(username),)).fetchone()
+    row = store.user_credentials(conn, normalise_username(username))
     if row is None:
         verify_password(password, _dummy_hash())
         return None
     if not verify_password(password, row["password_hash"]):
         return None
     token = secrets.token_urlsafe(32)
-    with transaction(conn):
-        conn.execute("DELETE FROM tokens WHERE expires_at < ?", (now(),))
-        conn.execute("INSERT INTO tokens (token_hash, user_id, expires_at) VALUES (?, ?, ?)",
-                     (token_hash(token), row["id"], now() + hours * 3600))
+    store.add_token(conn, token_hash(token), int(row["id"]), now() + hours * 3600)
     return token
 
 
 def user_for_token(conn: sqlite3.Connection, token: str) -> User | None:
-    row = conn.execute(
-        "SELECT u.id, u.username, u.role, u.player_id FROM tokens t JOIN users u "
-        "ON u.id = t.user_id WHERE t.token_hash = ? AND t.expires_at > ?",
-        (token_hash(token), now())).fetchone()
+    row = store.user_by_token(conn, token_hash(token))
     if row is None:
         return None
     return User(row["id"], row["username"], row["role"], row["player_id"])
 
 
 def logout(conn: sqlite3.Connection, token: str) -> None:
-    with transaction(conn):
-        conn.execute("DELETE FROM tokens WHERE token_hash = ?", (token_hash(token),))
+    store.delete_token_hash(conn, token_hash(token))
 
 
 def list_tokens(conn: sqlite3.Connection) -> list[dict[str, object]]:
     """The live login tokens (never the tokens themselves): id, user, expiry."""
-    rows = conn.execute(
-        "SELECT t.rowid AS id, u.id AS user_id, u.username, u.role, t.expires_at "
-        "FROM tokens t JOIN users u ON u.id = t.user_id WHERE t.expires_at > ? "
-        "ORDER BY t.expires_at", (now(),)).fetchall()
-    return [dict(r) for r in rows]
+    return store.live_tokens(conn)
 
 
 def revoke_token(conn: sqlite3.Connection, token_id: int) -> bool:
-    with transaction(conn):
-        cur = conn.execute("DELETE FROM tokens WHERE rowid = ?", (token_id,))
-    return cur.rowcount > 0
+    return store.delete_token(conn, token_id)

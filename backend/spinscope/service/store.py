@@ -363,3 +363,82 @@ def live_login_user(conn: sqlite3.Connection, token_hash: str) -> int | None:
     row = conn.execute("SELECT user_id FROM tokens WHERE token_hash = ? AND expires_at > ?",
                        (token_hash, now())).fetchone()
     return None if row is None else int(row["user_id"])
+
+
+# -- users and logins (auth.py decides; these read and write) -------------------------
+
+
+def any_user(conn: sqlite3.Connection) -> bool:
+    return conn.execute("SELECT 1 FROM users LIMIT 1").fetchone() is not None
+
+
+def insert_user(conn: sqlite3.Connection, username: str, role: str, password_hash: str,
+                player_id: int | None) -> int:
+    with transaction(conn):
+        cur = conn.execute(
+            "INSERT INTO users (username, role, password_hash, player_id, created_at) "
+            "VALUES (?, ?, ?, ?, ?)", (username, role, password_hash, player_id, now()))
+    return int(cur.lastrowid or 0)
+
+
+def user_credentials(conn: sqlite3.Connection, username: str) -> sqlite3.Row | None:
+    """(id, password_hash) of a user by (normalised) name."""
+    row: sqlite3.Row | None = conn.execute(
+        "SELECT id, password_hash FROM users WHERE username = ?", (username,)).fetchone()
+    return row
+
+
+def add_token(conn: sqlite3.Connection, token_hash: str, user_id: int, expires_at: float
+              ) -> None:
+    """A new login; expired ones are dropped in the same transaction."""
+    with transaction(conn):
+        conn.execute("DELETE FROM tokens WHERE expires_at < ?", (now(),))
+        conn.execute("INSERT INTO tokens (token_hash, user_id, expires_at) VALUES (?, ?, ?)",
+                     (token_hash, user_id, expires_at))
+
+
+def user_by_token(conn: sqlite3.Connection, token_hash: str) -> sqlite3.Row | None:
+    """The user of a live (unexpired, unrevoked) login."""
+    row: sqlite3.Row | None = conn.execute(
+        "SELECT u.id, u.username, u.role, u.player_id FROM tokens t JOIN users u "
+        "ON u.id = t.user_id WHERE t.token_hash = ? AND t.expires_at > ?",
+        (token_hash, now())).fetchone()
+    return row
+
+
+def delete_token_hash(conn: sqlite3.Connection, token_hash: str) -> None:
+    with transaction(conn):
+        conn.execute("DELETE FROM tokens WHERE token_hash = ?", (token_hash,))
+
+
+def live_tokens(conn: sqlite3.Connection) -> list[dict[str, object]]:
+    """The live logins (never the tokens themselves): id, user, expiry."""
+    return [dict(r) for r in conn.execute(
+        "SELECT t.rowid AS id, u.id AS user_id, u.username, u.role, t.expires_at "
+        "FROM tokens t JOIN users u ON u.id = t.user_id WHERE t.expires_at > ? "
+        "ORDER BY t.expires_at", (now(),)).fetchall()]
+
+
+def delete_token(conn: sqlite3.Connection, token_id: int) -> bool:
+    with transaction(conn):
+        cur = conn.execute("DELETE FROM tokens WHERE rowid = ?", (token_id,))
+    return cur.rowcount > 0
+
+
+# -- what the workers write ------------------------------------------------------------
+
+
+def mark_done(conn: sqlite3.Connection, serve_id: int, rig_id: int) -> None:
+    """A serve analysed with this rig version (inside the caller's transaction)."""
+    conn.execute("UPDATE serves SET status = 'done', error = NULL, updated_at = ?, "
+                 "rig_id = ? WHERE id = ?", (now(), rig_id, serve_id))
+
+
+def session_rig_name(conn: sqlite3.Connection, session_id: int) -> str | None:
+    row = conn.execute("SELECT r.name FROM practice_sessions ps JOIN rigs r ON r.id = ps.rig_id "
+                       "WHERE ps.id = ?", (session_id,)).fetchone()
+    return None if row is None else str(row["name"])
+
+
+def job_row(conn: sqlite3.Connection, job_id: int) -> dict[str, Any] | None:
+    return row_dict(conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())

@@ -7,7 +7,21 @@ import zipfile
 import zlib
 from pathlib import Path
 
-from fastapi import HTTPException
+from fastapi import HTTPException, Request
+
+
+async def receive(request: Request, dest: Path, limit_mb: int) -> int:
+    """Stream a request's body into ``dest``, refusing it (413) as soon as it
+    passes ``limit_mb``: the body is never held in memory. Returns its size."""
+    limit = limit_mb * 1024 * 1024
+    size = 0
+    with dest.open("wb") as fh:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > limit:
+                raise HTTPException(413, f"upload larger than {limit_mb} MB (max_upload_mb)")
+            fh.write(chunk)
+    return size
 
 
 def safe_extract(zpath: Path, dest: Path, max_bytes: int) -> Path:

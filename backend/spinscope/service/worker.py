@@ -110,8 +110,7 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         with transaction(conn):
             queue.complete(job.id, worker, conn=conn)
             store.store_result(conn, serve["id"], result, result_path)
-            conn.execute("UPDATE serves SET status = 'done', error = NULL, updated_at = ?, "
-                         "rig_id = ? WHERE id = ?", (now(), rig_row["id"], serve["id"]))
+            store.mark_done(conn, serve["id"], rig_row["id"])
     finally:
         beat.stop.set()
     # After success only: trim / crop the recording as configured.
@@ -135,9 +134,7 @@ def _complete_capture(capture_dir: Path) -> bool:
 
 def _rig_name(conn: Any, serve: dict[str, Any]) -> str:
     """Name a capture's rig after the session's rig, so its versions line up."""
-    row = conn.execute("SELECT r.name FROM practice_sessions ps JOIN rigs r ON r.id = ps.rig_id "
-                       "WHERE ps.id = ?", (serve["session_id"],)).fetchone()
-    return str(row["name"]) if row else "capture rig"
+    return store.session_rig_name(conn, serve["session_id"]) or "capture rig"
 
 
 def transient(exc: BaseException) -> bool:
@@ -248,8 +245,8 @@ def wait_for(conn: Any, job_id: int, timeout_s: float) -> dict[str, Any]:
     """Poll a job until it is done or failed (tests and scripts)."""
     t_end = time.time() + timeout_s
     while time.time() < t_end:
-        row = conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        row = store.job_row(conn, job_id)
         if row is not None and row["status"] in ("done", "failed"):
-            return dict(row)
+            return row
         time.sleep(0.2)
     raise TimeoutError(f"job {job_id} not finished after {timeout_s} s")

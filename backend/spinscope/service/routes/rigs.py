@@ -16,7 +16,7 @@ from spinscope.rig import RigError, rig_from_dict, rig_warnings
 from .. import store
 from ..deps import BODY, COACH, LOGIN, Coach, Conf, Db, User, answers, field_error
 from ..schemas import CalibrateOut, CornersIn, CornersOut, ProposeIn, RigIn, RigOut, RigSummary
-from ..uploads import safe_extract_dir
+from ..uploads import receive, safe_extract_dir
 from .serves import serve_frame_bgr
 
 router = APIRouter(tags=["rigs"])
@@ -141,14 +141,7 @@ async def rig_calibrate(request: Request, conn: Db, settings: Conf, _c: Coach,
     (settings.data / "tmp").mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=settings.data / "tmp") as tmp:
         z = Path(tmp) / "boards.zip"
-        size = 0
-        with z.open("wb") as fh:  # streamed: the whole body is never held in memory
-            async for chunk in request.stream():
-                size += len(chunk)
-                if size > limit:
-                    raise HTTPException(413, f"upload larger than {settings.max_upload_mb} "
-                                             f"MB (max_upload_mb)")
-                fh.write(chunk)
+        await receive(request, z, settings.max_upload_mb)
         root = await run_in_threadpool(safe_extract_dir, z, Path(tmp) / "x", limit * 4)
         left = next((p for p in root.rglob("left") if p.is_dir()), None)
         right = next((p for p in root.rglob("right") if p.is_dir()), None)

@@ -41,7 +41,7 @@ from ..schemas import (
     Status,
 )
 from ..settings import Settings
-from ..uploads import safe_extract
+from ..uploads import receive, safe_extract
 
 router = APIRouter(tags=["serves"])
 
@@ -211,14 +211,7 @@ async def upload(request: Request, session_id: int, conn: Db, settings: Conf, _c
     tmp_root.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=tmp_root) as tmp:
         zpath = Path(tmp) / "upload.zip"
-        size = 0
-        with zpath.open("wb") as fh:
-            async for chunk in request.stream():
-                size += len(chunk)
-                if size > limit:
-                    raise HTTPException(413, f"upload larger than {settings.max_upload_mb} "
-                                             f"MB (max_upload_mb)")
-                fh.write(chunk)
+        await receive(request, zpath, settings.max_upload_mb)
         folder = await run_in_threadpool(safe_extract, zpath, Path(tmp) / "x", limit * 4)
         return await run_in_threadpool(queue_capture_folder, conn, settings, folder,
                                        session_id, player_id, label, "upload", True)
