@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from server_process import Server  # noqa: E402
+from server_process import Server
 
 
 @pytest.fixture(scope="module")
