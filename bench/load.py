@@ -7,9 +7,10 @@ temporary data directory holding ``--serves`` stored serves with results,
 queues captures so that the worker renders and analyses the whole time, then
 sends ``--requests`` requests over loopback, ``--concurrency`` at a time,
 alternating ``GET /api/serves`` (a coach's first page: 50 serves with their
-results) and ``GET /api/health`` (no login). Prints per path the median, p95,
-p99 and worst latency, the errors (any answer but 200, or none), and whether a
-job was running from the first request to the last.
+results) and ``GET /api/health`` (no login). Prints first each path's latency
+at rest (200 requests one at a time before any job), then under load per path
+the median, p95, p99 and worst latency, the errors (any answer but 200, or
+none), and whether a job was running from the first request to the last.
 
 Target (issue 24): p99 under 300 ms on both paths, 0 errors.
 """
@@ -120,6 +121,20 @@ async def fire(host: str, port: int, token: str, n: int, conc: int
     return lat, errors, time.perf_counter() - t0, kinds
 
 
+async def at_rest(host: str, port: int, token: str, n: int) -> dict[str, list[float]]:
+    """``n`` requests per path one after the other on one connection, no job running."""
+    reader, writer = await asyncio.open_connection(host, port)
+    out: dict[str, list[float]] = {}
+    for path, tok in (("/api/serves", token), ("/api/health", None)):
+        out[path] = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            await _get(reader, writer, f"{host}:{port}", path, tok)
+            out[path].append(time.perf_counter() - t0)
+    writer.close()
+    return out
+
+
 def running(url: str, h: dict[str, str]) -> bool:
     return bool(httpx.get(f"{url}/api/jobs?status=running", headers=h, timeout=30).json())
 
@@ -134,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     seed_serves(data, args.serves)
     with live_server(data, PASSWORD, "--workers", "1", "--sim-frames", "300") as live:
         url, h, tok, port = live.url, live.headers, live.token, live.port
+        rest = asyncio.run(at_rest("127.0.0.1", port, tok, 200))
         sid = httpx.post(f"{url}/api/sessions", json={}, headers=h).json()["id"]
         for seed in range(3):  # ~1 min each on the simulated rig: the worker stays busy
             httpx.post(f"{url}/api/serves/capture", headers=h, timeout=30, json={
@@ -152,6 +168,11 @@ def main(argv: list[str] | None = None) -> int:
               f"request: {busy_before}, at the last: {busy_after}")
         print(f"{args.requests / wall:.0f} requests/s over {wall:.1f} s (the load generator "
               f"used {client_cpu:.1f} s of CPU)")
+        for path, xs in rest.items():
+            ms = np.asarray(xs) * 1000
+            print(f"{path:<14} at rest (one at a time, no job): median "
+                  f"{np.median(ms):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms")
+        print("under load, while the worker runs:")
         print(f"{'path':<14} {'n':>5} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} "
               f"{'worst ms':>9} {'errors':>7}")
         met = busy_before and busy_after
