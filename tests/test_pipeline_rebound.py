@@ -244,3 +244,26 @@ def test_a_reading_doubtful_only_for_its_rate_is_kept_where_the_bounce_agrees(
     _pre, post, _b = across_bounce(_reading(w_pre), own, flights, t_c, FlightModel(), R)
     assert (post is own) is kept
     assert post.flags == (["rate_uncertain"] if kept else ["from_bounce"])
+
+
+@pytest.mark.parametrize("sigma_rps, kept", [(0.05, True), (40.0, False)])
+def test_a_slow_reading_the_bounce_could_not_check_keeps_its_tighter_plus_minus(
+        topspin, monkeypatch, sigma_rps, kept):
+    # Clean draw 8's backspin after the bounce: 0.79 rps ± 0.05 for 0.80, flagged
+    # only for its ±; the two arcs could not be compared with the readings as
+    # they were, and the bounce's 0.39 ± ~4 rps replaced it. The tighter one stays.
+    from spinscope.pipeline import rebound
+
+    real, calls = rebound._measured_change, []
+
+    def first_fails(*args, **kw):
+        calls.append(1)
+        return None if len(calls) == 1 else real(*args, **kw)
+
+    monkeypatch.setattr(rebound, "_measured_change", first_fails)
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    own = _reading(w_post, ["rate_uncertain"])
+    own.rate_uncertainty_rad_s = 2 * math.pi * sigma_rps
+    _pre, post, _b = across_bounce(_reading(w_pre), own, flights, t_c, FlightModel(), R)
+    assert (post is own) is kept
+    assert post.flags == (["rate_uncertain"] if kept else ["from_bounce"])

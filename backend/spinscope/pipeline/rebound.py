@@ -201,10 +201,21 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
     if moved_b is None:
         return pre, post, checked
     moved, b = moved_b
+    if checked is None and _tighter_than(dst, b):
+        return pre, post, checked
     if checked is not None:  # what the replaced reading disagreed by, and why it was
         b.mismatch_rad_s, b.tolerance_rad_s = checked.mismatch_rad_s, checked.tolerance_rad_s
         b.warnings[:0] = checked.warnings
     return (pre, moved, b) if src_is_pre else (moved, post, b)
+
+
+def _tighter_than(dst: SpinResult, b: BounceSpin) -> bool:
+    """A reading doubtful only for its rate's ± (``rate_uncertain``), whose ± is
+    smaller than the one the bounce would give it: where the two readings could
+    not be compared, it is the better number and stays (flagged, with its ±)."""
+    return (set(dst.flags) == {"rate_uncertain"} and dst.rate_uncertainty_rad_s is not None
+            and b.tolerance_rad_s is not None
+            and dst.rate_uncertainty_rad_s < b.tolerance_rad_s)
 
 
 def _shown_wrong(pre: SpinResult, post: SpinResult, change: FloatArray,
