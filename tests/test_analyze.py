@@ -524,3 +524,26 @@ def test_a_capture_repeats_the_rig_checks_warnings(serve, tmp_path, monkeypatch)
     warns = json.loads(out.read_text())["warnings"]
     hit = [w for w in warns if w.startswith("rig check: the ball is")]
     assert len(hit) == 1 and "closer" in hit[0], warns
+
+
+def test_a_slow_spin_s_plus_minus_does_not_send_it_to_the_smeared_images():
+    # Clean draw 8's backspin after the bounce, 0.79 ± 0.05 rps for 0.80: asked
+    # again from the smeared images because it was flagged, it became the
+    # half-turn alias 113.8 rps, and then the bounce's 0.39.
+    import numpy as np
+
+    from spinscope.pipeline.analyze import _doubtful
+    from spinscope.pipeline.spin import SpinResult
+
+    slow = SpinResult(np.array([0.0, 5.0, 0.0]), 170, 1.3, flags=["rate_uncertain"])
+    assert not _doubtful(slow)
+    assert _doubtful(SpinResult(np.array([0.0, 5.0, 0.0]), 170, 1.3,
+                                flags=["rate_uncertain", "high_marker_residual"]))
+    assert not _doubtful(SpinResult(np.zeros(3), 40, 3.0, flags=["no_rotation"]))
+    # …and the markers near the silhouette may stand in for a doubtful reading
+    # with one whose only doubt is its ± (analyze.read_segment uses _doubtful).
+    import inspect
+
+    from spinscope.pipeline.analyze import read_segment
+
+    assert "not _doubtful(sp_limb)" in inspect.getsource(read_segment)

@@ -593,7 +593,7 @@ def read_segment(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.
         # axis across the view): use them, weakly, rather than measure
         # nothing, or rather than a doubtful reading of the few that leave it.
         sp_limb = spin_from(stage, stage.limb_sightings(), phase, arc, fr)
-        if sp_limb.omega_rad_s is not None and (unmeasured or not sp_limb.flags):
+        if sp_limb.omega_rad_s is not None and (unmeasured or not _doubtful(sp_limb)):
             sp_limb.warnings.insert(
                 0, f"{phase}: the markers away from the ball's silhouette gave "
                    f"{'no' if unmeasured else 'a doubtful'} reading ({', '.join(sp.flags)}); "
@@ -677,9 +677,16 @@ def _smear_worth_fitting(sp: SpinResult, exposure_s: float, max_rate_rps: float)
     return sp.omega_rad_s is None or _doubtful(sp) or scattered
 
 
+# Flags that another reading of the same segment cannot lift: "no rotation" is
+# a reading, and a slow spin's ± (rate_uncertain: under a turn or two seen)
+# is what its arc holds; the smeared images of a marker that barely moves, or
+# the markers near the silhouette, only give the aliases a chance to win.
+NOT_DOUBT = {"no_rotation", "rate_uncertain"}
+
+
 def _doubtful(sp: SpinResult) -> bool:
-    """Whether a reading carries a flag that doubts it (no rotation does not)."""
-    return bool(set(sp.flags) - {"no_rotation"})
+    """Whether a reading carries a flag that another reading might lift."""
+    return bool(set(sp.flags) - NOT_DOUBT)
 
 
 def _exposure_can_smear(exposure_s: float, max_rate_rps: float) -> bool:
