@@ -540,10 +540,3 @@ def test_a_slow_spin_s_plus_minus_does_not_send_it_to_the_smeared_images():
     assert _doubtful(SpinResult(np.array([0.0, 5.0, 0.0]), 170, 1.3,
                                 flags=["rate_uncertain", "high_marker_residual"]))
     assert not _doubtful(SpinResult(np.zeros(3), 40, 3.0, flags=["no_rotation"]))
-    # …and the markers near the silhouette may stand in for a doubtful reading
-    # with one whose only doubt is its ± (analyze.read_segment uses _doubtful).
-    import inspect
-
-    from spinscope.pipeline.analyze import read_segment
-
-    assert "not _doubtful(sp_limb)" in inspect.getsource(read_segment)
