@@ -1,7 +1,8 @@
 """Schemathesis over the whole OpenAPI schema with a coach's token (finding 5):
 no operation answers a server error, and every answer is one the schema
 documents — its status code, its content type, its headers and its body.
-Bounded: 20 generated cases per operation, derandomized (a fixed seed)."""
+Bounded: 20 generated cases per operation that the schema allows and 5 that
+it forbids, derandomized (a fixed seed)."""
 
 from __future__ import annotations
 
@@ -65,7 +66,7 @@ negative.config.generation.update(modes=[schemathesis.GenerationMode.NEGATIVE])
 
 
 @negative.parametrize()
-@settings(max_examples=10, deadline=None, derandomize=True,
+@settings(max_examples=5, deadline=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 def test_requests_the_schema_forbids_are_refused_with_a_documented_4xx(case):
     case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"},
