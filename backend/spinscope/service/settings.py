@@ -76,7 +76,7 @@ HELP = {
     "keep_full_frames": "full frames kept for review with keep_frames=crops",
     "crop_margin": "kept crop side in ball diameters",
     "max_upload_mb": "largest accepted capture upload",
-    "disk_warn_gb": "warn when less disk than this is free",
+    "disk_warn_gb": "below this much free disk (GB) warn, and refuse new captures",
     "token_hours": "login token lifetime",
     "sim_frames": "frames per simulated capture",
     "sim_seed": "repeatable simulated serves: serve N is seeded SIM_SEED + N (unset: the clock)",
