@@ -15,15 +15,18 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from spinscope.machine import ANGLE_MAX_DEG, LEVEL_MAX, LEVEL_MIN
+
 #: the largest integer a request may carry (SQLite's integers are 64-bit)
 MAX_INT = 2**62
 
-Level = Annotated[float, Field(ge=0.0, le=9.9, description="wheel level 0.0–9.9")]
-Angle = Annotated[float, Field(ge=-45.0, le=45.0, description="head angle, degrees")]
+Level = Annotated[float, Field(ge=LEVEL_MIN, le=LEVEL_MAX,
+                                description=f"wheel level {LEVEL_MIN}–{LEVEL_MAX}")]
+Angle = Annotated[float, Field(ge=-ANGLE_MAX_DEG, le=ANGLE_MAX_DEG,
+                                description="head angle, degrees")]
 SpinType = Literal["topspin", "backspin", "sidespin", "mixed", "none"]
 Status = Literal["queued", "capturing", "analyzing", "done", "failed"]
 JobStatus = Literal["queued", "running", "done", "failed"]
-Id = Annotated[int, Field(ge=1, le=MAX_INT)]
 
 
 # ---------------------------------------------------------------------------

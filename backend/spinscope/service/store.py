@@ -358,13 +358,6 @@ def health_figures(conn: sqlite3.Connection) -> tuple[dict[str, int], int, int]:
     return counts, recorded, version
 
 
-def live_login_user(conn: sqlite3.Connection, token_hash: str) -> int | None:
-    """The user of a login token that has not expired nor been revoked."""
-    row = conn.execute("SELECT user_id FROM tokens WHERE token_hash = ? AND expires_at > ?",
-                       (token_hash, now())).fetchone()
-    return None if row is None else int(row["user_id"])
-
-
 # -- users and logins (auth.py decides; these read and write) -------------------------
 
 

@@ -11,10 +11,11 @@ from fastapi import APIRouter, HTTPException, Query
 from spinscope.curve import CurveError, Sample, fit_joint, fit_quadratic, plan
 from spinscope.curve import reference_samples as thesis_samples
 from spinscope.curve import select as select_samples
+from spinscope.machine import ANGLE_MAX_DEG
 
 from .. import store
 from ..deps import BODY, LOGIN, Db, User, answers
-from ..schemas import CurvesOut, PlanIn, PlanOut
+from ..schemas import MAX_INT, CurvesOut, PlanIn, PlanOut
 
 router = APIRouter(tags=["curves"])
 
@@ -31,9 +32,9 @@ def machine_samples(conn: sqlite3.Connection, machine_id: int) -> list[Sample]:
 
 
 @router.get("/api/curves", response_model=CurvesOut, responses=answers(*LOGIN, 404))
-def curves(conn: Db, _u: User, machine_id: Annotated[int, Query(ge=1, le=2**62)],
+def curves(conn: Db, _u: User, machine_id: Annotated[int, Query(ge=1, le=MAX_INT)],
            phase: Literal["pre", "post"] = "pre",
-           angle_deg: Annotated[float | None, Query(ge=-45.0, le=45.0)] = None
+           angle_deg: Annotated[float | None, Query(ge=-ANGLE_MAX_DEG, le=ANGLE_MAX_DEG)] = None
            ) -> dict[str, Any]:
     """Spin against the wheel settings for a machine (confident serves only)."""
     sel = select_samples(machine_samples(conn, machine_id), phase, angle_deg)

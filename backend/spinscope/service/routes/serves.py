@@ -21,7 +21,13 @@ from fastapi.responses import FileResponse, Response
 from pydantic import BeforeValidator
 
 from spinscope.capture import CaptureError, open_capture, write_video_capture
-from spinscope.machine import SettingsError, validate_settings
+from spinscope.machine import (
+    ANGLE_MAX_DEG,
+    LEVEL_MAX,
+    LEVEL_MIN,
+    SettingsError,
+    validate_settings,
+)
 from spinscope.rig import RigError, rig_from_dict
 
 from .. import auth, storage, store
@@ -30,6 +36,7 @@ from ..db import now, transaction
 from ..deps import BODY, COACH, LOGIN, Coach, Conf, Db, User, answers, field_error, queue, serve_for
 from ..export import CSV_HEADER, csv_row
 from ..schemas import (
+    MAX_INT,
     CaptureIn,
     ImportIn,
     QueuedOut,
@@ -52,13 +59,13 @@ RECORDS = (*COACH, 404, 507)
 def refuse_when_disk_low(settings: Settings) -> None:
     """A 507 before anything is recorded when the data volume has less than
     ``disk_warn_gb`` free: a recording then could fill it mid-serve."""
-    free = storage.free_bytes(settings.data)
-    if free < settings.disk_warn_gb * 1e9:
-        raise HTTPException(507, f"only {free / 1e9:.1f} GB free under {settings.data} (the "
-                                 f"disk_warn_gb setting is {settings.disk_warn_gb:g}): nothing "
-                                 f"was recorded; delete old recordings (DELETE "
-                                 f"/api/serves/{{id}}/recording) or archive sessions, then "
-                                 f"try again")
+    disk = storage.disk_status(settings, sessions_bytes=0)  # only the free space counts
+    if disk["warn"]:
+        raise HTTPException(507, f"only {disk['free_bytes'] / 1e9:.1f} GB free under "
+                                 f"{settings.data} (the disk_warn_gb setting is "
+                                 f"{settings.disk_warn_gb:g}): nothing was recorded; delete old "
+                                 f"recordings (DELETE /api/serves/{{id}}/recording) or archive "
+                                 f"sessions, then try again")
 
 
 def _queued(conn: sqlite3.Connection, settings: Settings, serve_id: int, job_id: int
@@ -249,9 +256,9 @@ def _iso_date(v: Any) -> Any:
 
 
 DateQ = Annotated[dt.date | None, BeforeValidator(_iso_date)]
-Level = Annotated[float | None, Query(ge=0.0, le=9.9)]
-AngleQ = Annotated[float | None, Query(ge=-45.0, le=45.0)]
-IdQ = Annotated[int | None, Query(ge=1, le=2**62)]
+Level = Annotated[float | None, Query(ge=LEVEL_MIN, le=LEVEL_MAX)]
+AngleQ = Annotated[float | None, Query(ge=-ANGLE_MAX_DEG, le=ANGLE_MAX_DEG)]
+IdQ = Annotated[int | None, Query(ge=1, le=MAX_INT)]
 StatusQ = Annotated[Status | None, Query(alias="status")]
 
 
@@ -261,7 +268,7 @@ def serves(conn: Db, user: User, player_id: IdQ = None, session_id: IdQ = None,
            date_to: DateQ = None, top: Level = None, bottom: Level = None,
            angle_deg: AngleQ = None, spin_type: SpinType | None = None,
            machine_id: IdQ = None, limit: Annotated[int, Query(ge=1, le=500)] = 50,
-           offset: Annotated[int, Query(ge=0, le=2**62)] = 0) -> dict[str, Any]:
+           offset: Annotated[int, Query(ge=0, le=MAX_INT)] = 0) -> dict[str, Any]:
     """Serves, newest first, filtered (players: their own only)."""
     f = _serve_filters(player_id, session_id, status_, date_from, date_to, top, bottom,
                        angle_deg, spin_type, machine_id, user)

@@ -38,7 +38,8 @@ def view_open(viewer: Any, token: str, cookie: str | None, conn: sqlite3.Connect
     v = viewer.view(token)
     if v is None or not cookie or not secrets.compare_digest(cookie, v.credential):
         return None
-    if store.live_login_user(conn, v.login_hash) != v.user_id or v.idle():
+    login = store.user_by_token(conn, v.login_hash)
+    if login is None or login["id"] != v.user_id or v.idle():
         return None
     v.last_used = time.time()
     return v
