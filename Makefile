@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run demo test test-all lint bench models clean opencv-samples
+.PHONY: setup run demo test test-all test-frontend lint bench models clean opencv-samples
 
 setup: $(VENV)/.installed frontend/node_modules/.installed
 
@@ -52,10 +52,14 @@ $(SAMPLES)/.installed: tests/data/opencv-samples.sha256
 	cd $(SAMPLES) && sha256sum --quiet -c $(CURDIR)/tests/data/opencv-samples.sha256
 	touch $@
 
-test: lint opencv-samples
+# The dashboard's formatting (clock, units, confidence words): node's test runner.
+test-frontend: frontend/node_modules/.installed
+	cd frontend && node --test tests/
+
+test: lint opencv-samples test-frontend
 	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest
 
-test-all: lint opencv-samples
+test-all: lint opencv-samples test-frontend
 	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest -m ''
 
 bench: setup

@@ -237,3 +237,29 @@ def plan(fit: Fit, spin_type: str, rps: float, k: int = 5, step: float = 0.1) ->
     order = np.argsort(score, kind="stable")[:k]
     return [Plan(float(T[i]), float(B[i]), float(mean[i]), float(std[i]), spin_type,
                  bool(dist[i] > 1.5)) for i in order]
+
+
+def reach(fit: Fit, spin_type: str, step: float = 0.1) -> Plan | None:
+    """The most spin of ``spin_type`` the machine is known to give: the allowed
+    setting of that type, within the measured settings (≤ 1.5 levels from
+    one), whose predicted rate is highest. None where no such setting is near
+    the serves behind the fit."""
+    if spin_type not in SPIN_TYPES:
+        raise CurveError(f"spin_type must be one of {', '.join(SPIN_TYPES)}, got {spin_type!r}")
+    levels = np.round(np.arange(LEVEL_MIN, LEVEL_MAX + 1e-9, step), 1)
+    grid_t, grid_b = np.meshgrid(levels, levels, indexing="ij")
+    T, B = grid_t.ravel(), grid_b.ravel()
+    ok = np.array([allowed(float(t), float(b)) and settings_type(float(t), float(b)) == spin_type
+                   for t, b in zip(T, B, strict=True)])
+    if not ok.any():
+        return None
+    T, B = T[ok], B[ok]
+    dist = np.min(np.hypot(T[:, None] - fit.data[None, :, 0],
+                           B[:, None] - fit.data[None, :, 1]), axis=1)
+    near = dist <= 1.5
+    if not near.any():
+        return None
+    T, B = T[near], B[near]
+    mean, std = fit.predict(T, B)
+    i = int(np.argmax(mean))
+    return Plan(float(T[i]), float(B[i]), float(mean[i]), float(std[i]), spin_type, False)

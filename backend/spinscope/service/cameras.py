@@ -16,6 +16,7 @@ timestamps; they live in :mod:`spinscope.service.sdk_cameras`.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -78,10 +79,36 @@ class SimulatedCameraRig:
                            player=request.player, note=request.note)
         if progress:
             progress("capture", 0, request.frames)
-        res = simulate_capture(out_dir, config, workers=self.workers)
+        # The renderers write each frame as it is done, in other processes:
+        # count the files so the coach sees the recording move.
+        stop = threading.Event()
+        counter = threading.Thread(target=_count_frames, daemon=True,
+                                   args=(out_dir, request.frames, progress, stop))
+        if progress:
+            counter.start()
+        try:
+            res = simulate_capture(out_dir, config, workers=self.workers)
+        finally:
+            stop.set()
+            if counter.is_alive():
+                counter.join()
         if progress:
             progress("capture", request.frames, request.frames)
         return res.capture_dir
+
+
+def _count_frames(out_dir: Path, total: int, progress: Progress | None,
+                  stop: threading.Event, every_s: float = 0.5) -> None:
+    """Report ``capture`` progress as the frames both views have written
+    (the slower view's count) until ``stop`` is set."""
+    while not stop.wait(every_s):
+        try:
+            done = min(sum(1 for _ in (Path(out_dir) / v).glob("*.png"))
+                       for v in ("left", "right"))
+        except OSError:
+            continue
+        if progress:
+            progress("capture", min(done, total), total)
 
 
 def make_camera_rig(settings: Settings) -> CameraRig:

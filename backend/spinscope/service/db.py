@@ -126,6 +126,13 @@ MIGRATIONS: list[str] = [
     """
     ALTER TABLE results ADD COLUMN trigger_skew_json TEXT;
     """,
+    # 4 — what a segment's number is (result.json's ``reading``: measured,
+    # calculated, doubtful…) and the rate's ±; a session's name
+    """
+    ALTER TABLE segments ADD COLUMN reading TEXT;
+    ALTER TABLE segments ADD COLUMN uncertainty_rps REAL;
+    ALTER TABLE practice_sessions ADD COLUMN name TEXT NOT NULL DEFAULT '';
+    """,
 ]
 
 

@@ -12,7 +12,8 @@ SEG_COLS = [("spin (rps)", "spin_rps"), ("spin (rpm)", "rpm"), ("axis x", "axis_
             ("gyro (rps)", "gyro_rps"), ("axis clock", "clock"), ("speed (m/s)", "speed_mps"),
             ("spin ratio wr/v", "spin_ratio"), ("markers used", "markers_used"),
             ("residual (deg)", "residual_deg"), ("confident", "confident"), ("flags", "flags"),
-            ("method", "method")]
+            ("method", "method"), ("reading", "reading"), ("uncertainty (rps)", "uncertainty_rps"),
+            ("confidence", "confidence")]
 CSV_HEADER = ["serve id", "time (UTC)", "session id", "player", "top level", "bottom level",
               "angle (deg)", "label", "status",
               *[f"{ph} {name}" for ph in ("pre", "post") for name, _ in SEG_COLS],

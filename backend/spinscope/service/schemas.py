@@ -63,8 +63,22 @@ class UserIn(Body):
     player_id: int | None = None
 
 
+def _trimmed_name(v: Any) -> Any:
+    """A name without its surrounding spaces; blank is refused."""
+    if isinstance(v, str):
+        v = " ".join(v.split())
+        if not v:
+            raise ValueError("must not be blank")
+    return v
+
+
 class PlayerIn(Body):
-    name: str = Field(min_length=1, max_length=100)
+    name: str = Field(min_length=1, max_length=100, description="trimmed; must be new "
+                      "unless allow_duplicate")
+    allow_duplicate: bool = Field(default=False, description="add a second player of a "
+                                  "name already taken (else 409)")
+
+    _name = field_validator("name", mode="before")(_trimmed_name)
     handedness: Literal["left", "right"] | None = None
     notes: str = Field(default="", max_length=2000)
 
@@ -72,6 +86,9 @@ class PlayerIn(Body):
 class PlayerPatch(Body):
     name: str | None = Field(default=None, min_length=1, max_length=100,
                              description="leave out to keep; null is refused")
+    allow_duplicate: bool = False
+
+    _name = field_validator("name", mode="before")(_trimmed_name)
     handedness: Literal["left", "right"] | None = Field(default=None,
                                                         description="null clears it")
     notes: str | None = Field(default=None, max_length=2000,
@@ -89,8 +106,10 @@ class PlayerPatch(Body):
 
 
 class MachineIn(Body):
-    name: str = Field(min_length=1, max_length=100)
+    name: str = Field(min_length=1, max_length=100, description="trimmed, unique")
     notes: str = Field(default="", max_length=2000)
+
+    _name = field_validator("name", mode="before")(_trimmed_name)
 
 
 class RigIn(Body):
@@ -99,7 +118,14 @@ class RigIn(Body):
 
 
 class SessionIn(Body):
+    name: str = Field(default="", max_length=100, description="trimmed; e.g. "
+                      "\"Tuesday squad\" (blank: date and coach)")
     date: dt.date | None = None
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _trim(cls, v: Any) -> Any:
+        return " ".join(v.split()) if isinstance(v, str) else v
     coach: str = Field(default="", max_length=100)
     rig_id: int | None = None
     machine_id: int | None = None
@@ -163,6 +189,9 @@ class PlanIn(Body):
     angle_deg: Angle | None = None
     model: Literal["diff", "joint"] = "joint"
     k: int = Field(default=5, ge=1, le=50)
+    source: Literal["auto", "own", "reference"] = Field(
+        default="auto", description="fit the machine's own serves, the thesis's reference, "
+        "or (auto) the reference for the reference machine and its own serves otherwise")
 
 
 # ---------------------------------------------------------------------------
@@ -278,6 +307,7 @@ class CornersOut(Out):
 
 class SessionOut(Out):
     id: int
+    name: str
     date: str
     coach: str
     rig_id: int | None
@@ -370,11 +400,18 @@ class ViewSet(Out):
     token: str
     serve_ids: list[int]
     clients: int
+    colours: list[str] = Field(default_factory=list, description="each serve's colour in the "
+                               "view (#rrggbb), in serve_ids' order; empty for one serve "
+                               "(coloured by phase: orange before the bounce, blue after)")
+    url: str = Field(default="", description="the view's page, its camera framed on these "
+                     "serves: embed this in the frame")
 
 
 class PlanOut(Out):
     fit: dict[str, Any]
     plans: list[dict[str, Any]]
+    reach: dict[str, Any] | None = Field(default=None, description="the most spin of that "
+                                         "type within the measured settings")
 
 
 class CurvesOut(Out):
@@ -382,7 +419,9 @@ class CurvesOut(Out):
     phase: Literal["pre", "post"]
     angle_deg: float | None
     n: int
-    points: list[dict[str, float]]
+    source: Literal["auto", "own", "reference"] = "auto"
+    points: list[dict[str, float | str]]
+    range: dict[str, float] | None = None
     quadratic: dict[str, Any]
     joint: dict[str, Any]
 

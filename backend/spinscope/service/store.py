@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from spinscope.coaching import confidence
 from spinscope.derived import breakdown
 from spinscope.rig import rig_from_dict, rig_to_dict
 
@@ -124,6 +125,7 @@ def segment_rows(result: dict[str, Any], radius_m: float = 0.020) -> list[dict[s
             "confident": int(bool(seg.get("confident", seg.get("spin_rps") is not None))),
             "flags": ",".join(seg.get("flags", [])),
             "method": seg.get("method", "markers"),
+            "reading": seg.get("reading"), "uncertainty_rps": seg.get("uncertainty_rps"),
         }
         axis, rps = seg.get("axis"), seg.get("spin_rps")
         if axis is not None and rps is not None:
@@ -179,6 +181,8 @@ def _summary(r: sqlite3.Row, segs: list[sqlite3.Row]) -> dict[str, Any]:
         d["axis"] = list(ax) if ax[0] is not None else None
         d["flags"] = [f for f in d["flags"].split(",") if f]
         d["confident"] = bool(d["confident"])
+        d["reading"] = confidence.level(d)
+        d["confidence"] = confidence.words(d)
         out["segments"][d.pop("phase")] = d
     return out
 
@@ -202,6 +206,13 @@ def result_summaries(conn: sqlite3.Connection, serve_ids: list[int]
                           f"ORDER BY serve_id, phase DESC", serve_ids):
         segs.setdefault(int(g["serve_id"]), []).append(g)
     return {int(r["serve_id"]): _summary(r, segs.get(int(r["serve_id"]), [])) for r in results}
+
+
+def player_named(conn: sqlite3.Connection, name: str) -> dict[str, Any] | None:
+    """The player of this name (ignoring case and surrounding spaces), if any."""
+    row = conn.execute("SELECT * FROM players WHERE lower(trim(name)) = lower(trim(?)) "
+                       "ORDER BY id LIMIT 1", (name,)).fetchone()
+    return dict(row) if row else None
 
 
 # -- serves --------------------------------------------------------------------
@@ -240,6 +251,18 @@ def serve_with_result(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any]
                        "WHERE serve_id = ? ORDER BY id DESC LIMIT 1", (serve_id,)).fetchone()
     s["job"] = dict(job) if job else None
     return s
+
+
+def latest_jobs(conn: sqlite3.Connection, serve_ids: list[int]) -> dict[int, dict[str, Any]]:
+    """Each serve's newest job (id, status, stage, done, total, attempts, error)."""
+    if not serve_ids:
+        return {}
+    marks = ", ".join("?" for _ in serve_ids)
+    rows = conn.execute(
+        f"SELECT j.serve_id, j.id, j.status, j.stage, j.done, j.total, j.attempts, j.error "
+        f"FROM jobs j WHERE j.id IN (SELECT MAX(id) FROM jobs WHERE serve_id IN ({marks}) "
+        f"GROUP BY serve_id)", serve_ids).fetchall()
+    return {int(r["serve_id"]): {k: r[k] for k in r.keys() if k != "serve_id"} for r in rows}
 
 
 def session_disk_use(conn: sqlite3.Connection, session_id: int) -> int:
@@ -335,10 +358,10 @@ def job_ids(conn: sqlite3.Connection, status: str | None, limit: int) -> list[in
 
 
 def confident_samples(conn: sqlite3.Connection, machine_id: int) -> list[sqlite3.Row]:
-    """(top, bottom, angle_deg, phase, spin_rps) of every confident segment of a
+    """(top, bottom, angle_deg, phase, spin_rps, topspin_rps) of every confident segment of a
     machine's serves: the points its calibration curve is fitted to."""
     return conn.execute(
-        "SELECT s.top, s.bottom, s.angle_deg, g.phase, g.spin_rps FROM serves s "
+        "SELECT s.top, s.bottom, s.angle_deg, g.phase, g.spin_rps, g.topspin_rps FROM serves s "
         "JOIN practice_sessions ps ON ps.id = s.session_id JOIN segments g "
         "ON g.serve_id = s.id WHERE ps.machine_id = ? AND g.spin_rps IS NOT NULL "
         "AND g.confident = 1 AND s.top IS NOT NULL", (machine_id,)).fetchall()

@@ -16,7 +16,9 @@ The scene: the table (playing surface, white lines, net), both cameras as
 frustums, per serve the smoothed trajectory coloured by phase (pre-bounce,
 post-bounce), the raw triangulated points (outliers red), the marker cloud
 around the ball, and each segment's signed spin axis as an arrow through the
-ball at the segment's middle, its length growing with the rate.
+ball at the segment's middle, labelled with its rate. Each client's camera
+starts framed on the table and the flights (:func:`camera_pose`); viser's
+control panel starts minimised.
 """
 
 from __future__ import annotations
@@ -71,6 +73,18 @@ class Viewer:
 
         self.server = viser.ViserServer(host="127.0.0.1", port=port or 8099, verbose=False)
         self.port = int(self.server.get_port())  # viser moves to a free port if taken
+        # A coach's view, not a developer's: no logo or share button, the
+        # control panel (websocket URL, dev settings, scene tree) minimised.
+        self.server.gui.configure_theme(show_logo=False, show_share_button=False,
+                                        control_width="small")
+        self.server.gui.main_panel.minimize()
+        # The pose a new client starts from and "Reset View" returns to: the
+        # table from behind the server's end, z up.
+        pose = camera_pose(None)
+        self.server.scene.set_up_direction("+z")
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self.server.initial_camera.position = pose[0]
+        self.server.initial_camera.look_at = pose[1]
         self.views: dict[str, View] = {}
         self.lock = threading.Lock()
         self.server.on_client_connect(self._connect)
@@ -135,16 +149,70 @@ class Viewer:
             add_table(scene)
             for k, s in enumerate(v.serves):
                 add_serve(scene, f"/spinscope/serve-{s['id']}", s["result"], s.get("rig"),
-                          overlay=OVERLAY[k % len(OVERLAY)] if len(v.serves) > 1 else None,
-                          cameras=k == 0)
-            if v.serves:
-                traj = np.array([p["xyz"] for p in v.serves[0]["result"].get("trajectory", [])])
-                centre = traj.mean(axis=0) if len(traj) else np.array([1.37, 0.76, 0.2])
-                client.camera.look_at = tuple(centre)
-                client.camera.position = (float(centre[0]) - 2.2, float(centre[1]) - 2.4, 1.6)
+                          overlay=overlay_colour(k, len(v.serves)), cameras=k == 0)
+            frame_camera(client, [s["result"] for s in v.serves])
+
+
+def overlay_colour(k: int, n: int) -> tuple[int, int, int] | None:
+    """The colour of the k-th of n serves shown together (None: one serve,
+    coloured by phase). The dashboard's legend uses the same list."""
+    return OVERLAY[k % len(OVERLAY)] if n > 1 else None
+
+
+def camera_pose(results: list[dict[str, Any]] | None
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(position, look_at) that frames the table and every trajectory, seen
+    from behind and above the server's end (where the first serve's flight
+    comes from; x < 0 without one), a little to the right."""
+    pts = [np.array([[0.0, 0.0, 0.0], [TABLE_LENGTH_M, TABLE_WIDTH_M, NET_HEIGHT_M]])]
+    heading = 1.0  # +1: the flight runs towards +x
+    for k, r in enumerate(results or []):
+        traj = [p["xyz"] for p in r.get("trajectory", [])]
+        if traj:
+            pts.append(np.asarray(traj, float))
+            if k == 0 and abs(traj[-1][0] - traj[0][0]) > 0.05:
+                heading = 1.0 if traj[-1][0] > traj[0][0] else -1.0
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    centre = (lo + hi) / 2
+    size = float(np.linalg.norm(hi - lo))
+    # From the look-at point towards the camera: back along the flight, 35° to
+    # the side, 30° up; the distance fits the extent in viser's ~50° field.
+    side, up = np.radians(35.0), np.radians(30.0)
+    d = np.array([-heading * np.cos(side), -heading * np.sin(side), 0.0]) * np.cos(up) \
+        + np.array([0.0, 0.0, np.sin(up)])
+    pos = centre + d * max(0.72 * size, 1.5)
+    return (tuple(float(x) for x in pos),  # type: ignore[return-value]
+            tuple(float(x) for x in centre))
+
+
+def view_url(token: str, results: list[dict[str, Any]]) -> str:
+    """The view's page with its initial camera in the query, which viser's
+    client reads when it starts (and returns to on "Reset View")."""
+    pos, look = camera_pose(results)
+
+    def vec(v: tuple[float, float, float]) -> str:
+        return ",".join(f"{x:.3f}" for x in v)
+
+    return (f"/viser/v/{token}/?initialCameraPosition={vec(pos)}"
+            f"&initialCameraLookAt={vec(look)}&initialCameraUp=0,0,1")
+
+
+def frame_camera(client: Any, results: list[dict[str, Any]]) -> None:
+    """Put a connected client's camera on the table and the flights (when what
+    its view shows changes). viser moves ``look_at`` along with ``position``,
+    so the position is set first. A client that is just starting applies its
+    initial camera after this: the page's URL carries that (:func:`view_url`)."""
+    pos, look = camera_pose(results)
+    client.camera.up_direction = (0.0, 0.0, 1.0)
+    client.camera.position = pos
+    client.camera.look_at = look
 
 
 def add_table(scene: Any) -> None:
+    """The playing surface, its white lines and the net. Each is its own node
+    under /spinscope: a child of the surface's box would inherit its offset
+    (half a table) and float beside it."""
     L, W = TABLE_LENGTH_M, TABLE_WIDTH_M
     scene.add_box("/spinscope/table", color=(20, 50, 110), dimensions=(L, W, 0.02),
                   position=(L / 2, W / 2, -0.01))
@@ -153,9 +221,9 @@ def add_table(scene: Any) -> None:
         [(0, 0, z), (L, 0, z)], [(L, 0, z), (L, W, z)], [(L, W, z), (0, W, z)],
         [(0, W, z), (0, 0, z)], [(0, W / 2, z), (L, W / 2, z)],
     ]
-    scene.add_line_segments("/spinscope/table/lines", points=np.array(lines, np.float32),
-                            colors=(240, 240, 240), thickness=0.012)
-    scene.add_box("/spinscope/table/net", color=(230, 230, 230), opacity=0.35,
+    scene.add_line_segments("/spinscope/table-lines", points=np.array(lines, np.float32),
+                            colors=(240, 240, 240), thickness=0.015)
+    scene.add_box("/spinscope/net", color=(230, 230, 230), opacity=0.45,
                   dimensions=(0.004, W + 0.3, NET_HEIGHT_M),
                   position=(L / 2, W / 2, NET_HEIGHT_M / 2))
 
@@ -195,12 +263,16 @@ def add_serve(scene: Any, name: str, result: dict[str, Any], rig: dict[str, Any]
         if near is None:
             continue
         c = by_frame[near]
-        length = 0.06 + 0.0006 * float(seg["spin_rps"])
-        a = np.asarray(seg["axis"]) * length
+        rps = float(seg["spin_rps"])
+        # Long enough to see from across the table: 0.25 m, plus 1 mm per rps.
+        length = 0.25 + 0.001 * abs(rps)
+        a = np.asarray(seg["axis"]) * length / 2
+        colour = overlay or PHASE_COLOURS.get(seg["phase"], (255, 255, 255))
         scene.add_arrows(f"{name}/axis/{seg['phase']}",
-                         points=np.array([[c - a, c + a]], np.float32),
-                         colors=overlay or PHASE_COLOURS.get(seg["phase"], (255, 255, 255)),
-                         shaft_radius=0.003, head_radius=0.008, head_length=0.02)
+                         points=np.array([[c - a, c + a]], np.float32), colors=colour,
+                         shaft_radius=0.012, head_radius=0.03, head_length=0.06)
+        scene.add_label(f"{name}/axis-label/{seg['phase']}", f"{rps:.1f} rps",
+                        position=tuple(c + a * 1.1), font_screen_scale=1.2)
         scene.add_icosphere(f"{name}/ball/{seg['phase']}", radius=0.02, opacity=0.5,
                             color=(255, 150, 40), position=tuple(c))
     if cameras and rig is not None:

@@ -21,10 +21,22 @@ def players(conn: Db, user: User) -> list[dict[str, Any]]:
 
 
 @router.post("/api/players", status_code=201, response_model=PlayerOut,
-             responses=answers(*COACH, *BODY))
+             responses=answers(*COACH, *BODY, 409))
 def add_player(body: PlayerIn, conn: Db, _c: Coach) -> dict[str, Any]:
-    pid = store.insert(conn, "players", {**body.model_dump(), "created_at": now()})
+    """A new player; a name already taken (ignoring case) is refused with 409
+    unless ``allow_duplicate`` says a second one is meant."""
+    _name_free(conn, body.name, body.allow_duplicate)
+    pid = store.insert(conn, "players", {**body.model_dump(exclude={"allow_duplicate"}),
+                                         "created_at": now()})
     return store.get(conn, "players", pid, "player")
+
+
+def _name_free(conn: Db, name: str, allow_duplicate: bool, own_id: int | None = None) -> None:
+    taken = store.player_named(conn, name)
+    if taken is not None and taken["id"] != own_id and not allow_duplicate:
+        raise HTTPException(409, f"a player named {taken['name']!r} exists already "
+                                 f"(#{taken['id']}); choose that player, or add a second "
+                                 f"one on purpose (allow_duplicate)")
 
 
 @router.get("/api/players/{player_id}", response_model=PlayerOut,
@@ -36,8 +48,12 @@ def get_player(player_id: int, conn: Db, user: User) -> dict[str, Any]:
 
 
 @router.patch("/api/players/{player_id}", response_model=PlayerOut,
-              responses=answers(*COACH, *BODY, 404))
+              responses=answers(*COACH, *BODY, 404, 409))
 def patch_player(player_id: int, body: PlayerPatch, conn: Db, _c: Coach) -> dict[str, Any]:
     """Change the fields sent; the others stay."""
-    store.update(conn, "players", player_id, body.model_dump(exclude_unset=True))
+    store.get(conn, "players", player_id, "player")
+    if body.name is not None:
+        _name_free(conn, body.name, body.allow_duplicate, own_id=player_id)
+    store.update(conn, "players", player_id,
+                 body.model_dump(exclude_unset=True, exclude={"allow_duplicate"}))
     return store.get(conn, "players", player_id, "player")

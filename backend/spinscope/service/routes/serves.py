@@ -274,8 +274,10 @@ def serves(conn: Db, user: User, player_id: IdQ = None, session_id: IdQ = None,
                        angle_deg, spin_type, machine_id, user)
     items, total = store.list_serves(conn, f, limit, offset)
     results = store.result_summaries(conn, [it["id"] for it in items])
+    jobs = store.latest_jobs(conn, [it["id"] for it in items])
     for it in items:
         it["result"] = results.get(it["id"])
+        it["job"] = jobs.get(it["id"])
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import csv
 import datetime as dt
+import io
 from typing import Any
 
 from fastapi import APIRouter
+from fastapi.responses import Response
+
+from spinscope.coaching.summary import SUMMARY_CSV_HEADER, session_summary, summary_rows
 
 from .. import store
 from ..db import now
 from ..deps import BODY, COACH, Coach, Db, answers
+from ..export import csv_cell
 from ..schemas import SessionIn, SessionOut
 
 router = APIRouter(tags=["sessions"])
@@ -36,7 +42,7 @@ def add_session(body: SessionIn, conn: Db, user: Coach) -> dict[str, Any]:
     if body.machine_id is not None:
         store.get(conn, "machines", body.machine_id, "machine")
     sid = store.insert(conn, "practice_sessions", {
-        "date": (body.date or dt.date.today()).isoformat(),
+        "name": body.name, "date": (body.date or dt.date.today()).isoformat(),
         "coach": body.coach or user.username, "rig_id": body.rig_id,
         "machine_id": body.machine_id, "notes": body.notes, "created_at": now()})
     return _session(conn, sid)
@@ -46,3 +52,37 @@ def add_session(body: SessionIn, conn: Db, user: Coach) -> dict[str, Any]:
             responses=answers(*COACH, 404))
 def get_session(session_id: int, conn: Db, _c: Coach) -> dict[str, Any]:
     return _session(conn, session_id)
+
+
+def _summary(conn: Db, session_id: int) -> dict[str, Any]:
+    sess = _session(conn, session_id)
+    serves, _total = store.list_serves(conn, {"session_id": session_id}, 100_000, 0)
+    results = store.result_summaries(conn, [s["id"] for s in serves])
+    for s in serves:
+        s["result"] = results.get(s["id"])
+    players = store.player_names(conn)
+    return {"session": sess, **session_summary(serves, players)}
+
+
+@router.get("/api/sessions/{session_id}/summary", response_model=dict[str, Any],
+            responses=answers(*COACH, 404))
+def get_summary(session_id: int, conn: Db, _c: Coach) -> dict[str, Any]:
+    """The session summed up per machine setting and per player: serves, the
+    spin's mean ± SD (measured readings only), the axis's mean clock and
+    spread, the consistency (CV %) and the share of readings in doubt."""
+    return _summary(conn, session_id)
+
+
+@router.get("/api/sessions/{session_id}/summary.csv", response_class=Response,
+            responses={200: {"content": {"text/csv": {}}}, **answers(*COACH, 404)})
+def summary_csv(session_id: int, conn: Db, _c: Coach) -> Response:
+    """The summary's numbers as CSV: one row for the session, one per setting,
+    one per player."""
+    summ = _summary(conn, session_id)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(SUMMARY_CSV_HEADER)
+    for row in summary_rows(summ):
+        w.writerow([csv_cell(v) for v in row])
+    return Response(buf.getvalue(), media_type="text/csv; charset=utf-8", headers={
+        "Content-Disposition": f'attachment; filename="spinscope-session-{session_id}.csv"'})

@@ -91,7 +91,12 @@ def set_view(token: str, body: ViewIn, request: Request, conn: Db, user: User
             rig = json.loads(store.get(conn, "rigs", s["rig_id"], "rig")["rig_json"])
         serves.append({"id": sid, "result": json.loads(path.read_text()), "rig": rig})
     viewer.show(token, serves)
-    return {"token": token, "serve_ids": body.serve_ids, "clients": len(v.clients)}
+    from ..viewer import overlay_colour, view_url
+
+    colours = [overlay_colour(k, len(serves)) for k in range(len(serves))]
+    return {"token": token, "serve_ids": body.serve_ids, "clients": len(v.clients),
+            "colours": ["#{:02x}{:02x}{:02x}".format(*c) for c in colours if c is not None],
+            "url": view_url(token, [s["result"] for s in serves])}
 
 
 @router.get("/viser/v/{token}/", include_in_schema=False)

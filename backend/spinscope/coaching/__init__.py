@@ -1,0 +1,1 @@
+"""What a coach reads off a result: confidence in words, session summaries."""
