@@ -25,6 +25,8 @@ def test_a_view_is_its_owner_s_and_shows_serves_with_results(client: TestClient,
         assert r.status_code == 422 and "no result yet" in r.text
         r = client.put(f"/api/views/{v['token']}", json={"serve_ids": []}, headers=coach)
         assert r.status_code == 200 and r.json()["serve_ids"] == []
+        assert r.json()["url"].startswith(f"/viser/v/{v['token']}/?initialCameraPosition=")
+        assert r.json()["colours"] == []
         pid = client.post("/api/players", json={"name": "Ann"}, headers=coach).json()["id"]
         client.post("/api/users", json={"username": "ann", "password": "ann-pass-123",
                                         "role": "player", "player_id": pid}, headers=coach)

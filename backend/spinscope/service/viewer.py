@@ -40,6 +40,9 @@ OVERLAY = [(255, 140, 0), (0, 160, 255), (40, 200, 90), (220, 50, 160), (240, 22
 NET_HEIGHT_M = 0.1525
 
 
+#: the 3D view's vertical field of view (degrees), set with its initial camera
+VIEW_FOV_DEG = 50.0
+
 #: a view nobody has used for this long needs a new one (seconds)
 VIEW_IDLE_S = 600.0
 
@@ -177,11 +180,12 @@ def camera_pose(results: list[dict[str, Any]] | None
     centre = (lo + hi) / 2
     size = float(np.linalg.norm(hi - lo))
     # From the look-at point towards the camera: back along the flight, 35° to
-    # the side, 30° up; the distance fits the extent in viser's ~50° field.
+    # the side, 30° up; the distance fits the extent in a 50° field of view
+    # (VIEW_FOV_DEG, vertical) on a frame at least 4:3 wide.
     side, up = np.radians(35.0), np.radians(30.0)
     d = np.array([-heading * np.cos(side), -heading * np.sin(side), 0.0]) * np.cos(up) \
         + np.array([0.0, 0.0, np.sin(up)])
-    pos = centre + d * max(0.72 * size, 1.5)
+    pos = centre + d * max(1.0 * size, 1.5)
     return (tuple(float(x) for x in pos),  # type: ignore[return-value]
             tuple(float(x) for x in centre))
 
@@ -195,7 +199,8 @@ def view_url(token: str, results: list[dict[str, Any]]) -> str:
         return ",".join(f"{x:.3f}" for x in v)
 
     return (f"/viser/v/{token}/?initialCameraPosition={vec(pos)}"
-            f"&initialCameraLookAt={vec(look)}&initialCameraUp=0,0,1")
+            f"&initialCameraLookAt={vec(look)}&initialCameraUp=0,0,1"
+            f"&initialCameraFov={np.radians(VIEW_FOV_DEG):.4f}")
 
 
 def frame_camera(client: Any, results: list[dict[str, Any]]) -> None:
