@@ -66,66 +66,128 @@ def shot(page, name: str) -> None:
 
 @pytest.fixture(scope="module")
 def captured(coach_page, server):
-    """Capture one simulated serve from the Capture page and wait for its spin."""
+    """Capture one simulated serve from the Capture page, reload the page while
+    it records, and wait for its spin on the reloaded page."""
     page = coach_page
     page.fill("#new-player-name", "Ann")
     page.click("#add-player")
     page.wait_for_function("document.querySelector('#player').value !== ''")
+    assert "Ann added" in page.inner_text("#setup-msg")
+    # A blank name is refused in words, and the message clears on the next success.
+    page.fill("#new-player-name", "   ")
+    page.click("#add-player")
+    page.wait_for_selector("#setup-msg:has-text('blank')")
     page.click("#new-session")
-    page.wait_for_function("document.querySelector('#session').value !== ''")
+    page.fill("#session-name", "  Tuesday squad ")
+    page.click("#session-form button[type=submit]")
+    page.wait_for_function("document.querySelector('#session option:checked')?"
+                           ".textContent.startsWith('Tuesday squad')")
+    assert "blank" not in page.inner_text("#setup-msg")
+    page.select_option("#player", label="Ann")
     # Limits are enforced while typing.
     page.fill("#top", "8")
     page.fill("#bottom", "8")
     assert "does not allow" in page.inner_text("#limit-err")
     assert page.is_disabled("#capture")
     page.fill("#bottom", "2")
+    page.fill("#label", "drill 3")
     assert page.inner_text("#limit-err") == "" and page.is_enabled("#capture")
-    # Every stage text and bar width the job shows on its way.
-    page.evaluate("""() => {
+    watch = """() => {
       window.seen = [];
       const note = () => window.seen.push([document.querySelector('#stage').textContent,
                                            document.querySelector('#bar').style.width]);
       new MutationObserver(note).observe(document.querySelector('#stage'),
                                          { childList: true, characterData: true, subtree: true });
-    }""")
+    }"""
+    page.evaluate(watch)
     page.click("#capture")
-    page.wait_for_selector("[data-testid=pre_bounce-rps]", timeout=TIMEOUT_MS)
+    # Part of the way through the recording, the coach reloads the page.
+    page.wait_for_function("""() => { const m = document.querySelector('#stage').textContent
+        .match(/^Recording — (\\d+) \\/ (\\d+) frames/);
+        return m && +m[1] > 0 && +m[1] < +m[2]; }""", timeout=TIMEOUT_MS)
+    before = page.evaluate("window.seen")
+    page.reload()
+    page.wait_for_selector("#capture")
+    page.evaluate(watch)
+    # The reloaded page finds the running capture: its settings, a busy button, progress.
+    page.wait_for_function("document.querySelector('#stage').textContent.trim() !== ''",
+                           timeout=60_000)
+    reattached = {"top": page.input_value("#top"), "bottom": page.input_value("#bottom"),
+                  "label": page.input_value("#label"), "disabled": page.is_disabled("#capture"),
+                  "player": page.eval_on_selector("#player", "s => s.selectedOptions[0].text")}
+    page.wait_for_selector("[data-testid=pre_bounce-spin]", timeout=TIMEOUT_MS)
     shot(page, "capture")
-    rps = float(page.inner_text("[data-testid=pre_bounce-rps]").split()[0])
+    rps = float(page.inner_text("[data-testid=pre_bounce-spin] [data-spin]"))
     serves = httpx.get(server.url + "/api/serves", headers=server.h).json()["items"]
-    return {"rps": rps, "serve": serves[0], "progress": page.evaluate("window.seen")}
+    return {"rps": rps, "serve": serves[0], "before_reload": before,
+            "progress": page.evaluate("window.seen"), "reattached": reattached}
 
 
 def test_capture_shows_the_spin(captured) -> None:
     truth = json.loads(Path(captured["serve"]["capture_dir"] + ".truth.json").read_text())
     assert captured["rps"] == pytest.approx(truth["segments"][0]["spin_rps"], rel=0.03)
+    assert captured["serve"]["label"] == "drill 3"
+
+
+def test_a_reload_mid_capture_reattaches_to_the_running_serve(captured) -> None:
+    r = captured["reattached"]
+    assert (r["top"], r["bottom"], r["label"], r["player"]) == ("8", "2", "drill 3", "Ann"), r
+    assert r["disabled"], "Capture must stay disabled while the serve records"
 
 
 def test_capture_progress_names_each_stage_and_only_moves_forward(captured) -> None:
-    seen = captured["progress"]
-    texts = [t for t, _ in seen]
-    assert any(t.startswith("Recording — ") and t.endswith(" frames") for t in texts), texts
+    before, after = captured["before_reload"], captured["progress"]
+    texts = [t for t, _ in before + after]
+    rec = [t for t in texts if t.startswith("Recording — ")]
+    assert rec and all(t.endswith(" frames") for t in rec), texts
+    # the recording itself moves the bar (it sat at 0 / 300 for minutes)
+    counts = [int(t.split("— ")[1].split(" /")[0]) for t in rec]
+    assert len(set(counts)) >= 2 and 0 < max(counts), counts
     assert any(t.startswith("Finding the ball and markers — ") and t.endswith(" frames")
                for t in texts), texts
     assert texts[-1] == "Done", texts
     for t in texts:  # only frames are counted in frames, the spin in segments
         assert t.endswith(" frames") == t.startswith(("Recording", "Finding")), t
         assert not t.startswith("Measuring the spin") or t.endswith(" / 2 segments"), t
-    widths = [float(w.rstrip("%")) for _, w in seen if w]
-    assert widths == sorted(widths) and widths[-1] == 100, seen
+    for seen in (before, after):
+        widths = [float(w.rstrip("%")) for _, w in seen if w]
+        assert widths == sorted(widths), seen
+    assert float(after[-1][1].rstrip("%")) == 100
 
 
-def test_serve_detail_loads_the_3d_view(coach_page, captured, server) -> None:
+def _blue_share(png: bytes) -> float:
+    """Share of pixels of the table's blue (its lit and shaded faces)."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(int)
+    b, g, r = img[..., 0], img[..., 1], img[..., 2]
+    return float(((b > 110) & (b - r > 60) & (b - g > 30)).mean())
+
+
+def test_the_3d_view_shows_the_table_without_a_click(coach_page, captured, server) -> None:
     page = coach_page
-    page.click("text=details and 3D view")
+    page.goto(page.url.split("#")[0] + f"#/serve/{captured['serve']['id']}")
     page.wait_for_selector("#viewer", timeout=60_000)
     frame = page.frame_locator("#viewer")
     frame.locator("canvas").first.wait_for(timeout=60_000)
-    page.wait_for_timeout(3000)  # let the scene arrive and render
-    token = page.evaluate("document.querySelector('#viewer').src").rstrip("/").split("/")[-1]
+    page.wait_for_timeout(4000)  # let the scene arrive and render; nothing is clicked
+    png = page.locator("#viewer").screenshot()
+    (ARTIFACTS / "3d-view.png").write_bytes(png)
+    share = _blue_share(png)
+    assert share > 0.08, f"only {share:.1%} of the 3D frame is table-blue"
+    # viser's developer panel is not open: no websocket URL, dev settings or scene tree
+    for text in ("Dev Settings", "Scene tree", "ws://"):
+        assert not frame.get_by_text(text).first.is_visible(), text
+    token = page.evaluate("document.querySelector('#viewer').src").split("/viser/v/")[1] \
+        .split("/")[0]
     r = httpx.put(f"{server.url}/api/views/{token}", headers=server.h,
                   json={"serve_ids": [captured["serve"]["id"]]})
     assert r.status_code == 200 and r.json()["clients"] >= 1, r.text  # the frame connected
+    # the flight from above and from the side, with the net clearance in words
+    assert "above the net" in page.inner_text("[data-testid=net-clearance]") or \
+        "below" in page.inner_text("[data-testid=net-clearance]")
+    assert page.evaluate("window.Chart.getChart(document.querySelector('#flight-side'))"
+                         ".data.datasets.at(-1).data.length") > 20
     shot(page, "serve-detail")
     res = httpx.get(f"{server.url}/api/serves/{captured['serve']['id']}",
                     headers=server.h).json()["result"]
@@ -133,6 +195,86 @@ def test_serve_detail_loads_the_3d_view(coach_page, captured, server) -> None:
     assert not est["compensated"] and res["trigger_skew_ms"] == 0.0, est
     assert page.inner_text("[data-testid=skew]") == \
         f"{est['ms']:.3f} ± {est['uncertainty_ms']:.3f} ms, too small to compensate"
+    # confidence in words beside each reading, and the clock to 15 minutes
+    assert page.locator("[data-testid=confidence]").count() >= 2
+    assert page.inner_text("[data-phase=pre_bounce] [data-testid=clock]") == "9:00"
+
+
+def _spin_texts(page) -> list[str]:
+    return page.eval_on_selector_all("[data-spin]", "els => els.map(e => e.textContent)")
+
+
+def test_the_unit_toggle_changes_every_number_and_is_remembered(coach_page, captured) -> None:
+    page = coach_page
+    base = page.url.split("#")[0]
+    serve, session = captured["serve"]["id"], captured["serve"]["session_id"]
+    for where, ready in ((f"#/serve/{serve}", "[data-testid=pre_bounce-spin]"),
+                         ("#/history", "#serves tbody tr"),
+                         (f"#/summary/{session}", "[data-testid=summary-row]")):
+        page.goto(base + where)
+        page.wait_for_selector(ready)
+        assert page.input_value("#unit") == "rps"
+        rps = _spin_texts(page)
+        page.select_option("#unit", "rpm")
+        # the page is drawn again: wait for the new drawing, not the old one
+        page.wait_for_function("t => document.querySelector('[data-spin]')?.textContent !== t",
+                               arg=rps[0])
+        page.wait_for_selector(ready)
+        rpm = _spin_texts(page)
+        page.select_option("#unit", "rps")
+        page.wait_for_function("t => document.querySelector('[data-spin]')?.textContent === t",
+                               arg=rps[0])
+        assert len(rps) == len(rpm) >= 2, (where, rps, rpm)
+        for a, b in zip(rps, rpm, strict=True):
+            if a.strip() in ("–", ""):
+                continue
+            assert a != b, (where, a, b)
+            x = float(a.split()[0].split("±")[0].replace("rps", ""))
+            y = float(b.split()[0].split("±")[0].replace("rpm", ""))
+            assert abs(y - 60 * x) <= 10 + 0.001 * abs(60 * x), (where, a, b)
+    page.select_option("#unit", "rpm")
+    page.wait_for_function("t => document.querySelector('[data-spin]')?.textContent !== t",
+                           arg=rps[0])
+    page.reload()
+    page.wait_for_selector("[data-testid=summary-row]")
+    assert page.input_value("#unit") == "rpm"  # remembered
+    assert "rpm" in page.inner_text("table.summary thead")
+    page.select_option("#unit", "rps")
+    page.wait_for_function("t => document.querySelector('[data-spin]')?.textContent === t",
+                           arg=rps[0])
+
+
+def test_the_session_summary_shows_the_apis_numbers(coach_page, captured, server) -> None:
+    page = coach_page
+    sid = captured["serve"]["session_id"]
+    page.goto(page.url.split("#")[0] + f"#/summary/{sid}")
+    page.wait_for_selector("[data-testid=summary-row]")
+    api = httpx.get(f"{server.url}/api/sessions/{sid}/summary", headers=server.h).json()
+    row = page.locator("table.summary").first.locator("tbody tr").first
+    cells = row.locator("td").all_inner_texts()
+    g = api["settings"][0]
+    assert row.locator("th").inner_text() == f"top {g['top']:.1f} / bottom {g['bottom']:.1f} · 0°"
+    assert int(cells[0]) == g["serves"]
+    assert float(cells[1].split("±")[0]) == pytest.approx(g["pre_bounce"]["rps_mean"], abs=0.05)
+    assert cells[2].startswith(g["pre_bounce"]["clock_mean"].split(":")[0])
+    assert float(cells[4].split("±")[0]) == pytest.approx(g["post_bounce"]["rps_mean"], abs=0.05)
+    assert "Tuesday squad" in page.inner_text("h1")
+    shot(page, "summary")
+
+
+def test_pages_that_do_not_exist_say_so_in_words(coach_page) -> None:
+    page = coach_page
+    base = page.url.split("#")[0]
+    page.goto(base + "#/serve/abc")
+    page.wait_for_selector("[data-testid=not-found]")
+    text = page.inner_text("[data-testid=not-found]")
+    assert "not a serve number" in text and "Input should" not in text, text
+    page.goto(base + "#/serve/99999")
+    page.wait_for_selector("[data-testid=not-found]")
+    assert "no serve #99999" in page.inner_text("[data-testid=not-found]")
+    page.goto(base + "#/nonsense")
+    page.wait_for_selector("[data-testid=not-found]")
+    assert "no page “nonsense”" in page.inner_text("[data-testid=not-found]")
 
 
 def test_history_filter_and_csv_export(coach_page, captured, tmp_path) -> None:
@@ -266,14 +408,125 @@ def test_rig_page_checks_the_rig_and_shows_a_calibration_report(coach_page, tmp_
     shot(page, "rig-calibration")
 
 
-def test_calibration_page_draws_the_reference_curves(coach_page) -> None:
+def test_calibration_page_plots_the_coachs_own_serves(coach_page, captured, server) -> None:
     page = coach_page
     page.goto(page.url.split("#")[0] + "#/calibration")
     page.wait_for_selector("#fit-pre:has-text('R²')")
-    assert "30 serves" in page.inner_text("#fit-pre")
+    # one serve of this machine so far: the curve is the reference's, the point is ours
+    assert "30 reference settings" in page.inner_text("#fit-pre")
+    own = page.evaluate("""() => window.Chart.getChart(document.querySelector('#chart-pre'))
+        .data.datasets.find(d => d.label === "this machine's serves").data""")
+    s = httpx.get(f"{server.url}/api/serves/{captured['serve']['id']}", headers=server.h).json()
+    seg = s["result"]["segments"]["pre_bounce"]
+    sign = -1 if seg["topspin_rps"] < 0 else 1
+    assert own == [{"x": s["top"] - s["bottom"], "y": pytest.approx(sign * seg["spin_rps"])}]
+    page.fill("#plan input[name=rps]", "60")
     page.click("#plan button[type=submit]")
     page.wait_for_selector("#plans table")
+    assert "reaches about" in page.inner_text("#plans")
+    page.select_option("#plan select[name=spin_type]", "backspin")
+    page.fill("#plan input[name=rps]", "200")
+    page.click("#plan button[type=submit]")
+    page.wait_for_selector("[data-testid=plan-refused]")
+    assert "reaches about" in page.inner_text("[data-testid=plan-refused]")
     shot(page, "calibration")
+
+
+def test_players_page_keeps_names_tidy_and_creates_logins(coach_page, server) -> None:
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/players")
+    page.wait_for_selector("#player-form")
+    page.fill("#player-form input[name=name]", "  Chen   Li ")
+    page.click("#player-form button[type=submit]")
+    page.wait_for_function("document.querySelector('#player-msg').textContent.includes('added')")
+    assert "Chen Li" in page.inner_text("table")
+    page.fill("#player-form input[name=name]", "chen li")
+    page.click("#player-form button[type=submit]")
+    page.wait_for_selector("#add-anyway")
+    assert "exists already" in page.inner_text("#player-msg")
+    page.fill("#user-form input[name=username]", "chenli")
+    page.fill("#user-form input[name=password]", "chen-pass-12")
+    page.select_option("#user-form select[name=player_id]", label="Chen Li")
+    page.click("#user-form button[type=submit]")
+    page.wait_for_function("document.querySelector('#user-msg').textContent.includes('created')")
+    r = httpx.post(server.url + "/api/auth/login",
+                   json={"username": "chenli", "password": "chen-pass-12"})
+    assert r.status_code == 200 and r.json()["role"] == "player"
+    names = [p["name"] for p in httpx.get(server.url + "/api/players", headers=server.h).json()]
+    assert names.count("Chen Li") == 1
+    shot(page, "players")
+
+
+AXE = Path(__file__).resolve().parents[1] / "frontend" / "node_modules" / "axe-core" / "axe.min.js"
+PAGES = ["capture", "serve/{serve}", "history", "summary/{session}", "calibration", "players",
+         "rig", "serve/abc"]
+SIZES = [(1366, 900), (1024, 768), (800, 1280)]
+
+
+def _axe(page) -> tuple[list, int]:
+    page.add_script_tag(path=str(AXE))
+    out = page.evaluate("""async () => { const r = await axe.run(document);
+        return [r.violations.filter(v => ['serious', 'critical'].includes(v.impact))
+                 .map(v => [v.id, v.impact, v.nodes.map(n => n.target.join(' ')).slice(0, 3)]),
+                r.passes.length]; }""")
+    return out[0], out[1]
+
+
+def test_axe_finds_no_serious_violation_on_any_page(browser, captured, server) -> None:
+    assert AXE.is_file(), "axe-core is missing: make setup (npm ci in frontend/)"
+    ctx = browser.new_context(viewport={"width": 1366, "height": 900})
+    page = ctx.new_page()
+    page.goto(server.url + "/")
+    bad, passes = _axe(page)
+    assert not bad and passes > 5, (bad, passes)  # the login page
+    # axe does find what it looks for: an image without text is critical
+    page.evaluate("document.body.insertAdjacentHTML('beforeend', '<img src=\"x.png\">')")
+    assert any(v[0] == "image-alt" for v in _axe(page)[0])
+    page.reload()
+    page.fill("input[name=username]", "admin")
+    page.fill("input[name=password]", PASSWORD)
+    page.click("button[type=submit]")
+    page.wait_for_selector("#nav:not([hidden])")
+    found = {}
+    for name in PAGES:
+        where = name.format(serve=captured["serve"]["id"], session=captured["serve"]["session_id"])
+        page.goto(server.url + "/#/" + where)
+        page.wait_for_selector("main h1")
+        page.wait_for_timeout(500)
+        bad, passes = _axe(page)
+        assert passes > 5, where
+        if bad:
+            found[where] = bad
+    ctx.close()
+    assert not found, found
+
+
+def test_every_page_at_three_sizes_is_screenshotted_and_keeps_the_result_in_view(
+        browser, captured, server) -> None:
+    for w, h in SIZES:
+        ctx = browser.new_context(viewport={"width": w, "height": h})
+        page = ctx.new_page()
+        page.goto(server.url + "/")
+        page.fill("input[name=username]", "admin")
+        page.fill("input[name=password]", PASSWORD)
+        page.click("button[type=submit]")
+        page.wait_for_selector("#nav:not([hidden])")
+        for name in PAGES:
+            where = name.format(serve=captured["serve"]["id"],
+                                session=captured["serve"]["session_id"])
+            page.goto(server.url + "/#/" + where)
+            page.wait_for_selector("main h1")
+            page.wait_for_timeout(1500 if where.startswith("serve/") else 400)
+            page.screenshot(path=str(ARTIFACTS / f"{w}x{h}-{where.replace('/', '-')}.png"))
+            # nothing spills sideways out of the page
+            over = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+            assert over <= 1, (w, h, where, over)
+        # the serve's spin reading is above the fold on the serve page
+        page.goto(server.url + f"/#/serve/{captured['serve']['id']}")
+        el = page.wait_for_selector("[data-testid=pre_bounce-spin]")
+        box = el.bounding_box()
+        assert box and box["y"] + box["height"] <= h, (w, h, box)
+        ctx.close()
 
 
 def test_a_player_cannot_open_another_players_serve(browser, captured, server) -> None:

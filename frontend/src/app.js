@@ -46,7 +46,19 @@ function layout(active) {
   document.getElementById("unit").onchange = (e) => { setUnit(e.target.value); render(); };
 }
 
-export async function render() {
+// One drawing at a time: a page change while a page is still loading its data
+// waits for it, then draws the page asked for last (a late answer never
+// overwrites a newer page).
+let drawing = null, again = false;
+export function render() {
+  if (drawing) { again = true; return drawing; }
+  drawing = (async () => {
+    try { do { again = false; await draw(); } while (again); } finally { drawing = null; }
+  })();
+  return drawing;
+}
+
+async function draw() {
   leavePage();
   if (!state.token) return renderLogin("", render);
   try {

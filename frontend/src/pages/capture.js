@@ -156,6 +156,6 @@ export async function pageCapture() {
     $("session").value = s.session_id;
     $("capture-err").textContent = "";
     show(job);
-    await follow(job.id, job.serve_id);
+    follow(job.id, job.serve_id);  // not awaited: the page is drawn, the job goes on
   }
 }

@@ -12,7 +12,7 @@ function calibrationReport(r) {
     ${r.rejected.length ? `<p>Rejected:</p><ul>${r.rejected.map((x) => `<li>${esc(x.name)}: ${esc(x.why)}</li>`).join("")}</ul>` : ""}
     ${r.renumbered.length ? `<p class="muted">Renumbered: ${r.renumbered.map((x) => esc(x.name)).join(", ")} (the right view's corners turned to match the left's)</p>` : ""}
     <ul>${cov}</ul>${(r.coverage && Object.values(r.coverage).some((c) => c.missing.length)) ? '<p class="muted">Lens distortion is only known where the boards have been: add pairs with the board in the regions named.</p>' : ""}
-    <table><thead><tr><th>Pair</th><th class="num">left px</th><th class="num">right px</th><th class="num">epipolar px</th><th class="num">corners</th><th>detector</th></tr></thead><tbody>${pairs}</tbody></table></div>`;
+    <div class="table-wrap"><table><thead><tr><th>Pair</th><th class="num">left px</th><th class="num">right px</th><th class="num">epipolar px</th><th class="num">corners</th><th>detector</th></tr></thead><tbody>${pairs}</tbody></table></div></div>`;
 }
 
 function rigCheck(c) {
@@ -22,7 +22,7 @@ function rigCheck(c) {
 export async function pageRig() {
   const [rigs, serves] = await Promise.all([api("/api/rigs"), api("/api/serves?status=done&limit=20")]);
   main.innerHTML = `<h1>Rig set-up</h1>
-  <div class="grid"><div class="panel"><h2>Rigs in use</h2>${rigs.length ? `<table><thead><tr><th>Name</th><th class="num">Version</th><th>Added</th></tr></thead><tbody>${rigs.map((r) => `<tr><td>${esc(r.name)}</td><td class="num">${r.version}</td><td>${when(r.created_at)}</td></tr>`).join("")}</tbody></table>` : '<p class="muted">No rig stored yet: serves are measured with the rig.json in their capture folder.</p>'}</div>
+  <div class="grid"><div class="panel"><h2>Rigs in use</h2>${rigs.length ? `<div class="table-wrap"><table><thead><tr><th>Name</th><th class="num">Version</th><th>Added</th></tr></thead><tbody>${rigs.map((r) => `<tr><td>${esc(r.name)}</td><td class="num">${r.version}</td><td>${when(r.created_at)}</td></tr>`).join("")}</tbody></table></div>` : '<p class="muted">No rig stored yet: serves are measured with the rig.json in their capture folder.</p>'}</div>
   <div class="panel"><h2>Add a rig.json</h2><form id="rig-up" class="grid" style="grid-template-columns:1fr">
     <label>Name <input name="name" value="hall" required></label><label>rig.json <input type="file" name="file" accept=".json,application/json" required></label>
     <button type="submit">Upload</button><div class="err" id="rig-err"></div></form></div>
