@@ -101,6 +101,16 @@ def captured(coach_page, server):
     }"""
     page.evaluate(watch)
     page.click("#capture")
+    # A second tab on the history: the serve shows as being recorded, then
+    # its numbers arrive without a reload.
+    other = page.context.new_page()
+    other.goto(server.url + "/")
+    other.evaluate("t => sessionStorage.setItem('token', t)",
+                   page.evaluate("sessionStorage.getItem('token')"))
+    other.goto(server.url + "/#/history")
+    other.reload()  # the app reads its login when it loads
+    other.wait_for_selector("#serves tbody tr")
+    status_while_running = other.inner_text("#serves tbody tr td:last-child")
     # Part of the way through the recording, the coach reloads the page.
     page.wait_for_function("""() => { const m = document.querySelector('#stage').textContent
         .match(/^Recording — (\\d+) \\/ (\\d+) frames/);
@@ -117,10 +127,20 @@ def captured(coach_page, server):
                   "player": page.eval_on_selector("#player", "s => s.selectedOptions[0].text")}
     page.wait_for_selector("[data-testid=pre_bounce-spin]", timeout=TIMEOUT_MS)
     shot(page, "capture")
+    # the result is above the fold on a 1024 × 768 laptop
+    page.set_viewport_size({"width": 1024, "height": 768})
+    box = page.locator("[data-testid=pre_bounce-spin]").bounding_box()
+    above_fold = bool(box and box["y"] + box["height"] <= 768)
+    page.set_viewport_size({"width": 1280, "height": 900})
+    other.wait_for_selector("#serves tbody tr:has-text('measured')", timeout=60_000)
+    history_row = other.inner_text("#serves tbody tr")
+    other.close()
     rps = float(page.inner_text("[data-testid=pre_bounce-spin] [data-spin]"))
     serves = httpx.get(server.url + "/api/serves", headers=server.h).json()["items"]
     return {"rps": rps, "serve": serves[0], "before_reload": before,
-            "progress": page.evaluate("window.seen"), "reattached": reattached}
+            "progress": page.evaluate("window.seen"), "reattached": reattached,
+            "above_fold": above_fold, "history_running": status_while_running,
+            "history_done": history_row}
 
 
 def test_capture_shows_the_spin(captured) -> None:
@@ -133,6 +153,13 @@ def test_a_reload_mid_capture_reattaches_to_the_running_serve(captured) -> None:
     r = captured["reattached"]
     assert (r["top"], r["bottom"], r["label"], r["player"]) == ("8", "2", "drill 3", "Ann"), r
     assert r["disabled"], "Capture must stay disabled while the serve records"
+
+
+def test_the_result_is_above_the_fold_and_the_history_updates_by_itself(captured) -> None:
+    assert captured["above_fold"]
+    assert captured["history_running"].endswith("…"), captured["history_running"]
+    row = captured["history_done"]
+    assert "done" in row and f"{captured['rps']:.1f}" in row, row
 
 
 def test_capture_progress_names_each_stage_and_only_moves_forward(captured) -> None:
@@ -260,6 +287,12 @@ def test_the_session_summary_shows_the_apis_numbers(coach_page, captured, server
     assert float(cells[4].split("±")[0]) == pytest.approx(g["post_bounce"]["rps_mean"], abs=0.05)
     assert "Tuesday squad" in page.inner_text("h1")
     shot(page, "summary")
+    # the printed report: the page's numbers without the navigation and buttons
+    page.emulate_media(media="print")
+    assert not page.is_visible("header") and not page.is_visible("#sum-csv")
+    assert page.is_visible("table.summary")
+    page.pdf(path=str(ARTIFACTS / "summary-print.pdf"))
+    page.emulate_media(media="screen")
 
 
 def test_pages_that_do_not_exist_say_so_in_words(coach_page) -> None:
@@ -521,11 +554,13 @@ def test_every_page_at_three_sizes_is_screenshotted_and_keeps_the_result_in_view
             # nothing spills sideways out of the page
             over = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
             assert over <= 1, (w, h, where, over)
-        # the serve's spin reading is above the fold on the serve page
+        # the serve's spin reading is above the fold on the serve page, on a
+        # 1366 × 768 and a 1024 × 768 laptop and in portrait
+        page.set_viewport_size({"width": w, "height": min(h, 768) if w > 800 else h})
         page.goto(server.url + f"/#/serve/{captured['serve']['id']}")
         el = page.wait_for_selector("[data-testid=pre_bounce-spin]")
         box = el.bounding_box()
-        assert box and box["y"] + box["height"] <= h, (w, h, box)
+        assert box and box["y"] + box["height"] <= min(h, 768), (w, h, box)
         ctx.close()
 
 
