@@ -47,14 +47,19 @@ def browser():
         b.close()
 
 
+def log_in(page, url: str, user: str = "admin", password: str = PASSWORD) -> None:
+    page.goto(url + "/")
+    page.fill("input[name=username]", user)
+    page.fill("input[name=password]", password)
+    page.click("button[type=submit]")
+    page.wait_for_selector("#nav:not([hidden])")
+
+
 @pytest.fixture(scope="module")
 def coach_page(server, browser):
     ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
     page = ctx.new_page()
-    page.goto(server.url + "/")
-    page.fill("input[name=username]", "admin")
-    page.fill("input[name=password]", PASSWORD)
-    page.click("button[type=submit]")
+    log_in(page, server.url)
     page.wait_for_selector("text=Capture a serve")
     yield page
     ctx.close()
@@ -515,11 +520,7 @@ def test_axe_finds_no_serious_violation_on_any_page(browser, captured, server) -
     # axe does find what it looks for: an image without text is critical
     page.evaluate("document.body.insertAdjacentHTML('beforeend', '<img src=\"x.png\">')")
     assert any(v[0] == "image-alt" for v in _axe(page)[0])
-    page.reload()
-    page.fill("input[name=username]", "admin")
-    page.fill("input[name=password]", PASSWORD)
-    page.click("button[type=submit]")
-    page.wait_for_selector("#nav:not([hidden])")
+    log_in(page, server.url)
     found = {}
     for name in PAGES:
         where = name.format(serve=captured["serve"]["id"], session=captured["serve"]["session_id"])
@@ -539,11 +540,7 @@ def test_every_page_at_three_sizes_is_screenshotted_and_keeps_the_result_in_view
     for w, h in SIZES:
         ctx = browser.new_context(viewport={"width": w, "height": h})
         page = ctx.new_page()
-        page.goto(server.url + "/")
-        page.fill("input[name=username]", "admin")
-        page.fill("input[name=password]", PASSWORD)
-        page.click("button[type=submit]")
-        page.wait_for_selector("#nav:not([hidden])")
+        log_in(page, server.url)
         for name in PAGES:
             where = name.format(serve=captured["serve"]["id"],
                                 session=captured["serve"]["session_id"])
@@ -554,6 +551,9 @@ def test_every_page_at_three_sizes_is_screenshotted_and_keeps_the_result_in_view
             # nothing spills sideways out of the page
             over = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
             assert over <= 1, (w, h, where, over)
+            if where == "history":  # the Status column is in view, not cut off
+                box = page.locator("#serves th[data-k=status]").bounding_box()
+                assert box and box["x"] + box["width"] <= w, (w, box)
         # the serve's spin reading is above the fold on the serve page, on a
         # 1366 × 768 and a 1024 × 768 laptop and in portrait
         page.set_viewport_size({"width": w, "height": min(h, 768) if w > 800 else h})

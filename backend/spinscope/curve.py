@@ -215,28 +215,40 @@ def settings_type(top: float, bottom: float, tol: float = 0.5) -> str:
     return "no-spin" if abs(d) <= tol else ("topspin" if d > 0 else "backspin")
 
 
-def plan(fit: Fit, spin_type: str, rps: float, k: int = 5, step: float = 0.1) -> list[Plan]:
-    """The ``k`` best allowed settings for a wanted spin type and rate."""
+#: a setting this many levels or more from every measured one is extrapolated
+EXTRAPOLATED_LEVELS = 1.5
+
+
+def _settings_of_type(fit: Fit, spin_type: str, step: float
+                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Every allowed (top, bottom) on a ``step`` grid that gives ``spin_type``,
+    and each one's distance in levels to the nearest setting behind the fit."""
     if spin_type not in SPIN_TYPES:
         raise CurveError(f"spin_type must be one of {', '.join(SPIN_TYPES)}, got {spin_type!r}")
-    if not (math.isfinite(rps) and rps >= 0):
-        raise CurveError(f"rps must be a non-negative number, got {rps}")
     levels = np.round(np.arange(LEVEL_MIN, LEVEL_MAX + 1e-9, step), 1)
     grid_t, grid_b = np.meshgrid(levels, levels, indexing="ij")
     T, B = grid_t.ravel(), grid_b.ravel()
     ok = np.array([allowed(float(t), float(b)) and settings_type(float(t), float(b)) == spin_type
-                   for t, b in zip(T, B, strict=True)])
-    if not ok.any():
-        return []
+                   for t, b in zip(T, B, strict=True)], dtype=bool)
     T, B = T[ok], B[ok]
-    mean, std = fit.predict(T, B)
-    # Distance (in levels) to the nearest measured setting: far = extrapolated.
     dist = np.min(np.hypot(T[:, None] - fit.data[None, :, 0],
-                           B[:, None] - fit.data[None, :, 1]), axis=1)
+                           B[:, None] - fit.data[None, :, 1]), axis=1) if len(T) else T
+    return T, B, dist
+
+
+def plan(fit: Fit, spin_type: str, rps: float, k: int = 5, step: float = 0.1) -> list[Plan]:
+    """The ``k`` best allowed settings for a wanted spin type and rate."""
+    T, B, dist = _settings_of_type(fit, spin_type, step)
+    if not (math.isfinite(rps) and rps >= 0):
+        raise CurveError(f"rps must be a non-negative number, got {rps}")
+    if not len(T):
+        return []
+    mean, std = fit.predict(T, B)
+    # Far from every measured setting = extrapolated.
     score = np.abs(mean - rps) / std + 0.3 * np.maximum(dist - 1.0, 0.0)
     order = np.argsort(score, kind="stable")[:k]
     return [Plan(float(T[i]), float(B[i]), float(mean[i]), float(std[i]), spin_type,
-                 bool(dist[i] > 1.5)) for i in order]
+                 bool(dist[i] > EXTRAPOLATED_LEVELS)) for i in order]
 
 
 def reach(fit: Fit, spin_type: str, step: float = 0.1) -> Plan | None:
@@ -244,19 +256,8 @@ def reach(fit: Fit, spin_type: str, step: float = 0.1) -> Plan | None:
     setting of that type, within the measured settings (≤ 1.5 levels from
     one), whose predicted rate is highest. None where no such setting is near
     the serves behind the fit."""
-    if spin_type not in SPIN_TYPES:
-        raise CurveError(f"spin_type must be one of {', '.join(SPIN_TYPES)}, got {spin_type!r}")
-    levels = np.round(np.arange(LEVEL_MIN, LEVEL_MAX + 1e-9, step), 1)
-    grid_t, grid_b = np.meshgrid(levels, levels, indexing="ij")
-    T, B = grid_t.ravel(), grid_b.ravel()
-    ok = np.array([allowed(float(t), float(b)) and settings_type(float(t), float(b)) == spin_type
-                   for t, b in zip(T, B, strict=True)])
-    if not ok.any():
-        return None
-    T, B = T[ok], B[ok]
-    dist = np.min(np.hypot(T[:, None] - fit.data[None, :, 0],
-                           B[:, None] - fit.data[None, :, 1]), axis=1)
-    near = dist <= 1.5
+    T, B, dist = _settings_of_type(fit, spin_type, step)
+    near = dist <= EXTRAPOLATED_LEVELS
     if not near.any():
         return None
     T, B = T[near], B[near]

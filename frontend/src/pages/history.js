@@ -10,11 +10,15 @@ import { sessionName } from "./capture.js";
 import { showInView, viewerFrame } from "./serve.js";
 
 const NUM = new Set(["pre", "post", "top", "bottom", "angle_deg"]);
+// Columns a portrait tablet leaves out (the filter and the serve page have them).
+const WIDE = new Set(["session_id", "angle_deg"]);
+const cls = (k) => [NUM.has(k) ? "num" : "", WIDE.has(k) ? "wide-only" : ""].join(" ").trim();
+const shortWhen = (t) => new Date(t * 1000).toLocaleString([], { dateStyle: "short", timeStyle: "short" });
 
 function columns(unit, table) {
   const spinCell = (seg) => (seg ? `<span data-spin>${spinNumber(seg.spin_rps, unit)}</span> ${confidenceBadge(seg, table, unit)}` : "–");
   return [
-    ["created_at", "Date", (s) => `<a href="#/serve/${s.id}">${esc(when(s.created_at))}</a>`], ["player", "Player", (s) => esc(s._player)],
+    ["created_at", "Date", (s) => `<a href="#/serve/${s.id}" title="${esc(when(s.created_at))}">${esc(shortWhen(s.created_at))}</a>`], ["player", "Player", (s) => esc(s._player)],
     ["session_id", "Session", (s) => esc(s.session_id)], ["top", "Top", (s) => fmt(s.top)],
     ["bottom", "Bottom", (s) => fmt(s.bottom)], ["angle_deg", "Angle °", (s) => fmt(s.angle_deg, 0)],
     ["spin_type", "Spin type", (s) => esc(s._pre?.spin_type ?? "–")],
@@ -40,7 +44,7 @@ export async function pageHistory() {
     <button type="submit">Filter</button><button type="button" class="secondary" id="export">Export CSV</button>
   </form>
   <div class="panel"><div class="row"><span id="count" class="muted"></span><button class="secondary" id="compare" disabled>Compare selected</button><span class="err" id="hist-err" role="alert"></span></div>
-  <div class="table-wrap"><table id="serves"><thead><tr><th><span class="sr-only">select</span></th>${cols.map(([k, t]) => `<th data-k="${k}" class="${NUM.has(k) ? "num" : ""}" aria-sort="none">${t}</th>`).join("")}</tr></thead><tbody></tbody></table></div></div>
+  <div class="table-wrap"><table id="serves"><thead><tr><th><span class="sr-only">select</span></th>${cols.map(([k, t]) => `<th data-k="${k}" class="${cls(k)}" aria-sort="none">${t}</th>`).join("")}</tr></thead><tbody></tbody></table></div></div>
   <div id="comparison"></div>`;
   let rows = [], sort = { k: "created_at", asc: false };
   const followed = new Set();
@@ -53,7 +57,7 @@ export async function pageHistory() {
   const draw = () => {
     const key = sortKey[sort.k] ?? ((s) => s[sort.k] ?? "");
     rows.sort((a, b) => { const x = key(a), y = key(b); return (x > y ? 1 : x < y ? -1 : 0) * (sort.asc ? 1 : -1); });
-    document.querySelector("#serves tbody").innerHTML = rows.map((s) => `<tr data-id="${s.id}"><td><input type="checkbox" aria-label="select serve ${s.id}" value="${s.id}"></td>${cols.map(([k, , f]) => `<td class="${NUM.has(k) ? "num" : ""}">${f(s)}</td>`).join("")}</tr>`).join("");
+    document.querySelector("#serves tbody").innerHTML = rows.map((s) => `<tr data-id="${s.id}"><td><input type="checkbox" aria-label="select serve ${s.id}" value="${s.id}"></td>${cols.map(([k, , f]) => `<td class="${cls(k)}">${f(s)}</td>`).join("")}</tr>`).join("");
     for (const th of document.querySelectorAll("#serves th[data-k]")) {
       th.classList.toggle("sorted", th.dataset.k === sort.k);
       th.classList.toggle("asc", th.dataset.k === sort.k && sort.asc);
