@@ -187,13 +187,18 @@ def test_capture_progress_names_each_stage_and_only_moves_forward(captured) -> N
     assert float(after[-1][1].rstrip("%")) == 100
 
 
-def _blue_share(png: bytes) -> float:
-    """Share of pixels of the table's blue (its lit and shaded faces)."""
+def _table_blue(png: bytes) -> tuple[float, float, float]:
+    """Share of the frame in the table's blue (its lit and shaded faces), and
+    where that blue is, as fractions of the frame's width and height."""
     import cv2
 
     img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(int)
     b, g, r = img[..., 0], img[..., 1], img[..., 2]
-    return float(((b > 110) & (b - r > 60) & (b - g > 30)).mean())
+    blue = (b > 110) & (b - r > 60) & (b - g > 30)
+    if not blue.any():
+        return 0.0, -1.0, -1.0
+    ys, xs = np.nonzero(blue)
+    return float(blue.mean()), float(xs.mean() / blue.shape[1]), float(ys.mean() / blue.shape[0])
 
 
 def test_the_3d_view_shows_the_table_without_a_click(coach_page, captured, server) -> None:
@@ -205,8 +210,10 @@ def test_the_3d_view_shows_the_table_without_a_click(coach_page, captured, serve
     page.wait_for_timeout(4000)  # let the scene arrive and render; nothing is clicked
     png = page.locator("#viewer").screenshot()
     (ARTIFACTS / "3d-view.png").write_bytes(png)
-    share = _blue_share(png)
-    assert share > 0.08, f"only {share:.1%} of the 3D frame is table-blue"
+    # The whole table fills ~8 % of this wide frame; blank (the old failure) is 0.
+    share, cx, cy = _table_blue(png)
+    assert share > 0.04, f"only {share:.1%} of the 3D frame is table-blue"
+    assert 0.25 < cx < 0.75 and 0.25 < cy < 0.75, ("the table is not framed", cx, cy)
     # viser's developer panel is not open: no websocket URL, dev settings or scene tree
     for text in ("Dev Settings", "Scene tree", "ws://"):
         assert not frame.get_by_text(text).first.is_visible(), text

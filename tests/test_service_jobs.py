@@ -136,6 +136,35 @@ def test_a_version_1_database_keeps_its_segments_and_gains_their_method(tmp_path
     assert (row["spin_rps"], row["method"]) == (80.5, "markers")
 
 
+def test_a_version_3_database_gains_readings_session_names_and_a_tidy_note(tmp_path: Path
+                                                                          ) -> None:
+    conn = connect(tmp_path / "v3.db")
+    with transaction(conn):
+        for i in range(3):
+            for stmt in db._statements(db.MIGRATIONS[i]):
+                conn.execute(stmt)
+        conn.execute("PRAGMA user_version=3")
+        conn.execute("INSERT INTO machines (name, notes, reference, created_at) VALUES "
+                     "('thesis OK-787 (reference)', 'the 30 settings measured in the thesis "
+                     "(thesis_serves.csv)', 1, 0)")
+        conn.execute("INSERT INTO practice_sessions (date, created_at) VALUES ('2026-12-17', 0)")
+        conn.execute("INSERT INTO serves (session_id, source, status, created_at, updated_at) "
+                     "VALUES (1, 'sim', 'done', 0, 0)")
+        conn.execute("INSERT INTO results (serve_id, result_path, detection_json, "
+                     "warnings_json, created_at) VALUES (1, 'r.json', '{}', '[]', 0)")
+        conn.execute("INSERT INTO segments (serve_id, phase, spin_rps, confident, flags) "
+                     "VALUES (1, 'pre_bounce', 80.5, 0, 'markers_near_axis')")
+    assert migrate(conn) == len(db.MIGRATIONS)
+    assert conn.execute("SELECT name FROM practice_sessions").fetchone()[0] == ""
+    assert "csv" not in conn.execute("SELECT notes FROM machines").fetchone()[0]
+    out = result_summary(conn, 1)
+    assert out is not None
+    seg = out["segments"]["pre_bounce"]
+    # no stored reading: it is worked out from the flags, and said in words
+    assert seg["reading"] == "doubtful" and seg["uncertainty_rps"] is None
+    assert seg["confidence"].startswith("doubtful: The markers sit close to the spin axis")
+
+
 @pytest.mark.parametrize("method", ["markers", "smear", None])
 def test_the_method_of_each_segment_is_kept(tmp_path: Path, method: str | None) -> None:
     conn = _setup(tmp_path / "r.db")

@@ -39,6 +39,10 @@ def wait_done(s: Server, job_id: int, timeout: float = 240) -> dict:
     raise TimeoutError(f"job {job_id}: {job}")
 
 
+# 56 s: the same path (a real server and worker, capture → progress events →
+# a stored result within 3 % of the truth) is what tests/test_dashboard.py's
+# capture drives from a browser in the default suite; make test-all runs both.
+@pytest.mark.slow
 def test_capture_to_result_over_http_with_progress_events(server: Server) -> None:
     sid = server.post("/api/sessions", {"machine_id": 1}).json()["id"]
     t0 = time.time()

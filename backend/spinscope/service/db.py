@@ -132,6 +132,8 @@ MIGRATIONS: list[str] = [
     ALTER TABLE segments ADD COLUMN reading TEXT;
     ALTER TABLE segments ADD COLUMN uncertainty_rps REAL;
     ALTER TABLE practice_sessions ADD COLUMN name TEXT NOT NULL DEFAULT '';
+    UPDATE machines SET notes = 'the 30 settings the thesis measured (its reference curves)'
+      WHERE reference = 1 AND notes = 'the 30 settings measured in the thesis (thesis_serves.csv)';
     """,
 ]
 

@@ -95,7 +95,7 @@ def ensure_reference_machine(conn: sqlite3.Connection) -> int:
     try:
         return insert(conn, "machines", {
             "name": REFERENCE_MACHINE, "reference": 1, "created_at": now(),
-            "notes": "the 30 settings measured in the thesis (thesis_serves.csv)"})
+            "notes": "the 30 settings the thesis measured (its reference curves)"})
     except sqlite3.IntegrityError:
         return int(conn.execute("SELECT id FROM machines WHERE reference = 1").fetchone()[0])
 
