@@ -22,7 +22,7 @@ const doubt = (p) => `${isNum(p.flagged_share) ? `${fmt(100 * p.flagged_share, 0
 function groupTable(title, groups, label, unit) {
   if (!groups.length) return "";
   return `<h2>${title}</h2><div class="table-wrap"><table class="summary"><thead>
-    <tr><th rowspan="2">${title === "Per setting" ? "setting" : "player"}</th><th rowspan="2" class="num">serves</th><th colspan="3">before the bounce</th><th colspan="3">after the bounce</th><th rowspan="2" class="num">in doubt, before / after</th></tr>
+    <tr><th rowspan="2">${title === "Per setting" ? "setting" : "player"}</th><th rowspan="2" class="num">serves</th><th colspan="3">before the bounce</th><th colspan="3">after the bounce</th><th rowspan="2" class="num" title="share of readings in doubt, before / after the bounce">in doubt</th></tr>
     <tr>${PH.map(() => `<th class="num">spin (${unit}), mean ± SD</th><th>axis</th><th class="num">CV</th>`).join("")}</tr></thead><tbody>
     ${groups.map((g) => `<tr data-testid="summary-row"><th scope="row">${esc(label(g))}</th><td class="num">${g.serves}</td>${PH.map(([ph]) => statCells(g[ph], unit)).join("")}<td class="num">${doubt(g.pre_bounce)} / ${doubt(g.post_bounce)}</td></tr>`).join("")}</tbody></table></div>`;
 }
