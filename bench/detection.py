@@ -22,6 +22,12 @@ without markers, and a facing marker counts as *visible* where its darkening
 three times the noise of that mean over the ball (Bayer and JPEG artefacts
 included); "found where visible" separates the detector's misses from the
 physics'. ``--no-visibility`` skips those two extra renders.
+
+The dot/X identity (every marker blob found on a facing marker, by the kind
+the detector's evidence decides) is printed per serve and view, with the kind
+logit's calibration and the share right by where the blob sits on the ball:
+within 0.6 radii of the centre, 0.6–0.85, and beyond 0.85, where a marker is
+foreshortened to a sliver.
 """
 
 from __future__ import annotations
@@ -80,12 +86,16 @@ def new_stats() -> dict[str, Any]:
     counts marker blobs found on a facing marker, ``true`` the marker's kind and
     ``called`` the kind the detector's evidence decides (the kind whose score
     is the higher where both kinds were reported on the blob); ``calib`` holds
-    (P(right) the kind logit claims, right) per blob for the logit's calibration.
+    (P(right) the kind logit claims, right) per blob for the logit's calibration;
+    ``radial`` (distance from the ball centre in radii, right, an X called a
+    dot, the ball's radius in px) per blob: near the silhouette a marker is
+    foreshortened to a sliver a few pixels long.
     """
     return {"views": 0, "found": 0, "false": 0, "err": [], "mk_err": [], "dot": [0, 0],
             "x": [0, 0], "dot_vis": [0, 0], "x_vis": [0, 0], "views_all": 0, "seconds": 0.0,
             "mk_false": 0, "kinds": {v: {"dot": {"dot": 0, "x": 0}, "x": {"dot": 0, "x": 0}}
-                                     for v in ("left", "right")}, "calib": []}
+                                     for v in ("left", "right")}, "calib": [],
+            "radial": []}
 
 
 def marker_blobs(d: ViewDetection) -> list[tuple[float, float, str, float]]:
@@ -199,6 +209,9 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
                 true = min(near)[1]
                 stats["kinds"][view][true][called] += 1
                 stats["calib"].append((1.0 / (1.0 + math.exp(-logit)), called == true))
+                stats["radial"].append((math.hypot(u - d.ball.u, v - d.ball.v)
+                                        / max(d.ball.radius_px, 1e-6), called == true,
+                                        true == "x" and called == "dot", d.ball.radius_px))
     return stats
 
 
@@ -228,6 +241,25 @@ def print_confusion(label: str, s: dict[str, Any]) -> None:
                  f"% right (n={int(((p >= lo) & (p < hi)).sum())})"
                  for lo, hi in bins if ((p >= lo) & (p < hi)).any()]
         print(f"  {'':<34} kind logit: " + "; ".join(cells))
+    print_radial(s)
+
+
+RADIAL_BINS = [(0.0, 0.6), (0.6, 0.85), (0.85, 1.06)]  # the detector reports to 1.05
+
+
+def print_radial(s: dict[str, Any], indent: str = f"  {'':<34} ") -> None:
+    """Dot/X right by where the blob sits on the ball (radii from the centre)."""
+    if not s["radial"]:
+        return
+    a = np.array([(r, ok, xd, R) for r, ok, xd, R in s["radial"]], float)
+    cells = []
+    for lo, hi in RADIAL_BINS:
+        m = (a[:, 0] >= lo) & (a[:, 0] < hi)
+        if m.any():
+            cells.append(f"{lo:.2f}-{min(hi, 1.05):.2f} R: {100 * a[m, 1].mean():.1f} % right, "
+                         f"X called dot {int(a[m, 2].sum())} (n={int(m.sum())})")
+    print(f"{indent}by position: " + "; ".join(cells) +
+          f"; ball radius median {np.median(a[:, 3]):.1f} px")
 
 
 def summarise(s: dict[str, Any]) -> dict[str, float]:
@@ -258,6 +290,7 @@ def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
         out["err"] += s["err"]
         out["mk_err"] += s["mk_err"]
         out["calib"] += s["calib"]
+        out["radial"] += s["radial"]
         for view in ("left", "right"):
             for true in ("dot", "x"):
                 for called in ("dot", "x"):
@@ -313,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         if short:
             share, count = identity(merge(short))
             print(f"  {n}: dot/X right at ≤ 1 ms: {share:.1f} % of {count} blobs (target ≥ 97)")
+            print_radial(merge(short), indent=f"  {n}: ≤ 1 ms ")
     table = {n: summarise(merge(per[n])) for n in names}
     rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", "≥ 97"),
             ("ball centre median (px)", "centre_median_px", "{:.2f}", "≤ 0.7"),
