@@ -43,6 +43,26 @@ def test_pylon_emulator_replays_simulator_frames_under_software_trigger(short_ca
             assert np.array_equal(c.stream(view).read(i), src), (view, i)
 
 
+def test_pylon_reads_back_what_the_cameras_run_at(short_capture, tmp_path):
+    # The emulator sets 1234.56 µs as 1235 µs and reports a resulting frame
+    # rate of 100 FPS: capture.json keeps what the cameras run at, not what
+    # was asked, and says where they differ.
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    out = tmp_path / "pylon"
+    req = CaptureRequest(7, 4, 0, frames=12, fps=226.0, exposure_s=1.23456e-3, rig=rig)
+    PylonCameraRig(image_dirs=(cap / "left", cap / "right")).capture(req, out)
+    meta = json.loads((out / "capture.json").read_text())
+    cam = meta["camera"]
+    got = cam["exposure_s_read_back"]
+    assert set(got) == {"left", "right"} and got["left"] is not None
+    assert got["left"] != req.exposure_s and abs(got["left"] - req.exposure_s) < 1e-6
+    assert meta["exposure_s"] == got["left"] and cam["exposure_s_requested"] == req.exposure_s
+    assert open_capture(out).meta.exposure_s == got["left"]
+    assert cam["max_fps_read_back"]["left"] == pytest.approx(100.0)
+    assert any("at most 100.0 FPS" in w for w in cam["warnings"]), cam["warnings"]
+
+
 def test_pylon_refuses_a_rig_of_another_size_and_no_rig(short_capture, tmp_path):
     cap, _ = short_capture
     rig = json.loads((cap / "rig.json").read_text())

@@ -6,7 +6,11 @@ trigger both together, as the thesis did, pacing the triggers at the requested
 FPS from the host clock. Host timestamps of each trigger are recorded per view
 (the emulators report 0 as camera timestamps). Frames are written as PNG
 (fast settings) into a capture folder per FORMATS.md with the session's
-calibrated rig.
+calibrated rig. After configuring them, both backends read back what the
+cameras run at — the exposure, and the highest frame rate their settings
+allow — and capture.json keeps those (``exposure_s`` is the exposure the
+left camera reports, the request's only where it reports none), with a
+warning for each way the cameras do not run as asked.
 
 * :class:`PylonCameraRig` — Basler, ``pip install pypylon``. In CI it runs on
   pylon's camera emulator (``PYLON_CAMEMU=2``), which can replay a folder of
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -93,8 +98,46 @@ class _Writer:
                 raise CameraError(f"could not write frames into {self.out_dir}")
 
 
+@dataclass(frozen=True)
+class RunningAt:
+    """What one camera reports it runs at, read back after configuring it:
+    its exposure (s) and the highest frame rate its settings allow (None where
+    the camera has no such node)."""
+
+    exposure_s: float | None
+    max_fps: float | None
+
+
+def camera_report(request: CaptureRequest, running: dict[str, RunningAt]
+                  ) -> tuple[float, dict[str, Any], list[str]]:
+    """The exposure the recording was made with (the left camera's as read
+    back, else the request's), what to keep in capture.json's ``camera``, and
+    a warning for each way the cameras do not run as asked."""
+    warnings: list[str] = []
+    got = {v: r.exposure_s for v, r in running.items() if r.exposure_s is not None}
+    exposure = got.get("left", got.get("right", request.exposure_s))
+    for v, e in got.items():
+        if abs(e - request.exposure_s) > 0.05 * request.exposure_s:
+            warnings.append(f"the {v} camera exposes {e * 1e3:.3f} ms, not the "
+                            f"{request.exposure_s * 1e3:.3f} ms asked (the camera's limits)")
+    if len(got) == 2 and abs(got["left"] - got["right"]) > 0.02 * max(got.values()):
+        warnings.append(f"the two cameras expose differently ({got['left'] * 1e3:.3f} and "
+                        f"{got['right'] * 1e3:.3f} ms): set both to one exposure")
+    for v, r in running.items():
+        if r.max_fps is not None and r.max_fps < 0.95 * request.fps:
+            warnings.append(f"at this exposure, size and pixel format the {v} camera runs "
+                            f"at most {r.max_fps:.1f} FPS, below the {request.fps:g} asked")
+    extra: dict[str, Any] = {
+        "exposure_s_requested": request.exposure_s,
+        "exposure_s_read_back": {v: r.exposure_s for v, r in running.items()},
+        "max_fps_read_back": {v: r.max_fps for v, r in running.items()}}
+    return exposure, extra, warnings
+
+
 def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, list[float]],
-            extra: dict[str, Any]) -> Path:
+            extra: dict[str, Any], running: dict[str, RunningAt] | None = None) -> Path:
+    exposure, read_back, warnings = camera_report(request, running or {})
+    extra.update(read_back)
     t0 = stamps["left"][0] if stamps["left"] else 0.0
     if len(stamps["left"]) > 1:
         achieved = (len(stamps["left"]) - 1) / (stamps["left"][-1] - t0)
@@ -103,15 +146,31 @@ def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, 
             extra["warning"] = (f"triggered at {achieved:.1f} FPS, below the requested "
                                 f"{request.fps:g}: the host could not keep up; the recorded "
                                 f"timestamps are the real ones")
-            log.warning("%s", extra["warning"])
+            warnings.append(extra["warning"])
+    for w in warnings:
+        log.warning("%s", w)
+    extra["warnings"] = warnings
     meta = CaptureMeta(
         fps=request.fps, frame_count=len(stamps["left"]), rig="rig.json",
         timestamps={v: np.asarray(stamps[v]) - t0 for v in VIEWS},
         serve=ServeInfo(request.top, request.bottom, request.angle_deg, request.player,
                         request.note), extra={"camera": extra},
-        exposure_s=request.exposure_s)  # as set (a camera that refuses it logs a warning)
+        exposure_s=exposure)  # as the camera reports it runs, not as asked
     write_capture_json(out_dir, meta, rig)
     return out_dir
+
+
+def _read_float(get: Any, names: tuple[str, ...]) -> float | None:
+    """The first of these nodes that reads as a finite number (``get(name)``
+    returns the node's value or raises)."""
+    for name in names:
+        try:
+            v = float(get(name))
+        except Exception:
+            continue
+        if np.isfinite(v) and abs(v) < 1e300:
+            return v
+    return None
 
 
 class PylonCameraRig:
@@ -148,10 +207,12 @@ class PylonCameraRig:
         stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
         writer = _Writer(out_dir, rig.image_size)
         fmt = ""
+        running: dict[str, RunningAt] = {}
         try:
             cams.Open()
             for k, cam in enumerate(cams):
                 self._configure(cam, request, k, rig.image_size)
+            running = {view: self._running_at(cam) for view, cam in zip(VIEWS, cams, strict=True)}
             fmt = str(cams[0].PixelFormat.Value)
             cams.StartGrabbing(pylon.GrabStrategy_OneByOne)
             t_start = time.perf_counter()
@@ -185,7 +246,16 @@ class PylonCameraRig:
             cams.Close()
             writer.close()
         return _finish(out_dir, request, rig, stamps, {"backend": "pylon", "pixel_format": fmt,
-                                                       "trigger": "software"})
+                                                       "trigger": "software"}, running)
+
+    @staticmethod
+    def _running_at(cam: Any) -> RunningAt:
+        def get(name: str) -> Any:
+            return getattr(cam, name).Value
+
+        exposure_us = _read_float(get, ("ExposureTime", "ExposureTimeAbs"))
+        return RunningAt(None if exposure_us is None else exposure_us * 1e-6,
+                         _read_float(get, ("ResultingFrameRate", "ResultingFrameRateAbs")))
 
     def _configure(self, cam: Any, request: CaptureRequest, k: int,
                    size: tuple[int, int]) -> None:
@@ -268,6 +338,8 @@ class GenicamCameraRig:
                                   f"(found {serials})") from exc
         ias = [h.create(k) for k in order]
         triggered = [self._configure(ia.remote_device.node_map, request) for ia in ias]
+        running = {view: self._running_at(ia.remote_device.node_map)
+                   for view, ia in zip(VIEWS, ias, strict=True)}
         stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
         writer = _Writer(out_dir, rig.image_size)
         fmt = ""
@@ -304,7 +376,18 @@ class GenicamCameraRig:
             writer.close()
         return _finish(out_dir, request, rig, stamps, {
             "backend": "genicam", "pixel_format": fmt,
-            "trigger": "software" if all(triggered) else "free-running (no TriggerSoftware)"})
+            "trigger": "software" if all(triggered) else "free-running (no TriggerSoftware)"},
+            running)
+
+    @staticmethod
+    def _running_at(nm: Any) -> RunningAt:
+        def get(name: str) -> Any:
+            return getattr(nm, name).value
+
+        exposure_us = _read_float(get, ("ExposureTime", "ExposureTimeAbs"))
+        return RunningAt(None if exposure_us is None else exposure_us * 1e-6,
+                         _read_float(get, ("ResultingFrameRate", "ResultingFrameRateAbs",
+                                           "AcquisitionResultingFrameRate")))
 
     @staticmethod
     def _configure(nm: Any, request: CaptureRequest) -> bool:
