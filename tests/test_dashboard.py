@@ -595,3 +595,35 @@ def test_a_player_cannot_open_another_players_serve(browser, captured, server) -
 def teardown_module() -> None:
     for p in ARTIFACTS.glob("*.tmp"):
         shutil.rmtree(p, ignore_errors=True)
+
+
+def test_compare_overlays_two_serves_in_their_colours_with_a_legend(coach_page, captured,
+                                                                    server, short_capture) -> None:
+    # A second measured serve: the suite's short simulated capture, imported
+    # into a session of no machine (the calibration and summary tests are done).
+    data = Path(captured["serve"]["capture_dir"]).parents[2]
+    shutil.copytree(short_capture[0], data / "imports" / "again")
+    sid = httpx.post(f"{server.url}/api/sessions", headers=server.h,
+                     json={"name": "compare"}).json()["id"]
+    r = httpx.post(f"{server.url}/api/serves/import", headers=server.h,
+                   json={"session_id": sid, "path": "again"})
+    assert r.status_code == 202, r.text
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/history")
+    # the imported serve shows as being measured, then its numbers arrive by themselves
+    page.wait_for_selector("#serves tbody tr:nth-child(2)")
+    page.wait_for_function("""() => [...document.querySelectorAll('#serves tbody tr')]
+        .every(tr => tr.lastElementChild.textContent === 'done')""", timeout=TIMEOUT_MS)
+    for box in page.locator("#serves tbody input[type=checkbox]").all():
+        box.check()
+    page.click("#compare")
+    page.wait_for_selector("#comparison .legend li:nth-child(2)")
+    colours = page.eval_on_selector_all(
+        "#comparison .legend .swatch", "els => els.map(e => getComputedStyle(e).backgroundColor)")
+    assert len(colours) == 2 and colours[0] != colours[1], colours
+    page.wait_for_selector("#cmp-view iframe")
+    flights = page.evaluate("""() => window.Chart.getChart(document.querySelector('#cmp-top'))
+        .data.datasets.filter(d => d.label.startsWith('#'))
+        .map(d => [d.borderColor, d.data.length])""")
+    assert len(flights) == 2 and all(n > 20 for _, n in flights), flights
+    shot(page, "compare")
