@@ -160,6 +160,16 @@ def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, 
     return out_dir
 
 
+def running_at(get: Any) -> RunningAt:
+    """What a camera runs at, through ``get(node name) -> value`` (which raises
+    for a node the camera does not have): its exposure (GenICam's
+    ``ExposureTime``, µs) and its frame-rate cap (``ResultingFrameRate``)."""
+    exposure_us = _read_float(get, ("ExposureTime", "ExposureTimeAbs"))
+    return RunningAt(None if exposure_us is None else exposure_us * 1e-6,
+                     _read_float(get, ("ResultingFrameRate", "ResultingFrameRateAbs",
+                                       "AcquisitionResultingFrameRate")))
+
+
 def _read_float(get: Any, names: tuple[str, ...]) -> float | None:
     """The first of these nodes that reads as a finite number (``get(name)``
     returns the node's value or raises)."""
@@ -250,12 +260,7 @@ class PylonCameraRig:
 
     @staticmethod
     def _running_at(cam: Any) -> RunningAt:
-        def get(name: str) -> Any:
-            return getattr(cam, name).Value
-
-        exposure_us = _read_float(get, ("ExposureTime", "ExposureTimeAbs"))
-        return RunningAt(None if exposure_us is None else exposure_us * 1e-6,
-                         _read_float(get, ("ResultingFrameRate", "ResultingFrameRateAbs")))
+        return running_at(lambda name: getattr(cam, name).Value)
 
     def _configure(self, cam: Any, request: CaptureRequest, k: int,
                    size: tuple[int, int]) -> None:
@@ -381,13 +386,7 @@ class GenicamCameraRig:
 
     @staticmethod
     def _running_at(nm: Any) -> RunningAt:
-        def get(name: str) -> Any:
-            return getattr(nm, name).value
-
-        exposure_us = _read_float(get, ("ExposureTime", "ExposureTimeAbs"))
-        return RunningAt(None if exposure_us is None else exposure_us * 1e-6,
-                         _read_float(get, ("ResultingFrameRate", "ResultingFrameRateAbs",
-                                           "AcquisitionResultingFrameRate")))
+        return running_at(lambda name: getattr(nm, name).value)
 
     @staticmethod
     def _configure(nm: Any, request: CaptureRequest) -> bool:
