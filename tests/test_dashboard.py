@@ -314,11 +314,12 @@ def test_pages_that_do_not_exist_say_so_in_words(coach_page) -> None:
     page.wait_for_selector("[data-testid=not-found]")
     text = page.inner_text("[data-testid=not-found]")
     assert "not a serve number" in text and "Input should" not in text, text
+    # (each page replaces the last one's not-found panel: wait for its own words)
     page.goto(base + "#/serve/99999")
-    page.wait_for_selector("[data-testid=not-found]")
+    page.wait_for_selector("[data-testid=not-found]:has-text('#99999')")
     assert "no serve #99999" in page.inner_text("[data-testid=not-found]")
     page.goto(base + "#/nonsense")
-    page.wait_for_selector("[data-testid=not-found]")
+    page.wait_for_selector("[data-testid=not-found]:has-text('nonsense')")
     assert "no page “nonsense”" in page.inner_text("[data-testid=not-found]")
 
 
@@ -622,6 +623,9 @@ def test_compare_overlays_two_serves_in_their_colours_with_a_legend(coach_page, 
         "#comparison .legend .swatch", "els => els.map(e => getComputedStyle(e).backgroundColor)")
     assert len(colours) == 2 and colours[0] != colours[1], colours
     page.wait_for_selector("#cmp-view iframe")
+    # the flights are drawn once both serves' result.json have arrived
+    page.wait_for_function("() => window.Chart.getChart(document.querySelector('#cmp-top'))"
+                           "?.data.datasets.filter(d => d.label.startsWith('#')).length === 2")
     flights = page.evaluate("""() => window.Chart.getChart(document.querySelector('#cmp-top'))
         .data.datasets.filter(d => d.label.startsWith('#'))
         .map(d => [d.borderColor, d.data.length])""")
