@@ -15,15 +15,11 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+from spinscope.derived import clock_face
+
 from . import confidence
 
 PHASES = ("pre_bounce", "post_bounce")
-
-
-def _clock_text(deg: float) -> str:
-    minutes = round((deg % 360.0) / 360.0 * 720) % 720
-    h, m = divmod(minutes, 60)
-    return f"{h or 12}:{m:02d}"
 
 
 def phase_stats(segments: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -56,7 +52,7 @@ def phase_stats(segments: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "rps_sd": None if sd is None else round(sd, 3),
         "consistency_cv_pct": None if sd is None or not mean else round(100 * sd / mean, 2),
         "clock_mean_deg": None if clock_mean is None else round(clock_mean, 2),
-        "clock_mean": None if clock_mean is None else _clock_text(clock_mean),
+        "clock_mean": None if clock_mean is None else clock_face(clock_mean),
         "clock_sd_deg": None if clock_sd is None else round(clock_sd, 2),
     }
 

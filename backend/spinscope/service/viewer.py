@@ -185,7 +185,7 @@ def camera_pose(results: list[dict[str, Any]] | None
     side, up = np.radians(35.0), np.radians(30.0)
     d = np.array([-heading * np.cos(side), -heading * np.sin(side), 0.0]) * np.cos(up) \
         + np.array([0.0, 0.0, np.sin(up)])
-    pos = centre + d * max(1.0 * size, 1.5)
+    pos = centre + d * max(size, 1.5)
     return (tuple(float(x) for x in pos),  # type: ignore[return-value]
             tuple(float(x) for x in centre))
 

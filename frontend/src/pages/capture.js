@@ -85,6 +85,7 @@ export async function pageCapture() {
     e.preventDefault();
     try {
       const s = await api("/api/sessions", { method: "POST", body: { name: $("session-name").value, machine_id: Number($("session-machine").value) || null, rig_id: $("session-rig").value ? Number($("session-rig").value) : null } });
+      sessions.unshift(s);  // the planner reads the session's machine from this list
       $("session").insertAdjacentHTML("afterbegin", sessionOption(s));
       $("session").value = s.id; $("session-form").hidden = true; $("session-name").value = "";
       setup.ok(`Session “${sessionName(s)}” created.`); check();

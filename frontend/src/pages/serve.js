@@ -3,7 +3,7 @@
 
 import { api, download, flagTable, state } from "../api.js";
 import { resultCards } from "../cards.js";
-import { flightViews, legend } from "../charts.js";
+import { flightViews } from "../charts.js";
 import { bounceDepth, esc, fmt, netClearance, when } from "../format.js";
 import { reloadWhenDone } from "../jobs.js";
 import { $, main, refresh } from "../page.js";
@@ -70,4 +70,3 @@ export async function pageServe(id) {
   } catch (err) { $("flight-facts").innerHTML = `<p class="err">${esc(err.message)}</p>`; }
 }
 
-export { legend };

@@ -41,8 +41,8 @@ def machine_samples(conn: sqlite3.Connection, machine_id: int, source: Source = 
 def _selected(conn: sqlite3.Connection, machine_id: int, phase: str, angle_deg: float | None,
               source: Source) -> list[tuple[Sample, float, str]]:
     pts = machine_samples(conn, machine_id, source)
-    keep = set(map(id, select_samples([p[0] for p in pts], phase, angle_deg)))
-    return [p for p in pts if id(p[0]) in keep]
+    keep = set(select_samples([p[0] for p in pts], phase, angle_deg))
+    return [p for p in pts if p[0] in keep]
 
 
 @router.get("/api/curves", response_model=CurvesOut, responses=answers(*LOGIN, 404))
