@@ -221,6 +221,101 @@ def test_frames_from_memory_give_the_same_answer(serve, analysed):
         [("spin", 0, 2), ("spin", 1, 2), ("spin", 2, 2), ("done", 1, 1)], calls
 
 
+def _raw_copy(cap_dir, dest, pixel_format=None, convert=None):
+    """The capture's frames as one raw .npy stream per view (FORMATS.md)."""
+    from spinscope.capture import open_capture, write_raw_stream
+
+    cap = open_capture(cap_dir)
+    dest.mkdir()
+    for view in ("left", "right"):
+        frames = np.stack([cap.stream(view).read(i) for i in range(cap.frame_count)])
+        write_raw_stream(dest / f"{view}.npy", convert(frames) if convert else frames)
+    meta = json.loads((cap_dir / "capture.json").read_text())
+    meta.update(left="left.npy", right="right.npy")
+    if pixel_format:
+        meta["pixel_format"] = pixel_format
+    (dest / "capture.json").write_text(json.dumps(meta))
+    shutil.copy(cap_dir / "rig.json", dest / "rig.json")
+    return dest
+
+
+def test_a_raw_stream_capture_gives_the_png_capture_s_answer(serve, analysed, tmp_path):
+    """The same pixels, memory-mapped instead of decoded: the same result,
+    bit for bit, read by a detector a worker reuses from an earlier serve."""
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture
+    from spinscope.pipeline.detection import make_detector
+
+    raw = _raw_copy(serve[0], tmp_path / "raw")
+    cap = open_capture(raw, confine=[raw])
+    assert type(cap.left).__name__ == "RawStream"
+    detector = make_detector("learned")
+    analyze_capture(open_capture(serve[0]), AnalysisOptions(), detector=detector)  # a first serve
+    got = analyze_capture(cap, AnalysisOptions(), detector=detector).result()
+    want = analysed[0]
+    for key in ("segments", "trajectory", "markers", "bounce", "detection", "flags"):
+        assert got[key] == want[key], key
+
+
+@pytest.mark.parametrize("fmt", ["Mono8", "BayerRG8"])
+def test_raw_streams_of_mono_and_bayer_pixels_are_read_as_colour(serve, tmp_path, fmt):
+    import cv2
+
+    from spinscope.capture import RawStream, open_capture, write_raw_stream
+
+    src = open_capture(serve[0])
+    frames = np.stack([src.left.read(i) for i in (59, 60, 61)])
+    if fmt == "Mono8":
+        raw = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames])
+    else:  # BayerRG: R at (0,0), G at (0,1) and (1,0), B at (1,1)
+        raw = np.empty(frames.shape[:3], np.uint8)
+        raw[:, 0::2, 0::2] = frames[:, 0::2, 0::2, 2]
+        raw[:, 0::2, 1::2] = frames[:, 0::2, 1::2, 1]
+        raw[:, 1::2, 0::2] = frames[:, 1::2, 0::2, 1]
+        raw[:, 1::2, 1::2] = frames[:, 1::2, 1::2, 0]
+    stream = RawStream(write_raw_stream(tmp_path / "left.npy", raw), fmt)
+    assert len(stream) == 3
+    got, want = stream.read(1).astype(int), frames[1].astype(int)
+    assert got.shape == want.shape
+    if fmt == "Mono8":
+        assert np.all(got[..., 0] == got[..., 2])
+        assert np.abs(got[..., 1] - cv2.cvtColor(frames[1], cv2.COLOR_BGR2GRAY)).max() == 0
+    else:  # demosaiced in the right pattern: the colours come back, red stays red
+        assert np.median(np.abs(got - want)) <= 2
+        for c in (0, 2):
+            assert abs(got[..., c].mean() - want[..., c].mean()) < 3
+
+
+def test_a_bad_raw_stream_is_named(serve, tmp_path, capsys):
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    meta = json.loads((serve[0] / "capture.json").read_text())
+    meta.update(left="left.npy", right="right.npy")
+    shutil.copy(serve[0] / "rig.json", raw / "rig.json")
+    good = np.zeros((meta["frame_count"], 4, 6, 3), np.uint8)
+
+    def attempt(left, pixel_format=None):
+        np.save(raw / "right.npy", good)
+        if isinstance(left, bytes):
+            (raw / "left.npy").write_bytes(left)
+        else:
+            np.save(raw / "left.npy", left)
+        m = dict(meta, **({"pixel_format": pixel_format} if pixel_format else {}))
+        (raw / "capture.json").write_text(json.dumps(m))
+        assert main(["analyze", str(raw)]) != 0
+        return capsys.readouterr().err
+
+    err = attempt(np.zeros((4, 3, 2), np.float32))
+    assert "left.npy" in err and "float32" in err and "uint8" in err
+    assert "3 channels per pixel but capture.json says pixel_format BayerRG8" in \
+        attempt(good, "BayerRG8")
+    assert "pixel_format must be one of" in attempt(good, "YUV422")
+    assert "not a readable .npy array" in attempt(b"not an array")
+    assert "left has 3 frames but right has" in attempt(good[:3])
+    # the right size of frames, the wrong cameras: the analysis names the rig
+    assert "rig does not belong to these cameras" in attempt(good)
+
+
 def test_a_capture_of_two_video_files_is_analysed_as_its_frames_are(serve, analysed, tmp_path,
                                                                     write_videos):
     # The analysis decodes frames ahead on two threads; one cv2.VideoCapture

@@ -7,7 +7,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from spinscope.pipeline.flight import FlightModel, fit_flight, fit_free_spin, propagate
+from spinscope.pipeline.flight import (
+    FlightModel,
+    fit_flight,
+    fit_free_spin,
+    propagate,
+    propagate_numpy,
+)
 from spinscope.pipeline.trajectory import find_bounce, knn_outliers, local_outliers, smooth_arc
 from spinscope.sim import machine
 from spinscope.sim.physics import FlightParams, simulate_flight
@@ -69,6 +75,23 @@ def test_smoothing_beats_the_raw_points(bouncing, rng):
     raw = np.linalg.norm(noisy - xyz[sel], axis=1).mean()
     smooth = np.linalg.norm(arc.xyz_world - xyz[sel], axis=1).mean()
     assert smooth < 0.6 * raw
+
+
+def test_the_compiled_integrator_is_the_numpy_one_bit_for_bit(rng):
+    """Speed may not move a result: the same arithmetic in the same order, on
+    batches with per-flight constants, scalar constants, uneven frame times
+    and one spin for all."""
+    B = 7
+    p0, v0 = rng.normal(size=(B, 3)), rng.normal(size=(B, 3)) * 6
+    w = rng.normal(size=(B, 3)) * 400
+    t = np.cumsum(np.r_[0.0, rng.uniform(0.5, 2.5, 40) / FPS])
+    kd, km = rng.uniform(0, 0.2, B), rng.uniform(0, 0.006, B)
+    for args in ((p0, v0, w, t, kd, km, 9.81, 2.5e-3), (p0, v0, w[0], t, 0.126, km, 9.81),
+                 (p0, v0, w, t[::-1], kd, 0.005, 9.7, 1e-3)):
+        P, V = propagate(*args)
+        Pn, Vn = propagate_numpy(*args)
+        assert P.shape == Pn.shape == (B, len(t), 3)
+        assert np.array_equal(P, Pn) and np.array_equal(V, Vn)
 
 
 def test_flight_fit_recovers_the_constants_of_a_known_flight():

@@ -1,8 +1,13 @@
 """The capture folder of FORMATS.md: ``capture.json`` plus the two frame streams.
 
-A stream is a folder of images (sorted by file name) or one video file. Frames
-are read lazily, one index at a time, so a 500-frame recording never has to sit
-in memory.
+A stream is a folder of images (sorted by file name), one video file, or one
+raw array file (``.npy``: the camera's own 8-bit pixels, frame after frame,
+read through a memory map with nothing to decode). Frames are read lazily, one
+index at a time, so a 500-frame recording never has to sit in memory.
+
+A PNG frame of 1440×1080 costs ~30 ms to decode on one core, ten times what
+the detector spends on it; a raw frame costs nothing until its pixels are
+touched, and a tracked frame only touches the ball's window.
 """
 
 from __future__ import annotations
@@ -24,6 +29,9 @@ from .rig import Rig, RigError, load_rig, rig_to_dict
 
 CAPTURE_FORMAT = "spinscope-capture/1"
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
+RAW_SUFFIX = ".npy"
+# What an 8-bit raw stream's pixels are (capture.json ``pixel_format``, GenICam's names).
+RAW_PIXEL_FORMATS = ("BGR8", "RGB8", "Mono8", "BayerRG8", "BayerBG8", "BayerGR8", "BayerGB8")
 Image = NDArray[np.uint8]
 
 
@@ -63,6 +71,7 @@ class CaptureMeta:
     serve: ServeInfo | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
     exposure_s: float | None = None  # the cameras' exposure (s), where the recorder knew it
+    pixel_format: str | None = None  # raw (.npy) streams: their pixels (RAW_PIXEL_FORMATS)
 
     def frame_times(self, view: str = "left") -> NDArray[np.float64]:
         if self.timestamps is not None and view in self.timestamps:
@@ -79,6 +88,8 @@ class CaptureMeta:
             out["serve"] = self.serve.to_dict()
         if self.exposure_s is not None:
             out["exposure_s"] = self.exposure_s
+        if self.pixel_format is not None:
+            out["pixel_format"] = self.pixel_format
         out.update(self.extra)
         return out
 
@@ -160,12 +171,18 @@ def parse_capture_meta(obj: Any) -> CaptureMeta:
         raise CaptureError(f"capture.json: exposure_s must be the exposure time in seconds, "
                            f"above 0 and at most one frame (1/fps = {1.0 / fps:.6f} s), got "
                            f"{exposure!r}; leave it out if it is not known")
+    pixel_format = obj.get("pixel_format")
+    if pixel_format is not None and pixel_format not in RAW_PIXEL_FORMATS:
+        raise CaptureError(f"capture.json: pixel_format must be one of "
+                           f"{', '.join(RAW_PIXEL_FORMATS)} (what a raw .npy stream's 8-bit "
+                           f"pixels are), got {pixel_format!r}")
     known_top = {"format", "fps", "frame_count", "left", "right", "rig", "timestamps", "serve",
-                 "exposure_s"}
+                 "exposure_s", "pixel_format"}
     return CaptureMeta(fps=fps, frame_count=count, left=str(obj.get("left", "left")),
                        right=str(obj.get("right", "right")), rig=rig, timestamps=ts,
                        serve=serve, extra={k: v for k, v in obj.items() if k not in known_top},
-                       exposure_s=None if exposure is None else float(exposure))
+                       exposure_s=None if exposure is None else float(exposure),
+                       pixel_format=pixel_format)
 
 
 class FrameStream(Protocol):
@@ -251,6 +268,74 @@ class VideoStream:
                     return np.array(img, dtype=np.uint8)
 
 
+def to_bgr(img: NDArray[Any], pixel_format: str) -> Image:
+    """Camera pixels → 8-bit BGR for the pipeline (mono, Bayer, RGB, BGR; 10-, 12-
+    and 16-bit ones shifted down to 8)."""
+    pf = pixel_format.lower()
+    if img.dtype != np.uint8:
+        shift = {"10": 2, "12": 4, "16": 8}.get(next((b for b in ("10", "12", "16") if b in pf),
+                                                     ""), 0)
+        img = (img >> shift).astype(np.uint8)
+    if img.ndim == 3 and img.shape[2] in (3, 4):  # RGB8, BGR8, RGBa8, BGRa8
+        img = img[..., :3]
+        return np.ascontiguousarray(img[..., ::-1] if pf.startswith("rgb") else img)
+    if img.ndim == 3:
+        img = img[..., 0]
+    # OpenCV names a Bayer pattern by its second row: the camera's RG is OpenCV's BG.
+    codes = {"bayerrg": cv2.COLOR_BayerBG2BGR, "bayerbg": cv2.COLOR_BayerRG2BGR,
+             "bayergr": cv2.COLOR_BayerGB2BGR, "bayergb": cv2.COLOR_BayerGR2BGR}
+    for key, code in codes.items():
+        if pf.startswith(key):
+            return np.asarray(cv2.cvtColor(np.ascontiguousarray(img), code))
+    return np.asarray(cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_GRAY2BGR))
+
+
+class RawStream:
+    """Frames of one raw array file (``.npy``, (N, H, W) or (N, H, W, 3) uint8),
+    memory-mapped: reading a BGR frame copies nothing, and only the pixels the
+    detector looks at are ever brought in from disk. Mono and Bayer frames are
+    turned into BGR when read (~1–2 ms a frame)."""
+
+    def __init__(self, path: Path, pixel_format: str | None = None):
+        try:
+            arr = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise CaptureError(f"capture: {path} is not a readable .npy array ({exc})") from exc
+        if arr.dtype != np.uint8 or arr.ndim not in (3, 4) or \
+                (arr.ndim == 4 and arr.shape[3] != 3):
+            raise CaptureError(
+                f"capture: {path} holds a {arr.dtype} array of shape {list(arr.shape)}; a raw "
+                f"stream is uint8 frames, (frames, height, width) for mono or Bayer pixels or "
+                f"(frames, height, width, 3) for colour")
+        default = "BGR8" if arr.ndim == 4 else "Mono8"
+        fmt = pixel_format or default
+        if (arr.ndim == 4) != (fmt in ("BGR8", "RGB8")):
+            channels = "3 channels" if arr.ndim == 4 else "1 channel"
+            raise CaptureError(f"capture: {path} has {channels} per pixel but capture.json "
+                               f"says pixel_format {fmt}")
+        self.path, self.array, self.pixel_format = path, arr, fmt
+
+    def __len__(self) -> int:
+        return int(self.array.shape[0])
+
+    def read(self, index: int) -> Image:
+        frame = self.array[index]
+        if self.pixel_format == "BGR8":
+            return np.asarray(frame)  # a view of the map: nothing copied or decoded
+        return to_bgr(np.asarray(frame), self.pixel_format)
+
+
+def write_raw_stream(path: str | Path, frames: NDArray[np.uint8]) -> Path:
+    """Write a raw stream (``.npy``) of (N, H, W[, 3]) uint8 frames; the file
+    appears whole or not at all."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".part")
+    with open(tmp, "wb") as fh:
+        np.lib.format.write_array(fh, np.ascontiguousarray(frames), allow_pickle=False)
+    tmp.replace(p)
+    return p
+
+
 def confined_path(base: Path, name: str, field: str,
                   roots: Sequence[Path] | None) -> Path:
     """``base / name`` resolved (links followed); with ``roots``, it must lie inside one
@@ -267,10 +352,13 @@ def confined_path(base: Path, name: str, field: str,
 
 
 def open_stream(base: Path, name: str, field: str = "frames",
-                roots: Sequence[Path] | None = None) -> FrameStream:
+                roots: Sequence[Path] | None = None,
+                pixel_format: str | None = None) -> FrameStream:
     path = confined_path(base, name, field, roots)
     if path.is_dir():
         return ImageFolderStream(path)
+    if path.is_file() and path.suffix.lower() == RAW_SUFFIX:
+        return RawStream(path, pixel_format)
     if path.is_file():
         return VideoStream(path)
     raise CaptureError(f"capture: '{name}' is neither a frame folder nor a video file in {base}")
@@ -323,8 +411,8 @@ def open_capture(folder: str | Path, confine: Sequence[str | Path] | None = None
                        else confined_path(base, meta.rig, "rig", roots))
     except RigError as exc:
         raise CaptureError(str(exc)) from exc
-    left = open_stream(base, meta.left, "left", roots)
-    right = open_stream(base, meta.right, "right", roots)
+    left = open_stream(base, meta.left, "left", roots, meta.pixel_format)
+    right = open_stream(base, meta.right, "right", roots, meta.pixel_format)
     if len(left) != len(right):
         raise CaptureError(f"capture: left has {len(left)} frames but right has {len(right)}; "
                            f"frame i of both streams must be the same instant")

@@ -86,6 +86,9 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--restitution", type=float, default=0.90)
     g.add_argument("--friction", type=float, default=0.22)
     p.add_argument("--workers", type=int, default=2, help="processes (one per view)")
+    p.add_argument("--frames-as", choices=("png", "npy"), default="png",
+                   help="png: a folder of images per view (any tool reads them); npy: one raw "
+                        "stream per view (left.npy, right.npy), nothing to encode or decode")
     p.set_defaults(func=_cmd_simulate)
 
 
@@ -127,7 +130,8 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         config = sim_config_from_args(a)
         rig = load_rig(a.rig) if a.rig else None
         t0 = time.perf_counter()
-        res = simulate_capture(a.out, config, rig=rig, workers=a.workers)
+        res = simulate_capture(a.out, config, rig=rig, workers=a.workers,
+                               frames_as=a.frames_as)
     except (SettingsError, RigError, ValueError, FileExistsError) as exc:
         return _err(str(exc))
     dt = time.perf_counter() - t0

@@ -390,7 +390,11 @@ class LearnedDetector:
         for view, samples in (("left", sample_left), ("right", sample_right)):
             self.backgrounds[view] = ViewBackground.from_samples(
                 [shrink(s, self.downscale) for s in samples])
+        # A new serve: no track and no counts carried over from the last one
+        # (a worker reuses its detector).
         self.tracks = {"left": None, "right": None}
+        self.stats_by_view = {v: dict.fromkeys(self.stats_by_view[v], 0)
+                              for v in ("left", "right")}
 
     # -- per frame -----------------------------------------------------------
 

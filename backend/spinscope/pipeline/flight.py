@@ -6,6 +6,12 @@ Independent of the simulator's physics: its own constants (literature values,
 deliberately not the simulator's), its own fixed-step RK4 integrator batched
 over parameter sets, and a small Levenberg–Marquardt fit of the launch state
 (and optionally the drag and Magnus constants) to a measured arc.
+
+The integrator is compiled with numba (:func:`_rk4_compiled`): a serve's spin
+stage integrates ~10⁶ RK4 steps, and numpy's per-call overhead made that 80 %
+of the stage (29 ms a propagation of 10 flights over 80 frames, 0.1 ms
+compiled). :func:`propagate_numpy` is the same arithmetic in the same order,
+kept as the reference the tests hold the compiled one to (bit for bit).
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -55,8 +62,78 @@ def propagate(p0: FloatArray, v0: FloatArray, omega: FloatArray, times: FloatArr
               max_step: float = 1.0e-3) -> tuple[FloatArray, FloatArray]:
     """Integrate B flights from t=times[0]; positions and velocities (B,T,3).
 
-    ``p0``, ``v0``, ``omega`` are (B,3) (or (3,)); RK4 with steps ≤ ``max_step``.
+    ``p0``, ``v0``, ``omega`` are (B,3) (or (3,)); RK4 with steps ≤ ``max_step``;
+    the constants are scalars or (B,).
     """
+    p = np.atleast_2d(np.asarray(p0, float))
+    v = np.atleast_2d(np.asarray(v0, float))
+    B = max(p.shape[0], v.shape[0])
+    p = np.ascontiguousarray(np.broadcast_to(p, (B, 3)), dtype=np.float64)
+    v = np.ascontiguousarray(np.broadcast_to(v, (B, 3)), dtype=np.float64)
+    w = np.ascontiguousarray(np.broadcast_to(np.atleast_2d(np.asarray(omega, float)), (B, 3)),
+                             dtype=np.float64)
+    kd = np.ascontiguousarray(np.broadcast_to(np.asarray(k_drag, float).reshape(-1), (B,)))
+    km = np.ascontiguousarray(np.broadcast_to(np.asarray(k_magnus, float).reshape(-1), (B,)))
+    t = np.ascontiguousarray(np.asarray(times, float).reshape(-1))
+    P, V = _rk4_compiled(p, v, w, t, kd, km, float(gravity), float(max_step))
+    return np.asarray(P), np.asarray(V)
+
+
+@numba.njit(cache=True)
+def _rk4_compiled(p0: FloatArray, v0: FloatArray, w: FloatArray, times: FloatArray,
+                  kd: FloatArray, km: FloatArray, g: float, max_step: float
+                  ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """:func:`propagate_numpy`'s RK4, one flight at a time, by components."""
+    B = p0.shape[0]
+    T = times.shape[0]
+    P = np.empty((B, T, 3))
+    V = np.empty((B, T, 3))
+    for b in range(B):
+        px, py, pz = p0[b, 0], p0[b, 1], p0[b, 2]
+        vx, vy, vz = v0[b, 0], v0[b, 1], v0[b, 2]
+        wx, wy, wz = w[b, 0], w[b, 1], w[b, 2]
+        d, m = kd[b], km[b]
+        P[b, 0, 0], P[b, 0, 1], P[b, 0, 2] = px, py, pz
+        V[b, 0, 0], V[b, 0, 1], V[b, 0, 2] = vx, vy, vz
+        for k in range(1, T):
+            dt = times[k] - times[k - 1]
+            n = max(1, int(math.ceil(abs(dt) / max_step)))
+            h = dt / n
+            for _ in range(n):
+                s = math.sqrt(vx * vx + vy * vy + vz * vz)
+                a1x = m * (wy * vz - wz * vy) - d * s * vx
+                a1y = m * (wz * vx - wx * vz) - d * s * vy
+                a1z = m * (wx * vy - wy * vx) - d * s * vz - g
+                ux, uy, uz = vx + 0.5 * h * a1x, vy + 0.5 * h * a1y, vz + 0.5 * h * a1z
+                s = math.sqrt(ux * ux + uy * uy + uz * uz)
+                a2x = m * (wy * uz - wz * uy) - d * s * ux
+                a2y = m * (wz * ux - wx * uz) - d * s * uy
+                a2z = m * (wx * uy - wy * ux) - d * s * uz - g
+                ux, uy, uz = vx + 0.5 * h * a2x, vy + 0.5 * h * a2y, vz + 0.5 * h * a2z
+                s = math.sqrt(ux * ux + uy * uy + uz * uz)
+                a3x = m * (wy * uz - wz * uy) - d * s * ux
+                a3y = m * (wz * ux - wx * uz) - d * s * uy
+                a3z = m * (wx * uy - wy * ux) - d * s * uz - g
+                ux, uy, uz = vx + h * a3x, vy + h * a3y, vz + h * a3z
+                s = math.sqrt(ux * ux + uy * uy + uz * uz)
+                a4x = m * (wy * uz - wz * uy) - d * s * ux
+                a4y = m * (wz * ux - wx * uz) - d * s * uy
+                a4z = m * (wx * uy - wy * ux) - d * s * uz - g
+                px = px + h * (vx + h / 6.0 * (a1x + a2x + a3x))
+                py = py + h * (vy + h / 6.0 * (a1y + a2y + a3y))
+                pz = pz + h * (vz + h / 6.0 * (a1z + a2z + a3z))
+                vx = vx + h / 6.0 * (a1x + 2 * a2x + 2 * a3x + a4x)
+                vy = vy + h / 6.0 * (a1y + 2 * a2y + 2 * a3y + a4y)
+                vz = vz + h / 6.0 * (a1z + 2 * a2z + 2 * a3z + a4z)
+            P[b, k, 0], P[b, k, 1], P[b, k, 2] = px, py, pz
+            V[b, k, 0], V[b, k, 1], V[b, k, 2] = vx, vy, vz
+    return P, V
+
+
+def propagate_numpy(p0: FloatArray, v0: FloatArray, omega: FloatArray, times: FloatArray,
+                    k_drag: FloatArray | float, k_magnus: FloatArray | float, gravity: float,
+                    max_step: float = 1.0e-3) -> tuple[FloatArray, FloatArray]:
+    """:func:`propagate` in numpy, batched over B (the reference; ~300× slower)."""
     p = np.atleast_2d(np.asarray(p0, float)).copy()
     v = np.atleast_2d(np.asarray(v0, float)).copy()
     w = np.broadcast_to(np.atleast_2d(np.asarray(omega, float)), p.shape)

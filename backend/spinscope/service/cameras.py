@@ -60,8 +60,9 @@ class SimulatedCameraRig:
 
     name = "simulated"
 
-    def __init__(self, workers: int = 1):
+    def __init__(self, workers: int = 1, frames_as: str = "npy"):
         self.workers = workers
+        self.frames_as = frames_as  # raw streams: nothing to encode here or decode later
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
@@ -80,14 +81,15 @@ class SimulatedCameraRig:
         if progress:
             progress("capture", 0, request.frames)
         # The renderers write each frame as it is done, in other processes:
-        # count the files so the coach sees the recording move.
+        # count them so the coach sees the recording move.
         stop = threading.Event()
         counter = threading.Thread(target=_count_frames, daemon=True,
                                    args=(out_dir, request.frames, progress, stop))
         if progress:
             counter.start()
         try:
-            res = simulate_capture(out_dir, config, workers=self.workers)
+            res = simulate_capture(out_dir, config, workers=self.workers,
+                                   frames_as=self.frames_as)
         finally:
             stop.set()
             if counter.is_alive():
@@ -101,10 +103,11 @@ def _count_frames(out_dir: Path, total: int, progress: Progress | None,
                   stop: threading.Event, every_s: float = 0.5) -> None:
     """Report ``capture`` progress as the frames both views have written
     (the slower view's count) until ``stop`` is set."""
+    from spinscope.sim.simulate import rendered_count
+
     while not stop.wait(every_s):
         try:
-            done = min(sum(1 for _ in (Path(out_dir) / v).glob("*.png"))
-                       for v in ("left", "right"))
+            done = min(rendered_count(out_dir, v) for v in ("left", "right"))
         except OSError:
             continue
         if progress:

@@ -30,7 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from spinscope.capture import CaptureMeta, ServeInfo, frame_path, write_capture_json
+from spinscope.capture import CaptureMeta, ServeInfo, frame_path, to_bgr, write_capture_json
 from spinscope.rig import Rig, RigError, rig_from_dict
 
 from .cameras import CameraError, CaptureRequest, Progress
@@ -38,27 +38,6 @@ from .storage import FAST_PNG
 
 log = logging.getLogger("spinscope.cameras")
 VIEWS = ("left", "right")
-
-
-def to_bgr(img: np.ndarray, pixel_format: str) -> np.ndarray:
-    """Camera buffer → 8-bit BGR for the pipeline (mono, Bayer, RGB, BGR)."""
-    pf = pixel_format.lower()
-    if img.dtype != np.uint8:
-        shift = {"10": 2, "12": 4, "16": 8}.get(next((b for b in ("10", "12", "16") if b in pf),
-                                                     ""), 0)
-        img = (img >> shift).astype(np.uint8)
-    if img.ndim == 3 and img.shape[2] in (3, 4):  # RGB8, BGR8, RGBa8, BGRa8
-        img = img[..., :3]
-        return np.ascontiguousarray(img[..., ::-1] if pf.startswith("rgb") else img)
-    if img.ndim == 3:
-        img = img[..., 0]
-    # OpenCV names a Bayer pattern by its second row: the camera's RG is OpenCV's BG.
-    codes = {"bayerrg": cv2.COLOR_BayerBG2BGR, "bayerbg": cv2.COLOR_BayerRG2BGR,
-             "bayergr": cv2.COLOR_BayerGB2BGR, "bayergb": cv2.COLOR_BayerGR2BGR}
-    for key, code in codes.items():
-        if pf.startswith(key):
-            return np.asarray(cv2.cvtColor(img, code))
-    return np.asarray(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
 
 
 def _rig(request_rig: dict[str, Any] | None) -> Rig:

@@ -70,7 +70,24 @@ class _Heartbeat(threading.Thread):
         conn.close()
 
 
-def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:
+class Detectors:
+    """A worker's detectors, built once and reused from serve to serve: loading
+    the learned detector's two networks costs ~0.3 s, paid once per worker,
+    not per serve (``prepare`` starts each serve afresh)."""
+
+    def __init__(self) -> None:
+        self._made: dict[tuple[str, str], Any] = {}
+
+    def get(self, settings: Settings) -> Any:
+        key = (settings.detector, str(settings.model_dir or ""))
+        if key not in self._made:
+            opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
+            self._made[key] = make_detector(settings.detector, **opts)
+        return self._made[key]
+
+
+def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
+            detectors: Detectors | None = None) -> None:
     conn = queue.conn
     serve = store.get(conn, "serves", job.serve_id, "serve")
     beat = _Heartbeat(settings.db_path, queue, job, worker)
@@ -91,8 +108,7 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) ->
         store.update(conn, "serves", serve["id"], {"status": "analyzing", "updated_at": now(),
                                                    "disk_bytes": storage.disk_bytes(capture_dir)})
         options = AnalysisOptions(detector=settings.detector)
-        det_opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
-        detector = make_detector(settings.detector, **det_opts)
+        detector = (detectors or Detectors()).get(settings)
         cap = open_capture(capture_dir, confine=[capture_dir])
         analysis_rig = cap.rig
         analysis = analyze_capture(cap, options, detector=detector, progress=progress)
@@ -143,10 +159,11 @@ def transient(exc: BaseException) -> bool:
     return passing_trouble(exc) is not None
 
 
-def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str) -> None:
+def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
+            detectors: Detectors | None = None) -> None:
     """Process one job and record how it ended."""
     try:
-        process(job, settings, queue, worker)
+        process(job, settings, queue, worker, detectors)
         log.info("job %s done", job.id)
     except LeaseLost as exc:
         log.warning("%s", exc)
@@ -196,6 +213,7 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     worker = f"{socket.gethostname()}:{os.getpid()}"
     done = 0
     delay = 1.0
+    detectors = Detectors()
     while not stop.is_set():
         try:
             job = queue.claim(worker)
@@ -212,7 +230,7 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
             continue
         log.info("job %s (%s, serve %s) claimed by %s, attempt %s", job.id, job.kind,
                  job.serve_id, worker, job.attempts)
-        run_job(job, settings, queue, worker)
+        run_job(job, settings, queue, worker, detectors)
         done += 1
         if max_jobs is not None and done >= max_jobs:
             break

@@ -327,13 +327,45 @@ def png_params(level: int = 1) -> list[int]:
             cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
 
 
+FRAME_FORMATS = ("png", "npy")
+
+
+def rendered_count(out_dir: str | Path, view: View) -> int:
+    """How many frames of ``view`` the renderer has written so far (PNG files, or
+    the count a raw stream's renderer keeps beside it)."""
+    counter = Path(out_dir) / f".{view}.rendered"
+    if counter.is_file():
+        try:
+            return int(counter.read_text() or 0)
+        except ValueError:
+            return 0
+    folder = Path(out_dir) / view
+    return sum(1 for _ in folder.glob("*.png")) if folder.is_dir() else 0
+
+
 def _write_view(config: SimConfig, rig_true: Rig, view: View, launch: machine.Launch,
-                rot0: Rotation, out_dir: str, png_level: int) -> int:
+                rot0: Rotation, out_dir: str, png_level: int, frames_as: str = "png") -> int:
     params = replace(config.flight, radius_m=rig_true.ball_radius_m)
     flight = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, params,
                              rot0=rot0, t_max=3.0)
     cv2.setNumThreads(1)
     renderer = ViewRenderer(config, rig_true, view, flight)
+    if frames_as == "npy":
+        W, H = rig_true.image_size
+        final = Path(out_dir) / f"{view}.npy"
+        part = final.with_name(final.name + ".part")
+        counter = Path(out_dir) / f".{view}.rendered"
+        arr = np.lib.format.open_memmap(part, mode="w+", dtype=np.uint8,
+                                        shape=(config.frames, H, W, 3))
+        for i in range(config.frames):
+            arr[i] = renderer.frame(i)
+            if i % 5 == 4 or i == config.frames - 1:
+                counter.write_text(str(i + 1))
+        arr.flush()
+        del arr
+        part.replace(final)
+        counter.unlink()
+        return config.frames
     (Path(out_dir) / view).mkdir(parents=True, exist_ok=True)
     for i in range(config.frames):
         img = renderer.frame(i)
@@ -350,12 +382,18 @@ def simulate_capture(
     workers: int | None = None,
     png_level: int = 1,
     progress: Callable[[str], None] | None = None,
+    frames_as: str = "png",
 ) -> SimResult:
     """Simulate a serve and write the capture folder and ``<out_dir>.truth.json``.
 
     ``rig`` gives the true cameras (default: the reference rig in its default
     place). The two views are rendered by two processes when ``workers`` ≥ 2.
+    ``frames_as``: ``png`` (a folder of images per view, what any tool reads)
+    or ``npy`` (one raw BGR stream per view: no encoding, no decoding).
     """
+    if frames_as not in FRAME_FORMATS:
+        raise ValueError(f"simulate: frames_as must be one of {', '.join(FRAME_FORMATS)}, "
+                         f"got {frames_as!r}")
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"simulate: {out} exists and is not empty; choose a new --out")
@@ -364,8 +402,11 @@ def simulate_capture(
     machine.validate_settings(config.top, config.bottom, config.angle_deg)
     launch, flight, rot0 = plan_flight(config, rig_true)
     rig_file = written_rig(rig_true, config.calibration_error, _seeds(config.seed)["calib"])
+    raw = frames_as == "npy"
     meta = CaptureMeta(
         fps=config.fps, frame_count=config.frames, rig="rig.json",
+        left="left.npy" if raw else "left", right="right.npy" if raw else "right",
+        pixel_format="BGR8" if raw else None,
         timestamps={"left": np.arange(config.frames) / config.fps,
                     "right": np.arange(config.frames) / config.fps},
         serve=ServeInfo(config.top, config.bottom, config.angle_deg, config.player, config.note),
@@ -380,12 +421,12 @@ def simulate_capture(
         # pools are running can deadlock.
         with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
             futs = [pool.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
-                                png_level) for v in ("left", "right")]
+                                png_level, frames_as) for v in ("left", "right")]
             for f in futs:
                 f.result()
     else:
         for v in ("left", "right"):
-            _write_view(config, rig_true, v, launch, rot0, str(out), png_level)
+            _write_view(config, rig_true, v, launch, rot0, str(out), png_level, frames_as)
     truth = build_truth(config, rig_true, launch, flight, out.name)
     truth_path = out.parent / f"{out.name}.truth.json"
     truth_path.write_text(json.dumps(truth, indent=1) + "\n")
