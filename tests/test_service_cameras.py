@@ -44,13 +44,13 @@ def test_pylon_emulator_replays_simulator_frames_under_software_trigger(short_ca
 
 
 def test_pylon_reads_back_what_the_cameras_run_at(short_capture, tmp_path):
-    # The emulator sets 1234.56 µs as 1235 µs and reports a resulting frame
-    # rate of 100 FPS: capture.json keeps what the cameras run at, not what
+    # The emulator sets 1234.56 µs as 1235 µs, and its frame-rate limiter
+    # stops at 5000 FPS: capture.json keeps what the cameras run at, not what
     # was asked, and says where they differ.
     cap, _ = short_capture
     rig = json.loads((cap / "rig.json").read_text())
     out = tmp_path / "pylon"
-    req = CaptureRequest(7, 4, 0, frames=12, fps=226.0, exposure_s=1.23456e-3, rig=rig)
+    req = CaptureRequest(7, 4, 0, frames=12, fps=6000.0, exposure_s=1.23456e-4, rig=rig)
     PylonCameraRig(image_dirs=(cap / "left", cap / "right")).capture(req, out)
     meta = json.loads((out / "capture.json").read_text())
     cam = meta["camera"]
@@ -59,8 +59,8 @@ def test_pylon_reads_back_what_the_cameras_run_at(short_capture, tmp_path):
     assert got["left"] != req.exposure_s and abs(got["left"] - req.exposure_s) < 1e-6
     assert meta["exposure_s"] == got["left"] and cam["exposure_s_requested"] == req.exposure_s
     assert open_capture(out).meta.exposure_s == got["left"]
-    assert cam["max_fps_read_back"]["left"] == pytest.approx(100.0)
-    assert any("at most 100.0 FPS" in w for w in cam["warnings"]), cam["warnings"]
+    assert cam["max_fps_read_back"]["left"] == pytest.approx(5000.0)
+    assert any("at most 5000.0 FPS" in w for w in cam["warnings"]), cam["warnings"]
 
 
 def test_pylon_refuses_a_rig_of_another_size_and_no_rig(short_capture, tmp_path):
@@ -118,3 +118,67 @@ def test_pixel_formats_to_bgr() -> None:
     bayer = np.zeros((4, 4), np.uint8)
     bayer[0::2, 0::2] = 255  # R sites of an RG pattern
     assert to_bgr(bayer, "BayerRG8")[1, 1].tolist()[2] > 100  # red comes out red
+
+
+def test_pylon_acquires_into_memory_and_stores_raw_streams(short_capture, tmp_path):
+    """No PNG in the acquisition path: the ring of the cameras' own pixels is
+    written once as left.npy / right.npy, with its pixel format."""
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = [640, 480]
+    out = tmp_path / "mono"
+    cam = PylonCameraRig(test_image="Testimage1", pixel_format="Mono8")
+    cam.capture(CaptureRequest(7, 4, 0, frames=40, fps=226.0, rig=rig), out)
+    meta = json.loads((out / "capture.json").read_text())
+    assert meta["left"] == "left.npy" and meta["pixel_format"] == "Mono8"
+    assert not (out / "left").exists()
+    raw = np.load(out / "left.npy")
+    assert raw.shape == (40, 480, 640) and raw.dtype == np.uint8 and raw.std() > 0
+    c = open_capture(out)
+    assert c.frame_count == 40 and c.left.read(3).shape == (480, 640, 3)
+    assert meta["camera"]["frames_dropped"] == {"left": 0, "right": 0}
+    assert meta["camera"]["trigger"] == "software"
+    assert 0 <= meta["camera"]["trigger_skew_ms"]["median"] < 5
+    assert cam.last_stats["copy_ms_per_frame"] > 0
+    with pytest.raises(CameraError, match="no pixel format YUV422"):
+        PylonCameraRig(test_image="Testimage1", pixel_format="YUV422").capture(
+            CaptureRequest(7, 4, 0, frames=2, rig=rig), tmp_path / "bad")
+
+
+@pytest.mark.parametrize("trigger", ["line", "strobe"])
+def test_a_hardware_trigger_is_configured_and_a_missing_pulse_is_named(short_capture, tmp_path,
+                                                                       trigger):
+    """The emulator has the trigger lines but no cable: the cameras are set up
+    the GenICam way, and the capture stops with the wiring named, not a hang."""
+    from pypylon import pylon as py
+
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = [320, 240]
+    cam = PylonCameraRig(test_image="Testimage1", pixel_format="Mono8", trigger=trigger)
+    seen: dict[int, dict[str, object]] = {}
+    configure = cam._configure_trigger
+
+    def spy(c, k, fps):
+        configure(c, k, fps)
+        seen[k] = {n: getattr(c, n).Value for n in ("TriggerMode", "TriggerSource",
+                                                    "TriggerActivation", "LineSelector",
+                                                    "LineMode", "LineSource")}
+        seen[k]["rate"] = c.AcquisitionFrameRateAbs.Value
+
+    cam._configure_trigger = spy
+    want = "no pulse reached Line1" if trigger == "line" else "cable from the left camera's Line2"
+    with pytest.raises(CameraError, match=want):
+        cam.capture(CaptureRequest(7, 4, 0, frames=5, fps=226.0, rig=rig), tmp_path / "hw")
+    assert seen[1]["TriggerMode"] == "On" and seen[1]["TriggerSource"] == "Line1"
+    assert seen[1]["TriggerActivation"] == "RisingEdge" and seen[1]["LineMode"] == "Input"
+    if trigger == "strobe":
+        assert seen[0]["TriggerMode"] == "Off" and seen[0]["LineSelector"] == "Line2"
+        assert seen[0]["LineMode"] == "Output" and seen[0]["LineSource"] == "ExposureActive"
+        assert seen[0]["rate"] == pytest.approx(226.0)
+    else:
+        assert seen[0] == {**seen[1], "rate": seen[0]["rate"]}
+    assert not (tmp_path / "hw" / "capture.json").exists()  # nothing half-written
+    with pytest.raises(CameraError, match="camera_trigger must be one of"):
+        PylonCameraRig(trigger="sometimes")
+    assert py is not None

@@ -9,9 +9,10 @@
 * ``genicam`` — two GenICam cameras (FLIR included, via the vendor's GenTL
   producer ``.cti``) through ``harvesters`` (optional extra).
 
-The hardware backends software-trigger both cameras together for every frame
-(as the thesis did), set frame count, FPS and exposure, and record host
-timestamps; they live in :mod:`spinscope.service.sdk_cameras`.
+The hardware backends trigger both cameras together for every frame (by the
+host, as the thesis did, or by a hardware line), set frame count, FPS and
+exposure, acquire into memory and store raw streams; they live in
+:mod:`spinscope.service.sdk_cameras`.
 """
 
 from __future__ import annotations
@@ -124,7 +125,9 @@ def make_camera_rig(settings: Settings) -> CameraRig:
     from . import sdk_cameras
 
     if kind == "pylon":
-        return sdk_cameras.PylonCameraRig(serials)
+        return sdk_cameras.PylonCameraRig(serials, trigger=settings.camera_trigger,
+                                          trigger_line=settings.camera_trigger_line,
+                                          strobe_line=settings.camera_strobe_line)
     if kind == "genicam":
         return sdk_cameras.GenicamCameraRig(settings.genicam_cti, serials)
     raise CameraError(f"unknown camera backend {kind!r} (simulated, pylon, genicam)")

@@ -1,16 +1,32 @@
 """Real camera rigs through vendor SDKs (optional extras).
 
 Both backends open two cameras (left = the first serial / device, right = the
-second), put them in software-trigger mode, set exposure, and for every frame
-trigger both together, as the thesis did, pacing the triggers at the requested
-FPS from the host clock. Host timestamps of each trigger are recorded per view
-(the emulators report 0 as camera timestamps). Frames are written as PNG
-(fast settings) into a capture folder per FORMATS.md with the session's
-calibrated rig. After configuring them, both backends read back what the
-cameras run at — the exposure, and the highest frame rate their settings
-allow — and capture.json keeps those (``exposure_s`` is the exposure the
-left camera reports, the request's only where it reports none), with a
-warning for each way the cameras do not run as asked.
+second), set exposure and trigger, and acquire into a preallocated ring of
+the cameras' own 8-bit pixels (mono, Bayer or colour: :class:`FrameRing`) —
+a copy per frame and nothing else, no conversion and no encoding in the
+acquisition path. When the recording is over, each view's ring is written as
+one raw stream (``left.npy``, ``right.npy``, FORMATS.md) beside capture.json
+with the session's calibrated rig: no PNG to encode now or decode later.
+
+Triggers (the ``camera_trigger`` setting):
+
+* ``software`` (default, the thesis's way) — for every frame both cameras are
+  triggered by the host, paced at the requested FPS from the host clock; the
+  host time of each trigger is the frame's timestamp, and the skew between
+  the two cameras is whatever the two commands take (recorded).
+* ``line`` — an external pulse generator on both cameras' trigger input
+  (``camera_trigger_line``, rising edge): near-zero skew.
+* ``strobe`` — the left camera free-runs at the requested FPS and its output
+  line (``camera_strobe_line``) gives ``ExposureActive``, wired to the right
+  camera's trigger input: near-zero skew with no extra hardware.
+
+With a hardware trigger a frame's timestamp is the camera's own where it
+keeps one, else the host time the frame arrived. After configuring them, both
+backends read back what the cameras run at — the exposure, and the highest
+frame rate their settings allow — and capture.json keeps those
+(``exposure_s`` is the exposure the left camera reports, the request's only
+where it reports none), with a warning for each way the cameras do not run
+as asked.
 
 * :class:`PylonCameraRig` — Basler, ``pip install pypylon``. In CI it runs on
   pylon's camera emulator (``PYLON_CAMEMU=2``), which can replay a folder of
@@ -27,17 +43,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
-from spinscope.capture import CaptureMeta, ServeInfo, frame_path, to_bgr, write_capture_json
+from spinscope.capture import (
+    RAW_PIXEL_FORMATS,
+    CaptureMeta,
+    ServeInfo,
+    to_bgr,
+    write_capture_json,
+    write_raw_stream,
+)
 from spinscope.rig import Rig, RigError, rig_from_dict
 
 from .cameras import CameraError, CaptureRequest, Progress
-from .storage import FAST_PNG
 
 log = logging.getLogger("spinscope.cameras")
 VIEWS = ("left", "right")
+TRIGGERS = ("software", "line", "strobe")
+# The pixel formats asked of a camera, first found first: colour at 8 bits.
+PIXEL_FORMATS = ("BGR8", "BGR8Packed", "RGB8", "RGB8Packed", "BayerRG8")
 
 
 def _rig(request_rig: dict[str, Any] | None) -> Rig:
@@ -50,31 +74,62 @@ def _rig(request_rig: dict[str, Any] | None) -> Rig:
         raise CameraError(f"the session's rig is not usable: {exc}") from exc
 
 
-class _Writer:
-    """Writes frames on background threads (cv2.imwrite releases the GIL) so the
-    trigger loop is not held up by PNG encoding; checks the frame size."""
+def raw_format(pixel_format: str) -> str:
+    """The raw stream's ``pixel_format`` (capture.json) for what a camera
+    delivers: GenICam's name without ``Packed``; deeper pixels are kept at 8
+    bits (their top bits)."""
+    pf = pixel_format.replace("Packed", "").replace("BGRA", "BGR").replace("RGBA", "RGB")
+    for depth in ("10", "12", "16"):
+        if pf.endswith(depth):
+            pf = pf[: -len(depth)] + "8"
+    return pf if pf in RAW_PIXEL_FORMATS else "Mono8"
 
-    def __init__(self, out_dir: Path, size: tuple[int, int]):
-        from concurrent.futures import ThreadPoolExecutor
 
-        self.out_dir, self.size = out_dir, size
-        self.pool = ThreadPoolExecutor(max_workers=2)
-        self.futures: list[Any] = []
-        for view in VIEWS:
-            (out_dir / view).mkdir(parents=True, exist_ok=True)
+class FrameRing:
+    """One view's recording, preallocated: ``frames`` slots of the camera's
+    pixels (H, W) or (H, W, 3), touched once before acquisition so that no
+    page is faulted in while frames arrive. :meth:`put` is one copy (deeper
+    pixels shifted to 8 bits, an alpha channel dropped)."""
 
-    def put(self, view: str, i: int, img: np.ndarray) -> None:
+    def __init__(self, view: str, frames: int, size: tuple[int, int], pixel_format: str):
+        self.view, self.size = view, size
+        self.pixel_format = raw_format(pixel_format)
+        self.shift = next((d for b, d in (("10", 2), ("12", 4), ("16", 8))
+                           if pixel_format.endswith(b)), 0)
+        colour = self.pixel_format in ("BGR8", "RGB8")
+        W, H = size
+        self.frames = np.empty((frames, H, W, 3) if colour else (frames, H, W), np.uint8)
+        self.frames.fill(0)
+        self.count = 0
+
+    def put(self, img: np.ndarray) -> None:
         if (img.shape[1], img.shape[0]) != self.size:
-            raise CameraError(f"{view} camera delivers {img.shape[1]}×{img.shape[0]} frames but "
-                              f"rig.json is calibrated for {self.size[0]}×{self.size[1]}")
-        self.futures.append(self.pool.submit(cv2.imwrite, str(frame_path(self.out_dir, view, i)),
-                                             img, FAST_PNG))
+            raise CameraError(f"{self.view} camera delivers {img.shape[1]}×{img.shape[0]} "
+                              f"frames but rig.json is calibrated for {self.size[0]}×"
+                              f"{self.size[1]}")
+        if self.count >= len(self.frames):
+            raise CameraError(f"{self.view} camera: more frames than the {len(self.frames)} "
+                              f"asked for")
+        slot = self.frames[self.count]
+        if img.ndim == 3 and slot.ndim == 3:
+            img = img[..., :3]
+        elif img.ndim == 3:
+            img = img[..., 0]
+        if self.shift:
+            np.right_shift(img, self.shift, out=slot, casting="unsafe")
+        else:
+            np.copyto(slot, img, casting="unsafe")
+        self.count += 1
 
-    def close(self) -> None:
-        self.pool.shutdown(wait=True)
-        for f in self.futures:
-            if not f.result():
-                raise CameraError(f"could not write frames into {self.out_dir}")
+    def recorded(self) -> np.ndarray:
+        return self.frames[: self.count]
+
+
+def write_rings(out_dir: Path, rings: dict[str, FrameRing]) -> None:
+    """Store the recording: one raw stream per view (after acquisition, not during)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for view, ring in rings.items():
+        write_raw_stream(out_dir / f"{view}.npy", ring.recorded())
 
 
 @dataclass(frozen=True)
@@ -114,9 +169,14 @@ def camera_report(request: CaptureRequest, running: dict[str, RunningAt]
 
 
 def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, list[float]],
-            extra: dict[str, Any], running: dict[str, RunningAt] | None = None) -> Path:
+            extra: dict[str, Any], running: dict[str, RunningAt] | None = None,
+            rings: dict[str, FrameRing] | None = None) -> Path:
     exposure, read_back, warnings = camera_report(request, running or {})
     extra.update(read_back)
+    pixel_format = None
+    if rings is not None:
+        write_rings(out_dir, rings)
+        pixel_format = rings["left"].pixel_format
     t0 = stamps["left"][0] if stamps["left"] else 0.0
     if len(stamps["left"]) > 1:
         achieved = (len(stamps["left"]) - 1) / (stamps["left"][-1] - t0)
@@ -131,6 +191,8 @@ def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, 
     extra["warnings"] = warnings
     meta = CaptureMeta(
         fps=request.fps, frame_count=len(stamps["left"]), rig="rig.json",
+        left="left.npy" if rings else "left", right="right.npy" if rings else "right",
+        pixel_format=pixel_format,
         timestamps={v: np.asarray(stamps[v]) - t0 for v in VIEWS},
         serve=ServeInfo(request.top, request.bottom, request.angle_deg, request.player,
                         request.note), extra={"camera": extra},
@@ -163,14 +225,25 @@ def _read_float(get: Any, names: tuple[str, ...]) -> float | None:
 
 
 class PylonCameraRig:
-    """Two Basler cameras, software-triggered together (pypylon)."""
+    """Two Basler cameras (pypylon), triggered together: by the host
+    (``software``), an external pulse (``line``) or the left camera's strobe
+    (``strobe``) — the module docstring."""
 
     name = "pylon"
 
     def __init__(self, serials: tuple[str, str] | None = None,
-                 image_dirs: tuple[Path, Path] | None = None):
+                 image_dirs: tuple[Path, Path] | None = None, trigger: str = "software",
+                 trigger_line: str = "Line1", strobe_line: str = "Line2",
+                 test_image: str | None = None, pixel_format: str | None = None):
+        if trigger not in TRIGGERS:
+            raise CameraError(f"camera_trigger must be one of {', '.join(TRIGGERS)}, "
+                              f"got {trigger!r}")
         self.serials = serials
         self.image_dirs = image_dirs  # emulator only: replay these folders
+        self.test_image = test_image  # emulator only: its generated test image (Testimage1)
+        self.trigger, self.trigger_line, self.strobe_line = trigger, trigger_line, strobe_line
+        self.pixel_format = pixel_format  # None: the first of PIXEL_FORMATS the camera has
+        self.last_stats: dict[str, Any] = {}
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
@@ -194,48 +267,102 @@ class PylonCameraRig:
         for cam, dev in zip(cams, devices[:2], strict=False):
             cam.Attach(tlf.CreateDevice(dev))
         stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
-        writer = _Writer(out_dir, rig.image_size)
         fmt = ""
         running: dict[str, RunningAt] = {}
+        rings: dict[str, FrameRing] = {}
+        skew: list[float] = []
+        dropped = dict.fromkeys(VIEWS, 0)
+        hardware = self.trigger != "software"
+        timeout_ms = int(max(2000.0, 20_000.0 / request.fps))
+        cpu0 = time.process_time()
         try:
             cams.Open()
             for k, cam in enumerate(cams):
                 self._configure(cam, request, k, rig.image_size)
             running = {view: self._running_at(cam) for view, cam in zip(VIEWS, cams, strict=True)}
             fmt = str(cams[0].PixelFormat.Value)
-            cams.StartGrabbing(pylon.GrabStrategy_OneByOne)
+            rings = {v: FrameRing(v, request.frames, rig.image_size, str(c.PixelFormat.Value))
+                     for v, c in zip(VIEWS, cams, strict=True)}
+            # The triggered camera waits for the one that triggers it.
+            for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
+                cam.StartGrabbing(pylon.GrabStrategy_OneByOne)
             t_start = time.perf_counter()
+            cpu0 = time.process_time()
+            last_number = dict.fromkeys(VIEWS, 0)
+            copy_s = 0.0
             for i in range(request.frames):
-                wait = t_start + i / request.fps - time.perf_counter()
-                if wait > 0:
-                    time.sleep(wait)
-                for cam in cams:
-                    cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
-                t = time.time()
-                for cam in cams:
-                    cam.ExecuteSoftwareTrigger()
+                if not hardware:
+                    wait = t_start + i / request.fps - time.perf_counter()
+                    if wait > 0:
+                        time.sleep(wait)
+                    for cam in cams:
+                        cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
+                    t = time.time()
+                    cams[0].ExecuteSoftwareTrigger()
+                    cams[1].ExecuteSoftwareTrigger()
+                    # between the middles of the two commands
+                    skew.append((time.time() - t) / 2)
                 for view, cam in zip(VIEWS, cams, strict=True):
-                    res = cam.RetrieveResult(5000, pylon.TimeoutHandling_ThrowException)
+                    res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
+                    if res is None or not res.IsValid():
+                        raise CameraError(self._no_frame(view, i, timeout_ms))
                     try:
                         if not res.GrabSucceeded():
                             raise CameraError(f"pylon: {view} frame {i} failed: "
                                               f"{res.GetErrorDescription()}")
-                        img = to_bgr(np.asarray(res.Array), fmt)
+                        number = int(res.ImageNumber)
+                        if last_number[view] and number > last_number[view] + 1:
+                            dropped[view] += number - last_number[view] - 1
+                        last_number[view] = number
+                        c0 = time.perf_counter()
+                        with res.GetArrayZeroCopy() as arr:
+                            rings[view].put(arr)
+                        copy_s += time.perf_counter() - c0
+                        stamp = int(res.TimeStamp)
                     finally:
                         res.Release()
-                    writer.put(view, i, img)
-                    stamps[view].append(t)
+                    stamps[view].append(t if not hardware else
+                                        (stamp * 1e-9 if stamp > 0 else time.time()))
                 if progress and i % 10 == 0:
                     progress("capture", i + 1, request.frames)
+            elapsed = time.perf_counter() - t_start
         except genicam.GenericException as exc:
             raise CameraError(f"pylon: {exc}") from exc
         finally:
             if cams.IsGrabbing():
                 cams.StopGrabbing()
             cams.Close()
-            writer.close()
-        return _finish(out_dir, request, rig, stamps, {"backend": "pylon", "pixel_format": fmt,
-                                                       "trigger": "software"}, running)
+        cpu = time.process_time() - cpu0
+        self.last_stats = {"frames": request.frames, "dropped": dropped,
+                           "seconds": round(elapsed, 4),
+                           "cpu_ms_per_frame": round(1e3 * cpu / max(request.frames, 1), 3),
+                           "copy_ms_per_frame": round(1e3 * copy_s / max(request.frames, 1), 3)}
+        extra: dict[str, Any] = {"backend": "pylon", "pixel_format": fmt,
+                                 "trigger": self.trigger, "frames_dropped": dropped,
+                                 "acquisition_cpu_ms_per_frame":
+                                     self.last_stats["cpu_ms_per_frame"]}
+        if skew:
+            extra["trigger_skew_ms"] = {"median": round(1e3 * float(np.median(skew)), 4),
+                                        "max": round(1e3 * float(np.max(skew)), 4)}
+        if self.trigger == "line":
+            extra["trigger_line"] = self.trigger_line
+        if self.trigger == "strobe":
+            extra["strobe"] = {"from": "left", "output": self.strobe_line,
+                               "into": self.trigger_line}
+        return _finish(out_dir, request, rig, stamps, extra, running, rings)
+
+    def _no_frame(self, view: str, i: int, timeout_ms: int) -> str:
+        wait = f"no {view} frame {i} within {timeout_ms / 1000:g} s"
+        if self.trigger == "line":
+            return (f"pylon: {wait} on the hardware trigger: no pulse reached "
+                    f"{self.trigger_line} of the {view} camera — check the trigger generator "
+                    f"and its cable, or set camera_trigger=software")
+        if self.trigger == "strobe":
+            return (f"pylon: {wait}: the right camera waits for the left camera's strobe on "
+                    f"its {self.trigger_line} — check the cable from the left camera's "
+                    f"{self.strobe_line} to the right camera's {self.trigger_line}, or set "
+                    f"camera_trigger=software")
+        return f"pylon: {wait} after its software trigger"
 
     @staticmethod
     def _running_at(cam: Any) -> RunningAt:
@@ -248,9 +375,6 @@ class PylonCameraRig:
         except Exception as exc:
             raise CameraError(f"pylon: camera {k} cannot deliver {size[0]}×{size[1]} frames, "
                               f"the image size in rig.json ({exc})") from exc
-        cam.TriggerSelector.Value = "FrameStart"
-        cam.TriggerMode.Value = "On"
-        cam.TriggerSource.Value = "Software"
         exposure_us = request.exposure_s * 1e6
         for node in ("ExposureTime", "ExposureTimeAbs"):
             if hasattr(cam, node):
@@ -259,7 +383,12 @@ class PylonCameraRig:
                     break
                 except Exception:  # read-only on some models
                     log.warning("pylon: cannot set %s", node)
-        for fmt in ("BGR8", "BGR8Packed", "RGB8", "RGB8Packed", "BayerRG8"):
+        if self.pixel_format is not None:
+            if self.pixel_format not in cam.PixelFormat.Symbolics:
+                raise CameraError(f"pylon: camera {k} has no pixel format {self.pixel_format} "
+                                  f"(it has {', '.join(cam.PixelFormat.Symbolics)})")
+            cam.PixelFormat.Value = self.pixel_format
+        for fmt in PIXEL_FORMATS if self.pixel_format is None else ():
             try:
                 if fmt in cam.PixelFormat.Symbolics:
                     cam.PixelFormat.Value = fmt
@@ -270,6 +399,47 @@ class PylonCameraRig:
             cam.TestImageSelector.Value = "Off"
             cam.ImageFileMode.Value = "On"
             cam.ImageFilename.Value = str(self.image_dirs[k])
+        elif self.test_image is not None and hasattr(cam, "TestImageSelector"):
+            cam.TestImageSelector.Value = self.test_image
+        self._configure_trigger(cam, k, request.fps)
+
+    def _configure_trigger(self, cam: Any, k: int, fps: float) -> None:
+        """Trigger nodes by GenICam's standard names (SFNC). The frame-rate
+        limiter is set to the rate asked (the strobe's leader) or a little
+        above it (a triggered camera), so that it does not hold back triggers:
+        the cap read back is then the camera's own."""
+        leader = self.trigger == "strobe" and k == 0
+        try:
+            if hasattr(cam, "AcquisitionFrameRateEnable"):
+                cam.AcquisitionFrameRateEnable.Value = True
+                for node in ("AcquisitionFrameRate", "AcquisitionFrameRateAbs"):
+                    if hasattr(cam, node):
+                        rate = getattr(cam, node)
+                        rate.Value = min(fps if leader else 1.05 * fps, rate.Max)
+                        break
+        except Exception:
+            log.warning("pylon: camera %s: cannot set its frame-rate limiter", k)
+        try:
+            cam.TriggerSelector.Value = "FrameStart"
+            if leader:  # the left camera free-runs and strobes the right one
+                cam.TriggerMode.Value = "Off"
+                cam.LineSelector.Value = self.strobe_line
+                cam.LineMode.Value = "Output"
+                cam.LineSource.Value = "ExposureActive"
+                return
+            cam.TriggerMode.Value = "On"
+            if self.trigger == "software":
+                cam.TriggerSource.Value = "Software"
+                return
+            cam.TriggerSource.Value = self.trigger_line
+            cam.TriggerActivation.Value = "RisingEdge"
+            if hasattr(cam, "LineSelector"):
+                cam.LineSelector.Value = self.trigger_line
+                cam.LineMode.Value = "Input"
+        except Exception as exc:
+            raise CameraError(f"pylon: camera {k} cannot be set up for the {self.trigger} "
+                              f"trigger ({exc}); check camera_trigger_line / "
+                              f"camera_strobe_line name lines this model has") from exc
 
 
 class GenicamCameraRig:
@@ -325,7 +495,7 @@ class GenicamCameraRig:
         running = {view: self._running_at(ia.remote_device.node_map)
                    for view, ia in zip(VIEWS, ias, strict=True)}
         stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
-        writer = _Writer(out_dir, rig.image_size)
+        rings: dict[str, FrameRing] = {}
         fmt = ""
         try:
             for ia in ias:
@@ -344,11 +514,11 @@ class GenicamCameraRig:
                         comp = buf.payload.components[0]
                         fmt = str(comp.data_format)
                         ch = int(comp.num_components_per_pixel or 1)
-                        data = np.asarray(comp.data).copy()
                         shape = (comp.height, comp.width, ch) if ch > 1 else \
                             (comp.height, comp.width)
-                        img = to_bgr(data.reshape(shape), fmt)
-                    writer.put(view, i, img)
+                        if view not in rings:
+                            rings[view] = FrameRing(view, request.frames, rig.image_size, fmt)
+                        rings[view].put(np.asarray(comp.data).reshape(shape))
                     stamps[view].append(t)
                 if progress and i % 10 == 0:
                     progress("capture", i + 1, request.frames)
@@ -357,11 +527,10 @@ class GenicamCameraRig:
                 ia.stop()
                 ia.destroy()
             h.reset()
-            writer.close()
         return _finish(out_dir, request, rig, stamps, {
             "backend": "genicam", "pixel_format": fmt,
             "trigger": "software" if all(triggered) else "free-running (no TriggerSoftware)"},
-            running)
+            running, rings)
 
     @staticmethod
     def _running_at(nm: Any) -> RunningAt:
@@ -387,4 +556,4 @@ class GenicamCameraRig:
         return ok
 
 
-__all__ = ["GenicamCameraRig", "PylonCameraRig", "to_bgr"]
+__all__ = ["FrameRing", "GenicamCameraRig", "PylonCameraRig", "raw_format", "to_bgr"]

@@ -33,6 +33,9 @@ class Settings:
     camera: str = "simulated"  # simulated | pylon | genicam
     camera_serials: tuple[str, ...] = field(default_factory=tuple)  # left, right
     genicam_cti: Path | None = None
+    camera_trigger: str = "software"  # software | line | strobe (sdk_cameras)
+    camera_trigger_line: str = "Line1"  # the cameras' trigger input (line, strobe)
+    camera_strobe_line: str = "Line2"  # the left camera's output to the right's input (strobe)
     max_attempts: int = 3
     lease_s: float = 60.0  # a running job whose worker is silent this long is requeued
     keep_frames: str = "crops"  # after success: all | crops | none
@@ -70,6 +73,11 @@ HELP = {
     "camera": "camera rig backend: simulated (default), pylon (Basler), genicam",
     "camera_serials": "serial numbers of the left and right camera, comma separated",
     "genicam_cti": "GenTL producer (.cti) of the GenICam cameras",
+    "camera_trigger": "software (host triggers both), line (an external pulse on both "
+                      "cameras' trigger input) or strobe (the left camera's exposure output "
+                      "triggers the right)",
+    "camera_trigger_line": "the cameras' trigger input line (line and strobe triggers)",
+    "camera_strobe_line": "the left camera's output line wired to the right's input (strobe)",
     "max_attempts": "a job is tried this many times before it fails for good",
     "lease_s": "seconds without a worker heartbeat before a running job is requeued",
     "keep_frames": "after a successful analysis keep all frames, ball crops, or none",
@@ -147,6 +155,12 @@ def check(s: Settings) -> None:
         raise SettingsError(f"keep_frames must be all, crops or none, got {s.keep_frames!r}")
     if s.camera not in ("simulated", "pylon", "genicam"):
         raise SettingsError(f"camera must be simulated, pylon or genicam, got {s.camera!r}")
+    if s.camera_trigger not in ("software", "line", "strobe"):
+        raise SettingsError(f"camera_trigger must be software, line or strobe, got "
+                            f"{s.camera_trigger!r}")
+    if s.camera_trigger != "software" and s.camera != "pylon":
+        raise SettingsError(f"camera_trigger={s.camera_trigger} needs camera=pylon (the "
+                            f"hardware triggers are wired for Basler cameras so far)")
     if s.camera_serials and len(s.camera_serials) != 2:
         raise SettingsError("camera_serials must name two cameras: LEFT,RIGHT")
     if s.max_attempts < 1:
