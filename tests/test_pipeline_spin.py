@@ -575,3 +575,24 @@ def test_a_slow_spin_seen_for_under_a_turn_is_not_confident(rps, flagged, seed):
     assert abs(got - 2 * math.pi * rps) < 3 * res.rate_uncertainty_rad_s
     if flagged:
         assert any("± " in w and "turn" in w for w in res.warnings)
+
+
+def test_the_compiled_rate_vote_scores_as_numpy_does_to_the_last_bit():
+    """Speed may not move a reading: every hypothesis's score is numpy's sum
+    (its pairwise rounding), so ties and near-ties break as before."""
+    from spinscope.pipeline.spin.rate import _hypotheses, _vote, _vote_loop, _vote_scores
+    from spinscope.pipeline.spin.sphere import wrap
+
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        n = int(rng.integers(2, 1500))
+        w = rng.uniform(-900, 900)
+        dt = rng.integers(1, 12, n) / 226.0
+        dpsi = wrap(w * dt + rng.normal(0, 0.05, n))
+        if trial % 3 == 0:
+            dpsi = np.round(dpsi, 1)  # many exact ties
+        hyps = _hypotheses(dpsi, dt, 1500.0, 50)
+        got = _vote_scores(dpsi, dt, hyps, 0.15)
+        want = [np.sum(np.clip(1 - np.abs(wrap(dpsi - h * dt)) / 0.15, 0, None)) for h in hyps]
+        assert np.array_equal(got, want)
+        assert _vote(dpsi, dt, 1500.0, 0.15, 50) == _vote_loop(dpsi, dt, 1500.0, 0.15, 50)

@@ -170,3 +170,13 @@ def test_flight_model_against_the_simulators_independent_integrator():
                      p.k_drag, p.k_magnus, p.gravity, max_step=2e-4)
     ref = np.array([fl.state(tt)[0] for tt in t])
     assert np.abs(P[0] - ref).max() < 1e-7
+
+
+def test_the_smoother_s_compiled_motion_model_is_the_numpy_one_bit_for_bit(rng):
+    from spinscope.pipeline.trajectory import _fx, _fx_numpy
+
+    model = FlightModel(k_drag=0.14, gravity=9.79)
+    for _ in range(300):
+        x = rng.normal(size=9) * [1, 1, 1, 6, 6, 6, 3, 3, 3]
+        dt = float(rng.uniform(-0.012, 0.012))
+        assert np.array_equal(_fx(x, dt, model), _fx_numpy(x, dt, model))

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -68,13 +68,17 @@ def propagate(p0: FloatArray, v0: FloatArray, omega: FloatArray, times: FloatArr
     p = np.atleast_2d(np.asarray(p0, float))
     v = np.atleast_2d(np.asarray(v0, float))
     B = max(p.shape[0], v.shape[0])
-    p = np.ascontiguousarray(np.broadcast_to(p, (B, 3)), dtype=np.float64)
-    v = np.ascontiguousarray(np.broadcast_to(v, (B, 3)), dtype=np.float64)
-    w = np.ascontiguousarray(np.broadcast_to(np.atleast_2d(np.asarray(omega, float)), (B, 3)),
-                             dtype=np.float64)
-    kd = np.ascontiguousarray(np.broadcast_to(np.asarray(k_drag, float).reshape(-1), (B,)))
-    km = np.ascontiguousarray(np.broadcast_to(np.asarray(k_magnus, float).reshape(-1), (B,)))
-    t = np.ascontiguousarray(np.asarray(times, float).reshape(-1))
+    def arg(a: ArrayLike, shape: tuple[int, ...]) -> FloatArray:
+        # one array type for the compiled code (C order, writeable float64):
+        # each other kind (read-only, strided) would be compiled anew
+        return np.require(np.broadcast_to(np.asarray(a, float), shape), np.float64,
+                          ["C_CONTIGUOUS", "WRITEABLE"])
+
+    p, v = arg(p, (B, 3)), arg(v, (B, 3))
+    w = arg(np.atleast_2d(np.asarray(omega, float)), (B, 3))
+    kd = arg(np.asarray(k_drag, float).reshape(-1), (B,))
+    km = arg(np.asarray(k_magnus, float).reshape(-1), (B,))
+    t = arg(np.asarray(times, float).reshape(-1), (len(np.atleast_1d(times)),))
     P, V = _rk4_compiled(p, v, w, t, kd, km, float(gravity), float(max_step))
     return np.asarray(P), np.asarray(V)
 

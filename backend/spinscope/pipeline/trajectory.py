@@ -8,8 +8,10 @@ of the still unknown spin — propagated with the pipeline's drag model.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from numpy.typing import NDArray
@@ -174,6 +176,44 @@ class SmoothedArc:
 
 def _fx(x: FloatArray, dt: float, model: FlightModel) -> FloatArray:
     """Ballistic motion with drag and a constant extra acceleration (RK4 substeps)."""
+    return np.asarray(_fx_compiled(np.ascontiguousarray(x, dtype=np.float64), float(dt),
+                                   float(model.k_drag), float(model.gravity)))
+
+
+@numba.njit(cache=True)
+def _fx_compiled(x: FloatArray, dt: float, kd: float, g: float
+                 ) -> FloatArray:  # pragma: no cover (compiled)
+    """:func:`_fx_numpy` by components (the UKF calls it for every sigma
+    point: ~50 000 times a serve)."""
+    px, py, pz, vx, vy, vz, ax, ay, az = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]
+    n = max(1, int(math.ceil(abs(dt) / 1.5e-3)))
+    h = dt / n
+    for _ in range(n):
+        s = math.sqrt(vx * vx + vy * vy + vz * vz)
+        a1x, a1y, a1z = -kd * s * vx + ax, -kd * s * vy + ay, -kd * s * vz - g + az
+        ux, uy, uz = vx + 0.5 * h * a1x, vy + 0.5 * h * a1y, vz + 0.5 * h * a1z
+        s = math.sqrt(ux * ux + uy * uy + uz * uz)
+        a2x, a2y, a2z = -kd * s * ux + ax, -kd * s * uy + ay, -kd * s * uz - g + az
+        ux, uy, uz = vx + 0.5 * h * a2x, vy + 0.5 * h * a2y, vz + 0.5 * h * a2z
+        s = math.sqrt(ux * ux + uy * uy + uz * uz)
+        a3x, a3y, a3z = -kd * s * ux + ax, -kd * s * uy + ay, -kd * s * uz - g + az
+        ux, uy, uz = vx + h * a3x, vy + h * a3y, vz + h * a3z
+        s = math.sqrt(ux * ux + uy * uy + uz * uz)
+        a4x, a4y, a4z = -kd * s * ux + ax, -kd * s * uy + ay, -kd * s * uz - g + az
+        px = px + h * (vx + h / 6.0 * (a1x + a2x + a3x))
+        py = py + h * (vy + h / 6.0 * (a1y + a2y + a3y))
+        pz = pz + h * (vz + h / 6.0 * (a1z + a2z + a3z))
+        vx = vx + h / 6.0 * (a1x + 2 * a2x + 2 * a3x + a4x)
+        vy = vy + h / 6.0 * (a1y + 2 * a2y + 2 * a3y + a4y)
+        vz = vz + h / 6.0 * (a1z + 2 * a2z + 2 * a3z + a4z)
+    out = np.empty(9)
+    out[0], out[1], out[2], out[3], out[4], out[5] = px, py, pz, vx, vy, vz
+    out[6], out[7], out[8] = ax, ay, az
+    return out
+
+
+def _fx_numpy(x: FloatArray, dt: float, model: FlightModel) -> FloatArray:
+    """:func:`_fx` in numpy (the reference the tests hold the compiled one to)."""
     p, v, a_x = x[0:3], x[3:6], x[6:9]
     n = max(1, int(np.ceil(abs(dt) / 1.5e-3)))
     h = dt / n

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -54,6 +54,22 @@ class CameraRig(Protocol):
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path: ...
+
+
+@dataclass
+class LiveStream:
+    """A camera rig running on (live session mode): ``frames`` yields
+    ``(timestamp s, left, right)`` in the cameras' own pixels until ``stop``
+    is set. ``rig`` (rig.json's object), ``pixel_format`` and ``exposure_s``
+    describe them; ``reused`` says the arrays are the SDK's buffers, to be
+    copied by whoever keeps them."""
+
+    frames: Iterator[tuple[float, np.ndarray, np.ndarray]]
+    rig: dict[str, Any] | None
+    pixel_format: str
+    exposure_s: float
+    fps: float
+    reused: bool = False
 
 
 class SimulatedCameraRig:
@@ -98,6 +114,59 @@ class SimulatedCameraRig:
         if progress:
             progress("capture", request.frames, request.frames)
         return res.capture_dir
+
+
+    def live(self, request: CaptureRequest, stop: threading.Event, scratch: Path) -> LiveStream:
+        """The simulated hall's cameras running on: the machine fires a ball
+        (the request's settings, a new seed each) as soon as the last one is
+        rendered, and the view lies still for 0.2 s after each ball."""
+        stream = LiveStream(iter(()), None, "BGR8", request.exposure_s, request.fps)
+        stream.frames = self._live_frames(request, stop, scratch, stream)
+        return stream
+
+    def _live_frames(self, request: CaptureRequest, stop: threading.Event, scratch: Path,
+                     stream: LiveStream) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+        import json
+        import shutil
+
+        from spinscope.capture import open_capture
+        from spinscope.sim.physics import draw_lift
+        from spinscope.sim.render import Appearance
+        from spinscope.sim.simulate import SimConfig, simulate_capture
+
+        seed0 = request.seed if request.seed is not None else int(time.time() * 1000) % 100000
+        t = 0.0
+        k = 0
+        while not stop.is_set():
+            seed = seed0 + k
+            lift = draw_lift(np.random.default_rng([seed, 7]))
+            config = SimConfig(top=request.top, bottom=request.bottom,
+                               angle_deg=request.angle_deg, frames=request.frames,
+                               fps=request.fps, seed=seed, flight=lift,
+                               appearance=Appearance(exposure_s=request.exposure_s),
+                               player=request.player, note=request.note)
+            ball = scratch / f"ball-{k:05d}"
+            shutil.rmtree(ball, ignore_errors=True)
+            shutil.rmtree(ball.with_name(ball.name + ".truth.json"), ignore_errors=True)
+            simulate_capture(ball, config, workers=self.workers, frames_as="npy")
+            stream.rig = json.loads((ball / "rig.json").read_text())
+            cap = open_capture(ball)
+            left = right = None
+            for i in range(cap.frame_count):
+                if stop.is_set():
+                    return
+                left, right = cap.left.read(i), cap.right.read(i)
+                yield t, left, right
+                t += 1.0 / request.fps
+            for _ in range(int(0.2 * request.fps)):  # the ball has gone: a still view
+                if stop.is_set() or left is None or right is None:
+                    return
+                yield t, left, right
+                t += 1.0 / request.fps
+            del cap
+            shutil.rmtree(ball, ignore_errors=True)
+            (scratch / f"{ball.name}.truth.json").unlink(missing_ok=True)
+            k += 1
 
 
 def _count_frames(out_dir: Path, total: int, progress: Progress | None,

@@ -135,6 +135,26 @@ MIGRATIONS: list[str] = [
     UPDATE machines SET notes = 'the 30 settings the thesis measured (its reference curves)'
       WHERE reference = 1 AND notes = 'the 30 settings measured in the thesis (thesis_serves.csv)';
     """,
+    # 5 — live session mode: a rig armed for a session, held by one worker
+    # (a lease, like a job's) that cuts the camera stream into serves
+    """
+    CREATE TABLE live (
+        id INTEGER PRIMARY KEY,
+        session_id INTEGER NOT NULL REFERENCES practice_sessions(id) ON DELETE CASCADE,
+        player_id INTEGER REFERENCES players(id),
+        payload TEXT NOT NULL DEFAULT '{}',
+        status TEXT NOT NULL CHECK (status IN ('armed', 'running', 'stopping', 'stopped',
+                                               'failed')),
+        worker TEXT, lease_until REAL,
+        detected INTEGER NOT NULL DEFAULT 0,
+        dropped INTEGER NOT NULL DEFAULT 0,
+        recording INTEGER NOT NULL DEFAULT 0,
+        frames_seen INTEGER NOT NULL DEFAULT 0,
+        error TEXT,
+        created_at REAL NOT NULL, started_at REAL, stopped_at REAL
+    );
+    CREATE INDEX live_status ON live(status);
+    """,
 ]
 
 

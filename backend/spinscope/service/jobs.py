@@ -57,7 +57,7 @@ class JobQueue(Protocol):
     def enqueue(self, serve_id: int, kind: str, payload: dict[str, Any] | None = None,
                 conn: sqlite3.Connection | None = None) -> int: ...
 
-    def claim(self, worker: str) -> Job | None: ...
+    def claim(self, worker: str, job_id: int | None = None) -> Job | None: ...
 
     def progress(self, job_id: int, worker: str, stage: str, done: int, total: int) -> None: ...
 
@@ -105,14 +105,19 @@ class SQLiteJobQueue:
             "error = 'the worker stopped (killed or crashed) during attempt ' || attempts "
             "WHERE status = 'running' AND lease_until < ?", (t,))
 
-    def claim(self, worker: str) -> Job | None:
+    def claim(self, worker: str, job_id: int | None = None) -> Job | None:
+        """The oldest queued job — or job ``job_id``, if it is still queued (a
+        live session's worker measuring the serve it holds in memory)."""
+        pick = "SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1" \
+            if job_id is None else "SELECT id FROM jobs WHERE status = 'queued' AND id = ?"
         with transaction(self.conn):
             self._reap()
             row = self.conn.execute(
                 "UPDATE jobs SET status = 'running', worker = ?, attempts = attempts + 1, "
                 "lease_until = ?, started_at = ?, stage = 'starting', done = 0, total = 0 "
-                "WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT 1) "
-                "RETURNING *", (worker, now() + self.lease_s, now())).fetchone()
+                f"WHERE id = ({pick}) RETURNING *",
+                (worker, now() + self.lease_s, now(), *(() if job_id is None else (job_id,)))
+            ).fetchone()
         return Job.from_row(row) if row else None
 
     def _owned(self, job_id: int, worker: str) -> None:

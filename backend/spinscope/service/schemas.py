@@ -147,6 +147,36 @@ class CaptureIn(Body):
                                  "(default: the sim_seed setting + the serve's id, else the clock)")
 
 
+class LiveIn(Body):
+    """Arm the rig for a session: every ball the machine fires is recorded and
+    measured with these settings."""
+
+    player_id: int | None = None
+    top: Level
+    bottom: Level
+    angle_deg: Angle = 0.0
+    label: str = Field(default="", max_length=200)
+    frames: int | None = Field(default=None, ge=50, le=2000, description="simulated rig: "
+                               "frames per fired ball (default: the sim_frames setting)")
+    fps: float = Field(default=226.0, gt=0, le=10000)
+    exposure_ms: float = Field(default=1.0, gt=0, le=20)
+    seed: int | None = Field(default=None, ge=0, le=2**32 - 1,
+                             description="simulated rig only: ball k is seeded seed + k")
+    window_px: list[int] | None = Field(
+        default=None, min_length=4, max_length=4,
+        description="the left-view box [x, y, width, height] where motion starts a recording "
+                    "(default: around the machine's mouth, 10 cm behind the far end line, "
+                    "35 cm up, projected with the rig)")
+
+    @field_validator("window_px")
+    @classmethod
+    def _window(cls, v: list[int] | None) -> list[int] | None:
+        if v is not None and (min(v[:2]) < 0 or min(v[2:]) < 8):
+            raise ValueError("window_px is [x, y, width, height] in pixels: x, y ≥ 0 and a "
+                             "box at least 8 px wide and high")
+        return v
+
+
 class ImportIn(Body):
     session_id: int
     player_id: int | None = None
@@ -303,6 +333,25 @@ class CornersOut(Out):
     reprojection_px: list[float]
     table_scale: float
     warnings: list[str]
+
+
+class LiveOut(Out):
+    session_id: int
+    status: Literal["off", "armed", "running", "stopping", "stopped", "failed"] = Field(
+        description="off: never armed; armed: waiting for a worker; running: cutting serves; "
+                    "stopping: disarmed, finishing; stopped; failed (see error)")
+    live_id: int | None = None
+    settings: dict[str, Any] | None = None
+    detected: int = Field(0, description="serves found in the stream so far")
+    dropped: int = Field(0, description="movements too short to be a serve")
+    recording: bool = Field(False, description="a ball is in flight and being recorded now")
+    frames_seen: int = 0
+    waiting: int = Field(0, description="this session's serves queued for measuring")
+    measuring: int = Field(0, description="… and being measured now")
+    worker: str | None = None
+    error: str | None = None
+    started_at: float | None = None
+    stopped_at: float | None = None
 
 
 class SessionOut(Out):

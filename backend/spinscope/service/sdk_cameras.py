@@ -351,6 +351,77 @@ class PylonCameraRig:
                                "into": self.trigger_line}
         return _finish(out_dir, request, rig, stamps, extra, running, rings)
 
+    def live(self, request: CaptureRequest, stop: Any, scratch: Path) -> Any:
+        """Both cameras running on at the request's FPS until ``stop`` is set
+        (live session mode), software-triggered or as ``camera_trigger`` says."""
+        from .cameras import LiveStream
+
+        rig = _rig(request.rig)
+        stream = LiveStream(iter(()), request.rig, "Mono8", request.exposure_s, request.fps)
+        stream.frames = self._live_frames(request, rig, stop, stream)
+        return stream
+
+    def _live_frames(self, request: CaptureRequest, rig: Rig, stop: Any, stream: Any) -> Any:
+        try:
+            from pypylon import genicam, pylon
+        except ImportError as exc:
+            raise CameraError("the pylon backend needs pypylon: pip install pypylon") from exc
+        tlf = pylon.TlFactory.GetInstance()
+        devices = list(tlf.EnumerateDevices())
+        if self.serials:
+            by_serial = {d.GetSerialNumber(): d for d in devices}
+            devices = [by_serial[s] for s in self.serials if s in by_serial]
+        if len(devices) < 2:
+            raise CameraError(f"pylon: found {len(devices)} camera(s), need 2 (left, right)")
+        cams = pylon.InstantCameraArray(2)
+        for cam, dev in zip(cams, devices[:2], strict=False):
+            cam.Attach(tlf.CreateDevice(dev))
+        hardware = self.trigger != "software"
+        timeout_ms = int(max(2000.0, 20_000.0 / request.fps))
+        try:
+            cams.Open()
+            for k, cam in enumerate(cams):
+                self._configure(cam, request, k, rig.image_size)
+            stream.pixel_format = raw_format(str(cams[0].PixelFormat.Value))
+            for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
+                cam.StartGrabbing(pylon.GrabStrategy_LatestImages)
+            t_start = time.perf_counter()
+            i = 0
+            while not stop.is_set():
+                if not hardware:
+                    wait = t_start + i / request.fps - time.perf_counter()
+                    if wait > 0:
+                        time.sleep(wait)
+                    for cam in cams:
+                        cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
+                    t = time.time()
+                    cams[0].ExecuteSoftwareTrigger()
+                    cams[1].ExecuteSoftwareTrigger()
+                views = []
+                for view, cam in zip(VIEWS, cams, strict=True):
+                    res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
+                    if res is None or not res.IsValid():
+                        raise CameraError(self._no_frame(view, i, timeout_ms))
+                    try:
+                        if not res.GrabSucceeded():
+                            raise CameraError(f"pylon: {view} frame {i} failed: "
+                                              f"{res.GetErrorDescription()}")
+                        with res.GetArrayZeroCopy() as arr:
+                            views.append(arr.copy())
+                        stamp = int(res.TimeStamp)
+                    finally:
+                        res.Release()
+                if hardware:
+                    t = stamp * 1e-9 if stamp > 0 else time.time()
+                yield t, views[0], views[1]
+                i += 1
+        except genicam.GenericException as exc:
+            raise CameraError(f"pylon: {exc}") from exc
+        finally:
+            if cams.IsGrabbing():
+                cams.StopGrabbing()
+            cams.Close()
+
     def _no_frame(self, view: str, i: int, timeout_ms: int) -> str:
         wait = f"no {view} frame {i} within {timeout_ms / 1000:g} s"
         if self.trigger == "line":

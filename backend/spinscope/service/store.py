@@ -458,3 +458,85 @@ def session_rig_name(conn: sqlite3.Connection, session_id: int) -> str | None:
 
 def job_row(conn: sqlite3.Connection, job_id: int) -> dict[str, Any] | None:
     return row_dict(conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+
+
+# -- live session mode ------------------------------------------------------------
+
+LIVE_ACTIVE = ("armed", "running", "stopping")
+
+
+def active_live(conn: sqlite3.Connection) -> dict[str, Any] | None:
+    """The rig's live session that is armed, running or stopping, if any."""
+    return row_dict(conn.execute(
+        "SELECT * FROM live WHERE status IN ('armed', 'running', 'stopping') ORDER BY id DESC "
+        "LIMIT 1").fetchone())
+
+
+def latest_live(conn: sqlite3.Connection, session_id: int) -> dict[str, Any] | None:
+    return row_dict(conn.execute("SELECT * FROM live WHERE session_id = ? ORDER BY id DESC "
+                                 "LIMIT 1", (session_id,)).fetchone())
+
+
+def arm_live(conn: sqlite3.Connection, session_id: int, player_id: int | None,
+             payload: dict[str, Any]) -> int:
+    """Arm the rig for a session (inside the caller's transaction)."""
+    return int(conn.execute(
+        "INSERT INTO live (session_id, player_id, payload, status, created_at) VALUES "
+        "(?, ?, ?, 'armed', ?)", (session_id, player_id, json.dumps(payload), now())
+    ).lastrowid or 0)
+
+
+def disarm_live(conn: sqlite3.Connection, live_id: int) -> None:
+    """Ask the live session to stop: one not yet taken by a worker stops at once."""
+    t = now()
+    conn.execute("UPDATE live SET status = 'stopped', stopped_at = ? WHERE id = ? AND "
+                 "status = 'armed'", (t, live_id))
+    conn.execute("UPDATE live SET status = 'stopping' WHERE id = ? AND status = 'running'",
+                 (live_id,))
+
+
+def claim_live(conn: sqlite3.Connection, worker: str, lease_s: float) -> dict[str, Any] | None:
+    """Take an armed live session — or one whose worker went silent past its
+    lease — for ``worker``."""
+    t = now()
+    with transaction(conn):
+        row = conn.execute(
+            "UPDATE live SET status = 'running', worker = ?, lease_until = ?, "
+            "started_at = COALESCE(started_at, ?) WHERE id = (SELECT id FROM live WHERE "
+            "status = 'armed' OR (status = 'running' AND lease_until < ?) ORDER BY id LIMIT 1) "
+            "RETURNING *", (worker, t + lease_s, t, t)).fetchone()
+        conn.execute("UPDATE live SET status = 'stopped', stopped_at = ? WHERE "
+                     "status = 'stopping' AND lease_until < ?", (t, t))
+    return row_dict(row)
+
+
+def renew_live(conn: sqlite3.Connection, live_id: int, worker: str, lease_s: float,
+               figures: dict[str, int]) -> str | None:
+    """Renew a held live session's lease and publish its counts; returns its
+    status ('running', 'stopping') or None when another worker holds it now."""
+    with transaction(conn):
+        row = conn.execute(
+            "UPDATE live SET lease_until = ?, detected = ?, dropped = ?, recording = ?, "
+            "frames_seen = ? WHERE id = ? AND worker = ? AND status IN ('running', 'stopping') "
+            "RETURNING status",
+            (now() + lease_s, figures.get("detected", 0), figures.get("dropped", 0),
+             figures.get("recording", 0), figures.get("frames_seen", 0), live_id, worker)
+        ).fetchone()
+    return None if row is None else str(row["status"])
+
+
+def end_live(conn: sqlite3.Connection, live_id: int, worker: str, error: str | None) -> None:
+    with transaction(conn):
+        conn.execute("UPDATE live SET status = ?, error = ?, stopped_at = ?, lease_until = NULL "
+                     "WHERE id = ? AND worker = ?",
+                     ("failed" if error else "stopped", error, now(), live_id, worker))
+
+
+def waiting_in_session(conn: sqlite3.Connection, session_id: int) -> dict[str, int]:
+    """A session's serves by where their measurement is: queued, being measured."""
+    rows = conn.execute(
+        "SELECT status, COUNT(*) AS n FROM serves WHERE session_id = ? AND status IN "
+        "('queued', 'capturing', 'analyzing') GROUP BY status", (session_id,)).fetchall()
+    got = {r["status"]: int(r["n"]) for r in rows}
+    return {"waiting": got.get("queued", 0), "measuring": got.get("analyzing", 0) +
+            got.get("capturing", 0)}

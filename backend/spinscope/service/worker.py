@@ -30,7 +30,13 @@ from typing import Any
 
 from spinscope.capture import CaptureError, open_capture
 from spinscope.detect.onnx_models import ModelError
-from spinscope.pipeline.analyze import AnalysisError, AnalysisOptions, analyze_capture
+from spinscope.pipeline.analyze import (
+    AnalysisError,
+    AnalysisOptions,
+    FramePairs,
+    analyze_capture,
+    analyze_frames,
+)
 from spinscope.pipeline.detection import make_detector
 from spinscope.rig import RigError, rig_to_dict
 
@@ -87,7 +93,10 @@ class Detectors:
 
 
 def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
-            detectors: Detectors | None = None) -> None:
+            detectors: Detectors | None = None, frames: FramePairs | None = None) -> None:
+    """Record (a ``capture`` job) and measure one serve; ``frames``: the
+    serve's frames already in memory (a live session's cut), read instead of
+    its capture folder's."""
     conn = queue.conn
     serve = store.get(conn, "serves", job.serve_id, "serve")
     beat = _Heartbeat(settings.db_path, queue, job, worker)
@@ -111,7 +120,12 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
         detector = (detectors or Detectors()).get(settings)
         cap = open_capture(capture_dir, confine=[capture_dir])
         analysis_rig = cap.rig
-        analysis = analyze_capture(cap, options, detector=detector, progress=progress)
+        if frames is not None and len(frames) == cap.frame_count:
+            analysis = analyze_frames(frames, cap.rig, cap.meta.fps, cap.meta.frame_times("left"),
+                                      options, detector, progress,
+                                      exposure_s=cap.meta.exposure_s)
+        else:
+            analysis = analyze_capture(cap, options, detector=detector, progress=progress)
         result = analysis.result()
         result_path = capture_dir / "result.json"
         tmp = result_path.with_suffix(".json.tmp")
@@ -160,10 +174,10 @@ def transient(exc: BaseException) -> bool:
 
 
 def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
-            detectors: Detectors | None = None) -> None:
+            detectors: Detectors | None = None, frames: FramePairs | None = None) -> None:
     """Process one job and record how it ended."""
     try:
-        process(job, settings, queue, worker, detectors)
+        process(job, settings, queue, worker, detectors, frames)
         log.info("job %s done", job.id)
     except LeaseLost as exc:
         log.warning("%s", exc)
@@ -216,6 +230,14 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     detectors = Detectors()
     while not stop.is_set():
         try:
+            live = store.claim_live(conn, worker, settings.lease_s)
+            if live is not None:
+                from .live import run_live
+
+                log.info("live session %s (practice session %s) taken by %s", live["id"],
+                         live["session_id"], worker)
+                run_live(live, settings, worker, stop, detectors)
+                continue
             job = queue.claim(worker)
         except sqlite3.OperationalError as exc:
             if not transient(exc):

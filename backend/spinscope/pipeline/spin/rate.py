@@ -9,6 +9,7 @@ import itertools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
@@ -32,10 +33,131 @@ class RateFit:
     alpha_rad_s2: float = 0.0  # the rate's change per second (a spin decaying in flight)
 
 
+def _hypotheses(dpsi: FloatArray, dt: FloatArray, max_rate_rad_s: float,
+                iterations: int) -> FloatArray:
+    """The rates to vote on, in order: every alias within the limit of each of
+    the closest pairs."""
+    order = np.argsort(dt)
+    seeds = order[: min(len(order), iterations)]
+    out = []
+    for s in seeds:
+        kmax = int(np.ceil(max_rate_rad_s * dt[s] / TWO_PI)) + 1
+        w = (dpsi[s] + TWO_PI * np.arange(-kmax, kmax + 1)) / dt[s]
+        out.append(w[np.abs(w) <= max_rate_rad_s])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def _vote(dpsi: FloatArray, dt: FloatArray, max_rate_rad_s: float, tol_rad: float,
           iterations: int) -> float:
     """The constant rate most pairs (angle steps ``dpsi`` over ``dt``) agree
-    with: hypotheses from the closest pairs, every alias within the limit."""
+    with: hypotheses from the closest pairs, every alias within the limit; the
+    first of the best where several tie. Compiled (:func:`_vote_scores`):
+    :func:`_vote_loop` is the numpy reference, the same scores to the last
+    bit, ~10× slower — this was 60 % of a serve's spin stage."""
+    hyps = _hypotheses(dpsi, dt, max_rate_rad_s, iterations)
+    if not len(hyps):
+        return 0.0
+    scores = _vote_scores(np.ascontiguousarray(dpsi, np.float64),
+                          np.ascontiguousarray(dt, np.float64), hyps, float(tol_rad))
+    return float(hyps[int(np.argmax(scores))])
+
+
+@numba.njit(cache=True)
+def _block_sum(a: FloatArray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
+    """numpy's ``pairwise_sum`` on a block of at most 128 values."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True)
+def _pairwise_sum(a: FloatArray) -> float:  # pragma: no cover (compiled)
+    """numpy's own summation (``pairwise_sum`` in its umath loops: halves, cut
+    to multiples of 8, down to blocks of 128), so that a compiled score is the
+    one ``np.sum`` gives, rounding included. Its recursion unrolled on a stack
+    (numba's cache and recursion do not mix)."""
+    n = a.shape[0]
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    # post-order walk: a node's value is the sum of its two halves' values
+    stack_lo = np.empty(128, np.int64)
+    stack_n = np.empty(128, np.int64)
+    stack_state = np.empty(128, np.int64)
+    values = np.empty(128)
+    top = 0
+    stack_lo[0], stack_n[0], stack_state[0] = 0, n, 0
+    vtop = 0
+    while top >= 0:
+        lo, m, state = stack_lo[top], stack_n[top], stack_state[top]
+        if m <= 128:
+            values[vtop] = _block_sum(a, lo, m)
+            vtop += 1
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if state == 0:  # first the left half
+            stack_state[top] = 1
+            top += 1
+            stack_lo[top], stack_n[top], stack_state[top] = lo, n2, 0
+        elif state == 1:  # then the right half
+            stack_state[top] = 2
+            top += 1
+            stack_lo[top], stack_n[top], stack_state[top] = lo + n2, m - n2, 0
+        else:  # both done: their sum
+            right = values[vtop - 1]
+            left = values[vtop - 2]
+            vtop -= 2
+            values[vtop] = left + right
+            vtop += 1
+            top -= 1
+    return values[0]
+
+
+@numba.njit(cache=True)
+def _vote_scores(dpsi: FloatArray, dt: FloatArray, hyps: FloatArray, tol: float
+                 ) -> FloatArray:  # pragma: no cover (compiled)
+    """Each hypothesis's score: Σ max(0, 1 − |wrap(dpsi − w·dt)| / tol), the
+    wrap being Python's float ``%`` (fmod, moved to the divisor's sign), which
+    is numpy's ``mod``."""
+    n = dpsi.shape[0]
+    two_pi = 2.0 * math.pi
+    vals = np.empty(n)
+    out = np.empty(hyps.shape[0])
+    for h in range(hyps.shape[0]):
+        w = hyps[h]
+        for i in range(n):
+            m = ((dpsi[i] - w * dt[i]) + math.pi) % two_pi  # Python's mod, as numpy's
+            r = abs(m - math.pi)
+            v = 1.0 - r / tol
+            vals[i] = v if v > 0.0 else 0.0
+        out[h] = _pairwise_sum(vals)
+    return out
+
+
+def _vote_loop(dpsi: FloatArray, dt: FloatArray, max_rate_rad_s: float, tol_rad: float,
+               iterations: int) -> float:
+    """:func:`_vote`, one hypothesis at a time."""
     order = np.argsort(dt)
     seeds = order[: min(len(order), iterations)]
     best_score, best_w = -1.0, 0.0

@@ -1,0 +1,181 @@
+"""Live session mode: cut a continuous stereo stream into serves, with no button per ball.
+
+The rig is armed for a session and its cameras run on. :class:`ServeCutter`
+watches the left view:
+
+* **start** — something moves in a small window near the machine's mouth
+  (:func:`mouth_window`: where the ball leaves the machine, projected into the
+  left view): a ball was fired. The recording starts ``pre_frames`` before,
+  so the launch is in it.
+* **end** — nothing has moved anywhere in the frame for ``quiet_frames``
+  frames: the ball has left the view (or lies still). A recording also ends
+  at ``max_frames`` (a person walking through the view keeps it moving).
+* a recording shorter than ``min_frames`` is dropped (a flicker of light, a
+  hand near the machine), and none starts while the window keeps moving from
+  the last one.
+
+Motion is a difference from the still hall, on a half-size grey image: the
+background is a running average of the frames while nothing is recorded,
+frozen while a ball flies, and scaled to each frame's mean brightness first
+(mains flicker swings a hall's light by 10–35 % from frame to frame, which
+is not motion). A difference from the frame before would not do: a ball
+served towards the cameras moves ~1 px a frame in the image at first. A
+40 mm ball at the far end of the table is ~10 px across at 1440×1080: 5 px
+at half size, ~20 changed pixels. Costs ~2 ms a frame on one core (OpenCV).
+
+Pure: frames in, :class:`Cut` (first and last frame index) out. The service's
+live runner (:mod:`spinscope.service.live`) keeps the frames and queues each
+serve's measurement.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .rig import Rig, project
+
+# Where a serve machine's ball leaves it, in the table frame (m): 10 cm
+# behind the far end line, over the centre line, 35 cm up.
+MOUTH_WORLD = (2.84, 0.7625, 0.35)
+
+
+@dataclass(frozen=True)
+class Window:
+    """A box in left-view pixels: x, y (top left), width, height."""
+
+    x: int
+    y: int
+    w: int
+    h: int
+
+    def clipped(self, size: tuple[int, int]) -> Window:
+        W, H = size
+        x0, y0 = max(0, min(self.x, W - 1)), max(0, min(self.y, H - 1))
+        x1, y1 = max(x0 + 1, min(self.x + self.w, W)), max(y0 + 1, min(self.y + self.h, H))
+        return Window(x0, y0, x1 - x0, y1 - y0)
+
+
+@dataclass(frozen=True)
+class Cut:
+    """One serve in the stream: frames ``first`` … ``last`` (inclusive)."""
+
+    first: int
+    last: int
+
+    @property
+    def frames(self) -> int:
+        return self.last - self.first + 1
+
+
+def mouth_window(rig: Rig, mouth_world: tuple[float, float, float] = MOUTH_WORLD,
+                 half_m: tuple[float, float] = (0.35, 0.30)) -> Window:
+    """The left-view box around the machine's mouth: ``half_m`` = (across the
+    table, up and down) metres either side of ``mouth_world``, projected."""
+    mx, my, mz = mouth_world
+    across, up = half_m
+    pts = np.array([[mx, my + sy * across, mz + sz * up] for sy in (-1, 1) for sz in (-1, 1)],
+                   float)
+    uv = project(rig, pts, "left")
+    if not np.all(np.isfinite(uv)):
+        raise ValueError("the machine's mouth is behind the left camera: set the live "
+                         "window by hand (window_px)")
+    x0, y0 = np.floor(uv.min(axis=0)).astype(int)
+    x1, y1 = np.ceil(uv.max(axis=0)).astype(int)
+    return Window(int(x0), int(y0), int(x1 - x0), int(y1 - y0)).clipped(rig.image_size)
+
+
+def grey_half(frame: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """The frame as a half-size grey image (the motion detector's view)."""
+    g = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    return np.asarray(cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2),
+                                 interpolation=cv2.INTER_AREA))
+
+
+def moving_pixels(background: NDArray[np.float32], cur: NDArray[np.uint8], threshold: int,
+                  window: Window | None = None) -> int:
+    """Pixels (of half-size grey images) that differ from ``background`` by
+    more than ``threshold`` grey levels, after scaling it to ``cur``'s mean
+    brightness; inside ``window`` (full-frame pixels) only, where given."""
+    if window is not None:
+        sl = (slice(window.y // 2, (window.y + window.h) // 2 + 1),
+              slice(window.x // 2, (window.x + window.w) // 2 + 1))
+        background, cur = background[sl], cur[sl]
+    mb, mc = float(background.mean()), float(cur.mean())
+    scaled = cv2.convertScaleAbs(background, alpha=mc / mb if mb > 1.0 else 1.0)
+    diff = cv2.absdiff(scaled, cur)
+    _t, mask = cv2.threshold(diff, threshold, 255, cv2.THRESH_BINARY)
+    return int(cv2.countNonZero(mask))
+
+
+class ServeCutter:
+    """Finds serves in a continuous stream (the module docstring); feed it the
+    left view's frames in order with :meth:`push`."""
+
+    def __init__(self, window: Window, fps: float, pre_frames: int = 6,
+                 quiet_frames: int | None = None, min_frames: int = 20,
+                 max_frames: int | None = None, threshold: int = 24, min_pixels: int = 4):
+        self.window, self.fps = window, fps
+        self.pre_frames = pre_frames
+        self.quiet_frames = quiet_frames if quiet_frames is not None else \
+            max(4, int(round(0.04 * fps)))
+        self.min_frames = min_frames
+        self.max_frames = max_frames if max_frames is not None else int(round(2.0 * fps))
+        self.threshold, self.min_pixels = threshold, min_pixels
+        self._bg: NDArray[np.float32] | None = None
+        self._start: int | None = None
+        self._last_motion = -1
+        self._window_busy_until = -1
+        self.motion: deque[tuple[int, int, int]] = deque(maxlen=64)  # (index, window, frame)
+        self.dropped = 0  # cuts too short to be a serve
+
+    @property
+    def recording(self) -> bool:
+        return self._start is not None
+
+    def push(self, index: int, left: NDArray[np.uint8]) -> Cut | None:
+        """The next left frame; returns a serve when one has just ended."""
+        cur = grey_half(left)
+        if self._bg is None:
+            self._bg = cur.astype(np.float32)
+            return None
+        in_window = moving_pixels(self._bg, cur, self.threshold, self.window)
+        anywhere = moving_pixels(self._bg, cur, self.threshold) if self.recording else in_window
+        self.motion.append((index, in_window, anywhere))
+        if self._start is None:
+            if in_window >= self.min_pixels and index > self._window_busy_until:
+                self._start = max(0, index - 1 - self.pre_frames)
+                self._last_motion = index
+                return None
+            if in_window >= self.min_pixels:
+                self._window_busy_until = index + self.quiet_frames
+            cv2.accumulateWeighted(cur, self._bg, 0.1)  # the hall as it is now
+            return None
+        if anywhere >= self.min_pixels:
+            self._last_motion = index
+        ended = index - self._last_motion >= self.quiet_frames
+        if not ended and index - self._start + 1 < self.max_frames:
+            return None
+        cut = Cut(self._start, min(index, self._last_motion + self.quiet_frames // 2 + 1))
+        self._start = None
+        if not ended:  # cut off at max_frames: whatever still differs is the hall now
+            self._bg = cur.astype(np.float32)
+        # The window may still move from this serve (the machine's head): a new
+        # serve needs it still first.
+        self._window_busy_until = index + self.quiet_frames
+        if cut.frames < self.min_frames:
+            self.dropped += 1
+            return None
+        return cut
+
+    def state(self) -> dict[str, Any]:
+        return {"recording": self.recording, "dropped": self.dropped,
+                "window": [self.window.x, self.window.y, self.window.w, self.window.h]}
+
+
+__all__ = ["Cut", "ServeCutter", "Window", "grey_half", "mouth_window", "moving_pixels"]

@@ -1,0 +1,115 @@
+"""Live session mode over the API: arm, the worker cuts and measures each ball, disarm."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+from api_helpers import login, make_session
+
+from spinscope.service.settings import load_settings
+from spinscope.service.worker import worker_main
+
+ARM = {"top": 7, "bottom": 4, "angle_deg": 0, "frames": 110, "seed": 11}
+
+
+def test_arming_is_one_session_at_a_time_and_says_why_not(client, coach, tmp_path) -> None:
+    a, b = make_session(client, coach), make_session(client, coach)
+    assert client.get(f"/api/sessions/{a}/live", headers=coach).json()["status"] == "off"
+    r = client.post(f"/api/sessions/{a}/live", json=ARM, headers=coach)
+    assert r.status_code == 202 and r.json()["status"] == "armed", r.text
+    assert r.json()["settings"]["top"] == 7
+    again = client.post(f"/api/sessions/{b}/live", json=ARM, headers=coach)
+    assert again.status_code == 409
+    assert f"already armed for session {a}" in again.json()["detail"]
+    # no worker has taken it: disarming stops it at once
+    off = client.delete(f"/api/sessions/{a}/live", headers=coach)
+    assert off.status_code == 200 and off.json()["status"] == "stopped"
+    assert client.delete(f"/api/sessions/{a}/live", headers=coach).status_code == 409
+    assert client.post(f"/api/sessions/{b}/live", json=ARM, headers=coach).status_code == 202
+    client.delete(f"/api/sessions/{b}/live", headers=coach)
+    bad = [({**ARM, "top": 9.9, "bottom": 9.9}, 422), ({**ARM, "window_px": [0, 0, 4, 4]}, 422),
+           ({**ARM, "window_px": [1, 2, 3]}, 422), ({**ARM, "fps": -1}, 422),
+           ({**ARM, "player_id": 999}, 404), ({**ARM, "surprise": 1}, 422)]
+    for body, code in bad:
+        got = client.post(f"/api/sessions/{a}/live", json=body, headers=coach)
+        assert got.status_code == code, (body, got.text)
+    assert client.post("/api/sessions/999/live", json=ARM, headers=coach).status_code == 404
+    assert client.get("/api/sessions/999/live", headers=coach).status_code == 404
+    assert client.post(f"/api/sessions/{a}/live", json=ARM).status_code == 401
+
+
+def test_a_player_cannot_arm_the_rig(client, coach) -> None:
+    sid = make_session(client, coach)
+    pid = client.post("/api/players", json={"name": "Ann"}, headers=coach).json()["id"]
+    client.post("/api/users", json={"username": "ann", "password": "ann-pass-123",
+                                    "role": "player", "player_id": pid}, headers=coach)
+    ann = login(client, "ann", "ann-pass-123")
+    assert client.post(f"/api/sessions/{sid}/live", json=ARM, headers=ann).status_code == 403
+
+
+def test_a_camera_that_cannot_run_on_is_refused(tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    from spinscope.service.app import create_app
+    from spinscope.service.server import prepare_data
+
+    s = load_settings({"data": tmp_path / "d", "admin_password": "coach-pass-1",
+                       "camera": "genicam"}, env={})
+    prepare_data(s)
+    c = TestClient(create_app(s))
+    h = login(c)
+    sid = make_session(c, h)
+    r = c.post(f"/api/sessions/{sid}/live", json=ARM, headers=h)
+    assert r.status_code == 409 and "camera=genicam" in r.json()["detail"]
+
+
+def test_each_ball_is_found_recorded_and_measured_with_no_button(client, coach, settings
+                                                                ) -> None:
+    """The simulated machine fires ball after ball; the worker finds each in
+    the stream, stores it as a serve of the session and measures it."""
+    sid = make_session(client, coach)
+    pid = client.post("/api/players", json={"name": "Ann"}, headers=coach).json()["id"]
+    r = client.post(f"/api/sessions/{sid}/live", json={**ARM, "player_id": pid}, headers=coach)
+    assert r.status_code == 202, r.text
+    stop = threading.Event()
+    t = threading.Thread(target=worker_main, args=(settings,), kwargs={"stop": stop,
+                                                                      "poll_s": 0.05})
+    t.start()
+    seen_running = False
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
+            seen_running |= live["status"] == "running"
+            serves = client.get(f"/api/serves?session_id={sid}", headers=coach).json()
+            done = [s for s in serves["items"] if s["status"] == "done"]
+            if len(done) >= 2:
+                break
+            assert live["status"] in ("armed", "running"), live
+            time.sleep(0.5)
+        else:
+            raise AssertionError(f"two live serves not measured in time: {live}, {serves}")
+        off = client.delete(f"/api/sessions/{sid}/live", headers=coach)
+        assert off.status_code == 200 and off.json()["status"] in ("stopping", "stopped")
+        for _ in range(200):
+            live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
+            if live["status"] == "stopped":
+                break
+            time.sleep(0.2)
+        assert live["status"] == "stopped", live
+    finally:
+        stop.set()
+        t.join(timeout=120)
+    assert seen_running and live["detected"] >= 2 and live["error"] is None
+    for s in done[:2]:
+        assert s["source"] == "live-simulated" and s["player_id"] == pid
+        full = client.get(f"/api/serves/{s['id']}", headers=coach).json()
+        pre = full["result"]["segments"]["pre_bounce"]
+        assert pre["spin_type"] == "topspin" and pre["spin_rps"] > 10
+        cap = json.loads((Path(full["capture_dir"]) / "capture.json").read_text())
+        assert cap["live"]["session_live_id"] == live["live_id"]
+        assert cap["pixel_format"] == "BGR8" and cap["left"] == "left.npy"
+        assert 60 <= cap["frame_count"] <= 140
