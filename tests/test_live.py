@@ -80,7 +80,7 @@ def test_a_brief_movement_in_the_window_is_dropped_not_a_serve(serve_frames):
 
 
 def test_a_ball_outside_the_window_does_not_start_a_recording(serve_frames):
-    cap, frames, (first, last) = serve_frames
+    cap, frames, _ = serve_frames
     rng = np.random.default_rng(6)
     W, H = cap.rig.image_size
     far_corner = Window(0, H - 60, 60, 60)  # nowhere near the flight
