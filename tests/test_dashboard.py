@@ -504,8 +504,8 @@ def test_players_page_keeps_names_tidy_and_creates_logins(coach_page, server) ->
 
 
 AXE = Path(__file__).resolve().parents[1] / "frontend" / "node_modules" / "axe-core" / "axe.min.js"
-PAGES = ["capture", "serve/{serve}", "history", "summary/{session}", "calibration", "players",
-         "rig", "serve/abc"]
+PAGES = ["capture", "live", "serve/{serve}", "history", "summary/{session}", "calibration",
+         "players", "rig", "serve/abc"]
 SIZES = [(1366, 900), (1024, 768), (800, 1280)]
 
 
@@ -631,3 +631,40 @@ def test_compare_overlays_two_serves_in_their_colours_with_a_legend(coach_page, 
         .map(d => [d.borderColor, d.data.length])""")
     assert len(flights) == 2 and all(n > 20 for _, n in flights), flights
     shot(page, "compare")
+
+
+def test_live_mode_measures_each_ball_fired_and_shows_it_as_a_tile(coach_page, captured,
+                                                                   server) -> None:
+    """Arm the rig once from the Live page: the simulated machine fires a ball,
+    the worker finds it in the stream, and its reading appears as a big tile
+    with no button pressed — the number the API stored, in the unit chosen."""
+    page = coach_page
+    sid = httpx.post(f"{server.url}/api/sessions", headers=server.h,
+                     json={"name": "live drill"}).json()["id"]
+    page.goto(page.url.split("#")[0] + "#/live")
+    page.wait_for_selector("#arm")
+    page.select_option("#live-session", str(sid))
+    page.wait_for_selector("#tiles:has-text('No serves in this session yet')")
+    page.fill("#live-top", "7")
+    page.fill("#live-bottom", "4")
+    page.click("#arm")
+    page.wait_for_selector("#disarm:not([hidden])")
+    page.wait_for_selector("#live-state:has-text('each one is measured as it lands')",
+                           timeout=60_000)
+    tile = page.wait_for_selector("[data-testid=live-rate]", timeout=TIMEOUT_MS)
+    shot(page, "live")
+    shown = float(tile.inner_text().split()[0])
+    counts = page.inner_text("[data-testid=live-counts]")
+    assert counts.split()[0] != "0" and "found" in counts, counts
+    page.click("#disarm")
+    page.wait_for_selector("#live-state:has-text('Disarm')")
+    serves = httpx.get(f"{server.url}/api/serves?session_id={sid}", headers=server.h
+                       ).json()["items"]
+    done = [s for s in serves if s["status"] == "done"]
+    assert done and done[-1]["source"] == "live-simulated", serves
+    seg = done[-1]["result"]["segments"]["pre_bounce"]
+    if seg["spin_rps"] is None:
+        seg = done[-1]["result"]["segments"]["post_bounce"]
+    unit = page.input_value("#unit")
+    want = seg["spin_rps"] * (60 if unit == "rpm" else 1)
+    assert abs(shown - want) <= (1 if unit == "rpm" else 0.1), (shown, want, unit)

@@ -125,3 +125,33 @@ def test_refuses_to_overwrite_a_capture(tmp_path):
     with pytest.raises(FileExistsError):
         simulate_capture(tmp_path / "cap", SimConfig(frames=2))
     assert (tmp_path / "cap" / "x").read_text() == "keep me"
+
+
+def test_a_raw_stream_render_reports_its_progress_view_by_view(tmp_path) -> None:
+    """The recording's progress bar counts the slower view's frames, also while
+    one view is finished and the other still renders (one process)."""
+    import threading
+    import time
+
+    from spinscope.sim.simulate import SimConfig, rendered_count, simulate_capture
+
+    out = tmp_path / "serve"
+    seen: list[tuple[int, int]] = []
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            seen.append((rendered_count(out, "left"), rendered_count(out, "right")))
+            time.sleep(0.05)
+
+    t = threading.Thread(target=watch)
+    t.start()
+    try:
+        simulate_capture(out, SimConfig(frames=30, seed=2), workers=1, frames_as="npy")
+    finally:
+        done.set()
+        t.join()
+    assert rendered_count(out, "left") == rendered_count(out, "right") == 30
+    slower = [min(a, b) for a, b in seen]
+    assert slower == sorted(slower) and any(0 < m < 30 for m in slower), seen
+    assert any(a == 30 and 0 < b < 30 for a, b in seen), seen

@@ -1,5 +1,5 @@
 // spinscope dashboard: a single-page app over the spinscope API, as ES modules
-// with no build step. Pages: #/capture, #/serve/ID, #/history, #/summary[/ID],
+// with no build step. Pages: #/capture, #/live, #/serve/ID, #/history, #/summary[/ID],
 // #/calibration, #/rig, #/players, and the login form.
 
 import { api, onUnauthorised, state } from "./api.js";
@@ -8,6 +8,7 @@ import { leavePage, main, setRedraw } from "./page.js";
 import { pageCalibration } from "./pages/calibration.js";
 import { pageCapture } from "./pages/capture.js";
 import { pageHistory } from "./pages/history.js";
+import { pageLive } from "./pages/live.js";
 import { renderLogin } from "./pages/login.js";
 import { pageNotFound } from "./pages/notfound.js";
 import { pagePlayers } from "./pages/records.js";
@@ -17,7 +18,7 @@ import { pageSummary } from "./pages/summary.js";
 
 // page -> [function, coach only, what its argument must look like]
 const PAGES = {
-  capture: [pageCapture, true, null], serve: [pageServe, false, /^\d+$/], history: [pageHistory, false, null],
+  capture: [pageCapture, true, null], live: [pageLive, true, null], serve: [pageServe, false, /^\d+$/], history: [pageHistory, false, null],
   summary: [pageSummary, true, /^\d+$/], calibration: [pageCalibration, true, null], rig: [pageRig, true, null],
   players: [pagePlayers, true, null],
 };

@@ -7,12 +7,13 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 from api_helpers import login, make_session
 
 from spinscope.service.settings import load_settings
 from spinscope.service.worker import worker_main
 
-ARM = {"top": 7, "bottom": 4, "angle_deg": 0, "frames": 110, "seed": 11}
+ARM = {"top": 7, "bottom": 4, "angle_deg": 0, "frames": 150, "seed": 11}
 
 
 def test_arming_is_one_session_at_a_time_and_says_why_not(client, coach, tmp_path) -> None:
@@ -66,6 +67,7 @@ def test_a_camera_that_cannot_run_on_is_refused(tmp_path: Path) -> None:
     assert r.status_code == 409 and "camera=genicam" in r.json()["detail"]
 
 
+@pytest.mark.slow  # ~85 s: two balls rendered and measured (the dashboard test does one)
 def test_each_ball_is_found_recorded_and_measured_with_no_button(client, coach, settings
                                                                 ) -> None:
     """The simulated machine fires ball after ball; the worker finds each in
@@ -112,4 +114,4 @@ def test_each_ball_is_found_recorded_and_measured_with_no_button(client, coach, 
         cap = json.loads((Path(full["capture_dir"]) / "capture.json").read_text())
         assert cap["live"]["session_live_id"] == live["live_id"]
         assert cap["pixel_format"] == "BGR8" and cap["left"] == "left.npy"
-        assert 60 <= cap["frame_count"] <= 140
+        assert 100 <= cap["frame_count"] <= 140  # the flight in view, not the still hall

@@ -119,7 +119,8 @@ class SimulatedCameraRig:
     def live(self, request: CaptureRequest, stop: threading.Event, scratch: Path) -> LiveStream:
         """The simulated hall's cameras running on: the machine fires a ball
         (the request's settings, a new seed each) as soon as the last one is
-        rendered, and the view lies still for 0.2 s after each ball."""
+        rendered, and the empty hall is seen for 0.2 s after each ball.
+        ``request.frames`` should cover the flight (300: 1.3 s)."""
         stream = LiveStream(iter(()), None, "BGR8", request.exposure_s, request.fps)
         stream.frames = self._live_frames(request, stop, scratch, stream)
         return stream
@@ -151,17 +152,17 @@ class SimulatedCameraRig:
             simulate_capture(ball, config, workers=self.workers, frames_as="npy")
             stream.rig = json.loads((ball / "rig.json").read_text())
             cap = open_capture(ball)
-            left = right = None
             for i in range(cap.frame_count):
                 if stop.is_set():
                     return
-                left, right = cap.left.read(i), cap.right.read(i)
-                yield t, left, right
+                yield t, cap.left.read(i), cap.right.read(i)
                 t += 1.0 / request.fps
-            for _ in range(int(0.2 * request.fps)):  # the ball has gone: a still view
-                if stop.is_set() or left is None or right is None:
+            # The ball has gone: the empty hall (the frame before the launch)
+            empty = (np.array(cap.left.read(0)), np.array(cap.right.read(0)))
+            for _ in range(int(0.2 * request.fps)):
+                if stop.is_set():
                     return
-                yield t, left, right
+                yield t, empty[0], empty[1]
                 t += 1.0 / request.fps
             del cap
             shutil.rmtree(ball, ignore_errors=True)

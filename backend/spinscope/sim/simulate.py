@@ -339,6 +339,12 @@ def rendered_count(out_dir: str | Path, view: View) -> int:
             return int(counter.read_text() or 0)
         except ValueError:
             return 0
+    raw = Path(out_dir) / f"{view}.npy"
+    if raw.is_file():  # a finished raw stream
+        try:
+            return int(np.load(raw, mmap_mode="r").shape[0])
+        except (ValueError, OSError):
+            return 0
     folder = Path(out_dir) / view
     return sum(1 for _ in folder.glob("*.png")) if folder.is_dir() else 0
 
