@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from spinscope.service import db
+from spinscope.service import db, store
 from spinscope.service.db import connect, migrate, now, transaction
 from spinscope.service.jobs import LeaseLost, SQLiteJobQueue
 from spinscope.service.store import result_summary, store_result
@@ -202,3 +202,28 @@ def test_a_capture_retry_reuses_only_a_complete_recording(short_capture, tmp_pat
         p.unlink()  # the worker died while recording
     assert not _complete_capture(partial)
     assert not _complete_capture(tmp_path / "nothing")
+
+
+def test_a_live_session_is_held_by_one_worker_and_taken_over_when_it_dies(tmp_path: Path
+                                                                          ) -> None:
+    conn = _setup(tmp_path / "db.sqlite")
+    sid = conn.execute("SELECT session_id FROM serves LIMIT 1").fetchone()[0]
+    assert store.claim_live(conn, "w1", 0.2) is None  # nothing armed: no write either
+    with transaction(conn):
+        live_id = store.arm_live(conn, sid, None, {"top": 8, "bottom": 2})
+    got = store.claim_live(conn, "w1", 0.2)
+    assert got is not None and got["id"] == live_id and got["worker"] == "w1"
+    assert store.claim_live(conn, "w2", 0.2) is None  # held
+    figures = {"detected": 3, "dropped": 1, "recording": 1, "frames_seen": 900}
+    assert store.renew_live(conn, live_id, "w1", 0.2, figures) == "running"
+    time.sleep(0.3)  # w1 went silent past its lease
+    taken = store.claim_live(conn, "w2", 5.0)
+    assert taken is not None and taken["worker"] == "w2" and taken["detected"] == 3
+    assert store.renew_live(conn, live_id, "w1", 0.2, figures) is None  # w1 has lost it
+    with transaction(conn):
+        store.disarm_live(conn, live_id)
+    assert store.renew_live(conn, live_id, "w2", 5.0, figures) == "stopping"
+    store.end_live(conn, live_id, "w2", None)
+    row = store.latest_live(conn, sid)
+    assert row is not None and row["status"] == "stopped" and row["stopped_at"]
+    assert store.active_live(conn) is None

@@ -497,8 +497,12 @@ def disarm_live(conn: sqlite3.Connection, live_id: int) -> None:
 
 def claim_live(conn: sqlite3.Connection, worker: str, lease_s: float) -> dict[str, Any] | None:
     """Take an armed live session — or one whose worker went silent past its
-    lease — for ``worker``."""
+    lease — for ``worker``. A read first: workers poll this twice a second,
+    and an idle rig costs no write."""
     t = now()
+    if conn.execute("SELECT 1 FROM live WHERE status = 'armed' OR (status IN ('running', "
+                    "'stopping') AND lease_until < ?) LIMIT 1", (t,)).fetchone() is None:
+        return None
     with transaction(conn):
         row = conn.execute(
             "UPDATE live SET status = 'running', worker = ?, lease_until = ?, "
