@@ -182,3 +182,15 @@ def test_a_hardware_trigger_is_configured_and_a_missing_pulse_is_named(short_cap
     with pytest.raises(CameraError, match="camera_trigger must be one of"):
         PylonCameraRig(trigger="sometimes")
     assert py is not None
+
+
+def test_a_recording_too_big_for_memory_is_refused_before_it_starts(monkeypatch) -> None:
+    from spinscope.service import sdk_cameras
+
+    monkeypatch.setattr(sdk_cameras, "available_memory", lambda: 2 * 10**9)
+    with pytest.raises(CameraError, match=r"need 9\.3 GB of memory .* 2\.0 GB are free"):
+        sdk_cameras.FrameRing("left", 1000, (1440, 1080), "BGR8Packed")
+    ring = sdk_cameras.FrameRing("left", 100, (1440, 1080), "BayerRG8")  # 0.3 GB: fine
+    assert ring.frames.shape == (100, 1080, 1440) and ring.pixel_format == "BayerRG8"
+    assert sdk_cameras.raw_format("Mono12") == "Mono8" and sdk_cameras.raw_format(
+        "BGRA8Packed") == "BGR8"

@@ -98,6 +98,13 @@ class FrameRing:
                            if pixel_format.endswith(b)), 0)
         colour = self.pixel_format in ("BGR8", "RGB8")
         W, H = size
+        need = frames * H * W * (3 if colour else 1)
+        free = available_memory()
+        if free is not None and 2 * need > 0.8 * free:  # two views
+            raise CameraError(
+                f"{frames} frames of {W}×{H} {self.pixel_format} need {2 * need / 1e9:.1f} GB "
+                f"of memory for the two cameras, and {free / 1e9:.1f} GB are free: record fewer "
+                f"frames, or use a mono or Bayer pixel format (a third of the memory)")
         self.frames = np.empty((frames, H, W, 3) if colour else (frames, H, W), np.uint8)
         self.frames.fill(0)
         self.count = 0
@@ -123,6 +130,17 @@ class FrameRing:
 
     def recorded(self) -> np.ndarray:
         return self.frames[: self.count]
+
+
+def available_memory() -> int | None:
+    """Bytes of memory free for a new allocation (Linux's MemAvailable)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def write_rings(out_dir: Path, rings: dict[str, FrameRing]) -> None:
