@@ -8,6 +8,7 @@ so the backend must notice and say the frames were free-running).
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 from pathlib import Path
@@ -194,3 +195,24 @@ def test_a_recording_too_big_for_memory_is_refused_before_it_starts(monkeypatch)
     assert ring.frames.shape == (100, 1080, 1440) and ring.pixel_format == "BayerRG8"
     assert sdk_cameras.raw_format("Mono12") == "Mono8" and sdk_cameras.raw_format(
         "BGRA8Packed") == "BGR8"
+
+
+def test_pylon_runs_on_for_live_mode_until_stopped(short_capture, tmp_path) -> None:
+    import threading
+
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = [320, 240]
+    stop = threading.Event()
+    cam = PylonCameraRig(test_image="Testimage1", pixel_format="Mono8")
+    stream = cam.live(CaptureRequest(7, 4, 0, fps=100.0, rig=rig), stop, tmp_path)
+    got = []
+    for t, left, right in stream.frames:
+        got.append((t, left.shape, right.shape, left.dtype))
+        if len(got) == 12:
+            stop.set()
+    assert len(got) == 12 and stream.pixel_format == "Mono8" and stream.rig == rig
+    assert all(g[1] == g[2] == (240, 320) and g[3] == np.uint8 for g in got)
+    ts = [g[0] for g in got]
+    assert all(b > a for a, b in itertools.pairwise(ts))
+    assert 0.05 < ts[-1] - ts[0] < 2.0  # paced at ~100 FPS by the host
