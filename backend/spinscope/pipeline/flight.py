@@ -83,6 +83,21 @@ def propagate(p0: FloatArray, v0: FloatArray, omega: FloatArray, times: FloatArr
     return np.asarray(P), np.asarray(V)
 
 
+@numba.njit(cache=True, inline="always")
+def rk4_advance(px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+                a1x: float, a1y: float, a1z: float, a2x: float, a2y: float, a2z: float,
+                a3x: float, a3y: float, a3z: float, a4x: float, a4y: float, a4z: float,
+                h: float) -> tuple[float, ...]:  # pragma: no cover (compiled)
+    """One RK4 step's new position and velocity from its four accelerations
+    (the numpy integrators' arithmetic, in their order)."""
+    return (px + h * (vx + h / 6.0 * (a1x + a2x + a3x)),
+            py + h * (vy + h / 6.0 * (a1y + a2y + a3y)),
+            pz + h * (vz + h / 6.0 * (a1z + a2z + a3z)),
+            vx + h / 6.0 * (a1x + 2 * a2x + 2 * a3x + a4x),
+            vy + h / 6.0 * (a1y + 2 * a2y + 2 * a3y + a4y),
+            vz + h / 6.0 * (a1z + 2 * a2z + 2 * a3z + a4z))
+
+
 @numba.njit(cache=True)
 def _rk4_compiled(p0: FloatArray, v0: FloatArray, w: FloatArray, times: FloatArray,
                   kd: FloatArray, km: FloatArray, g: float, max_step: float
@@ -123,12 +138,9 @@ def _rk4_compiled(p0: FloatArray, v0: FloatArray, w: FloatArray, times: FloatArr
                 a4x = m * (wy * uz - wz * uy) - d * s * ux
                 a4y = m * (wz * ux - wx * uz) - d * s * uy
                 a4z = m * (wx * uy - wy * ux) - d * s * uz - g
-                px = px + h * (vx + h / 6.0 * (a1x + a2x + a3x))
-                py = py + h * (vy + h / 6.0 * (a1y + a2y + a3y))
-                pz = pz + h * (vz + h / 6.0 * (a1z + a2z + a3z))
-                vx = vx + h / 6.0 * (a1x + 2 * a2x + 2 * a3x + a4x)
-                vy = vy + h / 6.0 * (a1y + 2 * a2y + 2 * a3y + a4y)
-                vz = vz + h / 6.0 * (a1z + 2 * a2z + 2 * a3z + a4z)
+                px, py, pz, vx, vy, vz = rk4_advance(
+                    px, py, pz, vx, vy, vz, a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z,
+                    a4x, a4y, a4z, h)
             P[b, k, 0], P[b, k, 1], P[b, k, 2] = px, py, pz
             V[b, k, 0], V[b, k, 1], V[b, k, 2] = vx, vy, vz
     return P, V

@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from spinscope.rig import TABLE_LENGTH_M, TABLE_WIDTH_M
 
-from .flight import FlightModel
+from .flight import FlightModel, rk4_advance
 
 FloatArray = NDArray[np.float64]
 
@@ -200,12 +200,9 @@ def _fx_compiled(x: FloatArray, dt: float, kd: float, g: float
         ux, uy, uz = vx + h * a3x, vy + h * a3y, vz + h * a3z
         s = math.sqrt(ux * ux + uy * uy + uz * uz)
         a4x, a4y, a4z = -kd * s * ux + ax, -kd * s * uy + ay, -kd * s * uz - g + az
-        px = px + h * (vx + h / 6.0 * (a1x + a2x + a3x))
-        py = py + h * (vy + h / 6.0 * (a1y + a2y + a3y))
-        pz = pz + h * (vz + h / 6.0 * (a1z + a2z + a3z))
-        vx = vx + h / 6.0 * (a1x + 2 * a2x + 2 * a3x + a4x)
-        vy = vy + h / 6.0 * (a1y + 2 * a2y + 2 * a3y + a4y)
-        vz = vz + h / 6.0 * (a1z + 2 * a2z + 2 * a3z + a4z)
+        px, py, pz, vx, vy, vz = rk4_advance(
+            px, py, pz, vx, vy, vz, a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z,
+            a4x, a4y, a4z, h)
     out = np.empty(9)
     out[0], out[1], out[2], out[3], out[4], out[5] = px, py, pz, vx, vy, vz
     out[6], out[7], out[8] = ax, ay, az

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -148,6 +148,20 @@ def write_rings(out_dir: Path, rings: dict[str, FrameRing]) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     for view, ring in rings.items():
         write_raw_stream(out_dir / f"{view}.npy", ring.recorded())
+
+
+@dataclass
+class _Grab:
+    """What a pylon acquisition ran at: the pixel format, the cameras' read-back,
+    the trigger skews, the frames dropped, the time and CPU it took."""
+
+    fmt: str = ""
+    running: dict[str, Any] = field(default_factory=dict)
+    skew: list[float] = field(default_factory=list)
+    dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
+    copy_s: float = 0.0
+    elapsed: float = 0.0
+    cpu_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -265,11 +279,74 @@ class PylonCameraRig:
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
+        rig = _rig(request.rig)
+        grab = _Grab()
+        rings: dict[str, FrameRing] = {}
+        stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
+
+        def ready(formats: dict[str, str]) -> None:  # before the first frame
+            rings.update({v: FrameRing(v, request.frames, rig.image_size, f)
+                          for v, f in formats.items()})
+
+        for i, t in self._grab(request, rig, grab, lambda v, a: rings[v].put(a), ready,
+                               frames=request.frames):
+            for view in VIEWS:
+                stamps[view].append(t[view])
+            if progress and i % 10 == 0:
+                progress("capture", i + 1, request.frames)
+        n = max(request.frames, 1)
+        self.last_stats = {"frames": request.frames, "dropped": grab.dropped,
+                           "seconds": round(grab.elapsed, 4),
+                           "cpu_ms_per_frame": round(1e3 * grab.cpu_s / n, 3),
+                           "copy_ms_per_frame": round(1e3 * grab.copy_s / n, 3)}
+        extra: dict[str, Any] = {"backend": "pylon", "pixel_format": grab.fmt,
+                                 "trigger": self.trigger, "frames_dropped": grab.dropped,
+                                 "acquisition_cpu_ms_per_frame":
+                                     self.last_stats["cpu_ms_per_frame"]}
+        if grab.skew:
+            extra["trigger_skew_ms"] = {"median": round(1e3 * float(np.median(grab.skew)), 4),
+                                        "max": round(1e3 * float(np.max(grab.skew)), 4)}
+        if self.trigger == "line":
+            extra["trigger_line"] = self.trigger_line
+        if self.trigger == "strobe":
+            extra["strobe"] = {"from": "left", "output": self.strobe_line,
+                               "into": self.trigger_line}
+        return _finish(out_dir, request, rig, stamps, extra, grab.running, rings)
+
+    def live(self, request: CaptureRequest, stop: Any, scratch: Path) -> Any:
+        """Both cameras running on at the request's FPS until ``stop`` is set
+        (live session mode), software-triggered or as ``camera_trigger`` says."""
+        from .cameras import LiveStream
+
+        rig = _rig(request.rig)
+        stream = LiveStream(iter(()), request.rig, "Mono8", request.exposure_s, request.fps)
+
+        def frames() -> Any:
+            held: dict[str, np.ndarray] = {}
+
+            def ready(formats: dict[str, str]) -> None:
+                stream.pixel_format = raw_format(formats["left"])
+
+            def keep(view: str, arr: np.ndarray) -> None:
+                held[view] = arr.copy()
+
+            for _i, t in self._grab(request, rig, _Grab(), keep, ready, stop=stop):
+                yield t["left"], held["left"], held["right"]
+
+        stream.frames = frames()
+        return stream
+
+    def _grab(self, request: CaptureRequest, rig: Rig, grab: _Grab, sink: Any, ready: Any,
+              frames: int | None = None, stop: Any = None) -> Any:
+        """Open, configure and run both cameras; for each frame pair hand each
+        view's buffer to ``sink(view, array)`` while the SDK holds it (one
+        copy, no conversion), then yield ``(index, {view: timestamp s})`` —
+        ``frames`` pairs, or until ``stop`` is set. ``ready(pixel formats)``
+        runs before the first frame; ``grab`` collects what it ran at."""
         try:
             from pypylon import genicam, pylon
         except ImportError as exc:
             raise CameraError("the pylon backend needs pypylon: pip install pypylon") from exc
-        rig = _rig(request.rig)
         tlf = pylon.TlFactory.GetInstance()
         devices = list(tlf.EnumerateDevices())
         if self.serials:
@@ -284,42 +361,37 @@ class PylonCameraRig:
         cams = pylon.InstantCameraArray(2)
         for cam, dev in zip(cams, devices[:2], strict=False):
             cam.Attach(tlf.CreateDevice(dev))
-        stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
-        fmt = ""
-        running: dict[str, RunningAt] = {}
-        rings: dict[str, FrameRing] = {}
-        skew: list[float] = []
-        dropped = dict.fromkeys(VIEWS, 0)
         hardware = self.trigger != "software"
         timeout_ms = int(max(2000.0, 20_000.0 / request.fps))
-        cpu0 = time.process_time()
         try:
             cams.Open()
             for k, cam in enumerate(cams):
                 self._configure(cam, request, k, rig.image_size)
-            running = {view: self._running_at(cam) for view, cam in zip(VIEWS, cams, strict=True)}
-            fmt = str(cams[0].PixelFormat.Value)
-            rings = {v: FrameRing(v, request.frames, rig.image_size, str(c.PixelFormat.Value))
-                     for v, c in zip(VIEWS, cams, strict=True)}
+            grab.running = {view: self._running_at(cam)
+                            for view, cam in zip(VIEWS, cams, strict=True)}
+            grab.fmt = str(cams[0].PixelFormat.Value)
+            ready({v: str(c.PixelFormat.Value) for v, c in zip(VIEWS, cams, strict=True)})
             # The triggered camera waits for the one that triggers it.
             for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
                 cam.StartGrabbing(pylon.GrabStrategy_OneByOne)
             t_start = time.perf_counter()
             cpu0 = time.process_time()
             last_number = dict.fromkeys(VIEWS, 0)
-            copy_s = 0.0
-            for i in range(request.frames):
+            i = 0
+            while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
+                t_trigger = 0.0
                 if not hardware:
                     wait = t_start + i / request.fps - time.perf_counter()
                     if wait > 0:
                         time.sleep(wait)
                     for cam in cams:
                         cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
-                    t = time.time()
+                    t_trigger = time.time()
                     cams[0].ExecuteSoftwareTrigger()
                     cams[1].ExecuteSoftwareTrigger()
                     # between the middles of the two commands
-                    skew.append((time.time() - t) / 2)
+                    grab.skew.append((time.time() - t_trigger) / 2)
+                stamps: dict[str, float] = {}
                 for view, cam in zip(VIEWS, cams, strict=True):
                     res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
                     if res is None or not res.IsValid():
@@ -330,108 +402,20 @@ class PylonCameraRig:
                                               f"{res.GetErrorDescription()}")
                         number = int(res.ImageNumber)
                         if last_number[view] and number > last_number[view] + 1:
-                            dropped[view] += number - last_number[view] - 1
+                            grab.dropped[view] += number - last_number[view] - 1
                         last_number[view] = number
                         c0 = time.perf_counter()
                         with res.GetArrayZeroCopy() as arr:
-                            rings[view].put(arr)
-                        copy_s += time.perf_counter() - c0
+                            sink(view, arr)
+                        grab.copy_s += time.perf_counter() - c0
                         stamp = int(res.TimeStamp)
                     finally:
                         res.Release()
-                    stamps[view].append(t if not hardware else
-                                        (stamp * 1e-9 if stamp > 0 else time.time()))
-                if progress and i % 10 == 0:
-                    progress("capture", i + 1, request.frames)
-            elapsed = time.perf_counter() - t_start
-        except genicam.GenericException as exc:
-            raise CameraError(f"pylon: {exc}") from exc
-        finally:
-            if cams.IsGrabbing():
-                cams.StopGrabbing()
-            cams.Close()
-        cpu = time.process_time() - cpu0
-        self.last_stats = {"frames": request.frames, "dropped": dropped,
-                           "seconds": round(elapsed, 4),
-                           "cpu_ms_per_frame": round(1e3 * cpu / max(request.frames, 1), 3),
-                           "copy_ms_per_frame": round(1e3 * copy_s / max(request.frames, 1), 3)}
-        extra: dict[str, Any] = {"backend": "pylon", "pixel_format": fmt,
-                                 "trigger": self.trigger, "frames_dropped": dropped,
-                                 "acquisition_cpu_ms_per_frame":
-                                     self.last_stats["cpu_ms_per_frame"]}
-        if skew:
-            extra["trigger_skew_ms"] = {"median": round(1e3 * float(np.median(skew)), 4),
-                                        "max": round(1e3 * float(np.max(skew)), 4)}
-        if self.trigger == "line":
-            extra["trigger_line"] = self.trigger_line
-        if self.trigger == "strobe":
-            extra["strobe"] = {"from": "left", "output": self.strobe_line,
-                               "into": self.trigger_line}
-        return _finish(out_dir, request, rig, stamps, extra, running, rings)
-
-    def live(self, request: CaptureRequest, stop: Any, scratch: Path) -> Any:
-        """Both cameras running on at the request's FPS until ``stop`` is set
-        (live session mode), software-triggered or as ``camera_trigger`` says."""
-        from .cameras import LiveStream
-
-        rig = _rig(request.rig)
-        stream = LiveStream(iter(()), request.rig, "Mono8", request.exposure_s, request.fps)
-        stream.frames = self._live_frames(request, rig, stop, stream)
-        return stream
-
-    def _live_frames(self, request: CaptureRequest, rig: Rig, stop: Any, stream: Any) -> Any:
-        try:
-            from pypylon import genicam, pylon
-        except ImportError as exc:
-            raise CameraError("the pylon backend needs pypylon: pip install pypylon") from exc
-        tlf = pylon.TlFactory.GetInstance()
-        devices = list(tlf.EnumerateDevices())
-        if self.serials:
-            by_serial = {d.GetSerialNumber(): d for d in devices}
-            devices = [by_serial[s] for s in self.serials if s in by_serial]
-        if len(devices) < 2:
-            raise CameraError(f"pylon: found {len(devices)} camera(s), need 2 (left, right)")
-        cams = pylon.InstantCameraArray(2)
-        for cam, dev in zip(cams, devices[:2], strict=False):
-            cam.Attach(tlf.CreateDevice(dev))
-        hardware = self.trigger != "software"
-        timeout_ms = int(max(2000.0, 20_000.0 / request.fps))
-        try:
-            cams.Open()
-            for k, cam in enumerate(cams):
-                self._configure(cam, request, k, rig.image_size)
-            stream.pixel_format = raw_format(str(cams[0].PixelFormat.Value))
-            for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
-                cam.StartGrabbing(pylon.GrabStrategy_LatestImages)
-            t_start = time.perf_counter()
-            i = 0
-            while not stop.is_set():
-                if not hardware:
-                    wait = t_start + i / request.fps - time.perf_counter()
-                    if wait > 0:
-                        time.sleep(wait)
-                    for cam in cams:
-                        cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
-                    t = time.time()
-                    cams[0].ExecuteSoftwareTrigger()
-                    cams[1].ExecuteSoftwareTrigger()
-                views = []
-                for view, cam in zip(VIEWS, cams, strict=True):
-                    res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
-                    if res is None or not res.IsValid():
-                        raise CameraError(self._no_frame(view, i, timeout_ms))
-                    try:
-                        if not res.GrabSucceeded():
-                            raise CameraError(f"pylon: {view} frame {i} failed: "
-                                              f"{res.GetErrorDescription()}")
-                        with res.GetArrayZeroCopy() as arr:
-                            views.append(arr.copy())
-                        stamp = int(res.TimeStamp)
-                    finally:
-                        res.Release()
-                if hardware:
-                    t = stamp * 1e-9 if stamp > 0 else time.time()
-                yield t, views[0], views[1]
+                    stamps[view] = t_trigger if not hardware else \
+                        (stamp * 1e-9 if stamp > 0 else time.time())
+                grab.elapsed = time.perf_counter() - t_start
+                grab.cpu_s = time.process_time() - cpu0
+                yield i, stamps
                 i += 1
         except genicam.GenericException as exc:
             raise CameraError(f"pylon: {exc}") from exc
