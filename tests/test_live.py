@@ -87,3 +87,27 @@ def test_a_ball_outside_the_window_does_not_start_a_recording(serve_frames):
     cutter = ServeCutter(far_corner, cap.meta.fps)
     assert _run(cutter, [*_idle(frames[0], 20, rng), *frames]) == []
     assert Window(-5, -5, 10 ** 5, 10 ** 5).clipped((W, H)) == Window(0, 0, W, H)
+
+
+def test_a_person_walking_behind_does_not_keep_a_recording_going(serve_frames):
+    """Movement elsewhere in the view — someone walking through the hall the
+    whole time — neither starts a recording nor holds one open after the
+    ball has gone: the cutter follows the ball from the machine's mouth."""
+    cap, frames, (first, last) = serve_frames
+    rng = np.random.default_rng(8)
+    W, H = cap.rig.image_size
+    idle0 = frames[0]
+    stream = [*_idle(idle0, 30, rng), *frames, *_idle(idle0, 60, rng), *frames,
+              *_idle(idle0, 60, rng)]
+    walked = []
+    for k, f in enumerate(stream):  # a dark figure crossing the lower left, back and forth
+        g = f.copy()
+        x = int(40 + (k * 6) % 500)
+        g[H - 420:H - 100, x:x + 90] = (40, 50, 60)
+        walked.append(g)
+    cutter = ServeCutter(mouth_window(cap.rig), cap.meta.fps)
+    cuts = _run(cutter, walked)
+    assert len(cuts) == 2, cuts
+    for cut, s in zip(cuts, (30, 30 + len(frames) + 60), strict=True):
+        assert cut.first <= s + first and cut.last >= s + last - 2, (cut, s + first, s + last)
+        assert cut.last <= s + last + 15, (cut, s + last)  # ended when the ball left

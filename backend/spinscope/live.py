@@ -7,21 +7,26 @@ watches the left view:
   (:func:`mouth_window`: where the ball leaves the machine, projected into the
   left view): a ball was fired. The recording starts ``pre_frames`` before,
   so the launch is in it.
-* **end** — nothing has moved anywhere in the frame for ``quiet_frames``
-  frames: the ball has left the view (or lies still). A recording also ends
-  at ``max_frames`` (a person walking through the view keeps it moving).
+* **end** — the ball is followed from the window: each frame, the moving
+  blob nearest where its last steps say it will be (within a few of its
+  steps, and at least 20 px). When no blob is there for ``quiet_frames``
+  frames the ball has left the view (or lies still). Other movement — a
+  person walking behind, another ball rolling on the floor — is elsewhere
+  and does not keep the recording going. A recording also ends at
+  ``max_frames``.
 * a recording shorter than ``min_frames`` is dropped (a flicker of light, a
   hand near the machine), and none starts while the window keeps moving from
   the last one.
 
-Motion is a difference from the still hall, on a half-size grey image: the
-background is a running average of the frames while nothing is recorded,
-frozen while a ball flies, and scaled to each frame's mean brightness first
-(mains flicker swings a hall's light by 10–35 % from frame to frame, which
-is not motion). A difference from the frame before would not do: a ball
-served towards the cameras moves ~1 px a frame in the image at first. A
-40 mm ball at the far end of the table is ~10 px across at 1440×1080: 5 px
-at half size, ~20 changed pixels. Costs ~2 ms a frame on one core (OpenCV).
+Motion is a difference from the still hall, in grey: the background is a
+running average of the frames while nothing is recorded, frozen while a
+ball flies, and scaled to each frame's mean brightness first (mains flicker
+swings a hall's light by 10–35 % from frame to frame, which is not motion).
+A difference from the frame before would not do: a ball served towards the
+cameras moves ~1 px a frame in the image at first. The window is watched at
+full size (8 changed pixels start a recording: a ball at the machine's mouth
+seen from a rig behind the far end is only ~5 px across), the ball followed
+at half size. Costs 1–2 ms a frame on one core (OpenCV).
 
 Pure: frames in, :class:`Cut` (first and last frame index) out. The service's
 live runner (:mod:`spinscope.service.live`) keeps the frames and queues each
@@ -90,27 +95,27 @@ def mouth_window(rig: Rig, mouth_world: tuple[float, float, float] = MOUTH_WORLD
     return Window(int(x0), int(y0), int(x1 - x0), int(y1 - y0)).clipped(rig.image_size)
 
 
-def grey_half(frame: NDArray[np.uint8]) -> NDArray[np.uint8]:
-    """The frame as a half-size grey image (the motion detector's view)."""
-    g = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-    return np.asarray(cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2),
-                                 interpolation=cv2.INTER_AREA))
-
-
-def moving_pixels(background: NDArray[np.float32], cur: NDArray[np.uint8], threshold: int,
-                  window: Window | None = None) -> int:
-    """Pixels (of half-size grey images) that differ from ``background`` by
-    more than ``threshold`` grey levels, after scaling it to ``cur``'s mean
-    brightness; inside ``window`` (full-frame pixels) only, where given."""
-    if window is not None:
-        sl = (slice(window.y // 2, (window.y + window.h) // 2 + 1),
-              slice(window.x // 2, (window.x + window.w) // 2 + 1))
-        background, cur = background[sl], cur[sl]
+def moving_pixels(background: NDArray[np.float32], cur: NDArray[np.uint8], threshold: int
+                  ) -> int:
+    """Pixels that differ from ``background`` by more than ``threshold`` grey
+    levels, after scaling it to ``cur``'s mean brightness."""
     mb, mc = float(background.mean()), float(cur.mean())
     scaled = cv2.convertScaleAbs(background, alpha=mc / mb if mb > 1.0 else 1.0)
     diff = cv2.absdiff(scaled, cur)
     _t, mask = cv2.threshold(diff, threshold, 255, cv2.THRESH_BINARY)
     return int(cv2.countNonZero(mask))
+
+
+def moving_blobs(background: NDArray[np.float32], cur: NDArray[np.uint8], threshold: int,
+                 min_pixels: int) -> NDArray[np.float64]:
+    """Centroids (half-size pixels, (K, 2)) of the connected regions that
+    differ from the brightness-matched ``background``, at least ``min_pixels``."""
+    mb, mc = float(background.mean()), float(cur.mean())
+    scaled = cv2.convertScaleAbs(background, alpha=mc / mb if mb > 1.0 else 1.0)
+    _t, mask = cv2.threshold(cv2.absdiff(scaled, cur), threshold, 255, cv2.THRESH_BINARY)
+    _n, _labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    keep = stats[1:, cv2.CC_STAT_AREA] >= min_pixels
+    return np.asarray(cents[1:][keep], float).reshape(-1, 2)
 
 
 class ServeCutter:
@@ -119,7 +124,8 @@ class ServeCutter:
 
     def __init__(self, window: Window, fps: float, pre_frames: int = 6,
                  quiet_frames: int | None = None, min_frames: int = 20,
-                 max_frames: int | None = None, threshold: int = 24, min_pixels: int = 4):
+                 max_frames: int | None = None, threshold: int = 24, min_pixels: int = 4,
+                 window_pixels: int = 8):
         self.window, self.fps = window, fps
         self.pre_frames = pre_frames
         self.quiet_frames = quiet_frames if quiet_frames is not None else \
@@ -127,10 +133,13 @@ class ServeCutter:
         self.min_frames = min_frames
         self.max_frames = max_frames if max_frames is not None else int(round(2.0 * fps))
         self.threshold, self.min_pixels = threshold, min_pixels
-        self._bg: NDArray[np.float32] | None = None
+        self.window_pixels = window_pixels
+        self._bg: NDArray[np.float32] | None = None  # the still hall, half size
+        self._bg_win: NDArray[np.float32] | None = None  # … and the window, full size
         self._start: int | None = None
         self._last_motion = -1
         self._window_busy_until = -1
+        self._track: list[NDArray[np.float64]] = []  # the ball's last positions (half-size)
         self.motion: deque[tuple[int, int, int]] = deque(maxlen=64)  # (index, window, frame)
         self.dropped = 0  # cuts too short to be a serve
 
@@ -140,23 +149,42 @@ class ServeCutter:
 
     def push(self, index: int, left: NDArray[np.uint8]) -> Cut | None:
         """The next left frame; returns a serve when one has just ended."""
-        cur = grey_half(left)
-        if self._bg is None:
+        grey: NDArray[np.uint8] = np.asarray(
+            left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), np.uint8)
+        cur: NDArray[np.uint8] = np.asarray(
+            cv2.resize(grey, (grey.shape[1] // 2, grey.shape[0] // 2),
+                       interpolation=cv2.INTER_AREA), np.uint8)
+        w = self.window
+        win: NDArray[np.uint8] = np.ascontiguousarray(grey[w.y:w.y + w.h, w.x:w.x + w.w])
+        if self._bg is None or self._bg_win is None:
             self._bg = cur.astype(np.float32)
+            self._bg_win = win.astype(np.float32)
             return None
-        in_window = moving_pixels(self._bg, cur, self.threshold, self.window)
-        anywhere = moving_pixels(self._bg, cur, self.threshold) if self.recording else in_window
-        self.motion.append((index, in_window, anywhere))
         if self._start is None:
-            if in_window >= self.min_pixels and index > self._window_busy_until:
+            # the window at full size: a ball at the far end of a far rig is
+            # only a few pixels across there
+            in_window = moving_pixels(self._bg_win, win, self.threshold)
+            self.motion.append((index, in_window, 0))
+            if in_window >= self.window_pixels and index > self._window_busy_until:
                 self._start = max(0, index - 1 - self.pre_frames)
                 self._last_motion = index
+                centre = np.array([(w.x + w.w / 2) / 2, (w.y + w.h / 2) / 2])
+                first = self._nearest(cur, centre, max(w.w, w.h) / 2)
+                self._track = [centre if first is None else first]
                 return None
-            if in_window >= self.min_pixels:
+            if in_window >= self.window_pixels:
                 self._window_busy_until = index + self.quiet_frames
             cv2.accumulateWeighted(cur, self._bg, 0.1)  # the hall as it is now
+            cv2.accumulateWeighted(win, self._bg_win, 0.1)
             return None
-        if anywhere >= self.min_pixels:
+        last = self._track[-1]
+        step = self._track[-1] - self._track[-2] if len(self._track) > 1 else np.zeros(2)
+        gap = index - self._last_motion
+        want = last + step * gap
+        found = self._nearest(cur, want, max(20.0, 4.0 * float(np.hypot(*step)) * gap))
+        self.motion.append((index, 0, int(found is not None)))
+        if found is not None:
+            self._track = [*self._track[-3:], found]
             self._last_motion = index
         ended = index - self._last_motion >= self.quiet_frames
         if not ended and index - self._start + 1 < self.max_frames:
@@ -165,6 +193,7 @@ class ServeCutter:
         self._start = None
         if not ended:  # cut off at max_frames: whatever still differs is the hall now
             self._bg = cur.astype(np.float32)
+            self._bg_win = win.astype(np.float32)
         # The window may still move from this serve (the machine's head): a new
         # serve needs it still first.
         self._window_busy_until = index + self.quiet_frames
@@ -173,9 +202,20 @@ class ServeCutter:
             return None
         return cut
 
+    def _nearest(self, cur: NDArray[np.uint8], want: NDArray[np.float64], radius: float
+                 ) -> NDArray[np.float64] | None:
+        """The moving blob nearest ``want`` (half-size pixels) within ``radius``."""
+        assert self._bg is not None
+        blobs = moving_blobs(self._bg, cur, self.threshold, self.min_pixels)
+        if not len(blobs):
+            return None
+        d = np.hypot(*(blobs - want).T)
+        k = int(np.argmin(d))
+        return blobs[k] if d[k] <= radius else None
+
     def state(self) -> dict[str, Any]:
         return {"recording": self.recording, "dropped": self.dropped,
                 "window": [self.window.x, self.window.y, self.window.w, self.window.h]}
 
 
-__all__ = ["Cut", "ServeCutter", "Window", "grey_half", "mouth_window", "moving_pixels"]
+__all__ = ["Cut", "ServeCutter", "Window", "mouth_window", "moving_blobs", "moving_pixels"]
