@@ -20,12 +20,13 @@ def serve_frames(short_capture):
 
 def _idle(frame: np.ndarray, n: int, rng: np.random.Generator, flicker: float = 0.12):
     """The empty hall: the serve's first frame (the ball not yet fired) with
-    new sensor noise and mains flicker each frame."""
+    sensor noise (σ 1.5 DN, four fields in turn) and mains flicker each frame."""
+    noise = [rng.normal(0, 1.5, frame.shape[:2]).astype(np.float32)[..., None]
+             for _ in range(4)]
     base = frame.astype(np.float32)
     for k in range(n):
         gain = 1 + flicker * np.sin(2.3 * k)
-        yield np.clip(base * gain + rng.normal(0, 1.5, base.shape[:2])[..., None], 0,
-                      255).astype(np.uint8)
+        yield np.clip(base * gain + noise[k % 4], 0, 255).astype(np.uint8)
 
 
 def _run(cutter: ServeCutter, stream) -> list:
@@ -95,7 +96,7 @@ def test_a_person_walking_behind_does_not_keep_a_recording_going(serve_frames):
     ball has gone: the cutter follows the ball from the machine's mouth."""
     cap, frames, (first, last) = serve_frames
     rng = np.random.default_rng(8)
-    W, H = cap.rig.image_size
+    _, H = cap.rig.image_size
     idle0 = frames[0]
     stream = [*_idle(idle0, 30, rng), *frames, *_idle(idle0, 60, rng), *frames,
               *_idle(idle0, 60, rng)]

@@ -8,8 +8,10 @@ watches the left view:
   left view): a ball was fired. The recording starts ``pre_frames`` before,
   so the launch is in it.
 * **end** — the ball is followed from the window: each frame, the moving
-  blob nearest where its last steps say it will be (within a few of its
-  steps, and at least 20 px). When no blob is there for ``quiet_frames``
+  blob nearest where its last step says it will be (within three steps,
+  at least 24 px, growing a quarter for each frame it is not seen), of
+  about its size (within 3×). When no such
+  blob is there for ``quiet_frames``
   frames the ball has left the view (or lies still). Other movement — a
   person walking behind, another ball rolling on the floor — is elsewhere
   and does not keep the recording going. A recording also ends at
@@ -23,10 +25,11 @@ running average of the frames while nothing is recorded, frozen while a
 ball flies, and scaled to each frame's mean brightness first (mains flicker
 swings a hall's light by 10–35 % from frame to frame, which is not motion).
 A difference from the frame before would not do: a ball served towards the
-cameras moves ~1 px a frame in the image at first. The window is watched at
-full size (8 changed pixels start a recording: a ball at the machine's mouth
-seen from a rig behind the far end is only ~5 px across), the ball followed
-at half size. Costs 1–2 ms a frame on one core (OpenCV).
+cameras moves ~1 px a frame in the image at first. Only the window and, once
+a ball flies, a box around where it should be next are looked at, at full
+size (8 changed pixels start a recording: a ball at the machine's mouth seen
+from a rig behind the far end is only ~5 px across). Costs ~1–3 ms a frame
+on one core (OpenCV), most of it the grey conversion and the background.
 
 Pure: frames in, :class:`Cut` (first and last frame index) out. The service's
 live runner (:mod:`spinscope.service.live`) keeps the frames and queues each
@@ -95,27 +98,17 @@ def mouth_window(rig: Rig, mouth_world: tuple[float, float, float] = MOUTH_WORLD
     return Window(int(x0), int(y0), int(x1 - x0), int(y1 - y0)).clipped(rig.image_size)
 
 
-def moving_pixels(background: NDArray[np.float32], cur: NDArray[np.uint8], threshold: int
-                  ) -> int:
-    """Pixels that differ from ``background`` by more than ``threshold`` grey
-    levels, after scaling it to ``cur``'s mean brightness."""
-    mb, mc = float(background.mean()), float(cur.mean())
-    scaled = cv2.convertScaleAbs(background, alpha=mc / mb if mb > 1.0 else 1.0)
-    diff = cv2.absdiff(scaled, cur)
-    _t, mask = cv2.threshold(diff, threshold, 255, cv2.THRESH_BINARY)
-    return int(cv2.countNonZero(mask))
-
-
 def moving_blobs(background: NDArray[np.float32], cur: NDArray[np.uint8], threshold: int,
-                 min_pixels: int) -> NDArray[np.float64]:
-    """Centroids (half-size pixels, (K, 2)) of the connected regions that
-    differ from the brightness-matched ``background``, at least ``min_pixels``."""
-    mb, mc = float(background.mean()), float(cur.mean())
-    scaled = cv2.convertScaleAbs(background, alpha=mc / mb if mb > 1.0 else 1.0)
+                 min_pixels: int, gain: float = 1.0) -> NDArray[np.float64]:
+    """(K, 3): centroid x, y and area of each connected region of ``cur`` that
+    differs from ``background`` × ``gain`` by more than ``threshold``, of at
+    least ``min_pixels``."""
+    scaled = cv2.convertScaleAbs(background, alpha=gain)
     _t, mask = cv2.threshold(cv2.absdiff(scaled, cur), threshold, 255, cv2.THRESH_BINARY)
     _n, _labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    keep = stats[1:, cv2.CC_STAT_AREA] >= min_pixels
-    return np.asarray(cents[1:][keep], float).reshape(-1, 2)
+    area = stats[1:, cv2.CC_STAT_AREA].astype(float)
+    keep = area >= min_pixels
+    return np.column_stack([cents[1:][keep], area[keep]]).reshape(-1, 3)
 
 
 class ServeCutter:
@@ -134,12 +127,11 @@ class ServeCutter:
         self.max_frames = max_frames if max_frames is not None else int(round(2.0 * fps))
         self.threshold, self.min_pixels = threshold, min_pixels
         self.window_pixels = window_pixels
-        self._bg: NDArray[np.float32] | None = None  # the still hall, half size
-        self._bg_win: NDArray[np.float32] | None = None  # … and the window, full size
+        self._bg: NDArray[np.float32] | None = None  # the still hall, grey
         self._start: int | None = None
         self._last_motion = -1
         self._window_busy_until = -1
-        self._track: list[NDArray[np.float64]] = []  # the ball's last positions (half-size)
+        self._track: list[NDArray[np.float64]] = []  # the ball's last (x, y, area)
         self.motion: deque[tuple[int, int, int]] = deque(maxlen=64)  # (index, window, frame)
         self.dropped = 0  # cuts too short to be a serve
 
@@ -151,37 +143,36 @@ class ServeCutter:
         """The next left frame; returns a serve when one has just ended."""
         grey: NDArray[np.uint8] = np.asarray(
             left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), np.uint8)
-        cur: NDArray[np.uint8] = np.asarray(
-            cv2.resize(grey, (grey.shape[1] // 2, grey.shape[0] // 2),
-                       interpolation=cv2.INTER_AREA), np.uint8)
         w = self.window
-        win: NDArray[np.uint8] = np.ascontiguousarray(grey[w.y:w.y + w.h, w.x:w.x + w.w])
-        if self._bg is None or self._bg_win is None:
-            self._bg = cur.astype(np.float32)
-            self._bg_win = win.astype(np.float32)
+        if self._bg is None:
+            self._bg = grey.astype(np.float32)
             return None
+        # the hall's brightness now against the background's, from a corner
+        # of the frame at a sixteenth of its pixels (flicker: the whole room)
+        gain = float(grey[::4, ::4].mean()) / max(float(self._bg[::4, ::4].mean()), 1.0)
         if self._start is None:
-            # the window at full size: a ball at the far end of a far rig is
-            # only a few pixels across there
-            in_window = moving_pixels(self._bg_win, win, self.threshold)
+            bg_win = self._bg[w.y:w.y + w.h, w.x:w.x + w.w]
+            win = np.ascontiguousarray(grey[w.y:w.y + w.h, w.x:w.x + w.w])
+            blobs = moving_blobs(bg_win, win, self.threshold, 1, gain)
+            in_window = int(blobs[:, 2].sum()) if len(blobs) else 0
             self.motion.append((index, in_window, 0))
             if in_window >= self.window_pixels and index > self._window_busy_until:
                 self._start = max(0, index - 1 - self.pre_frames)
                 self._last_motion = index
-                centre = np.array([(w.x + w.w / 2) / 2, (w.y + w.h / 2) / 2])
-                first = self._nearest(cur, centre, max(w.w, w.h) / 2)
-                self._track = [centre if first is None else first]
+                k = int(np.argmax(blobs[:, 2]))
+                self._track = [np.array([blobs[k, 0] + w.x, blobs[k, 1] + w.y, blobs[k, 2]])]
                 return None
             if in_window >= self.window_pixels:
                 self._window_busy_until = index + self.quiet_frames
-            cv2.accumulateWeighted(cur, self._bg, 0.1)  # the hall as it is now
-            cv2.accumulateWeighted(win, self._bg_win, 0.1)
+            cv2.accumulateWeighted(grey, self._bg, 0.1)  # the hall as it is now
             return None
         last = self._track[-1]
-        step = self._track[-1] - self._track[-2] if len(self._track) > 1 else np.zeros(2)
+        step = (self._track[-1] - self._track[-2])[:2] if len(self._track) > 1 else np.zeros(2)
         gap = index - self._last_motion
-        want = last + step * gap
-        found = self._nearest(cur, want, max(20.0, 4.0 * float(np.hypot(*step)) * gap))
+        # where its last step says it is, give or take three steps (a bounce
+        # turns it), a little more for each frame it has not been seen
+        radius = min(max(24.0, 3.0 * float(np.hypot(*step))) * (1 + 0.25 * (gap - 1)), 300.0)
+        found = self._follow(grey, last[:2] + step * gap, radius, last[2], gain)
         self.motion.append((index, 0, int(found is not None)))
         if found is not None:
             self._track = [*self._track[-3:], found]
@@ -192,8 +183,7 @@ class ServeCutter:
         cut = Cut(self._start, min(index, self._last_motion + self.quiet_frames // 2 + 1))
         self._start = None
         if not ended:  # cut off at max_frames: whatever still differs is the hall now
-            self._bg = cur.astype(np.float32)
-            self._bg_win = win.astype(np.float32)
+            self._bg = grey.astype(np.float32)
         # The window may still move from this serve (the machine's head): a new
         # serve needs it still first.
         self._window_busy_until = index + self.quiet_frames
@@ -202,14 +192,25 @@ class ServeCutter:
             return None
         return cut
 
-    def _nearest(self, cur: NDArray[np.uint8], want: NDArray[np.float64], radius: float
-                 ) -> NDArray[np.float64] | None:
-        """The moving blob nearest ``want`` (half-size pixels) within ``radius``."""
+    def _follow(self, grey: NDArray[np.uint8], want: NDArray[np.float64], radius: float,
+                area: float, gain: float) -> NDArray[np.float64] | None:
+        """The ball in this frame: the moving blob nearest ``want`` within
+        ``radius`` whose area is within 3× of the ball's last (a person or
+        anything else that moves is far bigger); (x, y, area) or None."""
         assert self._bg is not None
-        blobs = moving_blobs(self._bg, cur, self.threshold, self.min_pixels)
+        H, W = grey.shape
+        x0, y0 = max(int(want[0] - radius), 0), max(int(want[1] - radius), 0)
+        x1, y1 = min(int(want[0] + radius) + 1, W), min(int(want[1] + radius) + 1, H)
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return None  # predicted out of the view
+        blobs = moving_blobs(self._bg[y0:y1, x0:x1], np.ascontiguousarray(grey[y0:y1, x0:x1]),
+                             self.threshold, self.min_pixels, gain)
         if not len(blobs):
             return None
-        d = np.hypot(*(blobs - want).T)
+        blobs[:, 0] += x0
+        blobs[:, 1] += y0
+        ok = (blobs[:, 2] <= 3.0 * area + 60) & (blobs[:, 2] >= area / 3.0)
+        d = np.where(ok, np.hypot(blobs[:, 0] - want[0], blobs[:, 1] - want[1]), np.inf)
         k = int(np.argmin(d))
         return blobs[k] if d[k] <= radius else None
 
@@ -218,4 +219,4 @@ class ServeCutter:
                 "window": [self.window.x, self.window.y, self.window.w, self.window.h]}
 
 
-__all__ = ["Cut", "ServeCutter", "Window", "mouth_window", "moving_blobs", "moving_pixels"]
+__all__ = ["Cut", "ServeCutter", "Window", "mouth_window", "moving_blobs"]
