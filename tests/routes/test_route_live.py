@@ -7,6 +7,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from api_helpers import login, make_session
 
@@ -115,3 +116,54 @@ def test_each_ball_is_found_recorded_and_measured_with_no_button(client, coach, 
         assert cap["live"]["session_live_id"] == live["live_id"]
         assert cap["pixel_format"] == "BGR8" and cap["left"] == "left.npy"
         assert 100 <= cap["frame_count"] <= 140  # the flight in view, not the still hall
+
+
+@pytest.mark.slow  # ~3 min: two balls rendered, then 20 fired in real time and measured
+def test_twenty_balls_two_seconds_apart_give_twenty_results_in_order(client, coach, settings
+                                                                    ) -> None:
+    sid = make_session(client, coach)
+    body = {**ARM, "interval_s": 2.0, "distinct_balls": 2}
+    assert client.post(f"/api/sessions/{sid}/live", json=body, headers=coach).status_code == 202
+    stop = threading.Event()
+    t = threading.Thread(target=worker_main, args=(settings,), kwargs={"stop": stop,
+                                                                      "poll_s": 0.05})
+    t.start()
+    most_waiting = 0
+    try:
+        deadline = time.time() + 600
+        while time.time() < deadline:
+            live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
+            most_waiting = max(most_waiting, live["waiting"])
+            if live["detected"] >= 20:
+                break
+            assert live["status"] in ("armed", "running"), live
+            time.sleep(0.25)
+        assert live["detected"] >= 20, live
+        client.delete(f"/api/sessions/{sid}/live", headers=coach)
+        while time.time() < deadline:
+            live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
+            if live["status"] == "stopped" and live["waiting"] == live["measuring"] == 0:
+                break
+            time.sleep(0.5)
+        assert live["status"] == "stopped", live
+    finally:
+        stop.set()
+        t.join(timeout=300)
+    serves = client.get(f"/api/serves?session_id={sid}&limit=100", headers=coach).json()["items"]
+    serves.sort(key=lambda s: s["id"])
+    assert len(serves) == live["detected"] >= 20 and live["dropped"] == 0, (len(serves), live)
+    assert all(s["status"] == "done" for s in serves), [s["status"] for s in serves]
+    # in the order they were fired: each one's place in the stream after the last's,
+    # about two seconds (452 frames at 226 FPS) apart
+    starts = []
+    for s in serves:
+        full = client.get(f"/api/serves/{s['id']}", headers=coach).json()
+        cap = json.loads((Path(full["capture_dir"]) / "capture.json").read_text())
+        starts.append(cap["live"]["stream_frames"][0])
+        assert full["result"]["segments"]["pre_bounce"]["spin_type"] == "topspin"
+    gaps = np.diff(starts)
+    assert np.all(np.abs(gaps - 452) <= 3), gaps
+    # the two rendered balls alternate, so the readings do too
+    rates = [client.get(f"/api/serves/{s['id']}", headers=coach).json()["result"]["segments"]
+             ["pre_bounce"]["spin_rps"] for s in serves]
+    assert max(abs(a - b) for a, b in zip(rates[::2], rates[2::2], strict=False)) < 1e-6

@@ -116,17 +116,23 @@ class SimulatedCameraRig:
         return res.capture_dir
 
 
-    def live(self, request: CaptureRequest, stop: threading.Event, scratch: Path) -> LiveStream:
-        """The simulated hall's cameras running on: the machine fires a ball
-        (the request's settings, a new seed each) as soon as the last one is
-        rendered, and the empty hall is seen for 0.2 s after each ball.
-        ``request.frames`` should cover the flight (300: 1.3 s)."""
+    def live(self, request: CaptureRequest, stop: threading.Event, scratch: Path,
+             interval_s: float = 2.0, distinct_balls: int = 0) -> LiveStream:
+        """The simulated hall's cameras running on, the machine firing a ball
+        (the request's settings) every ``interval_s``, the empty hall seen in
+        between. ``distinct_balls`` = 0: each ball is a new one (a new seed),
+        fired as soon as it is rendered (rendering takes longer than the
+        interval); N: N balls are rendered once and fired in turn, the stream
+        then runs in real time (one frame each 1/fps), the way a machine and
+        real cameras would. ``request.frames`` should cover the flight."""
         stream = LiveStream(iter(()), None, "BGR8", request.exposure_s, request.fps)
-        stream.frames = self._live_frames(request, stop, scratch, stream)
+        stream.frames = self._live_frames(request, stop, scratch, stream, interval_s,
+                                          distinct_balls)
         return stream
 
     def _live_frames(self, request: CaptureRequest, stop: threading.Event, scratch: Path,
-                     stream: LiveStream) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+                     stream: LiveStream, interval_s: float, distinct_balls: int
+                     ) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
         import json
         import shutil
 
@@ -136,37 +142,58 @@ class SimulatedCameraRig:
         from spinscope.sim.simulate import SimConfig, simulate_capture
 
         seed0 = request.seed if request.seed is not None else int(time.time() * 1000) % 100000
-        t = 0.0
-        k = 0
-        while not stop.is_set():
-            seed = seed0 + k
+        per_ball = max(int(round(interval_s * request.fps)), request.frames + 1)
+        pool: dict[int, Any] = {}
+
+        def ball(k: int) -> Any:
+            slot = k % distinct_balls if distinct_balls else k
+            if slot in pool:
+                return pool[slot]
+            seed = seed0 + slot
             lift = draw_lift(np.random.default_rng([seed, 7]))
             config = SimConfig(top=request.top, bottom=request.bottom,
                                angle_deg=request.angle_deg, frames=request.frames,
                                fps=request.fps, seed=seed, flight=lift,
                                appearance=Appearance(exposure_s=request.exposure_s),
                                player=request.player, note=request.note)
-            ball = scratch / f"ball-{k:05d}"
-            shutil.rmtree(ball, ignore_errors=True)
-            shutil.rmtree(ball.with_name(ball.name + ".truth.json"), ignore_errors=True)
-            simulate_capture(ball, config, workers=self.workers, frames_as="npy")
-            stream.rig = json.loads((ball / "rig.json").read_text())
-            cap = open_capture(ball)
-            for i in range(cap.frame_count):
+            folder = scratch / f"ball-{slot:05d}"
+            simulate_capture(folder, config, workers=self.workers, frames_as="npy")
+            stream.rig = json.loads((folder / "rig.json").read_text())
+            if not distinct_balls:  # a new ball each time: the last one's files go (the
+                for old in list(pool):  # frames still held stay readable until let go)
+                    shutil.rmtree(scratch / f"ball-{old:05d}", ignore_errors=True)
+                    (scratch / f"ball-{old:05d}.truth.json").unlink(missing_ok=True)
+                    del pool[old]
+            pool[slot] = open_capture(folder)
+            return pool[slot]
+
+        if distinct_balls:
+            for k in range(distinct_balls):  # rendered first: then the machine runs on time
                 if stop.is_set():
                     return
-                yield t, cap.left.read(i), cap.right.read(i)
-                t += 1.0 / request.fps
-            # The ball has gone: the empty hall (the frame before the launch)
+                ball(k)
+        t = 0.0
+        n = 0
+        t_wall = time.perf_counter()
+        k = 0
+        while not stop.is_set():
+            cap = ball(k)
             empty = (np.array(cap.left.read(0)), np.array(cap.right.read(0)))
-            for _ in range(int(0.2 * request.fps)):
+            for i in range(per_ball):  # the ball, then the empty hall (the frame before launch)
                 if stop.is_set():
                     return
-                yield t, empty[0], empty[1]
+                if distinct_balls:  # real time
+                    wait = t_wall + n / request.fps - time.perf_counter()
+                    if wait > 0:
+                        time.sleep(wait)
+                if i < cap.frame_count:
+                    yield t, cap.left.read(i), cap.right.read(i)
+                else:
+                    yield t, empty[0], empty[1]
                 t += 1.0 / request.fps
-            del cap
-            shutil.rmtree(ball, ignore_errors=True)
-            (scratch / f"{ball.name}.truth.json").unlink(missing_ok=True)
+                n += 1
+            if not distinct_balls:
+                t_wall = time.perf_counter() - n / request.fps  # rendering is not time lost
             k += 1
 
 

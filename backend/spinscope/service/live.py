@@ -53,6 +53,7 @@ from .settings import Settings
 
 log = logging.getLogger("spinscope.live")
 PRE_FRAMES = 6
+MAX_HELD = 4  # serves held in memory for measuring (camera copies); more are read back
 
 
 class HeldPairs:
@@ -109,7 +110,7 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
     conn = connect(settings.db_path)
     stop = threading.Event()
     figures = _Figures()
-    held: queue.Queue[tuple[int, HeldPairs] | None] = queue.Queue()
+    held: queue.Queue[tuple[int, HeldPairs | None] | None] = queue.Queue()
     error: str | None = None
     scratch = Path(tempfile.mkdtemp(prefix="spinscope-live-", dir=settings.data))
 
@@ -140,7 +141,10 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
         payload = json.loads(live["payload"])
         beater.start()
         measurer.start()
-        stream = camera.live(req, stop, scratch)
+        sim = {"interval_s": float(payload.get("interval_s", 2.0)),
+               "distinct_balls": int(payload.get("distinct_balls", 0))} \
+            if settings.camera == "simulated" else {}
+        stream = camera.live(req, stop, scratch, **sim)
         _cut_stream(conn, settings, live, req, stream, payload.get("window_px"), stop, figures,
                     held)
     except Exception as exc:  # the camera, the rig: the session says why it stopped
@@ -163,7 +167,8 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
 
 def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: CaptureRequest,
                 stream: LiveStream, window_px: list[int] | None, stop: threading.Event,
-                figures: _Figures, held: queue.Queue[tuple[int, HeldPairs] | None]) -> None:
+                figures: _Figures, held: queue.Queue[tuple[int, HeldPairs | None] | None]
+                ) -> None:
     cutter: ServeCutter | None = None
     before: deque[tuple[int, float, np.ndarray, np.ndarray]] = deque(maxlen=PRE_FRAMES + 2)
     kept: list[tuple[int, float, np.ndarray, np.ndarray]] = []
@@ -197,8 +202,11 @@ def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: Captur
         kept = []
         serve_id, job_id = _store_cut(conn, settings, live, req, stream, frames, cutter)
         figures.detected += 1
+        # Frames copied from the cameras' buffers cost memory: past a few
+        # serves waiting, the later ones are measured from their files.
+        keep = not stream.reused or held.qsize() < MAX_HELD
         held.put((job_id, HeldPairs([f[2] for f in frames], [f[3] for f in frames],
-                                    stream.pixel_format)))
+                                    stream.pixel_format) if keep else None))
         log.info("live session %s: serve %s cut (%d frames)", live["id"], serve_id, len(frames))
 
 
@@ -232,7 +240,8 @@ def _store_cut(conn: Any, settings: Settings, live: dict[str, Any], req: Capture
     return serve_id, job_id
 
 
-def _measure(held: queue.Queue[tuple[int, HeldPairs] | None], settings: Settings, worker: str,
+def _measure(held: queue.Queue[tuple[int, HeldPairs | None] | None], settings: Settings,
+             worker: str,
              detectors: Any) -> None:
     """Measure the cut serves in order, from memory; one another worker took
     first is left to it."""

@@ -162,6 +162,11 @@ class LiveIn(Body):
     exposure_ms: float = Field(default=1.0, gt=0, le=20)
     seed: int | None = Field(default=None, ge=0, le=2**32 - 1,
                              description="simulated rig only: ball k is seeded seed + k")
+    interval_s: float = Field(default=2.0, ge=0.5, le=60, description="simulated rig only: "
+                              "seconds between two balls the machine fires")
+    distinct_balls: int = Field(default=0, ge=0, le=50, description="simulated rig only: "
+                                "0 renders every ball anew (slower than the interval); N "
+                                "renders N balls once, then fires them in turn in real time")
     window_px: list[int] | None = Field(
         default=None, min_length=4, max_length=4,
         description="the left-view box [x, y, width, height] where motion starts a recording "
