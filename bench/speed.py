@@ -12,8 +12,13 @@ For each serve (simulated once, its frames then stored both ways):
   integrator compiled), the raw streams' pages dropped from the cache;
 * ``memory``     — a worker analysing frames already in memory (the live path).
 
-Every mode must give the same result; a mismatch is printed. With
-``--thesis-models DIR`` (Ultralytics YOLO11n ``detect.onnx`` at 640 and
+Every mode must give the same result; a mismatch is printed. Per view, the
+time spinscope's detector took (the worker's detect stage over the frame
+views) and the thesis's inference. Then, in the same run: capture → stored
+result on the simulated rig (its renderer writes raw streams, a worker
+analyses them: ``--no-service`` skips it) and full-rate capture on pylon's
+emulator (226 FPS asked for 1 s, test image, both cameras; skipped without
+pypylon). With ``--thesis-models DIR`` (Ultralytics YOLO11n ``detect.onnx`` at 640 and
 YOLO11n-seg ``segment.onnx`` at 128, with ``classes.json``: the thesis's
 architecture) that detector's inference over the same frames is timed side by
 side, and each mode's time is given as a share of it.
@@ -138,6 +143,8 @@ def main() -> None:
     ap.add_argument("--only", help="run only the serve of this name")
     ap.add_argument("--thesis-models", type=Path, help="YOLO11 detect/segment ONNX folder")
     ap.add_argument("--keep", type=Path, help="keep the captures here (and reuse them)")
+    ap.add_argument("--no-service", action="store_true",
+                    help="skip capture → result on the simulated rig and the emulator capture")
     a = ap.parse_args()
     root = a.keep or Path(tempfile.mkdtemp(prefix="spinscope-speed-"))
     root.mkdir(parents=True, exist_ok=True)
@@ -182,17 +189,65 @@ def main() -> None:
         if not a.keep:
             shutil.rmtree(root, ignore_errors=True)
     print(f"{'serve':<22}{'frames':>7}{'rec s':>7}{'png cold':>10}{'raw cold':>10}"
-          f"{'raw worker':>12}{'memory':>8}{'thesis inf':>12}{'raw/thesis':>12}  same  "
+          f"{'raw worker':>12}{'memory':>8}{'thesis inf':>12}{'raw/thesis':>12}"
+          f"{'worker/thesis':>15}{'ours ms/view':>14}{'thesis ms/view':>16}  same  "
           f"worker stages (detect / 3D / spin)")
     for name, n, rec, tp, tr, tw, tm, th, ok, st in rows:
         share = f"{tr / th:.3f}×" if th else "–"
+        wshare = f"{tw / th:.3f}×" if th else "–"
         ths = f"{th:.1f}" if th else "–"
+        per_view = f"{1e3 * th / (2 * n):.1f}" if th else "–"
         print(f"{name:<22}{n:>7}{rec:>7.2f}{tp:>10.2f}{tr:>10.2f}{tw:>12.2f}{tm:>8.2f}"
-              f"{ths:>12}{share:>12}  {'yes' if ok else 'NO':<5} "
+              f"{ths:>12}{share:>12}{wshare:>15}{1e3 * st['detect'] / (2 * n):>14.2f}"
+              f"{per_view:>16}  {'yes' if ok else 'NO':<5} "
               f"{st['detect']:.2f} / {st['reconstruct']:.2f} / {st['spin']:.2f}")
     if not a.thesis_models:
         print("thesis architecture: not timed (pass --thesis-models DIR with YOLO11n "
               "detect.onnx at 640 and YOLO11n-seg segment.onnx at 128)")
+    if not a.no_service:
+        service_figures(detector)
+
+
+def service_figures(detector) -> None:
+    """Capture → stored result on the simulated rig, and the emulator's capture."""
+    from spinscope.service.cameras import CaptureRequest, SimulatedCameraRig
+
+    root = Path(tempfile.mkdtemp(prefix="spinscope-speed-svc-"))
+    try:
+        req = CaptureRequest(8, 2, 0, frames=300, seed=7)
+        t0 = time.perf_counter()
+        out = SimulatedCameraRig(workers=2).capture(req, root / "sim")
+        t1 = time.perf_counter()
+        res = analyze_capture(open_capture(out), AnalysisOptions(), detector=detector).result()
+        t2 = time.perf_counter()
+        print(f"capture → result, simulated rig (300 frames, 2 render processes): "
+              f"{t2 - t0:.1f} s = recording {t1 - t0:.1f} s (rendering: time a real camera "
+              f"does not spend) + analysis {t2 - t1:.1f} s "
+              f"({len(res['segments'])} segments)")
+        try:
+            import pypylon  # noqa: F401
+        except ImportError:
+            print("emulator capture: skipped (pip install pypylon)")
+            return
+        os.environ.setdefault("PYLON_CAMEMU", "2")
+        from spinscope.rig import rig_to_dict
+        from spinscope.service.sdk_cameras import PylonCameraRig
+        from spinscope.sim.scene import reference_rig
+
+        cam = PylonCameraRig(test_image="Testimage1", pixel_format="BayerRG8")
+        rig = rig_to_dict(reference_rig())
+        got = cam.capture(CaptureRequest(7, 4, 0, frames=226, fps=226.0, rig=rig),
+                          root / "emu")
+        c = json.loads((got / "capture.json").read_text())["camera"]
+        st = cam.last_stats
+        print(f"emulator capture, 1440×1080 BayerRG8, 226 FPS asked for 1 s: "
+              f"{json.loads((got / 'capture.json').read_text())['frame_count']} of 226 frames "
+              f"per camera, dropped {c['frames_dropped']}, reached "
+              f"{c.get('achieved_fps', float('nan')):.1f} FPS (the emulator's own limit is "
+              f"~90), CPU {st['cpu_ms_per_frame']:.2f} ms per stereo frame, the copy "
+              f"{st['copy_ms_per_frame']:.2f} ms")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 if __name__ == "__main__":
