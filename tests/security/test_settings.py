@@ -18,6 +18,8 @@ from spinscope.service.settings import SettingsError, load_settings
     ({"sim_frames": 0}, "sim_frames"), ({"sim_seed": -1}, "sim_seed"),
     ({"viewer_port": 70000}, "viewer_port"), ({"keep_full_frames": -2}, "keep_full_frames"),
     ({"cors_origins": "club.example"}, "cors_origins"), ({"lease_s": "inf"}, "lease_s"),
+    ({"camera_trigger": "sometimes"}, "camera_trigger"),
+    ({"camera_trigger": "line"}, "camera_trigger=line needs camera=pylon"),
 ])
 def test_a_bad_setting_is_refused_at_start_naming_it(tmp_path: Path, cli, named):
     with pytest.raises(SettingsError, match=named):
