@@ -68,6 +68,19 @@ def test_a_camera_that_cannot_run_on_is_refused(tmp_path: Path) -> None:
     assert r.status_code == 409 and "camera=genicam" in r.json()["detail"]
 
 
+def _disarm_and_wait(client, coach, sid: int, timeout_s: float) -> dict:
+    """Disarm, then wait until the session has stopped and measured every ball it found."""
+    off = client.delete(f"/api/sessions/{sid}/live", headers=coach)
+    assert off.status_code == 200 and off.json()["status"] in ("stopping", "stopped"), off.text
+    t_end = time.time() + timeout_s
+    while time.time() < t_end:
+        live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
+        if live["status"] == "stopped" and live["waiting"] == live["measuring"] == 0:
+            return live
+        time.sleep(0.25)
+    raise AssertionError(f"the live session did not stop and finish in time: {live}")
+
+
 @pytest.mark.slow  # ~85 s: two balls rendered and measured (the dashboard test does one)
 def test_each_ball_is_found_recorded_and_measured_with_no_button(client, coach, settings
                                                                 ) -> None:
@@ -95,14 +108,7 @@ def test_each_ball_is_found_recorded_and_measured_with_no_button(client, coach, 
             time.sleep(0.5)
         else:
             raise AssertionError(f"two live serves not measured in time: {live}, {serves}")
-        off = client.delete(f"/api/sessions/{sid}/live", headers=coach)
-        assert off.status_code == 200 and off.json()["status"] in ("stopping", "stopped")
-        for _ in range(200):
-            live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
-            if live["status"] == "stopped":
-                break
-            time.sleep(0.2)
-        assert live["status"] == "stopped", live
+        live = _disarm_and_wait(client, coach, sid, 40)
     finally:
         stop.set()
         t.join(timeout=120)
@@ -139,13 +145,7 @@ def test_twenty_balls_two_seconds_apart_give_twenty_results_in_order(client, coa
             assert live["status"] in ("armed", "running"), live
             time.sleep(0.25)
         assert live["detected"] >= 20, live
-        client.delete(f"/api/sessions/{sid}/live", headers=coach)
-        while time.time() < deadline:
-            live = client.get(f"/api/sessions/{sid}/live", headers=coach).json()
-            if live["status"] == "stopped" and live["waiting"] == live["measuring"] == 0:
-                break
-            time.sleep(0.5)
-        assert live["status"] == "stopped", live
+        live = _disarm_and_wait(client, coach, sid, max(deadline - time.time(), 1))
     finally:
         stop.set()
         t.join(timeout=300)
