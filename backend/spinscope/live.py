@@ -38,7 +38,6 @@ serve's measurement.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -132,7 +131,6 @@ class ServeCutter:
         self._last_motion = -1
         self._window_busy_until = -1
         self._track: list[NDArray[np.float64]] = []  # the ball's last (x, y, area)
-        self.motion: deque[tuple[int, int, int]] = deque(maxlen=64)  # (index, window, frame)
         self.dropped = 0  # cuts too short to be a serve
 
     @property
@@ -147,15 +145,14 @@ class ServeCutter:
         if self._bg is None:
             self._bg = grey.astype(np.float32)
             return None
-        # the hall's brightness now against the background's, from a corner
-        # of the frame at a sixteenth of its pixels (flicker: the whole room)
+        # the hall's brightness now against the background's, from a sixteenth
+        # of the frame's pixels (flicker lights the whole room)
         gain = float(grey[::4, ::4].mean()) / max(float(self._bg[::4, ::4].mean()), 1.0)
         if self._start is None:
             bg_win = self._bg[w.y:w.y + w.h, w.x:w.x + w.w]
             win = np.ascontiguousarray(grey[w.y:w.y + w.h, w.x:w.x + w.w])
             blobs = moving_blobs(bg_win, win, self.threshold, 1, gain)
             in_window = int(blobs[:, 2].sum()) if len(blobs) else 0
-            self.motion.append((index, in_window, 0))
             if in_window >= self.window_pixels and index > self._window_busy_until:
                 self._start = max(0, index - 1 - self.pre_frames)
                 self._last_motion = index
@@ -173,7 +170,6 @@ class ServeCutter:
         # turns it), a little more for each frame it has not been seen
         radius = min(max(24.0, 3.0 * float(np.hypot(*step))) * (1 + 0.25 * (gap - 1)), 300.0)
         found = self._follow(grey, last[:2] + step * gap, radius, last[2], gain)
-        self.motion.append((index, 0, int(found is not None)))
         if found is not None:
             self._track = [*self._track[-3:], found]
             self._last_motion = index

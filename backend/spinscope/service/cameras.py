@@ -61,15 +61,15 @@ class LiveStream:
     """A camera rig running on (live session mode): ``frames`` yields
     ``(timestamp s, left, right)`` in the cameras' own pixels until ``stop``
     is set. ``rig`` (rig.json's object), ``pixel_format`` and ``exposure_s``
-    describe them; ``reused`` says the arrays are the SDK's buffers, to be
-    copied by whoever keeps them."""
+    describe them; ``in_memory`` says the arrays are copies held in memory (a
+    camera's frames), not views of files: each serve kept costs its size."""
 
     frames: Iterator[tuple[float, np.ndarray, np.ndarray]]
     rig: dict[str, Any] | None
     pixel_format: str
     exposure_s: float
     fps: float
-    reused: bool = False
+    in_memory: bool = False
 
 
 class SimulatedCameraRig:

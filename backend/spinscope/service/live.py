@@ -175,8 +175,6 @@ def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: Captur
     for i, (t, left, right) in enumerate(stream.frames):
         if stop.is_set():
             break
-        if stream.reused:
-            left, right = left.copy(), right.copy()
         if cutter is None:
             if stream.rig is None:
                 raise CameraError("the camera rig has no calibration: set the session's rig")
@@ -204,7 +202,7 @@ def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: Captur
         figures.detected += 1
         # Frames copied from the cameras' buffers cost memory: past a few
         # serves waiting, the later ones are measured from their files.
-        keep = not stream.reused or held.qsize() < MAX_HELD
+        keep = not stream.in_memory or held.qsize() < MAX_HELD
         held.put((job_id, HeldPairs([f[2] for f in frames], [f[3] for f in frames],
                                     stream.pixel_format) if keep else None))
         log.info("live session %s: serve %s cut (%d frames)", live["id"], serve_id, len(frames))

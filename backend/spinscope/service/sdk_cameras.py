@@ -319,7 +319,8 @@ class PylonCameraRig:
         from .cameras import LiveStream
 
         rig = _rig(request.rig)
-        stream = LiveStream(iter(()), request.rig, "Mono8", request.exposure_s, request.fps)
+        stream = LiveStream(iter(()), request.rig, "Mono8", request.exposure_s, request.fps,
+                            in_memory=True)
 
         def frames() -> Any:
             held: dict[str, np.ndarray] = {}
