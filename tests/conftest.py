@@ -76,3 +76,59 @@ def _write_videos(capture_dir: Path, folder: Path, frames: int | None = None) ->
 def write_videos():
     """A function: a capture's frames written as two MJPG videos into a folder."""
     return _write_videos
+
+
+# -- real servers for the cluster tests (tests/servers.py) ---------------------------
+
+
+@pytest.fixture(scope="session")
+def postgres(tmp_path_factory):
+    """A real PostgreSQL server for the session (Debian's, started with pg_ctl)."""
+    from servers import Postgres
+
+    pg = Postgres(tmp_path_factory.mktemp("postgres"))
+    yield pg
+    pg.stop()
+
+
+@pytest.fixture(scope="session")
+def redis_server(tmp_path_factory):
+    """A real redis-server for the session."""
+    from servers import Redis
+
+    r = Redis(tmp_path_factory.mktemp("redis"))
+    yield r
+    r.stop()
+
+
+def on_postgres() -> bool:
+    """Whether this run tests the service on PostgreSQL (``SPINSCOPE_TEST_DATABASE=
+    postgresql``, as ``make test-cluster`` runs the service tests a second time)."""
+    import os
+
+    return os.environ.get("SPINSCOPE_TEST_DATABASE") == "postgresql"
+
+
+@pytest.fixture(autouse=True)
+def _service_on_postgres(request, monkeypatch):
+    """On a PostgreSQL run, every data directory a test makes gets its own fresh
+    database on the real server instead of its SQLite file: the service tests,
+    unchanged, test the service on PostgreSQL."""
+    if not on_postgres():
+        yield
+        return
+    from spinscope.service.settings import Settings
+
+    pg = request.getfixturevalue("postgres")
+    urls: dict[object, str] = {}
+
+    def database(self):
+        if self.database_url:
+            return self.database_url
+        key = Path(self.data).resolve()
+        if key not in urls:
+            urls[key] = pg.new_database()
+        return urls[key]
+
+    monkeypatch.setattr(Settings, "database", property(database))
+    yield

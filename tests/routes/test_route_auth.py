@@ -23,7 +23,7 @@ def test_unauthenticated_is_401_and_wrong_password_too(client: TestClient) -> No
 
 
 def test_password_is_hashed_with_a_kdf(settings) -> None:
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     stored = conn.execute("SELECT password_hash FROM users").fetchone()[0]
     assert stored.startswith("scrypt$") and PASSWORD not in stored
     assert auth.verify_password(PASSWORD, stored) and not auth.verify_password("x", stored)

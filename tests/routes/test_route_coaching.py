@@ -9,6 +9,7 @@ import csv
 import io
 import math
 import statistics
+import time
 
 import pytest
 from api_helpers import make_session
@@ -21,13 +22,12 @@ def _serve(settings, session_id: int, player_id: int | None, top: float, bottom:
            pre: dict, post: dict | None = None, angle: float = 0.0) -> int:
     """A stored serve with a result: ``pre``/``post`` are result.json segments
     (the flight runs along −x, so ω = −ŷ·rate is topspin)."""
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     with transaction(conn):
         cur = conn.execute(
             "INSERT INTO serves (session_id, player_id, top, bottom, angle_deg, source, status, "
-            "created_at, updated_at) VALUES (?, ?, ?, ?, ?, 'simulated', 'done', "
-            "strftime('%s','now'), strftime('%s','now'))",
-            (session_id, player_id, top, bottom, angle))
+            "created_at, updated_at) VALUES (?, ?, ?, ?, ?, 'simulated', 'done', ?, ?)",
+            (session_id, player_id, top, bottom, angle, time.time(), time.time()))
         sid = int(cur.lastrowid)
         traj = [{"frame": f, "xyz": [2.6 - 0.03 * f, 0.76, 0.3]} for f in range(0, 100)]
         segs = [dict(pre, phase="pre_bounce", frames=[0, 40])]

@@ -21,7 +21,7 @@ def test_jobs_are_listed_retried_when_failed_and_followed(client: TestClient, co
     assert client.get("/api/jobs?status=lost", headers=coach).status_code == 422
     r = client.post(f"/api/jobs/{job['id']}/retry", headers=coach)
     assert r.status_code == 409 and "only failed jobs retry" in r.json()["detail"]
-    q = SQLiteJobQueue(connect(settings.db_path))
+    q = SQLiteJobQueue(connect(settings.database))
     claimed = q.claim("w1")
     assert claimed is not None and claimed.id == job["id"]
     q.fail(job["id"], "w1", "the camera was unplugged", retry=False)

@@ -6,7 +6,6 @@ import csv
 import io
 import json
 import shutil
-import sqlite3
 import zipfile
 from dataclasses import replace
 from pathlib import Path
@@ -16,6 +15,7 @@ from api_helpers import PASSWORD, login, make_session, zip_dir
 from fastapi.testclient import TestClient
 
 from spinscope.service.app import create_app
+from spinscope.service.db import connect
 from spinscope.service.server import prepare_data
 from spinscope.service.settings import load_settings
 from spinscope.service.worker import worker_main
@@ -64,9 +64,10 @@ def test_sim_seed_makes_simulated_serves_repeatable(tmp_path: Path) -> None:
                                                      **body}, headers=h)
         assert r.status_code == 202, r.text
         ids.append(r.json()["serve"]["id"])
-    with sqlite3.connect(s.db_path) as conn:
-        seeds = [json.loads(p)["request"]["seed"] for (p,) in conn.execute(
-            "SELECT payload FROM jobs WHERE kind = 'capture' ORDER BY id")]
+    conn = connect(s.database)
+    seeds = [json.loads(p)["request"]["seed"] for (p,) in conn.execute(
+        "SELECT payload FROM jobs WHERE kind = 'capture' ORDER BY id")]
+    conn.close()
     assert seeds == [500 + ids[0], 500 + ids[1], 7]
 
 

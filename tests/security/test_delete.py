@@ -35,7 +35,7 @@ def test_a_coach_deletes_a_recording_then_the_serve(tmp_path: Path):
             (folder / view / f"{i:06d}.png").write_bytes(b"\x89PNG" + bytes(1000))
     for name in ("capture.json", "rig.json", "result.json"):
         (folder / name).write_text(json.dumps({"name": name}))
-    conn = connect(s.db_path)
+    conn = connect(s.database)
     serve = store.insert(conn, "serves", {
         "session_id": sid, "player_id": pid, "source": "upload", "status": "queued",
         "capture_dir": str(folder), "created_at": now(), "updated_at": now()})

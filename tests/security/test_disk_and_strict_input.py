@@ -28,7 +28,7 @@ def _client(tmp_path: Path, **extra):
 
 
 def _serves(s) -> int:
-    conn = connect(s.db_path)
+    conn = connect(s.database)
     try:
         return int(conn.execute("SELECT COUNT(*) FROM serves").fetchone()[0])
     finally:

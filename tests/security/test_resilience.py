@@ -18,7 +18,7 @@ from spinscope.service.settings import load_settings
 def _settings(tmp_path: Path):
     s = load_settings({"data": tmp_path / "data", "admin_password": "coach-pass-1"}, env={})
     s.data.mkdir(parents=True)
-    conn = connect(s.db_path)
+    conn = connect(s.database)
     migrate(conn)
     with transaction(conn):
         conn.execute("INSERT INTO practice_sessions (date, created_at) VALUES ('2026-12-18', 0)")
@@ -97,7 +97,7 @@ def test_a_request_under_a_held_write_lock_is_a_503_with_retry_after(tmp_path, m
     s = load_settings({"data": tmp_path / "data", "admin_password": "coach-pass-1"}, env={})
     prepare_data(s)
     c = TestClient(create_app(s))
-    holder = connect(s.db_path)
+    holder = connect(s.database)
     holder.execute("BEGIN IMMEDIATE")  # another process's write lock
     try:
         t = time.perf_counter()

@@ -66,7 +66,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
     started on first use when not given; pass one to share it."""
     settings.data.mkdir(parents=True, exist_ok=True)
     settings.sessions_dir.mkdir(parents=True, exist_ok=True)
-    boot = connect(settings.db_path)
+    boot = connect(settings.database)
     migrate(boot)
     store.ensure_reference_machine(boot)
     boot.close()
@@ -81,7 +81,7 @@ def create_app(settings: Settings, viewer: Any = None) -> FastAPI:
     app.state.settings = settings
     app.state.viewer = viewer
     app.state.login_backoff = auth.Backoff()
-    app.state.db_pool = ConnectionPool(settings.db_path)
+    app.state.db_pool = ConnectionPool(settings.database)
     errors.install(app)
     for router in ROUTERS:
         app.include_router(router)

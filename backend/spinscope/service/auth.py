@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from functools import cache
 
 from . import store
-from .db import now
+from .db import IntegrityError, now
 
 SCRYPT = {"n": 2**14, "r": 8, "p": 1, "dklen": 32}
 ROLES = ("coach", "player")
@@ -153,7 +153,7 @@ def ensure_admin(conn: sqlite3.Connection, password: str | None) -> str | None:
         generated = password = secrets.token_urlsafe(12)
     try:
         create_user(conn, "admin", password, "coach")
-    except sqlite3.IntegrityError:  # another process created it at the same moment
+    except IntegrityError:  # another process created it at the same moment
         return None
     return generated
 

@@ -15,7 +15,7 @@ from typing import Annotated, Any
 from fastapi import Depends, HTTPException, Request, status
 
 from . import auth, store
-from .db import connect
+from .db import connect, set_wait
 from .jobs import SQLiteJobQueue
 from .settings import Settings
 
@@ -35,7 +35,7 @@ class ConnectionPool:
     """Open connections for requests, reused one request at a time: opening one
     (WAL, foreign keys, busy timeout) costs ~1 ms, a third of a health check."""
 
-    def __init__(self, path: Path, keep: int = 16) -> None:
+    def __init__(self, path: Path | str, keep: int = 16) -> None:
         self.path, self.keep = path, keep
         self._idle: SimpleQueue[sqlite3.Connection] = SimpleQueue()
 
@@ -44,7 +44,7 @@ class ConnectionPool:
             conn = self._idle.get_nowait()
         except Empty:
             conn = connect(self.path, busy_s=REQUEST_BUSY_S)
-        conn.execute(f"PRAGMA busy_timeout={int(REQUEST_BUSY_S * 1000)}")
+        set_wait(conn, REQUEST_BUSY_S)
         return conn
 
     def give_back(self, conn: sqlite3.Connection) -> None:

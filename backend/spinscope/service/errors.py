@@ -9,7 +9,6 @@ import errno
 import logging
 import math
 import secrets
-import sqlite3
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -18,7 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from . import store
-from .db import passing_trouble
+from .db import OperationalError, passing_trouble
 
 log = logging.getLogger("spinscope.service")
 
@@ -67,8 +66,7 @@ def install(app: FastAPI) -> None:
         return JSONResponse({"detail": "the JSON is nested too deeply to be a spinscope "
                                        "document"}, status_code=400)
 
-    @app.exception_handler(sqlite3.OperationalError)
-    async def db_trouble(_request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
+    async def db_trouble(_request: Request, exc: Exception) -> JSONResponse:
         trouble = passing_trouble(exc)
         if trouble == "busy":
             return JSONResponse({"detail": "the database is busy; try again shortly"},
@@ -77,6 +75,9 @@ def install(app: FastAPI) -> None:
             return JSONResponse({"detail": f"the database cannot write: {exc}; free disk "
                                            f"space on the data volume"}, status_code=507)
         return logged_500(exc)
+
+    for kind in OperationalError:  # either database's passing trouble
+        app.add_exception_handler(kind, db_trouble)
 
     @app.exception_handler(OSError)
     async def os_trouble(_request: Request, exc: OSError) -> JSONResponse:

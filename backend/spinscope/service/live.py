@@ -107,7 +107,7 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
              worker_stop: threading.Event, detectors: Any = None) -> None:
     """Run one live session until it is disarmed, the worker stops or the
     camera fails (the session then reads ``failed`` with the reason)."""
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     stop = threading.Event()
     figures = _Figures()
     held: queue.Queue[tuple[int, HeldPairs | None] | None] = queue.Queue()
@@ -115,7 +115,7 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
     scratch = Path(tempfile.mkdtemp(prefix="spinscope-live-", dir=settings.data))
 
     def beat() -> None:
-        c = connect(settings.db_path)
+        c = connect(settings.database)
         while not stop.is_set():
             try:
                 status = store.renew_live(c, live["id"], worker, settings.lease_s,
@@ -245,7 +245,7 @@ def _measure(held: queue.Queue[tuple[int, HeldPairs | None] | None], settings: S
     first is left to it."""
     from .worker import Detectors, run_job
 
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     q = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
     dets = detectors or Detectors()
     try:

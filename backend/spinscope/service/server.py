@@ -95,7 +95,7 @@ def prepare_data(settings: Settings) -> None:
     settings.data.mkdir(parents=True, exist_ok=True)
     settings.sessions_dir.mkdir(exist_ok=True)
     settings.import_dir.mkdir(exist_ok=True)
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     migrate(conn)
     store.ensure_reference_machine(conn)
     generated = ensure_admin(conn, settings.admin_password)

@@ -26,6 +26,7 @@ class Settings:
     host: str = "127.0.0.1"
     port: int = 8000
     data: Path = Path(".")
+    database_url: str | None = None  # postgresql://… (a club's shared database); None: SQLite
     workers: int = 1
     admin_password: str | None = None
     detector: str = "learned"
@@ -54,6 +55,11 @@ class Settings:
         return self.data / "spinscope.db"
 
     @property
+    def database(self) -> Path | str:
+        """What :func:`~.db.connect` opens: the PostgreSQL URL, or the SQLite file."""
+        return self.database_url or self.db_path
+
+    @property
     def sessions_dir(self) -> Path:
         return self.data / "sessions"
 
@@ -66,6 +72,8 @@ HELP = {
     "host": "address to listen on",
     "port": "port to listen on",
     "data": "data directory: spinscope.db and sessions/ live here",
+    "database_url": "postgresql://user:password@host/db: a club's shared database "
+                    "(unset: SQLite in the data directory)",
     "workers": "analysis worker processes",
     "admin_password": "password of the first admin (else one is printed once)",
     "detector": "detector for analysis (classical, learned, yolo11)",
@@ -163,6 +171,11 @@ def check(s: Settings) -> None:
                             f"hardware triggers are wired for Basler cameras so far)")
     if s.camera_serials and len(s.camera_serials) != 2:
         raise SettingsError("camera_serials must name two cameras: LEFT,RIGHT")
+    if s.database_url is not None and not s.database_url.startswith(
+            ("postgresql://", "postgres://")):
+        raise SettingsError(f"database_url must be a postgresql://user:password@host/db URL "
+                            f"(unset it for SQLite in the data directory), got "
+                            f"{s.database_url.split('://')[0]}://…")
     if s.max_attempts < 1:
         raise SettingsError("max_attempts must be ≥ 1")
     if s.lease_s <= 1:

@@ -21,7 +21,7 @@ from spinscope.coaching import confidence
 from spinscope.derived import breakdown
 from spinscope.rig import rig_from_dict, rig_to_dict
 
-from .db import now, transaction
+from .db import IntegrityError, now, schema_version, transaction
 
 PHASES = ("pre_bounce", "post_bounce")
 
@@ -96,7 +96,7 @@ def ensure_reference_machine(conn: sqlite3.Connection) -> int:
         return insert(conn, "machines", {
             "name": REFERENCE_MACHINE, "reference": 1, "created_at": now(),
             "notes": "the 30 settings the thesis measured (its reference curves)"})
-    except sqlite3.IntegrityError:
+    except IntegrityError:
         return int(conn.execute("SELECT id FROM machines WHERE reference = 1").fetchone()[0])
 
 
@@ -377,7 +377,7 @@ def health_figures(conn: sqlite3.Connection) -> tuple[dict[str, int], int, int]:
         "SELECT status, COUNT(*) FROM jobs GROUP BY status").fetchall()}
     recorded = int(conn.execute("SELECT COALESCE(SUM(disk_bytes), 0) FROM serves")
                    .fetchone()[0])
-    version = int(conn.execute("PRAGMA user_version").fetchone()[0])
+    version = schema_version(conn)
     return counts, recorded, version
 
 

@@ -21,7 +21,6 @@ import os
 import shutil
 import signal
 import socket
-import sqlite3
 import threading
 import time
 import traceback
@@ -42,7 +41,7 @@ from spinscope.rig import RigError, rig_to_dict
 
 from . import storage, store
 from .cameras import CameraError, CaptureRequest, make_camera_rig
-from .db import connect, migrate, now, passing_trouble, transaction
+from .db import OperationalError, connect, migrate, now, passing_trouble, transaction
 from .jobs import Job, LeaseLost, SQLiteJobQueue
 from .settings import Settings
 
@@ -53,7 +52,7 @@ PERMANENT = (CaptureError, AnalysisError, RigError, ModelError, CameraError, Val
 class _Heartbeat(threading.Thread):
     """Renews the lease and publishes the latest progress every second."""
 
-    def __init__(self, db_path: Path, queue: SQLiteJobQueue, job: Job, worker: str):
+    def __init__(self, db_path: Path | str, queue: SQLiteJobQueue, job: Job, worker: str):
         super().__init__(daemon=True)
         self.db_path = db_path
         self.queue, self.job, self.worker = queue, job, worker
@@ -99,7 +98,7 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
     its capture folder's."""
     conn = queue.conn
     serve = store.get(conn, "serves", job.serve_id, "serve")
-    beat = _Heartbeat(settings.db_path, queue, job, worker)
+    beat = _Heartbeat(settings.database, queue, job, worker)
     beat.start()
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -201,7 +200,7 @@ def _failed(queue: SQLiteJobQueue, job: Job, worker: str, error: str, retry: boo
         final = queue.fail(job.id, worker, error, retry)
     except LeaseLost:
         return
-    except sqlite3.OperationalError as exc:
+    except OperationalError as exc:
         if not transient(exc):
             raise
         # (the lease runs out and the job is requeued; its reason is logged here)
@@ -221,7 +220,7 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     migrate(conn)
     queue = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
     worker = f"{socket.gethostname()}:{os.getpid()}"
@@ -239,7 +238,7 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
                 run_live(live, settings, worker, stop, detectors)
                 continue
             job = queue.claim(worker)
-        except sqlite3.OperationalError as exc:
+        except OperationalError as exc:
             if not transient(exc):
                 raise
             log.warning("database unavailable (%s); trying again in %.0f s", exc, delay)

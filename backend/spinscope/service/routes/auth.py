@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import sqlite3
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from fastapi import Path as Path_
 
 from .. import auth, store
+from ..db import IntegrityError
 from ..deps import (
     BODY,
     COACH,
@@ -92,7 +92,7 @@ def create_user(body: UserIn, conn: Db, _c: Coach) -> UserOut:
         store.get(conn, "players", body.player_id, "player")
     try:
         u = auth.create_user(conn, body.username, body.password, body.role, body.player_id)
-    except sqlite3.IntegrityError as exc:
+    except IntegrityError as exc:
         raise HTTPException(409, f"username {auth.normalise_username(body.username)!r} is "
                                  f"taken") from exc
     except ValueError as exc:

@@ -56,7 +56,7 @@ async def job_events(job_id: int, conn: Db, settings: Conf, user: User) -> Strea
     job_for(conn, settings, job_id, user)
 
     async def gen() -> AsyncIterator[str]:
-        c = connect(settings.db_path)
+        c = connect(settings.database)
         last = None
         try:
             while True:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import sqlite3
 from typing import Any
 
 from fastapi import APIRouter, HTTPException
 
 from .. import store
-from ..db import now
+from ..db import IntegrityError, now
 from ..deps import BODY, COACH, LOGIN, Coach, Db, User, answers
 from ..schemas import LimitsOut, MachineIn, MachineOut
 
@@ -25,7 +24,7 @@ def machines(conn: Db, _u: User) -> list[dict[str, Any]]:
 def add_machine(body: MachineIn, conn: Db, _c: Coach) -> dict[str, Any]:
     try:
         mid = store.insert(conn, "machines", {**body.model_dump(), "created_at": now()})
-    except sqlite3.IntegrityError as exc:
+    except IntegrityError as exc:
         raise HTTPException(409, f"machine {body.name!r} exists") from exc
     return store.get(conn, "machines", mid, "machine")
 

@@ -119,7 +119,7 @@ async def viser_socket(ws: WebSocket, token: str) -> None:
     if not origin_allowed(ws.headers, settings.cors_origins):
         await ws.close(code=4403)
         return
-    conn = connect(settings.db_path)
+    conn = connect(settings.database)
     try:
         v = view_open(viewer, token, ws.cookies.get("spinscope_view"), conn)
     finally:

@@ -1,0 +1,116 @@
+"""Real database and broker servers for the cluster tests: Debian's PostgreSQL
+(``initdb`` + ``pg_ctl`` in a temporary directory) and ``redis-server``, each on a
+free loopback port, stopped at the end. No mocks.
+
+``.ci/run`` installs the packages (``postgresql``, ``redis-server``); without them
+the tests that need a server are skipped with the reason, unless
+``SPINSCOPE_REQUIRE_CLUSTER=1`` (set by ``make test``), where they fail.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import pwd
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _missing(what: str) -> None:
+    msg = (f"{what} is not installed (apt-get install postgresql redis-server; "
+           f".ci/run does it)")
+    if os.environ.get("SPINSCOPE_REQUIRE_CLUSTER") == "1":
+        pytest.fail(msg)
+    pytest.skip(msg)
+
+
+def _as_postgres(cmd: list[str]) -> list[str]:
+    """PostgreSQL refuses to run as root: as root, run it as the postgres user."""
+    if os.geteuid() != 0:
+        return cmd
+    return ["runuser", "-u", "postgres", "--", *cmd]
+
+
+class Postgres:
+    """A throwaway PostgreSQL cluster; :meth:`new_database` gives each test its own."""
+
+    def __init__(self, root: Path):
+        bins = sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_ctl"))
+        if not bins:
+            _missing("PostgreSQL")
+        self.bin = Path(bins[-1]).parent
+        if os.geteuid() == 0:  # the postgres user cannot enter root's 0700 temp folders
+            root = Path(tempfile.mkdtemp(prefix="spinscope-pg-"))
+            pw = pwd.getpwnam("postgres")
+            os.chown(root, pw.pw_uid, pw.pw_gid)
+        self.root = root
+        self.port = free_port()
+        self.data = root / "pgdata"
+        root.mkdir(parents=True, exist_ok=True)
+        subprocess.run(_as_postgres([str(self.bin / "initdb"), "-D", str(self.data), "-U",
+                                     "spinscope", "--auth=trust", "-E", "UTF8",
+                                     "--no-sync"]),
+                       check=True, capture_output=True)
+        opts = (f"-c listen_addresses=127.0.0.1 -c port={self.port} "
+                f"-c unix_socket_directories={root} -c fsync=off "
+                f"-c synchronous_commit=off -c full_page_writes=off -c max_connections=200")
+        subprocess.run(_as_postgres([str(self.bin / "pg_ctl"), "-D", str(self.data), "-o", opts,
+                                     "-l", str(root / "log"), "-w", "start"]),
+                       check=True, capture_output=True)
+
+    def url(self, database: str = "postgres") -> str:
+        return f"postgresql://spinscope@127.0.0.1:{self.port}/{database}"
+
+    def new_database(self) -> str:
+        import psycopg
+
+        name = f"t_{uuid.uuid4().hex[:12]}"
+        with psycopg.connect(self.url(), autocommit=True) as c:
+            c.execute(f"CREATE DATABASE {name}")
+        return self.url(name)
+
+    def stop(self) -> None:
+        subprocess.run(_as_postgres([str(self.bin / "pg_ctl"), "-D", str(self.data), "-m",
+                                     "immediate", "stop"]), capture_output=True)
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+class Redis:
+    def __init__(self, root: Path):
+        exe = shutil.which("redis-server")
+        if exe is None:
+            _missing("redis-server")
+        self.port = free_port()
+        root.mkdir(parents=True, exist_ok=True)
+        self.proc = subprocess.Popen([exe, "--port", str(self.port), "--bind", "127.0.0.1",
+                                      "--save", "", "--appendonly", "no", "--dir", str(root)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
+                return
+            except OSError:
+                time.sleep(0.05)
+        raise RuntimeError("redis-server did not start")
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
