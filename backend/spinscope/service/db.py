@@ -171,6 +171,35 @@ MIGRATIONS: list[str] = [
     );
     CREATE INDEX live_status ON live(status);
     """,
+    # 6 — capture stations: the computer beside a table's cameras, with its own
+    # revocable key, uploading recordings the central workers analyse; each serve
+    # keeps the station (table) it came from; an upload is received once
+    """
+    CREATE TABLE stations (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL UNIQUE,
+        rig_id INTEGER REFERENCES rigs(id),
+        key_hash TEXT NOT NULL UNIQUE,
+        key_hint TEXT NOT NULL,
+        notes TEXT NOT NULL DEFAULT '',
+        created_at REAL NOT NULL,
+        last_seen_at REAL,
+        revoked_at REAL
+    );
+    ALTER TABLE serves ADD COLUMN station_id INTEGER REFERENCES stations(id);
+    CREATE TABLE uploads (
+        station_id INTEGER NOT NULL REFERENCES stations(id) ON DELETE CASCADE,
+        upload_id TEXT NOT NULL,
+        session_id INTEGER NOT NULL REFERENCES practice_sessions(id) ON DELETE CASCADE,
+        size INTEGER NOT NULL,
+        sha256 TEXT NOT NULL,
+        meta TEXT NOT NULL DEFAULT '{}',
+        serve_id INTEGER REFERENCES serves(id) ON DELETE SET NULL,
+        created_at REAL NOT NULL,
+        finished_at REAL,
+        PRIMARY KEY (station_id, upload_id)
+    );
+    """,
 ]
 
 
@@ -459,6 +488,11 @@ class PgConnection:
             return PgCursor(self._conn.cursor(), False)  # SQLite's settings: nothing here
         text, wants_id = pg_sql(sql, bool(params))
         return PgCursor(self._conn.execute(text, tuple(params) or None), wants_id)
+
+    def executemany(self, sql: str, rows: Sequence[Sequence[Any]]) -> None:
+        text, _ = pg_sql(sql, True)
+        with self._conn.cursor() as cur:
+            cur.executemany(text, [tuple(r) for r in rows])
 
     @property
     def in_transaction(self) -> bool:

@@ -393,6 +393,8 @@ class ServeOut(Out):
     source: str
     capture_dir: str | None
     rig_id: int | None
+    station_id: int | None = Field(None, description="the capture station (table) that "
+                                   "recorded it; null for the server's own rig and uploads")
     status: Status
     error: str | None
     frames_kept: str

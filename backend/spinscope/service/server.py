@@ -187,3 +187,39 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "starts N processes. Same settings as `spinscope serve`.")
     add_setting_options(w, SERVE_OPTIONS)
     w.set_defaults(func=cmd_worker)
+    d = sub.add_parser("db", help="the service's database: move it to PostgreSQL",
+                       description="The service's database.")
+    ds = d.add_subparsers(dest="db_command", metavar="COMMAND")
+    d.set_defaults(func=lambda _a: (d.print_help(), 2)[1])
+    m = ds.add_parser(
+        "migrate", help="copy a hall's SQLite database into a club's PostgreSQL",
+        description="Copy every row of the SQLite database (players, users and logins, rigs, "
+        "machines, sessions, serves, results, jobs) with its id into an empty PostgreSQL "
+        "database, in one transaction: all of it or nothing. The SQLite file is only read "
+        "(its schema brought up to date first, as `spinscope serve` does). Recordings stay "
+        "in the data directory's sessions/: point the club's API and workers at the same "
+        "data directory (a shared volume) and set SPINSCOPE_DATABASE_URL to the target.")
+    m.add_argument("--to", required=True, metavar="URL",
+                   help="the target: postgresql://user:password@host:port/database (empty)")
+    src = m.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path, default=Path("."),
+                     help="data directory holding spinscope.db (default: .)")
+    src.add_argument("--from", dest="source", type=Path, help="the SQLite file itself")
+    m.set_defaults(func=cmd_db_migrate)
+
+
+def cmd_db_migrate(a: argparse.Namespace) -> int:
+    from .db import OperationalError, SchemaError
+    from .dbcopy import MigrateError, migrate_sqlite_to_postgres
+
+    source = a.source or a.data / "spinscope.db"
+    try:
+        copied = migrate_sqlite_to_postgres(source, a.to)
+    except (MigrateError, SchemaError, *OperationalError) as exc:
+        print(f"spinscope: error: {exc}", file=sys.stderr)
+        return 1
+    for table, n in copied.items():
+        print(f"  {table:<18} {n:>7} rows")
+    print(f"spinscope: {sum(copied.values())} rows copied from {source} into the PostgreSQL "
+          f"database; start the service with SPINSCOPE_DATABASE_URL set to it", flush=True)
+    return 0
