@@ -213,9 +213,10 @@ def cmd_db_migrate(a: argparse.Namespace) -> int:
     from .dbcopy import MigrateError, migrate_sqlite_to_postgres
 
     source = a.source or a.data / "spinscope.db"
+    refused: tuple[type[Exception], ...] = (MigrateError, SchemaError, *OperationalError)
     try:
         copied = migrate_sqlite_to_postgres(source, a.to)
-    except (MigrateError, SchemaError, *OperationalError) as exc:
+    except refused as exc:
         print(f"spinscope: error: {exc}", file=sys.stderr)
         return 1
     for table, n in copied.items():
