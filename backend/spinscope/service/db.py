@@ -173,7 +173,8 @@ MIGRATIONS: list[str] = [
     """,
     # 6 — capture stations: the computer beside a table's cameras, with its own
     # revocable key, uploading recordings the central workers analyse; each serve
-    # keeps the station (table) it came from; an upload is received once
+    # keeps the station (table) it came from; an upload is received once. When a
+    # job's message was last handed to the task engine (sent_at; null: never)
     """
     CREATE TABLE stations (
         id INTEGER PRIMARY KEY,
@@ -199,6 +200,7 @@ MIGRATIONS: list[str] = [
         finished_at REAL,
         PRIMARY KEY (station_id, upload_id)
     );
+    ALTER TABLE jobs ADD COLUMN sent_at REAL;
     """,
 ]
 

@@ -16,7 +16,7 @@ from fastapi import Depends, HTTPException, Request, status
 
 from . import auth, store
 from .db import connect, set_wait
-from .jobs import SQLiteJobQueue
+from .jobs import SQLiteJobQueue, make_queue
 from .settings import Settings
 
 #: a request waits this long for another process's write lock, then gets a 503
@@ -103,7 +103,8 @@ Coach = Annotated[auth.User, Depends(coach)]
 
 
 def queue(conn: sqlite3.Connection, settings: Settings) -> SQLiteJobQueue:
-    return SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
+    """The settings' queue (the built-in one or the task engine's) on this connection."""
+    return make_queue(conn, settings)
 
 
 def field_error(field: str, msg: str, where: str = "body") -> HTTPException:

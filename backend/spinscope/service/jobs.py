@@ -7,7 +7,8 @@ the same job) and holds a lease it renews with every progress report. A job
 whose worker died (``kill -9``, power cut) keeps ``running`` until its lease
 runs out; the next claim puts it back in the queue, or fails it for good after
 ``max_attempts`` tries, with the reason kept. A deployment that outgrows one
-machine can implement :class:`JobQueue` over another engine (Huey, RQ, Celery).
+machine uses :class:`DramatiqJobQueue`: the same table, with the Dramatiq task
+engine (on redis) delivering its jobs to workers on any machine.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import json
 import sqlite3
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Protocol
 
 from .db import now, transaction
@@ -43,6 +45,7 @@ class Job:
         d = dict(row)
         d["payload"] = json.loads(d.pop("payload") or "{}")
         d.pop("lease_until", None)
+        d.pop("sent_at", None)
         return Job(**d)
 
     def to_dict(self) -> dict[str, Any]:
@@ -164,6 +167,10 @@ class SQLiteJobQueue:
                 ("failed" if final else "queued", error, now() if final else None, job_id))
         return final
 
+    def dispatch(self) -> None:
+        """Hand the jobs queued in the caller's transaction to the task engine
+        (after it committed): nothing to do for this queue, its workers poll."""
+
     def get(self, job_id: int) -> Job | None:
         row = self.conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return Job.from_row(row) if row else None
@@ -175,3 +182,117 @@ class SQLiteJobQueue:
                 "UPDATE jobs SET status = 'queued', attempts = 0, error = NULL, "
                 "finished_at = NULL, stage = NULL WHERE id = ? AND status = 'failed'", (job_id,))
         return cur.rowcount == 1
+
+
+# -- a club's queue: the Dramatiq task engine ----------------------------------------
+
+#: the Dramatiq queue and actor every spinscope job message goes through
+DRAMATIQ_QUEUE = "spinscope"
+DRAMATIQ_ACTOR = "spinscope_job"
+
+
+class DramatiqJobQueue(SQLiteJobQueue):
+    """:class:`JobQueue` for a club: the jobs table stays the record (status,
+    attempts and their reasons, progress, the lease that fences a result to
+    one worker), and the Dramatiq task engine on redis delivers each job's id
+    to a worker on any machine, at least once.
+
+    * A message is sent when the job's transaction has committed (``dispatch``;
+      a job queued inside a caller's transaction waits for it). Each worker
+      also re-sends, every few seconds, jobs queued without a message (the API
+      died between its commit and the send) — a duplicate is harmless: a
+      worker takes a job only through :meth:`claim` by id, atomic.
+    * A worker killed mid-job stops sending Dramatiq's heartbeat; after
+      ``lease_s`` the broker gives its unacknowledged message to another
+      worker, whose claim finds the lease run out and takes the job (attempt
+      2, the reason kept). A message that arrives while the job's lease still
+      runs is sent back with a delay until the lease ends or the job is done.
+    * A retry (a failure worth trying again) is a new message, delayed
+      2^attempts seconds; a coach's retry too, at once.
+    """
+
+    def __init__(self, conn: Any, lease_s: float, max_attempts: int, broker_url: str):
+        super().__init__(conn, lease_s, max_attempts)
+        self.actor = _sender(broker_url, lease_s)
+        self.pending: list[int] = []
+
+    def enqueue(self, serve_id: int, kind: str, payload: dict[str, Any] | None = None,
+                conn: Any = None) -> int:
+        job_id = super().enqueue(serve_id, kind, payload, conn)
+        if conn is None:
+            self.send(job_id)
+        else:
+            self.pending.append(job_id)  # sent by dispatch(), after the caller commits
+        return job_id
+
+    def dispatch(self) -> None:
+        while self.pending:
+            self.send(self.pending.pop(0))
+
+    def send(self, job_id: int, delay_s: float = 0.0) -> None:
+        self.actor.send_with_options(args=(job_id,), delay=int(delay_s * 1000) or None)
+        with transaction(self.conn):
+            self.conn.execute("UPDATE jobs SET sent_at = ? WHERE id = ?", (now(), job_id))
+
+    def fail(self, job_id: int, worker: str, error: str, retry: bool) -> bool:
+        final = super().fail(job_id, worker, error, retry)
+        if not final:
+            job = self.get(job_id)
+            self.send(job_id, delay_s=2.0 ** (job.attempts if job else 1))
+        return final
+
+    def retry(self, job_id: int) -> bool:
+        ok = super().retry(job_id)
+        if ok:
+            self.send(job_id)
+        return ok
+
+    def resend_unsent(self, older_than_s: float = 2.0, lost_after_s: float | None = None
+                      ) -> int:
+        """Send the jobs queued without a message for ``older_than_s``, those
+        whose message went ``lost_after_s`` ago without a worker taking them (a
+        broker restarted without its data), and those whose worker died with no
+        message left to hand on (its lease out for another ``lease_s``); returns
+        how many."""
+        t = now()
+        lost = lost_after_s if lost_after_s is not None else max(600.0, 10 * self.lease_s)
+        ids = [int(r[0]) for r in self.conn.execute(
+            "SELECT id FROM jobs WHERE (status = 'queued' AND ((sent_at IS NULL AND "
+            "created_at < ?) OR sent_at < ?)) OR (status = 'running' AND lease_until < ? "
+            "AND (sent_at IS NULL OR sent_at < ?)) ORDER BY id LIMIT 100",
+            (t - older_than_s, t - lost, t - self.lease_s, t - self.lease_s)).fetchall()]
+        for job_id in ids:
+            self.send(job_id)
+        return len(ids)
+
+
+def dramatiq_actor(broker_url: str, lease_s: float, fn: Any = None) -> Any:
+    """The Dramatiq actor of spinscope's jobs on the redis at ``broker_url``: its
+    ``send_with_options`` queues a job id; ``fn`` (a worker's) runs one."""
+    import dramatiq
+    from dramatiq.brokers.redis import MAINTENANCE_SCALE, RedisBroker
+
+    broker = RedisBroker(url=broker_url, heartbeat_timeout=int(lease_s * 1000),
+                         maintenance_chance=MAINTENANCE_SCALE // 10,
+                         dead_message_ttl=7 * 86400 * 1000)
+    return dramatiq.Actor(fn or _never_here, broker=broker, actor_name=DRAMATIQ_ACTOR,
+                          queue_name=DRAMATIQ_QUEUE, priority=0,
+                          options={"max_retries": 0, "time_limit": 6 * 3600 * 1000})
+
+
+@lru_cache(maxsize=4)
+def _sender(broker_url: str, lease_s: float) -> Any:
+    """One broker connection per process for sending (a request builds a queue)."""
+    return dramatiq_actor(broker_url, lease_s)
+
+
+def _never_here(job_id: int) -> None:  # pragma: no cover - an API process runs no jobs
+    raise RuntimeError("the API process does not run jobs")
+
+
+def make_queue(conn: Any, settings: Any) -> SQLiteJobQueue:
+    """The queue the settings choose: the built-in one, or Dramatiq's."""
+    if settings.task_engine == "dramatiq":
+        return DramatiqJobQueue(conn, settings.lease_s, settings.max_attempts,
+                                settings.broker_url)
+    return SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)

@@ -48,7 +48,7 @@ from spinscope.rig import rig_from_dict
 from . import store
 from .cameras import CameraError, CaptureRequest, LiveStream, make_camera_rig
 from .db import connect, transaction
-from .jobs import SQLiteJobQueue
+from .jobs import make_queue
 from .settings import Settings
 
 log = logging.getLogger("spinscope.live")
@@ -231,7 +231,7 @@ def _store_cut(conn: Any, settings: Settings, live: dict[str, Any], req: Capture
                                                                           frames[-1][0]],
                         "window_px": cutter.state()["window"]}})
     write_capture_json(cap_dir, meta, rig_from_dict(stream.rig or {}))
-    q = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
+    q = make_queue(conn, settings)
     with transaction(conn):
         store.set_disk_bytes(conn, serve_id, sum(p.stat().st_size for p in cap_dir.iterdir()))
     job_id = q.enqueue(serve_id, "analyze", {"live": True})
@@ -246,7 +246,7 @@ def _measure(held: queue.Queue[tuple[int, HeldPairs | None] | None], settings: S
     from .worker import Detectors, run_job
 
     conn = connect(settings.database)
-    q = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
+    q = make_queue(conn, settings)
     dets = detectors or Detectors()
     try:
         while True:

@@ -27,6 +27,8 @@ class Settings:
     port: int = 8000
     data: Path = Path(".")
     database_url: str | None = None  # postgresql://… (a club's shared database); None: SQLite
+    task_engine: str = "builtin"  # builtin (the jobs table, polled) | dramatiq (on redis)
+    broker_url: str | None = None  # redis://host:6379/0 (task_engine=dramatiq)
     workers: int = 1
     admin_password: str | None = None
     detector: str = "learned"
@@ -74,6 +76,9 @@ HELP = {
     "data": "data directory: spinscope.db and sessions/ live here",
     "database_url": "postgresql://user:password@host/db: a club's shared database "
                     "(unset: SQLite in the data directory)",
+    "task_engine": "builtin (the database's own job table, polled by the workers) or "
+                   "dramatiq (the Dramatiq task engine on redis: workers on any machine)",
+    "broker_url": "redis://host:6379/0 of the task engine (task_engine=dramatiq)",
     "workers": "analysis worker processes",
     "admin_password": "password of the first admin (else one is printed once)",
     "detector": "detector for analysis (classical, learned, yolo11)",
@@ -176,6 +181,12 @@ def check(s: Settings) -> None:
         raise SettingsError(f"database_url must be a postgresql://user:password@host/db URL "
                             f"(unset it for SQLite in the data directory), got "
                             f"{s.database_url.split('://')[0]}://…")
+    if s.task_engine not in ("builtin", "dramatiq"):
+        raise SettingsError(f"task_engine must be builtin or dramatiq, got {s.task_engine!r}")
+    if s.task_engine == "dramatiq" and not (s.broker_url or "").startswith(
+            ("redis://", "rediss://", "unix://")):
+        raise SettingsError("task_engine=dramatiq needs broker_url: the redis server's "
+                            "redis://host:6379/0 (SPINSCOPE_BROKER_URL)")
     if s.max_attempts < 1:
         raise SettingsError("max_attempts must be ≥ 1")
     if s.lease_s <= 1:

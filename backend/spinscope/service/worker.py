@@ -220,6 +220,8 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+    if settings.task_engine == "dramatiq":
+        return _dramatiq_main(settings, stop, poll_s, max_jobs)
     conn = connect(settings.database)
     migrate(conn)
     queue = SQLiteJobQueue(conn, settings.lease_s, settings.max_attempts)
@@ -257,6 +259,77 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
             break
     conn.close()
     return done
+
+
+def _dramatiq_main(settings: Settings, stop: threading.Event, poll_s: float,
+                   max_jobs: int | None) -> int:
+    """A worker of the Dramatiq task engine: one Dramatiq worker thread takes job
+    ids from redis (one at a time: prefetch 1, so a long job never holds back
+    another worker's next one) and runs each through the jobs table's claim by
+    id; this thread takes live sessions and re-sends jobs left without a message."""
+    import dramatiq
+
+    from .jobs import DRAMATIQ_QUEUE, DramatiqJobQueue, dramatiq_actor
+
+    conn = connect(settings.database)
+    migrate(conn)
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    detectors = Detectors()
+    done = [0]
+    job_conn = connect(settings.database)  # the Dramatiq thread's own
+    job_queue = DramatiqJobQueue(job_conn, settings.lease_s, settings.max_attempts,
+                                 str(settings.broker_url))
+
+    def handle(job_id: int) -> None:
+        if stop.is_set():  # stopping: hand the message back for another worker
+            job_queue.send(job_id, delay_s=1.0)
+            return
+        job = job_queue.claim(worker, job_id=job_id)
+        if job is None:
+            row = store.job_row(job_conn, job_id)
+            if row is not None and row["status"] in ("running", "queued"):
+                # Held by another worker (alive, or dead with its lease still running):
+                # look again when that lease ends.
+                wait = (row["lease_until"] or now()) - now()
+                job_queue.send(job_id, delay_s=max(1.0, wait + 0.5))
+            return  # done, failed or deleted: a duplicate message
+        log.info("job %s (%s, serve %s) claimed by %s, attempt %s", job.id, job.kind,
+                 job.serve_id, worker, job.attempts)
+        run_job(job, settings, job_queue, worker, detectors)
+        done[0] += 1
+        if max_jobs is not None and done[0] >= max_jobs:
+            stop.set()
+
+    actor = dramatiq_actor(str(settings.broker_url), settings.lease_s, fn=handle)
+    engine = dramatiq.Worker(actor.broker, queues={DRAMATIQ_QUEUE}, worker_threads=1)
+    engine.queue_prefetch = 1
+    engine.start()
+    sweeper = DramatiqJobQueue(conn, settings.lease_s, settings.max_attempts,
+                               str(settings.broker_url))
+    last_sweep = 0.0
+    try:
+        while not stop.is_set():
+            try:
+                live = store.claim_live(conn, worker, settings.lease_s)
+                if live is not None:
+                    from .live import run_live
+
+                    run_live(live, settings, worker, stop, detectors)
+                    continue
+                if time.monotonic() - last_sweep > 2.0:
+                    last_sweep = time.monotonic()
+                    sweeper.resend_unsent()
+            except OperationalError as exc:
+                if not transient(exc):
+                    raise
+                log.warning("database unavailable (%s); trying again", exc)
+            stop.wait(poll_s)
+    finally:
+        engine.stop(timeout=int(settings.lease_s * 1000) * 10)
+        actor.broker.close()
+        job_conn.close()
+        conn.close()
+    return done[0]
 
 
 def spawn_target(settings_dict: dict[str, Any], parent: int | None = None) -> None:

@@ -104,8 +104,9 @@ def capture(body: CaptureIn, conn: Db, settings: Conf, _c: Coach) -> dict[str, A
                              frames=body.frames or settings.sim_frames, fps=body.fps,
                              exposure_s=body.exposure_ms / 1000, player=player,
                              note=body.label, seed=seed, rig=rig)
-        job_id = queue(conn, settings).enqueue(serve_id, "capture", {"request": req.__dict__},
-                                               conn)
+        q = queue(conn, settings)
+        job_id = q.enqueue(serve_id, "capture", {"request": req.__dict__}, conn)
+    q.dispatch()
     return _queued(conn, settings, serve_id, job_id)
 
 
@@ -144,7 +145,9 @@ def queue_capture_folder(conn: sqlite3.Connection, settings: Settings, src: Path
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 staging.rename(dest)
                 store.set_disk_bytes(conn, serve_id, size)
-                job_id = queue(conn, settings).enqueue(serve_id, "analyze", {}, conn)
+                q = queue(conn, settings)
+                job_id = q.enqueue(serve_id, "analyze", {}, conn)
+            q.dispatch()
         except BaseException:
             if dest is not None and dest.exists() and not staging.exists():
                 shutil.rmtree(dest, ignore_errors=True)  # a rolled-back serve keeps no files
