@@ -8,6 +8,14 @@ index at a time, so a 500-frame recording never has to sit in memory.
 A PNG frame of 1440×1080 costs ~30 ms to decode on one core, ten times what
 the detector spends on it; a raw frame costs nothing until its pixels are
 touched, and a tracked frame only touches the ball's window.
+
+A fourth kind, the **cropped stream** (``.crops.npz``), is what a capture
+station uploads: the still hall once (the median of frames spread over the
+recording), a few full review frames, each frame's brightness (mains flicker),
+and of every other frame only the boxes where something moved (the ball with
+a margin, its shadow, a person walking by), in the camera's own pixels. Read
+back, a frame is the hall at that frame's brightness with its boxes pasted
+in: the recorded pixels wherever anything moved.
 """
 
 from __future__ import annotations
@@ -325,6 +333,176 @@ class RawStream:
         return to_bgr(np.asarray(frame), self.pixel_format)
 
 
+CROPS_SUFFIX = ".crops.npz"
+
+
+class CropStream:
+    """A cropped stream (``.crops.npz``, see the module's docstring): frames
+    rebuilt from the still hall, the review frames and each frame's boxes."""
+
+    def __init__(self, path: Path, pixel_format: str | None = None):
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                self.background = np.asarray(z["background"])
+                self.pixels = np.asarray(z["pixels"])
+                self.boxes = np.asarray(z["boxes"], dtype=np.int64)
+                self.review_index = np.asarray(z["review_index"], dtype=np.int64)
+                self.review = np.asarray(z["review"])
+                self.count = int(z["frame_count"])
+                self.gains = np.asarray(z["gains"], np.float64)
+        except (ValueError, OSError, KeyError) as exc:
+            raise CaptureError(f"capture: {path} is not a readable cropped stream ({exc})"
+                               ) from exc
+        bg = self.background
+        if bg.dtype != np.uint8 or bg.ndim not in (2, 3) or self.pixels.dtype != np.uint8 or \
+                self.boxes.ndim != 2 or self.boxes.shape[1] != 6 or self.count <= 0 or \
+                self.gains.shape != (self.count,) or not np.all(np.isfinite(self.gains)):
+            raise CaptureError(f"capture: {path}: a cropped stream holds a uint8 background "
+                               f"(H, W[, 3]), its pixels, boxes (frame, x, y, w, h, offset), "
+                               f"frame_count and a brightness gain per frame")
+        h, w = bg.shape[:2]
+        ch = 1 if bg.ndim == 2 else 3
+        b = self.boxes
+        if len(b) and (np.any(b[:, 0] < 0) or np.any(b[:, 0] >= self.count) or
+                       np.any(b[:, 1] < 0) or np.any(b[:, 2] < 0) or
+                       np.any(b[:, 1] + b[:, 3] > w) or np.any(b[:, 2] + b[:, 4] > h) or
+                       np.any(b[:, 5] + b[:, 3] * b[:, 4] * ch > len(self.pixels))):
+            raise CaptureError(f"capture: {path}: a box lies outside the frame or its pixels")
+        self.fmt = pixel_format or ("BGR8" if ch == 3 else "Mono8")
+        self.path, self.channels = path, ch
+        self._by_frame: dict[int, list[NDArray[np.int64]]] = {}
+        for row in b:
+            self._by_frame.setdefault(int(row[0]), []).append(row)
+        self._review = {int(k): j for j, k in enumerate(self.review_index)}
+
+    def __len__(self) -> int:
+        return self.count
+
+    def raw(self, index: int) -> NDArray[np.uint8]:
+        """Frame ``index`` in the camera's own pixels."""
+        if not 0 <= index < self.count:
+            raise IndexError(index)
+        if index in self._review:
+            return np.asarray(self.review[self._review[index]])
+        # The hall as bright as this frame was, then whatever moved in it.
+        frame = np.asarray(cv2.convertScaleAbs(self.background, alpha=float(self.gains[index])))
+        for _f, x, y, w, h, off in self._by_frame.get(index, []):
+            n = int(w * h * self.channels)
+            frame[y:y + h, x:x + w] = self.pixels[off:off + n].reshape(
+                (int(h), int(w)) + ((self.channels,) if self.channels == 3 else ()))
+        return frame
+
+    def read(self, index: int) -> Image:
+        frame = self.raw(index)
+        return frame if self.fmt == "BGR8" else to_bgr(frame, self.fmt)
+
+
+SCALE = 4  # motion is looked for at 1/4 size: noise averages out, a ball stays a blob
+
+
+def _small(frame: NDArray[np.uint8]) -> NDArray[np.float32]:
+    grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+    h, w = grey.shape
+    return np.asarray(cv2.resize(grey, (w // SCALE, h // SCALE),
+                                 interpolation=cv2.INTER_AREA), np.float32)
+
+
+def motion_boxes(frames: Sequence[NDArray[np.uint8]] | NDArray[np.uint8],
+                 background: NDArray[np.uint8], threshold: float = 8.0, margin: int = 32,
+                 even: bool = True) -> tuple[list[list[tuple[int, int, int, int]]], list[float]]:
+    """Per frame, the boxes (x, y, w, h) around whatever differs from the still
+    hall, and the frame's brightness against the hall's (mains flicker swings
+    a hall's light from frame to frame; that is not motion). Looked for at 1/4
+    size, above ``threshold`` grey levels or six times the frame's own noise,
+    whichever is more; each box grown by ``margin`` pixels and merged with those
+    it then overlaps. ``even``: corners on even pixels (a Bayer mosaic keeps
+    its colours)."""
+    h, w = background.shape[:2]
+    bg = _small(background)
+    level = float(np.mean(bg)) or 1.0
+    out: list[list[tuple[int, int, int, int]]] = []
+    gains: list[float] = []
+    for frame in frames:
+        small = _small(frame)
+        gain = float(np.mean(small)) / level
+        diff = np.abs(small - gain * bg)
+        noise = 1.4826 * float(np.median(diff))
+        limit = max(threshold, 6.0 * noise)
+        mask = (diff > limit).astype(np.uint8)
+        n, _labels, stats, _c = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        boxes = []
+        for k in range(1, n):
+            sx, sy, _sw, _sh, area = (int(v) for v in stats[k])
+            if area == 1 and diff[sy, sx] < 3 * limit:
+                continue  # one speck of noise; a ball even 5 px across stands out more
+            x, y, bw, bh, _area = (int(v) * (SCALE if i < 4 else 1)
+                                   for i, v in enumerate(stats[k]))
+            boxes.append([max(0, x - margin), max(0, y - margin),
+                          min(w, x + bw + margin), min(h, y + bh + margin)])
+        merged = True
+        while merged and len(boxes) > 1:  # boxes that overlap become one
+            merged = False
+            for i in range(len(boxes)):
+                for j in range(i + 1, len(boxes)):
+                    a, b = boxes[i], boxes[j]
+                    if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                        boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]),
+                                    max(a[3], b[3])]
+                        del boxes[j]
+                        merged = True
+                        break
+                if merged:
+                    break
+        fb = []
+        for x0, y0, x1, y1 in boxes:
+            if even:
+                x0, y0 = x0 & ~1, y0 & ~1
+                x1, y1 = min(w, x1 + (x1 & 1)), min(h, y1 + (y1 & 1))
+            fb.append((x0, y0, x1 - x0, y1 - y0))
+        out.append(fb)
+        gains.append(gain)
+    return out, gains
+
+
+def still_hall(frames: NDArray[np.uint8], samples: int = 9) -> NDArray[np.uint8]:
+    """The hall without what moves: the per-pixel median of ``samples`` frames
+    spread over the recording (a ball covers a pixel in one or two of them)."""
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(samples, len(frames))).astype(int))
+    return np.median(np.stack([frames[i] for i in idx]), axis=0).astype(np.uint8)
+
+
+def write_crop_stream(path: str | Path, frames: NDArray[np.uint8], review: int = 3,
+                      threshold: float = 8.0, margin: int = 32) -> dict[str, Any]:
+    """Write (N, H, W[, 3]) uint8 frames as a cropped stream; returns its figures
+    (bytes, boxes, the share of the full frames' bytes kept)."""
+    p = Path(path)
+    background = still_hall(frames)
+    boxes, gains = motion_boxes(frames, background, threshold, margin)
+    n = len(frames)
+    review_index = np.unique(np.linspace(0, n - 1, min(review, n)).astype(np.int64)) \
+        if review else np.zeros(0, np.int64)
+    rows, chunks, offset = [], [], 0
+    in_review = set(review_index.tolist())
+    for i, fb in enumerate(boxes):
+        if i in in_review:
+            continue
+        for x, y, w, h in fb:
+            px = np.ascontiguousarray(frames[i][y:y + h, x:x + w]).reshape(-1)
+            rows.append((i, x, y, w, h, offset))
+            chunks.append(px)
+            offset += len(px)
+    pixels = np.concatenate(chunks) if chunks else np.zeros(0, np.uint8)
+    tmp = p.with_name(p.name + ".part.npz")
+    np.savez(tmp, background=background, pixels=pixels,
+             boxes=np.asarray(rows, np.int64).reshape(-1, 6), review_index=review_index,
+             review=np.stack([frames[i] for i in review_index]) if len(review_index) else
+             np.zeros((0, *frames.shape[1:]), np.uint8), frame_count=np.int64(n),
+             gains=np.asarray(gains, np.float64))
+    tmp.replace(p)
+    size = p.stat().st_size
+    return {"bytes": size, "boxes": len(rows), "kept": size / max(1, frames.nbytes)}
+
+
 def write_raw_stream(path: str | Path, frames: NDArray[np.uint8]) -> Path:
     """Write a raw stream (``.npy``) of (N, H, W[, 3]) uint8 frames; the file
     appears whole or not at all."""
@@ -359,6 +537,8 @@ def open_stream(base: Path, name: str, field: str = "frames",
         return ImageFolderStream(path)
     if path.is_file() and path.suffix.lower() == RAW_SUFFIX:
         return RawStream(path, pixel_format)
+    if path.is_file() and path.name.lower().endswith(CROPS_SUFFIX):
+        return CropStream(path, pixel_format)
     if path.is_file():
         return VideoStream(path)
     raise CaptureError(f"capture: '{name}' is neither a frame folder nor a video file in {base}")

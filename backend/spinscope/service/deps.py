@@ -158,3 +158,37 @@ COMMON = (422, 503)
 LOGIN = (*COMMON, 401)
 COACH = (*LOGIN, 403)
 BODY = (400, 413)
+
+
+# -- capture stations -------------------------------------------------------------
+
+STATION_HEADER = "X-Station-Key"
+
+
+def station_key_hash(key: str) -> str:
+    """A station key's stored form. The keys are 256 random bits, so a plain
+    SHA-256 is enough: nobody can guess one to try (unlike a password)."""
+    import hashlib
+
+    return hashlib.sha256(key.encode()).hexdigest()
+
+
+def current_station(request: Request, conn: Db) -> dict[str, Any]:
+    key = request.headers.get(STATION_HEADER, "").strip()
+    if not key:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
+                            f"a capture station sends its key in the {STATION_HEADER} header "
+                            f"(a coach creates it: POST /api/stations)")
+    st = store.station_by_key(conn, station_key_hash(key))
+    if st is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "unknown station key: ask a coach "
+                            "for this station's key (Stations page, or POST /api/stations)")
+    if st["revoked_at"] is not None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
+                            f"the key of station {st['name']!r} was revoked: a coach gives it "
+                            f"a new one (POST /api/stations/{st['id']}/key)")
+    store.station_seen(conn, st["id"])
+    return st
+
+
+Station = Annotated[dict[str, Any], Depends(current_station)]

@@ -34,6 +34,10 @@ async def _answer(send: Send, status: int, detail: str) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
+#: paths under these carry uploads too (a capture station's chunks)
+UPLOAD_PREFIXES = ("/api/station/uploads/",)
+
+
 class BodyLimit:
     """ASGI middleware: ``upload_paths`` (exact paths) may carry ``upload_bytes``,
     every other request ``json_bytes``."""
@@ -49,7 +53,8 @@ class BodyLimit:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        upload = scope.get("path") in self.upload_paths
+        path = scope.get("path") or ""
+        upload = path in self.upload_paths or path.startswith(UPLOAD_PREFIXES)
         limit = self.upload_bytes if upload else self.json_bytes
         what = (f"an upload may be at most {limit // (1 << 20)} MB (the max_upload_mb "
                 f"setting)" if upload else f"a request body may be at most {limit // 1024} kB")

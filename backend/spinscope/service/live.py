@@ -29,6 +29,7 @@ import shutil
 import tempfile
 import threading
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,10 +37,12 @@ from typing import Any
 import numpy as np
 
 from spinscope.capture import (
+    CROPS_SUFFIX,
     CaptureMeta,
     ServeInfo,
     to_bgr,
     write_capture_json,
+    write_crop_stream,
     write_raw_stream,
 )
 from spinscope.live import ServeCutter, Window, mouth_window
@@ -165,13 +168,17 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
             shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: CaptureRequest,
-                stream: LiveStream, window_px: list[int] | None, stop: threading.Event,
-                figures: _Figures, held: queue.Queue[tuple[int, HeldPairs | None] | None]
-                ) -> None:
+Frame = tuple[int, float, np.ndarray, np.ndarray]  # stream index, time (s), left, right
+
+
+def cut_serves(stream: LiveStream, window_px: list[int] | None, stop: threading.Event,
+               figures: Any = None) -> Iterator[tuple[list[Frame], ServeCutter]]:
+    """The serves in a camera stream, each as its frames (launch to the ball
+    leaving the view) with the cutter that found it; ``figures`` (if given) is
+    kept up to date: frames seen, recording, dropped."""
     cutter: ServeCutter | None = None
-    before: deque[tuple[int, float, np.ndarray, np.ndarray]] = deque(maxlen=PRE_FRAMES + 2)
-    kept: list[tuple[int, float, np.ndarray, np.ndarray]] = []
+    before: deque[Frame] = deque(maxlen=PRE_FRAMES + 2)
+    kept: list[Frame] = []
     for i, (t, left, right) in enumerate(stream.frames):
         if stop.is_set():
             break
@@ -183,21 +190,59 @@ def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: Captur
                                  max_frames=int(1.5 * stream.fps))
         was = cutter.recording
         cut = cutter.push(i, left)
-        figures.frames_seen = i + 1
         if cutter.recording and not was:
             kept = [f for f in before if f[0] >= i - 1 - PRE_FRAMES]
         if cutter.recording or cut is not None:
             kept.append((i, t, left, right))
         else:
             before.append((i, t, left, right))
-        figures.recording = int(cutter.recording)
-        figures.dropped = cutter.dropped
+        if figures is not None:
+            figures.frames_seen = i + 1
+            figures.recording = int(cutter.recording)
+            figures.dropped = cutter.dropped
         if cut is None:
             if not cutter.recording:
                 kept = []
             continue
         frames = [f for f in kept if cut.first <= f[0] <= cut.last]
         kept = []
+        yield frames, cutter
+
+
+def write_cut(cap_dir: Path, stream: LiveStream, frames: list[Frame], req: CaptureRequest,
+              cutter: ServeCutter, extra: dict[str, Any], crops: bool = False
+              ) -> dict[str, Any]:
+    """A cut serve as a capture folder: raw streams (``crops``: cropped streams,
+    what a station uploads), capture.json, rig.json. Returns the cropped
+    streams' figures (bytes, boxes, share kept) by view."""
+    cap_dir.mkdir(parents=True, exist_ok=True)
+    names, figures = {}, {}
+    for k, view in ((2, "left"), (3, "right")):
+        stack = np.stack([f[k] for f in frames])
+        if crops:
+            names[view] = f"{view}{CROPS_SUFFIX}"
+            figures[view] = write_crop_stream(cap_dir / names[view], stack)
+        else:
+            names[view] = f"{view}.npy"
+            write_raw_stream(cap_dir / names[view], stack)
+    t = np.array([f[1] for f in frames])
+    t = t - t[0]
+    meta = CaptureMeta(
+        fps=stream.fps, frame_count=len(frames), left=names["left"], right=names["right"],
+        rig="rig.json", timestamps={"left": t, "right": t},
+        serve=ServeInfo(req.top, req.bottom, req.angle_deg, req.player, req.note),
+        exposure_s=stream.exposure_s, pixel_format=stream.pixel_format,
+        extra={"live": {**extra, "stream_frames": [frames[0][0], frames[-1][0]],
+                        "window_px": cutter.state()["window"]}})
+    write_capture_json(cap_dir, meta, rig_from_dict(stream.rig or {}))
+    return figures
+
+
+def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: CaptureRequest,
+                stream: LiveStream, window_px: list[int] | None, stop: threading.Event,
+                figures: _Figures, held: queue.Queue[tuple[int, HeldPairs | None] | None]
+                ) -> None:
+    for frames, cutter in cut_serves(stream, window_px, stop, figures):
         serve_id, job_id = _store_cut(conn, settings, live, req, stream, frames, cutter)
         figures.detected += 1
         # Frames copied from the cameras' buffers cost memory: past a few
@@ -209,28 +254,14 @@ def _cut_stream(conn: Any, settings: Settings, live: dict[str, Any], req: Captur
 
 
 def _store_cut(conn: Any, settings: Settings, live: dict[str, Any], req: CaptureRequest,
-               stream: LiveStream, frames: list[tuple[int, float, np.ndarray, np.ndarray]],
-               cutter: ServeCutter) -> tuple[int, int]:
+               stream: LiveStream, frames: list[Frame], cutter: ServeCutter) -> tuple[int, int]:
     """Write the serve's capture folder, then its row and its analysis job."""
     with transaction(conn):
         serve_id, cap_dir = store.new_serve(conn, live["session_id"], live["player_id"],
                                             f"live-{settings.camera}",
                                             (req.top, req.bottom, req.angle_deg), req.note,
                                             settings.sessions_dir)
-    cap_dir.mkdir(parents=True, exist_ok=True)
-    for k, view in ((2, "left"), (3, "right")):
-        write_raw_stream(cap_dir / f"{view}.npy", np.stack([f[k] for f in frames]))
-    t = np.array([f[1] for f in frames])
-    t = t - t[0]
-    meta = CaptureMeta(
-        fps=stream.fps, frame_count=len(frames), left="left.npy", right="right.npy",
-        rig="rig.json", timestamps={"left": t, "right": t},
-        serve=ServeInfo(req.top, req.bottom, req.angle_deg, req.player, req.note),
-        exposure_s=stream.exposure_s, pixel_format=stream.pixel_format,
-        extra={"live": {"session_live_id": live["id"], "stream_frames": [frames[0][0],
-                                                                          frames[-1][0]],
-                        "window_px": cutter.state()["window"]}})
-    write_capture_json(cap_dir, meta, rig_from_dict(stream.rig or {}))
+    write_cut(cap_dir, stream, frames, req, cutter, {"session_live_id": live["id"]})
     q = make_queue(conn, settings)
     with transaction(conn):
         store.set_disk_bytes(conn, serve_id, sum(p.stat().st_size for p in cap_dir.iterdir()))

@@ -395,6 +395,7 @@ class ServeOut(Out):
     rig_id: int | None
     station_id: int | None = Field(None, description="the capture station (table) that "
                                    "recorded it; null for the server's own rig and uploads")
+    station: str | None = Field(None, description="that station's name (its table)")
     status: Status
     error: str | None
     frames_kept: str
@@ -489,3 +490,67 @@ class CalibrateOut(BaseModel):
 
     rig: RigSummary
     summary: str
+
+
+# -- capture stations -----------------------------------------------------------------
+
+UPLOAD_ID = r"^[A-Za-z0-9_-]{8,64}$"
+
+
+class StationIn(Body):
+    name: str = Field(min_length=1, max_length=100, description="trimmed, unique: the table "
+                      "it stands at, e.g. 'table 3'")
+    rig_id: int | None = Field(None, ge=1, le=MAX_INT, description="the stored rig (rig.json "
+                               "version) of its cameras")
+    notes: str = Field(default="", max_length=2000)
+
+    _name = field_validator("name", mode="before")(_trimmed_name)
+
+
+class StationOut(Out):
+    id: int
+    name: str
+    rig_id: int | None
+    key_hint: str = Field(description="the key's first characters, to tell keys apart")
+    notes: str
+    created_at: float
+    last_seen_at: float | None
+    revoked_at: float | None = Field(description="when its key was revoked (null: it works)")
+    serves: int
+    uploads_open: int = Field(description="uploads announced and not yet finished")
+
+
+class StationKeyOut(Out):
+    station: StationOut
+    key: str = Field(description="the station's key, shown only this once: give it to the "
+                     "station (spinscope station --key, or SPINSCOPE_STATION_KEY)")
+
+
+class StationHelloOut(Out):
+    station: StationOut
+    rig: dict[str, Any] | None = Field(description="rig.json of the station's rig (or of "
+                                       "the rig asked with ?rig_id=)")
+    rig_id: int | None
+    max_chunk_bytes: int
+    server_time: float
+
+
+class UploadIn(Body):
+    upload_id: str = Field(pattern=UPLOAD_ID, description="the station's own id for the "
+                           "recording (a retry sends the same)")
+    size: int = Field(ge=1, le=MAX_INT, description="bytes of the zipped recording")
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    session_id: int | None = Field(None, ge=1, le=MAX_INT, description="the practice session; "
+                                   "default: the station's session of the day")
+    recorded_at: float | None = Field(None, description="when the station recorded it "
+                                      "(seconds since 1970): the day of its session")
+    label: str = Field(default="", max_length=200)
+
+
+class UploadOut(Out):
+    upload_id: str
+    session_id: int
+    size: int
+    received: int = Field(description="bytes the server holds: send the rest from here")
+    serve_id: int | None = Field(description="the serve made of it once finished")
+    job_id: int | None = None

@@ -187,6 +187,49 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "starts N processes. Same settings as `spinscope serve`.")
     add_setting_options(w, SERVE_OPTIONS)
     w.set_defaults(func=cmd_worker)
+    st = sub.add_parser(
+        "station", help="a capture station: record a table's serves, upload them to the server",
+        description="Run on the computer beside one table's cameras: the cameras run on, each "
+        "ball the machine fires is cut out of the stream (launch to leaving the view) and "
+        "kept in the outbox on local disk, then uploaded to the club's server (resumable), "
+        "where its workers analyse it. Through a network outage recording goes on and the "
+        "recordings wait in the outbox. A coach creates the station and its key: "
+        "POST /api/stations (or the dashboard's Stations page).")
+    st.add_argument("--server", required=True, metavar="URL",
+                    help="the club's spinscope server, e.g. http://club-server:8000")
+    st.add_argument("--rig", type=int, default=None, metavar="ID",
+                    help="the stored rig (id on the server) of this table's cameras "
+                    "(default: the station's rig)")
+    st.add_argument("--key", default=None,
+                    help="the station's key (env SPINSCOPE_STATION_KEY; safer than the "
+                    "command line, which other users of the machine can read)")
+    st.add_argument("--outbox", type=Path, default=Path("station-outbox"),
+                    help="where recordings wait for the server (default ./station-outbox)")
+    st.add_argument("--top", type=float, default=7.0, help="the machine's top wheel level")
+    st.add_argument("--bottom", type=float, default=4.0,
+                    help="the machine's bottom wheel level")
+    st.add_argument("--angle-deg", type=float, default=0.0, help="the machine's head angle")
+    st.add_argument("--label", default="", help="a label for every serve recorded")
+    st.add_argument("--fps", type=float, default=226.0)
+    st.add_argument("--exposure-ms", type=float, default=1.0)
+    st.add_argument("--frames", type=int, default=150,
+                    help="simulated cameras: frames rendered per ball (covers its flight)")
+    st.add_argument("--interval-s", type=float, default=2.0,
+                    help="simulated machine: seconds between balls")
+    st.add_argument("--distinct-balls", type=int, default=1,
+                    help="simulated machine: balls rendered once and fired in turn (0: "
+                    "every ball new, slower than real time)")
+    st.add_argument("--serves", type=int, default=None,
+                    help="stop after this many serves, once all are delivered (default: run "
+                    "until stopped)")
+    st.add_argument("--full-frames", action="store_true",
+                    help="upload every full frame instead of the cropped recording (~30× "
+                    "the bytes)")
+    st.add_argument("--upload-only", action="store_true",
+                    help="record nothing: deliver what the outbox holds, then exit")
+    add_setting_options(st, ["camera", "camera_serials", "genicam_cti", "camera_trigger",
+                             "camera_trigger_line", "camera_strobe_line", "sim_seed"])
+    st.set_defaults(func=cmd_station)
     d = sub.add_parser("db", help="the service's database: move it to PostgreSQL",
                        description="The service's database.")
     ds = d.add_subparsers(dest="db_command", metavar="COMMAND")
@@ -206,6 +249,43 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      help="data directory holding spinscope.db (default: .)")
     src.add_argument("--from", dest="source", type=Path, help="the SQLite file itself")
     m.set_defaults(func=cmd_db_migrate)
+
+
+def cmd_station(a: argparse.Namespace) -> int:
+    from .station import StationError, run_station
+
+    key = a.key or os.environ.get("SPINSCOPE_STATION_KEY", "")
+    if not key:
+        print("spinscope: error: give the station's key: --key or SPINSCOPE_STATION_KEY (a "
+              "coach creates it: POST /api/stations)", file=sys.stderr)
+        return 2
+    try:
+        cli = {k: getattr(a, k) for k in ("camera", "camera_serials", "genicam_cti",
+                                          "camera_trigger", "camera_trigger_line",
+                                          "camera_strobe_line", "sim_seed")
+               if getattr(a, k, None) is not None}
+        settings = load_settings({**cli, "data": a.outbox}, config_file=a.config)
+    except SettingsError as exc:
+        print(f"spinscope: error: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s station %(message)s")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    request = {"top": a.top, "bottom": a.bottom, "angle_deg": a.angle_deg, "frames": a.frames,
+               "fps": a.fps, "exposure_s": a.exposure_ms / 1000, "note": a.label,
+               "seed": settings.sim_seed}
+    try:
+        n = run_station(settings, a.server, key, a.rig, a.outbox, request, a.serves,
+                        a.interval_s, a.distinct_balls, stop, record_serves=not a.upload_only,
+                        full_frames=a.full_frames)
+    except StationError as exc:
+        print(f"spinscope: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        stop.set()
+        return 0
+    print(f"spinscope: station delivered {n} recording(s)", flush=True)
+    return 0
 
 
 def cmd_db_migrate(a: argparse.Namespace) -> int:

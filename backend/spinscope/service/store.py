@@ -237,15 +237,17 @@ def list_serves(conn: sqlite3.Connection, filters: dict[str, Any], limit: int, o
         where.append(SERVE_FILTERS[k])
         args.append(v)
     sql_where = (" WHERE " + " AND ".join(where)) if where else ""
-    base = f"FROM serves s JOIN practice_sessions ps ON ps.id = s.session_id{sql_where}"
+    base = (f"FROM serves s JOIN practice_sessions ps ON ps.id = s.session_id LEFT JOIN "
+            f"stations st ON st.id = s.station_id{sql_where}")
     total = int(conn.execute(f"SELECT COUNT(*) {base}", args).fetchone()[0])
-    rows = conn.execute(f"SELECT s.* {base} ORDER BY s.created_at DESC, s.id DESC "
-                        f"LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
+    rows = conn.execute(f"SELECT s.*, st.name AS station {base} ORDER BY s.created_at DESC, "
+                        f"s.id DESC LIMIT ? OFFSET ?", (*args, limit, offset)).fetchall()
     return [dict(r) for r in rows], total
 
 
 def serve_with_result(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any]:
     s = get(conn, "serves", serve_id, "serve")
+    s["station"] = station_name(conn, s.get("station_id"))
     s["result"] = result_summary(conn, serve_id)
     job = conn.execute("SELECT id, status, stage, done, total, attempts, error FROM jobs "
                        "WHERE serve_id = ? ORDER BY id DESC LIMIT 1", (serve_id,)).fetchone()
@@ -285,7 +287,7 @@ def delete_serve(conn: sqlite3.Connection, serve_id: int) -> None:
 
 def new_serve(conn: sqlite3.Connection, session_id: int, player_id: int | None, source: str,
               levels: tuple[float | None, float | None, float | None], label: str,
-              sessions_dir: Path) -> tuple[int, Path]:
+              sessions_dir: Path, station_id: int | None = None) -> tuple[int, Path]:
     """A queued serve row and its recording folder's path (inside the caller's
     transaction); the session and player must exist."""
     sess = get(conn, "practice_sessions", session_id, "session")
@@ -294,8 +296,9 @@ def new_serve(conn: sqlite3.Connection, session_id: int, player_id: int | None, 
     t = now()
     cur = conn.execute(
         "INSERT INTO serves (session_id, player_id, top, bottom, angle_deg, label, source, "
-        "rig_id, status, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', "
-        "?, ?)", (session_id, player_id, *levels, label, source, sess["rig_id"], t, t))
+        "rig_id, station_id, status, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, "
+        "?, 'queued', ?, ?)", (session_id, player_id, *levels, label, source, sess["rig_id"],
+                               station_id, t, t))
     serve_id = int(cur.lastrowid or 0)
     cap = sessions_dir / f"session-{session_id:05d}" / f"serve-{serve_id:06d}"
     conn.execute("UPDATE serves SET capture_dir = ? WHERE id = ?", (str(cap), serve_id))
@@ -544,3 +547,118 @@ def waiting_in_session(conn: sqlite3.Connection, session_id: int) -> dict[str, i
     got = {r["status"]: int(r["n"]) for r in rows}
     return {"waiting": got.get("queued", 0), "measuring": got.get("analyzing", 0) +
             got.get("capturing", 0)}
+
+
+# -- capture stations ---------------------------------------------------------------
+
+STATION_COLUMNS = "id, name, rig_id, key_hint, notes, created_at, last_seen_at, revoked_at"
+
+
+def station_name(conn: sqlite3.Connection, station_id: int | None) -> str | None:
+    if station_id is None:
+        return None
+    row = conn.execute("SELECT name FROM stations WHERE id = ?", (station_id,)).fetchone()
+    return None if row is None else str(row["name"])
+
+
+def add_station(conn: sqlite3.Connection, name: str, rig_id: int | None, notes: str,
+                key_hash: str, key_hint: str) -> int:
+    if rig_id is not None:
+        get(conn, "rigs", rig_id, "rig")
+    return insert(conn, "stations", {"name": name, "rig_id": rig_id, "notes": notes,
+                                     "key_hash": key_hash, "key_hint": key_hint,
+                                     "created_at": now()})
+
+
+def list_stations(conn: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Every station (never its key), with how many serves it recorded and
+    how many of its uploads are still arriving."""
+    return [dict(r) for r in conn.execute(
+        f"SELECT {', '.join('st.' + c for c in STATION_COLUMNS.split(', '))}, "
+        "(SELECT COUNT(*) FROM serves s WHERE s.station_id = st.id) AS serves, "
+        "(SELECT COUNT(*) FROM uploads u WHERE u.station_id = st.id AND u.serve_id IS NULL) "
+        "AS uploads_open FROM stations st ORDER BY st.name")]
+
+
+def station(conn: sqlite3.Connection, station_id: int) -> dict[str, Any]:
+    for st in list_stations(conn):
+        if st["id"] == station_id:
+            return st
+    raise NotFound("station", station_id)
+
+
+def station_by_key(conn: sqlite3.Connection, key_hash: str) -> dict[str, Any] | None:
+    """The station with this key, revoked or not (the caller tells them apart)."""
+    return row_dict(conn.execute(f"SELECT {STATION_COLUMNS} FROM stations WHERE key_hash = ?",
+                                 (key_hash,)).fetchone())
+
+
+def station_seen(conn: sqlite3.Connection, station_id: int) -> None:
+    """Note a station's request (at most one write every 10 s per station)."""
+    t = now()
+    row = conn.execute("SELECT last_seen_at FROM stations WHERE id = ?", (station_id,)
+                       ).fetchone()
+    if row is not None and (row["last_seen_at"] or 0) > t - 10:
+        return
+    with transaction(conn):
+        conn.execute("UPDATE stations SET last_seen_at = ? WHERE id = ?", (t, station_id))
+
+
+def set_station_key(conn: sqlite3.Connection, station_id: int, key_hash: str | None,
+                    key_hint: str | None) -> None:
+    """A new key (the old one stops working), or with None: revoke the station."""
+    with transaction(conn):
+        if key_hash is None:
+            cur = conn.execute("UPDATE stations SET revoked_at = ? WHERE id = ?",
+                               (now(), station_id))
+        else:
+            cur = conn.execute("UPDATE stations SET key_hash = ?, key_hint = ?, "
+                               "revoked_at = NULL WHERE id = ?",
+                               (key_hash, key_hint, station_id))
+    if cur.rowcount == 0:
+        raise NotFound("station", station_id)
+
+
+def station_session(conn: sqlite3.Connection, st: dict[str, Any], date: str) -> int:
+    """The practice session a station's serves of ``date`` (YYYY-MM-DD) go to:
+    one per station and day, on the station's rig, made at its first serve."""
+    name = f"{st['name']} {date}"
+    with transaction(conn):
+        row = conn.execute("SELECT id FROM practice_sessions WHERE name = ? AND date = ? "
+                           "ORDER BY id LIMIT 1", (name, date)).fetchone()
+        if row is not None:
+            return int(row["id"])
+        cur = conn.execute(
+            "INSERT INTO practice_sessions (date, coach, rig_id, notes, name, created_at) "
+            "VALUES (?, '', ?, ?, ?, ?)",
+            (date, st["rig_id"], f"recorded by capture station {st['name']}", name, now()))
+    return int(cur.lastrowid or 0)
+
+
+def upload_row(conn: sqlite3.Connection, station_id: int, upload_id: str
+               ) -> dict[str, Any] | None:
+    return row_dict(conn.execute("SELECT * FROM uploads WHERE station_id = ? AND "
+                                 "upload_id = ?", (station_id, upload_id)).fetchone())
+
+
+def add_upload(conn: sqlite3.Connection, station_id: int, upload_id: str, session_id: int,
+               size: int, sha256: str, meta: dict[str, Any]) -> dict[str, Any]:
+    """Announce an upload; announcing it again (a station retrying) changes nothing."""
+    with transaction(conn):
+        conn.execute("INSERT INTO uploads (station_id, upload_id, session_id, size, sha256, "
+                     "meta, created_at) VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                     (station_id, upload_id, session_id, size, sha256, json.dumps(meta),
+                      now()))
+    row = upload_row(conn, station_id, upload_id)
+    assert row is not None
+    return row
+
+
+def claim_upload(conn: sqlite3.Connection, station_id: int, upload_id: str, serve_id: int
+                 ) -> bool:
+    """Give a finished upload its serve (inside the caller's transaction); False
+    when another request already did: the caller rolls its serve back."""
+    cur = conn.execute("UPDATE uploads SET serve_id = ?, finished_at = ? WHERE station_id = ? "
+                       "AND upload_id = ? AND serve_id IS NULL",
+                       (serve_id, now(), station_id, upload_id))
+    return cur.rowcount == 1

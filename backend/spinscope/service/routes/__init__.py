@@ -5,8 +5,20 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from . import auth, curves, jobs, machines, players, rigs, serves, service, sessions, views
+from . import (
+    auth,
+    curves,
+    jobs,
+    machines,
+    players,
+    rigs,
+    serves,
+    service,
+    sessions,
+    stations,
+    views,
+)
 
 ROUTERS: list[APIRouter] = [service.router, auth.router, players.router, machines.router,
                             rigs.router, sessions.router, serves.router, jobs.router,
-                            curves.router, views.router]
+                            curves.router, stations.router, views.router]

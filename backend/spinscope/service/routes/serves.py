@@ -11,6 +11,7 @@ import re
 import shutil
 import sqlite3
 import tempfile
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -112,12 +113,15 @@ def capture(body: CaptureIn, conn: Db, settings: Conf, _c: Coach) -> dict[str, A
 
 def queue_capture_folder(conn: sqlite3.Connection, settings: Settings, src: Path,
                          session_id: int, player_id: int | None, label: str, source: str,
-                         move: bool) -> dict[str, Any]:
+                         move: bool, station_id: int | None = None,
+                         in_transaction: Callable[[Any, int], None] | None = None
+                         ) -> dict[str, Any]:
     """Store a capture folder as a new serve and queue its analysis.
 
     The files are copied (or moved) beside the sessions first, outside any
     transaction, so a large folder never holds the database's write lock; the
-    transaction then only renames them into place."""
+    transaction then only renames them into place. ``in_transaction(conn,
+    serve_id)`` runs inside it (raising rolls the serve back, files and all)."""
     try:
         cap = open_capture(src, confine=[src])
     except (CaptureError, RigError) as exc:
@@ -141,7 +145,9 @@ def queue_capture_folder(conn: sqlite3.Connection, settings: Settings, src: Path
         try:
             with transaction(conn):
                 serve_id, dest = store.new_serve(conn, session_id, player_id, source, levels,
-                                                 label, settings.sessions_dir)
+                                                 label, settings.sessions_dir, station_id)
+                if in_transaction is not None:
+                    in_transaction(conn, serve_id)
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 staging.rename(dest)
                 store.set_disk_bytes(conn, serve_id, size)

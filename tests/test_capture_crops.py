@@ -1,0 +1,99 @@
+"""The cropped stream a capture station uploads (``.crops.npz``): the still hall,
+each frame's brightness, and only the boxes where something moved — read back
+as the recorded pixels wherever anything moved, and measured the same."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from spinscope.capture import CaptureError, CropStream, open_capture, write_crop_stream
+
+
+def _hall(rng, n=40, h=240, w=320, colour=True, flicker=0.2, noise=3.0):
+    """A still hall (a gradient and some texture), mains flicker, sensor noise, and a
+    white ball crossing it."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    base = 40 + 0.2 * xx + 0.15 * yy + 20 * np.sin(xx / 7.0) * np.cos(yy / 11.0)
+    frames, centres = [], []
+    for i in range(n):
+        g = 1 + flicker * np.sin(2 * np.pi * i / 3.7)
+        f = g * base + rng.normal(0, noise, base.shape)
+        cx, cy = 20 + 7 * i, 40 + 3 * i
+        f[(xx - cx) ** 2 + (yy - cy) ** 2 < 36] = 235
+        centres.append((cx, cy))
+        f = np.clip(f, 0, 255).astype(np.uint8)
+        frames.append(np.repeat(f[..., None], 3, axis=2) if colour else f)
+    return np.stack(frames), centres
+
+
+def test_where_the_ball_is_the_pixels_are_the_recorded_ones(tmp_path, rng) -> None:
+    frames, centres = _hall(rng)
+    fig = write_crop_stream(tmp_path / "left.crops.npz", frames, review=2)
+    s = CropStream(tmp_path / "left.crops.npz")
+    assert len(s) == len(frames)
+    assert fig["kept"] < 0.2 and fig["boxes"] >= len(frames) - 2
+    for i, (cx, cy) in enumerate(centres):
+        got = s.read(i)
+        box = (slice(cy - 12, cy + 13), slice(cx - 12, cx + 13))
+        assert np.array_equal(got[box], frames[i][box]), i  # the ball and around it: exact
+        # elsewhere the hall at this frame's brightness: within the sensor's noise
+        err = np.abs(got.astype(int) - frames[i].astype(int))
+        assert np.median(err) <= 4 and np.percentile(err, 99) <= 12, i
+    assert np.array_equal(s.read(0), frames[0]) and np.array_equal(s.read(39), frames[39])
+
+
+def test_bayer_boxes_keep_the_mosaic_phase(tmp_path, rng) -> None:
+    frames, _ = _hall(rng, colour=False)
+    write_crop_stream(tmp_path / "left.crops.npz", frames, review=0)
+    s = CropStream(tmp_path / "left.crops.npz", "BayerRG8")
+    assert np.all(s.boxes[:, 1] % 2 == 0) and np.all(s.boxes[:, 2] % 2 == 0)
+    assert s.read(5).shape == (*frames.shape[1:], 3)
+
+
+def test_a_damaged_cropped_stream_is_refused_with_the_reason(tmp_path, rng) -> None:
+    frames, _ = _hall(rng, n=5)
+    p = tmp_path / "left.crops.npz"
+    write_crop_stream(p, frames)
+    z = dict(np.load(p))
+    z["boxes"] = z["boxes"].copy()
+    z["boxes"][0, 3] = 10_000  # wider than the frame
+    np.savez(tmp_path / "bad.crops.npz", **z)
+    with pytest.raises(CaptureError, match="outside the frame"):
+        CropStream(tmp_path / "bad.crops.npz")
+    (tmp_path / "junk.crops.npz").write_bytes(b"not a zip")
+    with pytest.raises(CaptureError, match="not a readable cropped stream"):
+        CropStream(tmp_path / "junk.crops.npz")
+
+
+def test_a_cropped_recording_is_measured_as_the_full_one(tmp_path, short_capture) -> None:
+    """The simulated serve's frames, cropped as a station uploads them: the same
+    readings as from every full frame (to 0.1 %, the same flags)."""
+    from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture
+
+    cap_dir, truth = short_capture
+    full = open_capture(cap_dir)
+    crop_dir = tmp_path / "cropped"
+    crop_dir.mkdir()
+    shutil.copy(cap_dir / "rig.json", crop_dir / "rig.json")
+    meta = json.loads((cap_dir / "capture.json").read_text())
+    sizes = {}
+    for view in ("left", "right"):
+        stack = np.stack([full.stream(view).read(i) for i in range(full.frame_count)])
+        sizes[view] = write_crop_stream(crop_dir / f"{view}.crops.npz", stack)["kept"]
+        meta[view] = f"{view}.crops.npz"
+    meta["pixel_format"] = "BGR8"
+    (crop_dir / "capture.json").write_text(json.dumps(meta))
+    assert max(sizes.values()) < 0.06, sizes
+    opts = AnalysisOptions(detector="learned")
+    a = analyze_capture(full, opts).result()
+    b = analyze_capture(open_capture(crop_dir), opts).result()
+    for sa, sb in zip(a["segments"], b["segments"], strict=True):
+        assert sa["phase"] == sb["phase"] and sa["confident"] == sb["confident"]
+        assert sb["spin_rps"] == pytest.approx(sa["spin_rps"], rel=1e-3)
+        assert sorted(sa["flags"]) == sorted(sb["flags"])
+    assert b["segments"][0]["spin_rps"] == pytest.approx(truth["segments"][0]["spin_rps"],
+                                                         rel=0.02)
