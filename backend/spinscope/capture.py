@@ -385,7 +385,8 @@ class CropStream:
         if index in self._review:
             return np.asarray(self.review[self._review[index]])
         # The hall as bright as this frame was, then whatever moved in it.
-        frame = np.asarray(cv2.convertScaleAbs(self.background, alpha=float(self.gains[index])))
+        frame: NDArray[np.uint8] = np.asarray(
+            cv2.convertScaleAbs(self.background, alpha=float(self.gains[index])), np.uint8)
         for _f, x, y, w, h, off in self._by_frame.get(index, []):
             n = int(w * h * self.channels)
             frame[y:y + h, x:x + w] = self.pixels[off:off + n].reshape(
