@@ -80,3 +80,84 @@ def wait_until(what, timeout_s: float, every_s: float = 0.1):
             return got
         time.sleep(every_s)
     raise TimeoutError(f"not reached in {timeout_s} s")
+
+
+class Proxy:
+    """A TCP forwarder standing for the network between a station and the server:
+    :meth:`cut` drops every connection and refuses new ones until :meth:`heal`."""
+
+    def __init__(self, target_port: int):
+        import socket
+        import threading
+
+        self.target = target_port
+        self.port = free_port()
+        self._cut = threading.Event()
+        self._socks: list[socket.socket] = []
+        self._lock = threading.Lock()
+        self.srv = socket.create_server(("127.0.0.1", self.port))
+        self.refused = 0
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def _accept(self) -> None:
+        import socket
+        import threading
+
+        while True:
+            try:
+                c, _ = self.srv.accept()
+            except OSError:
+                return
+            if self._cut.is_set():
+                self.refused += 1
+                c.close()
+                continue
+            try:
+                u = socket.create_connection(("127.0.0.1", self.target))
+            except OSError:
+                c.close()
+                continue
+            with self._lock:
+                self._socks += [c, u]
+            for a, b in ((c, u), (u, c)):
+                threading.Thread(target=self._pipe, args=(a, b), daemon=True).start()
+
+    def _pipe(self, a, b) -> None:
+        try:
+            while not self._cut.is_set():
+                data = a.recv(1 << 16)
+                if not data:
+                    break
+                b.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (a, b):
+                try:
+                    s.close()
+                except OSError:
+                    pass
+
+    def cut(self) -> None:
+        import socket
+
+        self._cut.set()
+        with self._lock:
+            for s in self._socks:
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                    s.close()
+                except OSError:
+                    pass
+            self._socks = []
+
+    def heal(self) -> None:
+        self._cut.clear()
+
+    def close(self) -> None:
+        self.cut()
+        self.srv.close()

@@ -269,6 +269,7 @@ def cmd_station(a: argparse.Namespace) -> int:
         print(f"spinscope: error: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s station %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per chunk otherwise
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     request = {"top": a.top, "bottom": a.bottom, "angle_deg": a.angle_deg, "frames": a.frames,
