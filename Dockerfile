@@ -14,7 +14,7 @@ COPY models ./models
 COPY frontend ./frontend
 COPY --from=web /web/node_modules ./frontend/node_modules
 # Editable, so models/spinscope and frontend/ resolve inside /app.
-RUN pip install --no-cache-dir -e '.[cameras]'
+RUN pip install --no-cache-dir -e '.[cameras,cluster]'
 ENV SPINSCOPE_DATA=/data
 VOLUME /data
 EXPOSE 8000

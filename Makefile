@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run demo test test-all test-frontend lint bench models clean opencv-samples
+.PHONY: setup run demo test test-all test-cluster test-frontend lint bench models clean opencv-samples
 
 setup: $(VENV)/.installed frontend/node_modules/.installed
 
@@ -56,17 +56,31 @@ $(SAMPLES)/.installed: tests/data/opencv-samples.sha256
 test-frontend: frontend/node_modules/.installed
 	cd frontend && node --test tests/
 
+# The default suite, then a club's deployment on real servers (test-cluster).
 test: lint opencv-samples test-frontend
 	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest
+	$(MAKE) test-cluster
+
+# A club's deployment on Debian's PostgreSQL and redis-server (apt-get install postgresql
+# redis-server; .ci/run does): the service's tests again on PostgreSQL, then the cluster
+# tests (kill -9 of a worker, stations through a network cut, two APIs + two stations +
+# three workers, the SQLite → PostgreSQL migration).
+test-cluster: setup
+	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q \
+	  tests/routes tests/security tests/test_service_jobs.py tests/test_service_server.py
+	SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -q -m cluster
 
 test-all: lint opencv-samples test-frontend
-	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest -m ''
+	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -m ''
+	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q \
+	  tests/routes tests/security tests/test_service_jobs.py tests/test_service_server.py
 
 bench: setup
 	$(BIN)/python bench/simulate_speed.py
 	$(BIN)/python bench/detection.py
 	$(BIN)/python bench/service.py
 	$(BIN)/python bench/accuracy.py
+	$(BIN)/python bench/scale.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache frontend/node_modules

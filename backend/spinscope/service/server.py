@@ -230,6 +230,17 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_setting_options(st, ["camera", "camera_serials", "genicam_cti", "camera_trigger",
                              "camera_trigger_line", "camera_strobe_line", "sim_seed"])
     st.set_defaults(func=cmd_station)
+    hc = sub.add_parser(
+        "health", help="a container's health check: the database, the broker, an API, a station",
+        description="Exit 0 when what is asked for answers, 1 (saying what failed) when not: "
+        "--queue the database and (task_engine=dramatiq) the broker of the settings, --url an "
+        "API's /api/health, --outbox a station's outbox (its loop touches .alive every few "
+        "seconds, also through a network outage).")
+    hc.add_argument("--queue", action="store_true", help="the database and the broker")
+    hc.add_argument("--url", help="an API, e.g. http://127.0.0.1:8000")
+    hc.add_argument("--outbox", type=Path, help="a station's outbox folder")
+    add_setting_options(hc, ["data", "database_url", "task_engine", "broker_url"])
+    hc.set_defaults(func=cmd_health)
     d = sub.add_parser("db", help="the service's database: move it to PostgreSQL",
                        description="The service's database.")
     ds = d.add_subparsers(dest="db_command", metavar="COMMAND")
@@ -287,6 +298,41 @@ def cmd_station(a: argparse.Namespace) -> int:
         return 0
     print(f"spinscope: station delivered {n} recording(s)", flush=True)
     return 0
+
+
+def cmd_health(a: argparse.Namespace) -> int:
+    import time
+    import urllib.request
+
+    problems = []
+    if a.queue:
+        try:
+            settings = settings_from_args(a)
+            from .db import connect, schema_version
+
+            conn = connect(settings.database, busy_s=5)
+            schema_version(conn)
+            conn.close()
+            if settings.task_engine == "dramatiq":
+                import redis
+
+                redis.Redis.from_url(str(settings.broker_url), socket_timeout=5).ping()
+        except Exception as exc:  # any failure is the answer
+            problems.append(f"queue: {type(exc).__name__}: {exc}")
+    if a.url:
+        try:
+            urllib.request.urlopen(a.url.rstrip("/") + "/api/health", timeout=5)
+        except Exception as exc:
+            problems.append(f"api {a.url}: {exc}")
+    if a.outbox:
+        alive = a.outbox / ".alive"
+        age = time.time() - alive.stat().st_mtime if alive.exists() else None
+        if age is None or age > 60:
+            problems.append(f"station: {alive} not touched for "
+                            f"{'ever' if age is None else f'{age:.0f} s'}")
+    for p in problems:
+        print(f"spinscope: unhealthy: {p}", file=sys.stderr)
+    return 1 if problems else 0
 
 
 def cmd_db_migrate(a: argparse.Namespace) -> int:

@@ -200,6 +200,7 @@ class Uploader:
         to 30 s) and tries again, a refusal moves the recording to rejected/."""
         delay = 1.0
         while not stop.is_set():
+            (self.outbox.root / ".alive").touch()  # the container's health check reads it
             waiting = self.outbox.ready()
             if not waiting:
                 stop.wait(idle_s)
