@@ -301,7 +301,10 @@ def _dramatiq_main(settings: Settings, stop: threading.Event, poll_s: float,
             stop.set()
 
     actor = dramatiq_actor(str(settings.broker_url), settings.lease_s, fn=handle)
-    engine = dramatiq.Worker(actor.broker, queues={DRAMATIQ_QUEUE}, worker_threads=1)
+    # worker_timeout: how long the consumer sleeps at most between looks at the queue
+    # (Dramatiq's default 1 s would sit between a finished job and the next one).
+    engine = dramatiq.Worker(actor.broker, queues={DRAMATIQ_QUEUE}, worker_threads=1,
+                             worker_timeout=100)
     engine.queue_prefetch = 1
     engine.start()
     sweeper = DramatiqJobQueue(conn, settings.lease_s, settings.max_attempts,
