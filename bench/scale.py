@@ -66,10 +66,10 @@ def cropped_capture(root: Path) -> Path:
 
 def throughput(pg, redis_url: str, capture: Path, workers: int, serves: int,
                tmp: Path) -> dict[str, float]:
-    from fastapi.testclient import TestClient
-
     from api_helpers import zip_dir
+    from fastapi.testclient import TestClient
     from procs import Procs, club_env
+
     from spinscope.service.app import create_app
     from spinscope.service.db import connect
     from spinscope.service.server import prepare_data
@@ -204,8 +204,9 @@ def main() -> int:
     pg = Postgres(tmp / "pg")
     redis = Redis(tmp / "redis")
     try:
-        print(f"machine: {cores} cores; PostgreSQL {pg.bin.parent.name}, "
-              f"{subprocess.run(['redis-server', '--version'], capture_output=True, text=True).stdout.split()[2]}")
+        redis_v = subprocess.run(["redis-server", "--version"], capture_output=True,
+                                 text=True).stdout.split()[2]
+        print(f"machine: {cores} cores; PostgreSQL {pg.bin.parent.name}, redis {redis_v}")
         t = time.perf_counter()
         capture = cropped_capture(tmp)
         size = sum(p.stat().st_size for p in capture.iterdir()) / 1e6
