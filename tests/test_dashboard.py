@@ -668,3 +668,54 @@ def test_live_mode_measures_each_ball_fired_and_shows_it_as_a_tile(coach_page, c
     unit = page.input_value("#unit")
     want = seg["spin_rps"] * (60 if unit == "rpm" else 1)
     assert abs(shown - want) <= (1 if unit == "rpm" else 0.1), (shown, want, unit)
+
+
+def test_a_station_made_on_the_page_uploads_and_its_table_shows_in_the_history(
+        coach_page, captured, server, tiny_capture) -> None:
+    """A coach adds a capture station on the records page and sees its key once;
+    that key uploads a recording through the station API; the history then
+    shows a Table column (absent while no serve came from a station) naming it.
+    Revoking it on the page makes the key useless."""
+    import hashlib
+    import io
+    import zipfile
+
+    page = coach_page
+    page.goto(page.url.split("#")[0] + "#/history")
+    page.wait_for_selector("#serves tbody tr")
+    assert not page.is_visible("#serves th[data-k=station]")
+    page.goto(page.url.split("#")[0] + "#/players")
+    page.wait_for_selector("#station-form")
+    page.fill("#station-form input[name=name]", "table 9")
+    page.click("#station-form button[type=submit]")
+    page.wait_for_selector("#station-key")
+    key = page.inner_text("#station-key")
+    assert key.startswith("sst_") and "shown only now" in page.inner_text("#station-msg")
+    assert "table 9" in page.inner_text("#stations")
+    cap = tiny_capture
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
+        for p in sorted(cap.rglob("*")):
+            if p.is_file():
+                zf.write(p, str(p.relative_to(cap)))
+    data = buf.getvalue()
+    k = {"X-Station-Key": key}
+    r = httpx.post(f"{server.url}/api/station/uploads", headers=k, json={
+        "upload_id": "dash-0001", "size": len(data), "sha256": hashlib.sha256(data).hexdigest()})
+    assert r.status_code == 200, r.text
+    step = 32 << 20
+    for off in range(0, len(data), step):
+        r = httpx.put(f"{server.url}/api/station/uploads/dash-0001?offset={off}", headers=k,
+                      content=data[off:off + step], timeout=120)
+        assert r.status_code == 200, r.text
+    r = httpx.post(f"{server.url}/api/station/uploads/dash-0001/finish", headers=k, timeout=120)
+    assert r.status_code == 202, r.text
+    page.goto(page.url.split("#")[0] + "#/history")
+    page.wait_for_selector("#serves th[data-k=station]", state="visible")
+    assert "table 9" in page.inner_text("#serves tbody")
+    shot(page, "history-stations")
+    page.goto(page.url.split("#")[0] + "#/players")
+    page.wait_for_selector("[data-revoke-station]")
+    page.click("[data-revoke-station]")
+    page.wait_for_selector("#stations:has-text('revoked')")
+    assert httpx.get(f"{server.url}/api/station", headers=k).status_code == 401

@@ -71,8 +71,8 @@ def test_only_coaches_manage_stations(client, coach) -> None:
 
 
 def test_a_resumed_upload_makes_one_serve_however_often_it_is_retried(
-        client, coach, settings, short_capture) -> None:
-    cap, _ = short_capture
+        client, coach, settings, tiny_capture) -> None:
+    cap = tiny_capture
     st, key = _station(client, coach)
     data = zip_dir(cap)
     r = _announce(client, key, data, recorded_at=1766448000.0, label="drill")
@@ -110,8 +110,8 @@ def test_a_resumed_upload_makes_one_serve_however_often_it_is_retried(
 
 
 def test_damaged_or_false_uploads_are_refused_and_lose_nothing(client, coach,
-                                                               short_capture) -> None:
-    cap, _ = short_capture
+                                                               tiny_capture) -> None:
+    cap = tiny_capture
     _st, key = _station(client, coach)
     data = zip_dir(cap)
     _announce(client, key, data, upload_id="rec-bad-sum")

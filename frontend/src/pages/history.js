@@ -12,13 +12,14 @@ import { showInView, viewerFrame } from "./serve.js";
 const NUM = new Set(["pre", "post", "top", "bottom", "angle_deg"]);
 // Columns a portrait tablet leaves out (the filter and the serve page have them).
 const WIDE = new Set(["session_id", "angle_deg"]);
-const cls = (k) => [NUM.has(k) ? "num" : "", WIDE.has(k) ? "wide-only" : ""].join(" ").trim();
+const cls = (k) => [NUM.has(k) ? "num" : "", WIDE.has(k) ? "wide-only" : "", k === "station" ? "station-col" : ""].join(" ").trim();
 const shortWhen = (t) => new Date(t * 1000).toLocaleString([], { dateStyle: "short", timeStyle: "short" });
 
 function columns(unit, table) {
   const spinCell = (seg) => (seg ? `<span data-spin>${spinNumber(seg.spin_rps, unit)}</span> ${confidenceBadge(seg, table, unit)}` : "–");
   return [
     ["created_at", "Date", (s) => `<a href="#/serve/${s.id}" title="${esc(when(s.created_at))}">${esc(shortWhen(s.created_at))}</a>`], ["player", "Player", (s) => esc(s._player)],
+    ["station", "Table", (s) => esc(s.station ?? "–")],
     ["session_id", "Session", (s) => esc(s.session_id)], ["top", "Top", (s) => fmt(s.top)],
     ["bottom", "Bottom", (s) => fmt(s.bottom)], ["angle_deg", "Angle °", (s) => fmt(s.angle_deg, 0)],
     ["spin_type", "Spin type", (s) => esc(s._pre?.spin_type ?? "–")],
@@ -57,6 +58,8 @@ export async function pageHistory() {
   const draw = () => {
     const key = sortKey[sort.k] ?? ((s) => s[sort.k] ?? "");
     rows.sort((a, b) => { const x = key(a), y = key(b); return (x > y ? 1 : x < y ? -1 : 0) * (sort.asc ? 1 : -1); });
+    // The Table column only where serves came from a club's capture stations.
+    $("serves").classList.toggle("has-stations", rows.some((s) => s.station));
     document.querySelector("#serves tbody").innerHTML = rows.map((s) => `<tr data-id="${s.id}"><td><input type="checkbox" aria-label="select serve ${s.id}" value="${s.id}"></td>${cols.map(([k, , f]) => `<td class="${cls(k)}">${f(s)}</td>`).join("")}</tr>`).join("");
     for (const th of document.querySelectorAll("#serves th[data-k]")) {
       th.classList.toggle("sorted", th.dataset.k === sort.k);

@@ -1,12 +1,13 @@
-// Players, logins and machines: the records a club keeps.
+// Players, logins, machines and capture stations: the records a club keeps.
 
 import { api } from "../api.js";
 import { esc, when } from "../format.js";
 import { $, main, messages, refresh } from "../page.js";
 
 export async function pagePlayers() {
-  const [players, machines, tokens] = await Promise.all([api("/api/players"), api("/api/machines"), api("/api/tokens")]);
-  main.innerHTML = `<h1>Players, logins and machines</h1>
+  const [players, machines, tokens, stations, rigs] = await Promise.all([api("/api/players"), api("/api/machines"), api("/api/tokens"), api("/api/stations"), api("/api/rigs")]);
+  const rigName = Object.fromEntries(rigs.map((r) => [r.id, `${r.name} v${r.version}`]));
+  main.innerHTML = `<h1>Players, logins, machines and stations</h1>
   <div class="grid">
   <div class="panel"><h2>Players</h2>
     <div class="table-wrap"><table><thead><tr><th>Name</th><th>Hand</th><th>Added</th></tr></thead><tbody>${players.map((p) => `<tr><td><a href="#/history">${esc(p.name)}</a></td><td>${esc(p.handedness ?? "–")}</td><td>${esc(when(p.created_at))}</td></tr>`).join("") || '<tr><td colspan="3" class="muted">none yet</td></tr>'}</tbody></table></div>
@@ -24,7 +25,13 @@ export async function pagePlayers() {
   <div class="panel"><h2>Machines</h2>
     <div class="table-wrap"><table><thead><tr><th>Name</th><th>Notes</th></tr></thead><tbody>${machines.map((m) => `<tr><td>${esc(m.name)}${m.reference ? ' <span class="muted">(reference curves)</span>' : ""}</td><td>${esc(m.notes)}</td></tr>`).join("")}</tbody></table></div>
     <form id="machine-form" class="row"><label>Name <input name="name" required maxlength="100"></label><label>Notes <input name="notes" maxlength="2000"></label>
-      <button type="submit">Add machine</button></form><div class="msg" id="machine-msg" role="status"></div></div></div>`;
+      <button type="submit">Add machine</button></form><div class="msg" id="machine-msg" role="status"></div></div>
+  <div class="panel span-all"><h2>Capture stations</h2>
+    <p class="muted">The computer beside a table's cameras: it records each ball and uploads it here (<code>spinscope station --server … --key …</code>). Its key is shown once, when it is made.</p>
+    <div class="table-wrap" tabindex="0" role="region" aria-label="capture stations"><table id="stations"><thead><tr><th>Table</th><th>Rig</th><th>Last seen</th><th class="num">Serves</th><th class="num">Arriving</th><th>Key</th><th><span class="sr-only">actions</span></th></tr></thead><tbody>${stations.map((st) => `<tr><td>${esc(st.name)}</td><td>${esc(rigName[st.rig_id] ?? "–")}</td><td>${esc(st.last_seen_at ? when(st.last_seen_at) : "never")}</td><td class="num">${esc(st.serves)}</td><td class="num">${esc(st.uploads_open)}</td><td>${st.revoked_at ? '<span class="err">revoked</span>' : `<code>${esc(st.key_hint)}…</code>`}</td><td><button class="secondary" data-newkey="${esc(st.id)}">New key</button>${st.revoked_at ? "" : ` <button class="secondary" data-revoke-station="${esc(st.id)}">Revoke</button>`}</td></tr>`).join("") || '<tr><td colspan="7" class="muted">none yet</td></tr>'}</tbody></table></div>
+    <form id="station-form" class="row"><label>Table <input name="name" required maxlength="100" placeholder="table 3"></label>
+      <label>Rig <select name="rig_id"><option value="">—</option>${rigs.map((r) => `<option value="${r.id}">${esc(`${r.name} v${r.version}`)}</option>`).join("")}</select></label>
+      <button type="submit">Add station</button></form><div class="msg" id="station-msg" role="status"></div></div></div>`;
   const pm = messages($("player-msg")), um = messages($("user-msg")), mm = messages($("machine-msg"));
   const addPlayer = async (allowDuplicate) => {
     const f = new FormData($("player-form"));
@@ -59,6 +66,29 @@ export async function pagePlayers() {
       messages($("machine-msg")).ok(`Machine “${m.name}” added.`);
     } catch (err) { mm.fail(err); }
   };
+  const sm = messages($("station-msg"));
+  const showKey = async (answer, what) => {
+    await refresh();
+    $("station-msg").innerHTML = `${esc(what)} Give this key to the station — it is shown only now: <code id="station-key">${esc(answer.key)}</code>`;
+  };
+  $("station-form").onsubmit = async (e) => {
+    e.preventDefault();
+    const f = new FormData(e.target);
+    try {
+      const a = await api("/api/stations", { method: "POST", body: { name: f.get("name"), rig_id: f.get("rig_id") ? Number(f.get("rig_id")) : null } });
+      await showKey(a, `Station “${a.station.name}” added.`);
+    } catch (err) { sm.fail(err); }
+  };
+  for (const b of document.querySelectorAll("[data-newkey]")) {
+    b.onclick = async () => {
+      try { await showKey(await api(`/api/stations/${b.dataset.newkey}/key`, { method: "POST" }), "New key made; the old one no longer works."); } catch (err) { sm.fail(err); }
+    };
+  }
+  for (const b of document.querySelectorAll("[data-revoke-station]")) {
+    b.onclick = async () => {
+      try { await api(`/api/stations/${b.dataset.revokeStation}/revoke`, { method: "POST" }); await refresh(); messages($("station-msg")).ok("Key revoked: the station is refused until it gets a new one."); } catch (err) { sm.fail(err); }
+    };
+  }
   for (const b of document.querySelectorAll("[data-revoke]")) {
     b.onclick = async () => {
       try { await api(`/api/tokens/${b.dataset.revoke}`, { method: "DELETE" }); await refresh(); } catch (err) { um.fail(err); }
