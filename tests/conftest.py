@@ -143,3 +143,13 @@ def _service_on_postgres(request, monkeypatch):
 
     monkeypatch.setattr(Settings, "database", property(database))
     yield
+
+
+@pytest.fixture(scope="session")
+def s3_server(tmp_path_factory):
+    """An S3-compatible endpoint with a bucket (moto's standalone server)."""
+    from servers import S3Server
+
+    s = S3Server(tmp_path_factory.mktemp("s3"))
+    yield s
+    s.stop()

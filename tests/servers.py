@@ -114,3 +114,53 @@ class Redis:
     def stop(self) -> None:
         self.proc.kill()
         self.proc.wait()
+
+
+class S3Server:
+    """An S3-compatible HTTP endpoint (moto's standalone server, in its own
+    process) with one bucket: what boto3 talks to, as it would to MinIO or AWS."""
+
+    def __init__(self, root: Path, bucket: str = "spinscope-recordings"):
+        try:
+            import boto3  # noqa: F401
+            import moto  # noqa: F401
+        except ImportError:
+            _missing("moto[server] and boto3")
+        import sys
+
+        self.port = free_port()
+        self.proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1",
+                                      "-p", str(self.port)], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        self.bucket = bucket
+        self.env = {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
+                    "AWS_DEFAULT_REGION": "us-east-1"}
+        self.client().create_bucket(Bucket=bucket)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def client(self):
+        import boto3
+
+        return boto3.client("s3", endpoint_url=self.url, aws_access_key_id="test",
+                            aws_secret_access_key="test", region_name="us-east-1")
+
+    def keys(self, prefix: str = "") -> list[str]:
+        out = []
+        for page in self.client().get_paginator("list_objects_v2").paginate(
+                Bucket=self.bucket, Prefix=prefix):
+            out += [o["Key"] for o in page.get("Contents", [])]
+        return out
+
+    def stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()

@@ -53,6 +53,7 @@ from .cameras import CameraError, CaptureRequest, LiveStream, make_camera_rig
 from .db import connect, transaction
 from .jobs import make_queue
 from .settings import Settings
+from .storage import recordings
 
 log = logging.getLogger("spinscope.live")
 PRE_FRAMES = 6
@@ -262,6 +263,7 @@ def _store_cut(conn: Any, settings: Settings, live: dict[str, Any], req: Capture
                                             (req.top, req.bottom, req.angle_deg), req.note,
                                             settings.sessions_dir)
     write_cut(cap_dir, stream, frames, req, cutter, {"session_live_id": live["id"]})
+    recordings(settings).publish(cap_dir)  # (a store's: before its measurement is queued)
     q = make_queue(conn, settings)
     with transaction(conn):
         store.set_disk_bytes(conn, serve_id, sum(p.stat().st_size for p in cap_dir.iterdir()))

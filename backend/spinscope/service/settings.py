@@ -29,6 +29,8 @@ class Settings:
     database_url: str | None = None  # postgresql://… (a club's shared database); None: SQLite
     task_engine: str = "builtin"  # builtin (the jobs table, polled) | dramatiq (on redis)
     broker_url: str | None = None  # redis://host:6379/0 (task_engine=dramatiq)
+    storage_url: str | None = None  # s3://bucket/prefix; None: the recordings stay in data/
+    s3_endpoint_url: str | None = None  # an S3-compatible store's address (MinIO, Ceph…)
     workers: int = 1
     admin_password: str | None = None
     detector: str = "learned"
@@ -79,6 +81,9 @@ HELP = {
     "task_engine": "builtin (the database's own job table, polled by the workers) or "
                    "dramatiq (the Dramatiq task engine on redis: workers on any machine)",
     "broker_url": "redis://host:6379/0 of the task engine (task_engine=dramatiq)",
+    "storage_url": "s3://bucket/prefix: the recordings in an S3-compatible store (unset: "
+                   "in the data directory's sessions/, a local disk or a shared volume)",
+    "s3_endpoint_url": "the S3-compatible store's URL (MinIO, Ceph; unset: AWS)",
     "workers": "analysis worker processes",
     "admin_password": "password of the first admin (else one is printed once)",
     "detector": "detector for analysis (classical, learned, yolo11)",
@@ -187,6 +192,11 @@ def check(s: Settings) -> None:
             ("redis://", "rediss://", "unix://")):
         raise SettingsError("task_engine=dramatiq needs broker_url: the redis server's "
                             "redis://host:6379/0 (SPINSCOPE_BROKER_URL)")
+    if s.storage_url is not None:
+        bucket = s.storage_url.removeprefix("s3://").split("/")[0]
+        if not s.storage_url.startswith("s3://") or not bucket:
+            raise SettingsError(f"storage_url must be s3://bucket[/prefix] (unset it to keep "
+                                f"the recordings in the data directory), got {s.storage_url!r}")
     if s.max_attempts < 1:
         raise SettingsError("max_attempts must be ≥ 1")
     if s.lease_s <= 1:

@@ -104,8 +104,15 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
     def progress(stage: str, done: int, total: int) -> None:
         beat.state = (stage, done, total)
 
+    recordings = storage.recordings(settings)
+    capture_dir = recordings.local(serve["capture_dir"])
     try:
-        capture_dir = Path(serve["capture_dir"])
+        if recordings.remote:  # the recording from the store (an upload may still be arriving)
+            try:
+                recordings.ensure_local(capture_dir, wait_s=0 if job.kind == "capture" else 60)
+            except storage.StorageError:
+                if job.kind != "capture":
+                    raise
         if job.kind == "capture" and not _complete_capture(capture_dir):
             # A retry after a crash mid-recording starts the recording again.
             if capture_dir.exists():
@@ -113,6 +120,7 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
             store.update(conn, "serves", serve["id"], {"status": "capturing", "updated_at": now()})
             req = CaptureRequest(**job.payload["request"])
             make_camera_rig(settings).capture(req, capture_dir, progress)
+            recordings.publish(capture_dir)  # safe in the store before it is measured
         store.update(conn, "serves", serve["id"], {"status": "analyzing", "updated_at": now(),
                                                    "disk_bytes": storage.disk_bytes(capture_dir)})
         options = AnalysisOptions(detector=settings.detector)
@@ -130,6 +138,7 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
         tmp = result_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(result, indent=1) + "\n")
         tmp.replace(result_path)
+        recordings.publish(capture_dir)  # result.json in the store before the result is told
         beat.stop.set()
         beat.join()
         if beat.lost:
@@ -140,14 +149,22 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
             queue.complete(job.id, worker, conn=conn)
             store.store_result(conn, serve["id"], result, result_path)
             store.mark_done(conn, serve["id"], rig_row["id"])
+    except BaseException:
+        if recordings.remote:
+            recordings.evict(capture_dir)  # the store keeps it; the next attempt fetches it
+        raise
     finally:
         beat.stop.set()
     # After success only: trim / crop the recording as configured.
     try:
         kept, size = storage.prune_after_success(capture_dir, result, settings)
+        recordings.publish(capture_dir)  # the store keeps what the volume would
         store.update(conn, "serves", serve["id"], {"frames_kept": kept, "disk_bytes": size})
     except Exception:
         log.exception("pruning %s failed; the full recording is kept", capture_dir)
+    finally:
+        if recordings.remote:
+            recordings.evict(capture_dir)
 
 
 def _complete_capture(capture_dir: Path) -> bool:

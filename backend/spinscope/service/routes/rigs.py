@@ -73,7 +73,7 @@ def rig_check(rig_id: int, conn: Db, _u: User,
 
 @router.post("/api/rigs/{rig_id}/corners/propose", response_model=dict[str, Any],
              responses=answers(*LOGIN, *BODY, 403, 404))
-async def rig_corners_propose(rig_id: int, body: ProposeIn, conn: Db,
+async def rig_corners_propose(rig_id: int, body: ProposeIn, conn: Db, settings: Conf,
                               user: User) -> dict[str, Any]:
     """Table corners proposed from a serve's left and right frames, for the user to
     confirm or drag before the world frame is fitted (``POST .../corners``). A 422
@@ -81,8 +81,8 @@ async def rig_corners_propose(rig_id: int, body: ProposeIn, conn: Db,
     from spinscope.calibrate.table import CornerProposalError, propose_corners
 
     rig = rig_from_dict(json.loads(store.get(conn, "rigs", rig_id, "rig")["rig_json"]))
-    left = serve_frame_bgr(conn, body.serve_id, "left", user, body.index)
-    right = serve_frame_bgr(conn, body.serve_id, "right", user, body.index)
+    left = serve_frame_bgr(conn, body.serve_id, "left", user, body.index, settings)
+    right = serve_frame_bgr(conn, body.serve_id, "right", user, body.index, settings)
     try:
         prop = await run_in_threadpool(propose_corners, rig, left, right)
     except CornerProposalError as exc:

@@ -16,6 +16,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, Response
@@ -160,6 +161,10 @@ def queue_capture_folder(conn: sqlite3.Connection, settings: Settings, src: Path
             raise
     finally:
         shutil.rmtree(staging.parent, ignore_errors=True)
+    recordings = storage.recordings(settings)
+    if recordings.remote:  # into the store (its worker waits for it), then off this disk
+        recordings.publish(dest)
+        recordings.evict(dest)
     return _queued(conn, settings, serve_id, job_id)
 
 
@@ -333,7 +338,7 @@ def _not_busy(conn: sqlite3.Connection, serve_id: int) -> dict[str, Any]:
 def _inside_sessions(settings: Settings, path_text: str | None) -> Path | None:
     if not path_text:
         return None
-    p = Path(path_text).resolve()
+    p = storage.recordings(settings).local(path_text).resolve()
     root = settings.sessions_dir.resolve()
     return p if p.is_relative_to(root) and p != root else None
 
@@ -344,10 +349,11 @@ def delete_serve(serve_id: int, conn: Db, settings: Conf, _c: Coach) -> dict[str
     """Delete a serve: its recording, its result and its row (coach only)."""
     s = _not_busy(conn, serve_id)
     folder = _inside_sessions(settings, s["capture_dir"])
-    freed = storage.disk_bytes(folder) if folder is not None else 0
+    recordings = storage.recordings(settings)
+    freed = recordings.size(folder) if folder is not None else 0
     store.delete_serve(conn, serve_id)
     if folder is not None:
-        shutil.rmtree(folder, ignore_errors=True)
+        recordings.delete(folder)
     return {"deleted": serve_id, "freed_bytes": freed}
 
 
@@ -358,18 +364,12 @@ def delete_recording(serve_id: int, conn: Db, settings: Conf, _c: Coach) -> dict
     serve can no longer be re-analysed."""
     s = _not_busy(conn, serve_id)
     folder = _inside_sessions(settings, s["capture_dir"])
-    if folder is None or not folder.is_dir():
+    recordings = storage.recordings(settings)
+    if folder is None or not (folder.is_dir() or recordings.remote):
         return {"serve": serve_id, "freed_bytes": 0}
-    keep = {"capture.json", "rig.json", "result.json"}
-    before = storage.disk_bytes(folder)
-    for p in folder.iterdir():
-        if p.name in keep:
-            continue
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
-    after = storage.disk_bytes(folder)
+    before = recordings.size(folder)
+    recordings.delete(folder, keep=frozenset({"capture.json", "rig.json", "result.json"}))
+    after = recordings.size(folder)
     store.update(conn, "serves", serve_id, {"disk_bytes": after, "updated_at": now()})
     return {"serve": serve_id, "freed_bytes": before - after}
 
@@ -378,32 +378,43 @@ def delete_recording(serve_id: int, conn: Db, settings: Conf, _c: Coach) -> dict
             responses={200: {"content": {"application/json": {}},
                              "description": "the serve's result.json (FORMATS.md)"},
                        **answers(*LOGIN, 403, 404)})
-def get_result(serve_id: int, conn: Db, user: User) -> FileResponse:
+def get_result(serve_id: int, conn: Db, settings: Conf, user: User) -> Response:
     s = serve_for(conn, serve_id, user)
-    path = Path(s["capture_dir"] or "") / "result.json"
-    if s["result"] is None or not path.is_file():
+    data = storage.recordings(settings).read_bytes(Path(s["capture_dir"] or ""), "result.json") \
+        if s["result"] is not None and s["capture_dir"] else None
+    if data is None:
         raise HTTPException(404, f"serve {serve_id} has no result yet (status {s['status']})")
-    return FileResponse(path, media_type="application/json",
-                        filename=f"serve-{serve_id}-result.json")
+    return Response(data, media_type="application/json", headers={
+        "Content-Disposition": f'attachment; filename="serve-{serve_id}-result.json"'})
 
 
 def serve_frame_bgr(conn: sqlite3.Connection, serve_id: int, view: str, user: auth.User,
-                    index: int | None) -> Any:
+                    index: int | None, settings: Settings) -> Any:
     """A full frame of a serve as a BGR array (404 when none is kept)."""
     import cv2
 
     s = serve_for(conn, serve_id, user)
-    cap_dir = Path(s["capture_dir"] or "")
+    recordings = storage.recordings(settings)
+    cap_dir = recordings.local(s["capture_dir"] or "")
+    full = recordings.names(cap_dir, f"review/full/{view}")
+
+    def kept() -> Any:
+        data = recordings.read_bytes(cap_dir, full[0])
+        return cv2.imdecode(np.frombuffer(data or b"", np.uint8), cv2.IMREAD_COLOR) \
+            if data else None
+
     img = None
-    full = sorted((cap_dir / "review" / "full" / view).glob("*.png"))
     if index is None and full:
-        img = cv2.imread(str(full[0]))
+        img = kept()
     else:
         try:
-            img = open_capture(cap_dir, confine=[cap_dir]).stream(view).read(index or 0)
-        except (CaptureError, RigError, IndexError, ValueError, OSError) as exc:
+            with tempfile.TemporaryDirectory() as tmp:  # (a recording in a store: fetched)
+                where = recordings.fetch_to(cap_dir, Path(tmp) / "capture")
+                img = open_capture(where, confine=[where]).stream(view).read(index or 0)
+        except (CaptureError, RigError, IndexError, ValueError, OSError,
+                storage.StorageError) as exc:
             if full:
-                img = cv2.imread(str(full[0]))
+                img = kept()
             else:
                 raise HTTPException(404, f"serve {serve_id} keeps no full frames: {exc}"
                                     ) from exc
@@ -415,11 +426,12 @@ def serve_frame_bgr(conn: sqlite3.Connection, serve_id: int, view: str, user: au
 @router.get("/api/serves/{serve_id}/frame/{view}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}, "description": "the frame"},
                        **answers(*LOGIN, 403, 404)})
-def serve_frame(serve_id: int, view: Literal["left", "right"], conn: Db, user: User,
-                index: Annotated[int | None, Query(ge=0, le=1_000_000)] = None) -> Response:
+def serve_frame(serve_id: int, view: Literal["left", "right"], conn: Db, settings: Conf,
+                user: User, index: Annotated[int | None, Query(ge=0, le=1_000_000)] = None
+                ) -> Response:
     """A full frame of a serve (for clicking table corners, or review)."""
     import cv2
 
-    img = serve_frame_bgr(conn, serve_id, view, user, index)
+    img = serve_frame_bgr(conn, serve_id, view, user, index, settings)
     _ok, png = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     return Response(png.tobytes(), media_type="image/png")

@@ -14,7 +14,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import FileResponse, JSONResponse
 
-from .. import auth, store
+from .. import auth, storage, store
 from ..db import connect
 from ..deps import BODY, LOGIN, Conf, Db, User, answers, field_error, request_token, serve_for
 from ..schemas import ViewIn, ViewOut, ViewSet
@@ -73,23 +73,25 @@ def new_view(request: Request, settings: Conf, user: User) -> JSONResponse:
 
 @router.put("/api/views/{token}", response_model=ViewSet,
             responses=answers(*LOGIN, *BODY, 403, 404))
-def set_view(token: str, body: ViewIn, request: Request, conn: Db, user: User
-             ) -> dict[str, Any]:
+def set_view(token: str, body: ViewIn, request: Request, conn: Db, settings: Conf,
+             user: User) -> dict[str, Any]:
     """Show these serves (overlaid) in one's view."""
     viewer = get_viewer(request)
     v = viewer.view(token)
     if v is None or v.user_id != user.id:
         raise HTTPException(404, f"view {token} does not exist (create one: POST /api/views)")
     serves = []
+    recordings = storage.recordings(settings)
     for sid in body.serve_ids:
         s = serve_for(conn, sid, user)
-        path = Path(s["capture_dir"] or "") / "result.json"
-        if s["result"] is None or not path.is_file():
+        data = recordings.read_bytes(Path(s["capture_dir"] or ""), "result.json") \
+            if s["result"] is not None and s["capture_dir"] else None
+        if data is None:
             raise field_error("serve_ids", f"serve {sid} has no result yet")
         rig = None
         if s["rig_id"] is not None:
             rig = json.loads(store.get(conn, "rigs", s["rig_id"], "rig")["rig_json"])
-        serves.append({"id": sid, "result": json.loads(path.read_text()), "rig": rig})
+        serves.append({"id": sid, "result": json.loads(data), "rig": rig})
     viewer.show(token, serves)
     from ..viewer import overlay_colour, view_url
 
