@@ -32,12 +32,12 @@ def short_capture(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def tiny_capture(tmp_path_factory):
-    """An 8-frame simulated capture (PNG, ~15 MB): a recording to move around
-    (uploads), not to measure."""
+    """A 3-frame simulated capture (PNG): a recording to move around (uploads),
+    not to measure."""
     from spinscope.sim.simulate import SimConfig, simulate_capture
 
     root = tmp_path_factory.mktemp("tiny-capture")
-    simulate_capture(root / "serve", SimConfig(top=7, bottom=4, frames=8, seed=3), workers=1)
+    simulate_capture(root / "serve", SimConfig(top=7, bottom=4, frames=3, seed=3), workers=1)
     return root / "serve"
 
 

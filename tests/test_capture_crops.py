@@ -1,16 +1,14 @@
 """The cropped stream a capture station uploads (``.crops.npz``): the still hall,
 each frame's brightness, and only the boxes where something moved — read back
-as the recorded pixels wherever anything moved, and measured the same."""
+as the recorded pixels wherever anything moved (that it is measured the same:
+tests/cluster/test_station_crops.py)."""
 
 from __future__ import annotations
-
-import json
-import shutil
 
 import numpy as np
 import pytest
 
-from spinscope.capture import CaptureError, CropStream, open_capture, write_crop_stream
+from spinscope.capture import CaptureError, CropStream, write_crop_stream
 
 
 def _hall(rng, n=40, h=240, w=320, colour=True, flicker=0.2, noise=3.0):
@@ -67,33 +65,3 @@ def test_a_damaged_cropped_stream_is_refused_with_the_reason(tmp_path, rng) -> N
     (tmp_path / "junk.crops.npz").write_bytes(b"not a zip")
     with pytest.raises(CaptureError, match="not a readable cropped stream"):
         CropStream(tmp_path / "junk.crops.npz")
-
-
-def test_a_cropped_recording_is_measured_as_the_full_one(tmp_path, short_capture) -> None:
-    """The simulated serve's frames, cropped as a station uploads them: the same
-    readings as from every full frame (to 0.1 %, the same flags)."""
-    from spinscope.pipeline.analyze import AnalysisOptions, analyze_capture
-
-    cap_dir, truth = short_capture
-    full = open_capture(cap_dir)
-    crop_dir = tmp_path / "cropped"
-    crop_dir.mkdir()
-    shutil.copy(cap_dir / "rig.json", crop_dir / "rig.json")
-    meta = json.loads((cap_dir / "capture.json").read_text())
-    sizes = {}
-    for view in ("left", "right"):
-        stack = np.stack([full.stream(view).read(i) for i in range(full.frame_count)])
-        sizes[view] = write_crop_stream(crop_dir / f"{view}.crops.npz", stack)["kept"]
-        meta[view] = f"{view}.crops.npz"
-    meta["pixel_format"] = "BGR8"
-    (crop_dir / "capture.json").write_text(json.dumps(meta))
-    assert max(sizes.values()) < 0.06, sizes
-    opts = AnalysisOptions(detector="learned")
-    a = analyze_capture(full, opts).result()
-    b = analyze_capture(open_capture(crop_dir), opts).result()
-    for sa, sb in zip(a["segments"], b["segments"], strict=True):
-        assert sa["phase"] == sb["phase"] and sa["confident"] == sb["confident"]
-        assert sb["spin_rps"] == pytest.approx(sa["spin_rps"], rel=1e-3)
-        assert sorted(sa["flags"]) == sorted(sb["flags"])
-    assert b["segments"][0]["spin_rps"] == pytest.approx(truth["segments"][0]["spin_rps"],
-                                                         rel=0.02)
