@@ -124,10 +124,13 @@ def on_postgres() -> bool:
 def _service_on_postgres(request, monkeypatch):
     """On a PostgreSQL run, every data directory a test makes gets its own fresh
     database on the real server instead of its SQLite file: the service tests,
-    unchanged, test the service on PostgreSQL."""
+    unchanged, test the service on PostgreSQL (and with SPINSCOPE_TEST_TASK_ENGINE=
+    dramatiq, with the task engine on a real redis)."""
     if not on_postgres():
         yield
         return
+    import os
+
     from spinscope.service.settings import Settings
 
     pg = request.getfixturevalue("postgres")
@@ -142,6 +145,20 @@ def _service_on_postgres(request, monkeypatch):
         return urls[key]
 
     monkeypatch.setattr(Settings, "database", property(database))
+    if os.environ.get("SPINSCOPE_TEST_TASK_ENGINE") == "dramatiq":
+        # … and its jobs go through the Dramatiq task engine on a real redis.
+        import redis
+
+        broker = request.getfixturevalue("redis_server").url
+        redis.Redis.from_url(broker).flushdb()  # no message left from another test
+        init = Settings.__init__
+
+        def with_engine(self, *args, **kwargs):
+            init(self, *args, **kwargs)
+            object.__setattr__(self, "task_engine", "dramatiq")
+            object.__setattr__(self, "broker_url", broker)
+
+        monkeypatch.setattr(Settings, "__init__", with_engine)
     yield
 
 

@@ -686,7 +686,13 @@ def test_a_station_made_on_the_page_uploads_and_its_table_shows_in_the_history(
     assert not page.is_visible("#serves th[data-k=station]")
     page.goto(page.url.split("#")[0] + "#/players")
     page.wait_for_selector("#station-form")
+    rig = httpx.post(f"{server.url}/api/rigs", headers=server.h, json={
+        "name": "table 9 rig", "rig": json.loads((tiny_capture / "rig.json").read_text())})
+    assert rig.status_code in (200, 201), rig.text
+    page.reload()
+    page.wait_for_selector("#station-form")
     page.fill("#station-form input[name=name]", "table 9")
+    page.select_option("#station-form select[name=rig_id]", label="table 9 rig v1")
     page.click("#station-form button[type=submit]")
     page.wait_for_selector("#station-key")
     key = page.inner_text("#station-key")
@@ -712,7 +718,7 @@ def test_a_station_made_on_the_page_uploads_and_its_table_shows_in_the_history(
     assert r.status_code == 202, r.text
     page.goto(page.url.split("#")[0] + "#/history")
     page.wait_for_selector("#serves th[data-k=station]", state="visible")
-    assert "table 9" in page.inner_text("#serves tbody")
+    assert "table 9 table 9 rig v1" in page.inner_text("#serves tbody")  # the table and its rig
     shot(page, "history-stations")
     page.goto(page.url.split("#")[0] + "#/players")
     page.wait_for_selector("[data-revoke-station]")

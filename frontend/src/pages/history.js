@@ -15,11 +15,11 @@ const WIDE = new Set(["session_id", "angle_deg"]);
 const cls = (k) => [NUM.has(k) ? "num" : "", WIDE.has(k) ? "wide-only" : "", k === "station" ? "station-col" : ""].join(" ").trim();
 const shortWhen = (t) => new Date(t * 1000).toLocaleString([], { dateStyle: "short", timeStyle: "short" });
 
-function columns(unit, table) {
+function columns(unit, table, rigs = {}) {
   const spinCell = (seg) => (seg ? `<span data-spin>${spinNumber(seg.spin_rps, unit)}</span> ${confidenceBadge(seg, table, unit)}` : "–");
   return [
     ["created_at", "Date", (s) => `<a href="#/serve/${s.id}" title="${esc(when(s.created_at))}">${esc(shortWhen(s.created_at))}</a>`], ["player", "Player", (s) => esc(s._player)],
-    ["station", "Table", (s) => esc(s.station ?? "–")],
+    ["station", "Table", (s) => (s.station ? `${esc(s.station)}${rigs[s.rig_id] ? ` <span class="muted">${esc(rigs[s.rig_id])}</span>` : ""}` : "–")],
     ["session_id", "Session", (s) => esc(s.session_id)], ["top", "Top", (s) => fmt(s.top)],
     ["bottom", "Bottom", (s) => fmt(s.bottom)], ["angle_deg", "Angle °", (s) => fmt(s.angle_deg, 0)],
     ["spin_type", "Spin type", (s) => esc(s._pre?.spin_type ?? "–")],
@@ -32,9 +32,10 @@ const sortKey = { pre: (s) => s._pre?.spin_rps ?? -1, post: (s) => s._post?.spin
 export async function pageHistory() {
   const coach = state.me.role === "coach";
   const unit = getUnit();
-  const [players, sessions, table] = await Promise.all([api("/api/players"), coach ? api("/api/sessions") : Promise.resolve([]), flagTable()]);
+  const [players, sessions, table, rigList] = await Promise.all([api("/api/players"), coach ? api("/api/sessions") : Promise.resolve([]), flagTable(), api("/api/rigs")]);
   const names = Object.fromEntries(players.map((p) => [p.id, p.name]));
-  const cols = columns(unit, table);
+  // A station's serves say which table and which rig (version) they came from.
+  const cols = columns(unit, table, Object.fromEntries(rigList.map((r) => [r.id, `${r.name} v${r.version}`])));
   main.innerHTML = `<h1>Serve history</h1>
   <form class="panel row" id="filters">
     ${coach ? `<label>Player <select name="player_id"><option value="">all</option>${players.map((p) => `<option value="${p.id}">${esc(p.name)}</option>`).join("")}</select></label>
