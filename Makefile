@@ -62,18 +62,22 @@ test: lint opencv-samples test-frontend
 	$(MAKE) test-cluster
 
 # A club's deployment on Debian's PostgreSQL and redis-server (apt-get install postgresql
-# redis-server; .ci/run does): the service's tests again on PostgreSQL, then the cluster
+# redis-server; .ci/run does): the service's tests again on PostgreSQL, with the built-in
+# queue and with the Dramatiq task engine on redis, then the cluster
 # tests (kill -9 of a worker, stations through a network cut, two APIs + two stations +
 # three workers, the SQLite → PostgreSQL migration).
+SERVICE_TESTS := tests/routes tests/security tests/test_service_jobs.py tests/test_service_server.py
 test-cluster: setup
-	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q \
-	  tests/routes tests/security tests/test_service_jobs.py tests/test_service_server.py
+	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q $(SERVICE_TESTS)
+	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql SPINSCOPE_TEST_TASK_ENGINE=dramatiq \
+	  $(BIN)/pytest -q $(SERVICE_TESTS)
 	SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -q -m cluster
 
 test-all: lint opencv-samples test-frontend
 	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -m ''
-	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q \
-	  tests/routes tests/security tests/test_service_jobs.py tests/test_service_server.py
+	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q $(SERVICE_TESTS)
+	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql SPINSCOPE_TEST_TASK_ENGINE=dramatiq \
+	  $(BIN)/pytest -q $(SERVICE_TESTS)
 
 bench: setup
 	$(BIN)/python bench/simulate_speed.py

@@ -5,9 +5,12 @@ stopped … giving up"."""
 from __future__ import annotations
 
 import errno
+import os
 import sqlite3
 import threading
 from pathlib import Path
+
+import pytest
 
 from spinscope.service import worker as worker_mod
 from spinscope.service.db import connect, migrate, transaction
@@ -27,6 +30,12 @@ def _settings(tmp_path: Path):
     return s, conn
 
 
+# These two replace the built-in queue's claim inside its polling loop.
+BUILTIN_LOOP = pytest.mark.skipif(os.environ.get("SPINSCOPE_TEST_TASK_ENGINE") == "dramatiq",
+                                  reason="the built-in queue's polling loop")
+
+
+@BUILTIN_LOOP
 def test_a_worker_waits_out_a_locked_database(tmp_path, monkeypatch):
     s, conn = _settings(tmp_path)
     calls = []
@@ -52,6 +61,7 @@ def test_a_worker_waits_out_a_locked_database(tmp_path, monkeypatch):
     assert len(calls) >= 4
 
 
+@BUILTIN_LOOP
 def test_a_worker_still_exits_on_a_real_database_fault(tmp_path, monkeypatch):
     s, _conn = _settings(tmp_path)
 
