@@ -210,9 +210,7 @@ class SchemaError(RuntimeError):
 
 
 def is_postgres(target: object) -> bool:
-    """Whether a database target (a path, a URL, a connection) is PostgreSQL."""
-    if isinstance(target, PgConnection):
-        return True
+    """Whether a database target (a path or a URL) is PostgreSQL."""
     return isinstance(target, str) and target.startswith(("postgresql://", "postgres://"))
 
 
@@ -281,18 +279,26 @@ def transaction(conn: Any) -> Iterator[Any]:
 
 
 def migrate(conn: Any) -> int:
-    """Bring the schema up to date; returns the version. Safe to run concurrently."""
-    if isinstance(conn, PgConnection):
-        return _migrate_pg(conn)
+    """Bring the schema up to date; returns the version. Safe to run concurrently
+    (the write lock: two processes starting at once wait in turn)."""
+    pg = isinstance(conn, PgConnection)
     with transaction(conn):
-        version = int(conn.execute("PRAGMA user_version").fetchone()[0])
+        if pg:
+            conn.execute("CREATE TABLE IF NOT EXISTS spinscope_schema (version BIGINT NOT NULL)")
+        version = schema_version(conn)
         if version > len(MIGRATIONS):
             raise SchemaError(f"database schema version {version} is newer than this "
                               f"spinscope ({len(MIGRATIONS)}): upgrade spinscope")
         for i in range(version, len(MIGRATIONS)):
-            for stmt in _statements(MIGRATIONS[i]):
+            for stmt in _statements(pg_ddl(MIGRATIONS[i]) if pg else MIGRATIONS[i]):
                 conn.execute(stmt)
-            conn.execute(f"PRAGMA user_version={i + 1}")
+        if version < len(MIGRATIONS):
+            if pg:
+                conn.execute("DELETE FROM spinscope_schema")
+                conn.execute("INSERT INTO spinscope_schema (version) VALUES (?)",
+                             (len(MIGRATIONS),))
+            else:
+                conn.execute(f"PRAGMA user_version={len(MIGRATIONS)}")
     return len(MIGRATIONS)
 
 
@@ -466,7 +472,6 @@ class PgConnection:
                 f"cannot reach the database at {_redact(url)}: {str(exc).strip()}") from exc
         self._conn.adapters.register_loader("numeric", _NumericLoader)
         self._conn.adapters.register_dumper(bool, _BoolDumper)
-        self.url = url
         self.set_wait(busy_s)
 
     def set_wait(self, busy_s: float) -> None:
@@ -482,12 +487,6 @@ class PgConnection:
                 self._conn.execute("ROLLBACK")
                 raise
             return PgCursor(self._conn.cursor(), False)
-        if head.startswith("PRAGMA"):
-            if "USER_VERSION" in sql.upper():
-                return PgCursor(self._conn.execute(
-                    "SELECT COALESCE(MAX(version), 0) AS user_version FROM spinscope_schema"),
-                    False)
-            return PgCursor(self._conn.cursor(), False)  # SQLite's settings: nothing here
         text, wants_id = pg_sql(sql, bool(params))
         return PgCursor(self._conn.execute(text, tuple(params) or None), wants_id)
 
@@ -506,21 +505,3 @@ class PgConnection:
 
 def _redact(url: str) -> str:
     return re.sub(r"//([^:/@]+):[^@]*@", r"//\1:***@", url)
-
-
-def _migrate_pg(conn: PgConnection) -> int:
-    with transaction(conn):  # the write lock: two processes starting at once wait in turn
-        conn.execute("CREATE TABLE IF NOT EXISTS spinscope_schema (version BIGINT NOT NULL)")
-        row = conn.execute("SELECT version FROM spinscope_schema").fetchone()
-        version = 0 if row is None else int(row[0])
-        if version > len(MIGRATIONS):
-            raise SchemaError(f"database schema version {version} is newer than this "
-                              f"spinscope ({len(MIGRATIONS)}): upgrade spinscope")
-        for i in range(version, len(MIGRATIONS)):
-            for stmt in _statements(pg_ddl(MIGRATIONS[i])):
-                conn.execute(stmt)
-        if row is None:
-            conn.execute("INSERT INTO spinscope_schema (version) VALUES (?)", (len(MIGRATIONS),))
-        else:
-            conn.execute("UPDATE spinscope_schema SET version = ?", (len(MIGRATIONS),))
-    return len(MIGRATIONS)

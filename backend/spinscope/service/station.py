@@ -71,10 +71,8 @@ class Outbox:
             for p in sorted(capture.rglob("*")):
                 if p.is_file():
                     zf.write(p, str(p.relative_to(capture)))
-        digest = hashlib.sha256()
         with tmp.open("rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                digest.update(block)
+            digest = hashlib.file_digest(fh, "sha256")
         tmp.replace(entry / "recording.zip")
         info = {"upload_id": upload_id, "size": (entry / "recording.zip").stat().st_size,
                 "sha256": digest.hexdigest(), "recorded_at": capture.stat().st_mtime,
@@ -114,9 +112,6 @@ class Outbox:
         shutil.move(str(self.root / upload_id), dest)
         (dest / "reason.txt").write_text(reason + "\n")
 
-    def waiting_bytes(self) -> int:
-        return sum(p.stat().st_size for p in self.root.rglob("*") if p.is_file())
-
 
 # -- talking to the server ----------------------------------------------------------------
 
@@ -145,7 +140,7 @@ class Uploader:
                               timeout=self.timeout_s, **kw)
         except httpx.HTTPError as exc:  # refused, reset, timed out, DNS: the network
             raise _Retry(f"{type(exc).__name__}: {exc}") from exc
-        if r.status_code in (502, 503, 504, 507) or r.status_code >= 500:
+        if r.status_code >= 500:  # restarting, busy, out of disk: not this recording's fault
             raise _Retry(f"the server answered {r.status_code}: {r.text[:200]}")
         return r
 
@@ -166,7 +161,7 @@ class Uploader:
                        json={"upload_id": uid, "size": info["size"], "sha256": info["sha256"],
                              "recorded_at": info.get("recorded_at"),
                              "label": info.get("label", "")})
-        self._refused(r, uid)
+        self._refused(r)
         state = r.json()
         path = self.outbox.zip_path(uid)
         with path.open("rb") as fh:
@@ -178,15 +173,15 @@ class Uploader:
                                headers={"Content-Type": "application/octet-stream"})
                 if r.status_code == 409:  # the server holds another offset: ask it
                     r = self._call("GET", f"/api/station/uploads/{uid}")
-                self._refused(r, uid)
+                self._refused(r)
                 state = r.json()
         r = self._call("POST", f"/api/station/uploads/{uid}/finish")
         if r.status_code == 409 and "SHA-256" in r.text:
             raise _Retry(r.json()["detail"])  # the bytes were dropped: from 0 next time
-        self._refused(r, uid)
+        self._refused(r)
         return dict(r.json())
 
-    def _refused(self, r: Any, uid: str) -> None:
+    def _refused(self, r: Any) -> None:
         if r.status_code < 400:
             return
         detail = r.json().get("detail", r.text) if r.headers.get("content-type", "").startswith(

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -279,9 +280,12 @@ class S3Store(SharedVolume):
         for rel in sorted(local, key=lambda r: r == "capture.json"):  # capture.json last
             if remote.get(rel) != local[rel].stat().st_size or rel == "result.json":
                 self.client.upload_file(str(local[rel]), self.bucket, base + rel)
-        gone = [{"Key": base + rel} for rel in remote if rel not in local]
-        for i in range(0, len(gone), 1000):
-            self.client.delete_objects(Bucket=self.bucket, Delete={"Objects": gone[i:i + 1000]})
+        self._delete_keys([base + rel for rel in remote if rel not in local])
+
+    def _delete_keys(self, keys: list[str]) -> None:
+        for i in range(0, len(keys), 1000):  # (at most 1000 a request)
+            self.client.delete_objects(Bucket=self.bucket, Delete={
+                "Objects": [{"Key": k} for k in keys[i:i + 1000]]})
 
     def evict(self, folder: Path) -> None:
         shutil.rmtree(folder, ignore_errors=True)
@@ -303,10 +307,8 @@ class S3Store(SharedVolume):
     def delete(self, folder: Path, keep: frozenset[str] = frozenset()) -> None:
         super().delete(folder, keep)
         base = self._key(folder) + "/"
-        gone = [{"Key": base + rel} for rel in self._listing(folder)
-                if rel.split("/", 1)[0] not in keep]
-        for i in range(0, len(gone), 1000):
-            self.client.delete_objects(Bucket=self.bucket, Delete={"Objects": gone[i:i + 1000]})
+        self._delete_keys([base + rel for rel in self._listing(folder)
+                           if rel.split("/", 1)[0] not in keep])
 
     def size(self, folder: Path) -> int:
         return sum(self._listing(folder).values())
@@ -315,5 +317,12 @@ class S3Store(SharedVolume):
 def recordings(settings: Settings) -> SharedVolume:
     """The settings' recording store: the data directory's volume, or S3."""
     if settings.storage_url:
-        return S3Store(settings.storage_url, settings.sessions_dir, settings.s3_endpoint_url)
+        return _s3_store(settings.storage_url, settings.sessions_dir, settings.s3_endpoint_url)
     return SharedVolume()
+
+
+@lru_cache(maxsize=8)
+def _s3_store(url: str, sessions_dir: Path, endpoint_url: str | None) -> S3Store:
+    """One store (one boto3 client, thread-safe) per process and settings: every
+    request asks for it, and making a client costs tens of milliseconds."""
+    return S3Store(url, sessions_dir, endpoint_url)

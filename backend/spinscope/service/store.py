@@ -570,21 +570,24 @@ def add_station(conn: sqlite3.Connection, name: str, rig_id: int | None, notes: 
                                      "created_at": now()})
 
 
-def list_stations(conn: sqlite3.Connection) -> list[dict[str, Any]]:
-    """Every station (never its key), with how many serves it recorded and
-    how many of its uploads are still arriving."""
+def list_stations(conn: sqlite3.Connection, station_id: int | None = None
+                  ) -> list[dict[str, Any]]:
+    """Every station (or the one ``station_id``; never a key), with how many serves
+    it recorded and how many of its uploads are still arriving."""
+    one = " WHERE st.id = ?" if station_id is not None else ""
     return [dict(r) for r in conn.execute(
         f"SELECT {', '.join('st.' + c for c in STATION_COLUMNS.split(', '))}, "
         "(SELECT COUNT(*) FROM serves s WHERE s.station_id = st.id) AS serves, "
         "(SELECT COUNT(*) FROM uploads u WHERE u.station_id = st.id AND u.serve_id IS NULL) "
-        "AS uploads_open FROM stations st ORDER BY st.name")]
+        f"AS uploads_open FROM stations st{one} ORDER BY st.name",
+        () if station_id is None else (station_id,))]
 
 
 def station(conn: sqlite3.Connection, station_id: int) -> dict[str, Any]:
-    for st in list_stations(conn):
-        if st["id"] == station_id:
-            return st
-    raise NotFound("station", station_id)
+    found = list_stations(conn, station_id)
+    if not found:
+        raise NotFound("station", station_id)
+    return found[0]
 
 
 def station_by_key(conn: sqlite3.Connection, key_hash: str) -> dict[str, Any] | None:

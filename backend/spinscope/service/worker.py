@@ -192,6 +192,8 @@ def transient(exc: BaseException) -> bool:
 def run_job(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
             detectors: Detectors | None = None, frames: FramePairs | None = None) -> None:
     """Process one job and record how it ended."""
+    log.info("job %s (%s, serve %s) claimed by %s, attempt %s", job.id, job.kind,
+             job.serve_id, worker, job.attempts)
     try:
         process(job, settings, queue, worker, detectors, frames)
         log.info("job %s done", job.id)
@@ -230,6 +232,21 @@ def _failed(queue: SQLiteJobQueue, job: Job, worker: str, error: str, retry: boo
     log.warning("job %s %s: %s", job.id, "failed" if final else "will be retried", error)
 
 
+def _took_live(conn: Any, settings: Settings, worker: str, stop: threading.Event,
+               detectors: Detectors) -> bool:
+    """Take an armed live session (or one whose worker went silent) and run it
+    until it ends; False when there is none."""
+    live = store.claim_live(conn, worker, settings.lease_s)
+    if live is None:
+        return False
+    from .live import run_live
+
+    log.info("live session %s (practice session %s) taken by %s", live["id"],
+             live["session_id"], worker)
+    run_live(live, settings, worker, stop, detectors)
+    return True
+
+
 def worker_main(settings: Settings, stop: threading.Event | None = None,
                 poll_s: float = 0.5, max_jobs: int | None = None) -> int:
     """Take and run jobs until stopped (SIGTERM / SIGINT, ``stop`` or ``max_jobs``)."""
@@ -248,13 +265,7 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     detectors = Detectors()
     while not stop.is_set():
         try:
-            live = store.claim_live(conn, worker, settings.lease_s)
-            if live is not None:
-                from .live import run_live
-
-                log.info("live session %s (practice session %s) taken by %s", live["id"],
-                         live["session_id"], worker)
-                run_live(live, settings, worker, stop, detectors)
+            if _took_live(conn, settings, worker, stop, detectors):
                 continue
             job = queue.claim(worker)
         except OperationalError as exc:
@@ -268,8 +279,6 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
         if job is None:
             stop.wait(poll_s)
             continue
-        log.info("job %s (%s, serve %s) claimed by %s, attempt %s", job.id, job.kind,
-                 job.serve_id, worker, job.attempts)
         run_job(job, settings, queue, worker, detectors)
         done += 1
         if max_jobs is not None and done >= max_jobs:
@@ -310,8 +319,6 @@ def _dramatiq_main(settings: Settings, stop: threading.Event, poll_s: float,
                 wait = (row["lease_until"] or now()) - now()
                 job_queue.send(job_id, delay_s=max(1.0, wait + 0.5))
             return  # done, failed or deleted: a duplicate message
-        log.info("job %s (%s, serve %s) claimed by %s, attempt %s", job.id, job.kind,
-                 job.serve_id, worker, job.attempts)
         run_job(job, settings, job_queue, worker, detectors)
         done[0] += 1
         if max_jobs is not None and done[0] >= max_jobs:
@@ -330,11 +337,7 @@ def _dramatiq_main(settings: Settings, stop: threading.Event, poll_s: float,
     try:
         while not stop.is_set():
             try:
-                live = store.claim_live(conn, worker, settings.lease_s)
-                if live is not None:
-                    from .live import run_live
-
-                    run_live(live, settings, worker, stop, detectors)
+                if _took_live(conn, settings, worker, stop, detectors):
                     continue
                 if time.monotonic() - last_sweep > 2.0:
                     last_sweep = time.monotonic()

@@ -227,10 +227,8 @@ def finish_upload(upload_id: str, conn: Db, settings: Conf, st: Station) -> dict
     if have != row["size"]:
         raise HTTPException(409, f"the server holds {have} of {row['size']} bytes: send from "
                                  f"offset {have}, then finish")
-    digest = hashlib.sha256()
     with part.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
+        digest = hashlib.file_digest(fh, "sha256")
     if digest.hexdigest() != row["sha256"]:
         part.unlink()
         raise HTTPException(409, "the recording's SHA-256 does not match the one announced; "
