@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run demo test test-all test-cluster test-frontend lint bench models clean opencv-samples
+.PHONY: setup run demo test test-all test-cluster test-frontend lint bench models clean opencv-samples cycles
 
 setup: $(VENV)/.installed frontend/node_modules/.installed
 
@@ -24,6 +24,17 @@ run: setup
 
 demo: setup
 	$(BIN)/spinscope demo
+
+# Blender's Cycles path tracer (bpy) for the second renderer (spinscope.sim.cycles):
+# its own environment, because bpy pins numpy 1.26 and holds one scene per process.
+CYCLES_VENV ?= .venv-cycles
+cycles: $(CYCLES_VENV)/.installed
+
+$(CYCLES_VENV)/.installed:
+	$(PYTHON) -m venv $(CYCLES_VENV)
+	$(CYCLES_VENV)/bin/pip install -q --upgrade pip
+	$(CYCLES_VENV)/bin/pip install -q bpy==5.0.1
+	touch $@
 
 # Retrain the learned detector (PyTorch CPU, ~30 min on 2 cores).
 models: setup
@@ -57,8 +68,8 @@ test-frontend: frontend/node_modules/.installed
 	cd frontend && node --test tests/
 
 # The default suite, then a club's deployment on real servers (test-cluster).
-test: lint opencv-samples test-frontend
-	SPINSCOPE_REQUIRE_SAMPLES=1 $(BIN)/pytest
+test: lint opencv-samples test-frontend cycles
+	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CYCLES=1 $(BIN)/pytest
 	$(MAKE) test-cluster
 
 # A club's deployment on Debian's PostgreSQL and redis-server (apt-get install postgresql
@@ -73,8 +84,8 @@ test-cluster: setup
 	  $(BIN)/pytest -q $(SERVICE_TESTS)
 	SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -q -m cluster
 
-test-all: lint opencv-samples test-frontend
-	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -m ''
+test-all: lint opencv-samples test-frontend cycles
+	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_REQUIRE_CYCLES=1 $(BIN)/pytest -m ''
 	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q $(SERVICE_TESTS)
 	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql SPINSCOPE_TEST_TASK_ENGINE=dramatiq \
 	  $(BIN)/pytest -q $(SERVICE_TESTS)

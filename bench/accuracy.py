@@ -71,6 +71,9 @@ class Case:
     far: bool = False
     real_lift: bool = False  # draw the lift as a real ball's (0.02–1.2× the default)
     spin_decay: float = 0.0  # 1/s
+    renderer: str = "spinscope"  # or "cycles": Blender's path tracer (spinscope.sim.cycles)
+    hall: int | None = None  # the Cycles hall's seed
+    placement: RigPlacement | None = None
 
 
 CLEAN = [
@@ -118,6 +121,34 @@ FAST = [
         ("far-side-180", 9, 3, -45, 180, True, 0.4, 0.5),
     ]
 ]
+# Held out for the physically based renderer: four Cycles halls (seeds 9001–9004,
+# never used in training, whose halls are 1–99), each with its own rig placement.
+CYCLES_HALLS = {
+    9001: RigPlacement(),
+    9002: RigPlacement(behind_m=1.4, height_m=0.75, aim_x_m=1.2, lateral_m=0.2),
+    9003: RigPlacement(behind_m=4.7, height_m=1.0, aim_x_m=1.0),
+    9004: RigPlacement(behind_m=1.9, height_m=0.55, aim_x_m=1.1, lateral_m=-0.15),
+}
+CYCLES = [
+    Case(f"cycles-{name}", t, b, angle=ang, target_rps=rps, renderer="cycles", hall=hall,
+         placement=CYCLES_HALLS[hall], real_lift=True, spin_decay=0.4,
+         appearance={"exposure_s": exp_ms / 1000, **app})
+    for name, t, b, ang, rps, hall, exp_ms, app in [
+        ("top-60", 7, 4, 0, 60, 9001, 1.0, {"ball_colour": "orange"}),
+        ("far-back-45", 2, 8, 0, 45, 9003, 1.0, {"ball_colour": "orange"}),
+        ("side-80", 6, 3, 30, 80, 9002, 0.5, {"ball_colour": "white"}),
+        ("top-120", 8, 2, 0, 120, 9004, 1.0, {"ball_colour": "orange"}),
+        ("back-100", 3, 9, 0, 100, 9001, 0.5, {"ball_colour": "white"}),
+        ("top-150", 9, 3, 0, 150, 9002, 0.5, {"ball_colour": "orange"}),
+        ("far-top-30", 6, 3, 0, 30, 9003, 1.0, {"ball_colour": "orange"}),
+        ("side-60-bayer-jpeg", 6, 3, -40, 60, 9004, 1.0,
+         {"ball_colour": "orange", "bayer": True, "jpeg_quality": 90}),
+        ("top-90-2ms", 8, 2, 0, 90, 9001, 2.0, {"ball_colour": "orange"}),
+        ("far-back-70-person", 3, 9, 0, 70, 9003, 1.0,
+         {"ball_colour": "white", "distractor": True}),
+    ]
+]
+CYCLES_FRAMES = 260  # the cycles tier's frame count, whatever --frames says (its renders are kept)
 # A reading is wrong beyond these (the "confident wrong").
 WRONG_RATE_PCT = 3.0
 WRONG_AXIS_DEG = 10.0
@@ -151,14 +182,15 @@ def config_for(case: Case, seed: int, frames: int) -> SimConfig:
     scale = 1.0
     if case.target_rps is not None:
         scale = case.target_rps / abs(machine.wheel_model().spin_rps(case.top, case.bottom))
-    placement = RigPlacement(behind_m=4.7, height_m=1.0, aim_x_m=1.0) if case.far \
-        else RigPlacement()
+    placement = case.placement or (RigPlacement(behind_m=4.7, height_m=1.0, aim_x_m=1.0)
+                                   if case.far else RigPlacement())
     return SimConfig(top=case.top, bottom=case.bottom, angle_deg=case.angle,
                      bounce_x=-0.3 if case.no_bounce else 0.7, spin_scale=scale,
                      frames=frames, seed=seed, trigger_skew_s=case.skew_ms / 1000,
                      placement=placement, flight=params,
                      appearance=replace(Appearance(), **look),  # type: ignore[arg-type]
-                     calibration_error=case.calib)
+                     calibration_error=case.calib, renderer=case.renderer,
+                     hall_seed=case.hall)
 
 
 def axis_error_deg(a: list[float] | None, b: list[float] | None) -> float:
@@ -376,12 +408,16 @@ TIERS = {
                     "share": 0.85}),
     "fast": (FAST, {"rate_med": 1, "rate_p90": 3, "axis_med": 2, "axis_p90": 6,
                     "share": 0.80}),
+    "cycles": (CYCLES, {"rate_med": 0.5, "rate_p90": 3, "axis_med": 2, "axis_p90": 6,
+                        "share": 0.90}),
 }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tier", choices=["clean", "hard", "fast", "all"], default="all")
+    ap.add_argument("--tier", choices=["clean", "hard", "fast", "cycles", "all"], default="all",
+                    help="all = clean, hard and fast; cycles (Blender's path tracer, needs "
+                         "`make cycles`) keeps its captures in .cache/bench-cycles unless --keep")
     ap.add_argument("--detector", default="learned")
     ap.add_argument("--frames", type=int, default=260)
     ap.add_argument("--only", help="run only cases whose name contains this")
@@ -397,10 +433,12 @@ def main() -> None:
                     help="keep the simulated captures in DIR and reuse them on later runs "
                          "(~1 GB per case; for comparing detectors or models)")
     a = ap.parse_args()
+    if a.tier == "cycles" and a.keep is None:  # ~2 min of rendering per serve: keep them
+        a.keep = Path(".cache/bench-cycles")
     keep = a.keep is not None
     root = a.keep if keep else Path(tempfile.mkdtemp(prefix="spinscope-acc-"))
     root.mkdir(parents=True, exist_ok=True)
-    names = list(TIERS) if a.tier == "all" else [a.tier]
+    names = ["clean", "hard", "fast"] if a.tier == "all" else [a.tier]
     offsets = [a.seed_offset + 8 * k for k in range(max(1, a.draws))]
     blocks: list[tuple[str, str, list[dict]]] = []
     everything: dict[str, list[dict]] = {}
@@ -414,7 +452,8 @@ def main() -> None:
                         continue
                     sub = root / f"d{offset}" if keep else root
                     sub.mkdir(parents=True, exist_ok=True)
-                    got = run_case(case, offset + i, a.frames, sub, a.detector,
+                    frames = CYCLES_FRAMES if case.renderer == "cycles" else a.frames
+                    got = run_case(case, offset + i, frames, sub, a.detector,
                                    single_view=not a.both_views_only, keep=keep)
                     for r in got:
                         r["draw"] = offset

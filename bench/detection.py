@@ -1,6 +1,7 @@
 """2D detection quality and speed: the learned detector beside the classical one.
 
     python bench/detection.py [--detectors learned,classical] [--frames 200] [--json]
+                              [--renderer spinscope|cycles]
 
 Renders a fixed, seeded set of serves in memory (strong flicker and noise, long
 exposure blur with Bayer + JPEG, a walking person and an orange box, a white
@@ -23,6 +24,15 @@ three times the noise of that mean over the ball (Bayer and JPEG artefacts
 included); "found where visible" separates the detector's misses from the
 physics'. ``--no-visibility`` skips those two extra renders.
 
+``--renderer cycles`` runs the same figures on the ten held-out serves that
+Blender's path tracer renders (``bench/accuracy.py``'s cycles tier, in four
+halls no training serve used: LED panels, windows, spotlights, glossy and
+matt balls with a seam, logo and wear, grey glossy ink with bled edges,
+vignetting and defocus); their captures are rendered once into
+``.cache/bench-cycles`` (``make cycles`` first; ~2 min per serve) and read
+back from there. The visibility renders need spinscope's renderer, so that
+column is left out there.
+
 The dot/X identity (every marker blob found on a facing marker, by the kind
 the detector's evidence decides) is printed per serve and view, with the kind
 logit's calibration and the share right by where the blob sits on the ball:
@@ -38,12 +48,15 @@ import math
 import os
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from spinscope.capture import open_capture
 from spinscope.pipeline.analyze import AnalysisOptions
 from spinscope.pipeline.detection import ViewDetection, make_detector
 from spinscope.pipeline.stereo import SAME_BLOB_RADII, kind_evidence
@@ -67,6 +80,35 @@ SERVES: list[tuple[str, dict[str, Any]]] = [
     ("side-dim-orange-box", dict(top=7, bottom=4, angle_deg=35, seed=904, appearance=dict(
         brightness=0.65, orange_object=True, flicker=0.2, dot_diameter_m=0.008))),
 ]
+
+
+TARGETS = {"found": "≥ 97", "centre": "≤ 0.7", "identity": 97}
+CYCLES_TARGETS = {"found": "≥ 99", "centre": "≤ 0.5", "identity": 95}  # issue 28
+
+
+def serves(renderer: str, frames: int, only: str | None
+           ) -> Iterator[tuple[str, SimConfig, list[tuple[np.ndarray, np.ndarray]]]]:
+    """(name, config, frame pairs) of the bench's serves for ``renderer``."""
+    if renderer == "spinscope":
+        for serve, spec in SERVES:
+            if only and only not in serve:
+                continue
+            config = config_for(spec, frames)
+            yield serve, config, [(left, right) for _i, left, right in render_frames(config)]
+        return
+    import accuracy  # bench/accuracy.py: its cycles tier is this set
+
+    root = Path(".cache/bench-cycles") / "d0"
+    root.mkdir(parents=True, exist_ok=True)
+    for i, case in enumerate(accuracy.CYCLES):
+        if only and only not in case.name:
+            continue
+        n = accuracy.CYCLES_FRAMES
+        if accuracy.simulated(case, i, n, root, keep=True) is None:
+            continue
+        capture = open_capture(root / case.name)
+        pairs = [(left, right) for _i, left, right in capture.frames()]
+        yield case.name, accuracy.config_for(case, i, n), pairs[:frames] if frames < n else pairs
 
 
 def config_for(spec: dict[str, Any], frames: int) -> SimConfig:
@@ -308,17 +350,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON too")
     ap.add_argument("--no-visibility", action="store_true",
                     help="skip the noise-free renders that tell which facing markers are visible")
+    ap.add_argument("--renderer", choices=["spinscope", "cycles"], default="spinscope",
+                    help="cycles: the held-out serves of Blender's path tracer (make cycles)")
     args = ap.parse_args(argv)
+    if args.renderer == "cycles":
+        args.no_visibility = True
+        targets = CYCLES_TARGETS
+    else:
+        targets = TARGETS
     names = args.detectors.split(",")
     per: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
     print(f"{os.cpu_count()} CPUs; {args.frames} frames per serve", file=sys.stderr)
-    for serve, spec in SERVES:
-        if args.only and args.only not in serve:
-            continue
-        config = config_for(spec, args.frames)
+    done: list[tuple[str, SimConfig]] = []
+    for serve, config, frames in serves(args.renderer, args.frames, args.only):
+        done.append((serve, config))
         rig = true_rig(config)
         _launch, flight, _ = plan_flight(config, rig)
-        frames = [(left, right) for _i, left, right in render_frames(config)]
         truth = [{v: image_truth(config, rig, flight, v, i) for v in ("left", "right")}
                  for i in range(len(frames))]
         visible = None if args.no_visibility else marker_visibility(config, frames, truth)
@@ -336,20 +383,20 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr, flush=True)
     print("\ndot/X identity per serve (exposure) and view, blobs found on a facing marker:")
     for n in names:
-        for (serve, spec), st in zip([sv for sv in SERVES if not args.only or args.only in sv[0]],
-                                     per[n], strict=True):
-            exp_ms = 1000 * config_for(spec, 1).appearance.exposure_s
+        for (serve, config), st in zip(done, per[n], strict=True):
+            exp_ms = 1000 * config.appearance.exposure_s
             print_confusion(f"{n} {serve} ({exp_ms:g} ms)", st)
-        short = [st for (serve, spec), st in
-                 zip([sv for sv in SERVES if not args.only or args.only in sv[0]], per[n],
-                     strict=True) if config_for(spec, 1).appearance.exposure_s <= 1e-3]
+        short = [st for (serve, config), st in zip(done, per[n], strict=True)
+                 if config.appearance.exposure_s <= 1e-3]
         if short:
             share, count = identity(merge(short))
-            print(f"  {n}: dot/X right at ≤ 1 ms: {share:.1f} % of {count} blobs (target ≥ 97)")
+            print(f"  {n}: dot/X right at ≤ 1 ms: {share:.1f} % of {count} blobs "
+                  f"(target ≥ {targets['identity']})")
             print_radial(merge(short), indent=f"  {n}: ≤ 1 ms ")
     table = {n: summarise(merge(per[n])) for n in names}
-    rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", "≥ 97"),
-            ("ball centre median (px)", "centre_median_px", "{:.2f}", "≤ 0.7"),
+    print(f"\nrenderer: {args.renderer}")
+    rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", targets["found"]),
+            ("ball centre median (px)", "centre_median_px", "{:.2f}", targets["centre"]),
             ("ball centre p95 (px)", "centre_p95_px", "{:.2f}", ""),
             ("false balls / 100 views", "false_per_100", "{:.2f}", "≤ 0.5"),
             ("dot found, facing (%)", "dot_found_pct", "{:.1f}", "≥ 90"),

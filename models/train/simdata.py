@@ -34,7 +34,7 @@ from spinscope.sim import machine, scene
 from spinscope.sim.physics import FlightParams, draw_lift
 from spinscope.sim.render import Appearance, person_polygons
 from spinscope.sim.scene import RigPlacement
-from spinscope.sim.simulate import SimConfig, ViewRenderer, image_truth, plan_flight, true_rig
+from spinscope.sim.simulate import SimConfig, image_truth, plan_flight, true_rig, view_renderer
 
 DOWNSCALE = 4
 CROP_SIZE = 128
@@ -44,6 +44,29 @@ GRAZING_COS = 0.2  # markers seen more edge-on than this are "don't care" in the
 
 
 LONG_SEED0 = 100_000  # seeds from here on: long exposure at high spin
+CYCLES_SEED0 = 200_000  # seeds from here on: rendered by Cycles (spinscope.sim.cycles)
+CYCLES_TRAIN_HALLS = 6  # Cycles halls 1..6 for training (the benches hold out 9001–9004)
+
+
+def hall_placement(hall: int) -> RigPlacement:
+    """The rig's place in Cycles hall ``hall`` (fixed per hall: its render is cached)."""
+    rng = np.random.default_rng([hall, 2804])
+    if hall % 3 == 0:  # every third hall films from behind the far end
+        return RigPlacement(behind_m=float(rng.uniform(3.5, 5.0)),
+                            height_m=float(rng.uniform(0.8, 1.2)), aim_x_m=1.0,
+                            lateral_m=float(rng.uniform(-0.4, 0.4)))
+    return RigPlacement(behind_m=float(rng.uniform(1.3, 2.0)),
+                        height_m=float(rng.uniform(0.5, 0.8)), aim_x_m=float(rng.uniform(1.0, 1.3)),
+                        lateral_m=float(rng.uniform(-0.3, 0.3)))
+
+
+def cycles_config(seed: int, frames: int = 200) -> SimConfig:
+    """A random serve rendered by Cycles in one of the training halls."""
+    k = seed - CYCLES_SEED0
+    hall = 1 + k % CYCLES_TRAIN_HALLS
+    base = random_config(50_000 + k, frames)
+    return replace(base, seed=seed, renderer="cycles", hall_seed=hall,
+                   placement=hall_placement(hall))
 
 
 def random_config(seed: int, frames: int = 200) -> SimConfig:
@@ -178,7 +201,7 @@ def crops_for(frame: np.ndarray, lab: dict[str, Any] | None, rng: np.random.Gene
 def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
                  crops_per_ball: int = 3) -> dict[str, np.ndarray] | None:
     """All training samples of one random serve (both views)."""
-    config = random_config(seed)
+    config = cycles_config(seed) if seed >= CYCLES_SEED0 else random_config(seed)
     rig = true_rig(config)
     try:
         _launch, flight, _ = plan_flight(config, rig)
@@ -188,7 +211,7 @@ def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
     s1_small, s1_bg, s1_mean, s1_lab = [], [], [], []
     s2_crop, s2_lab = [], []
     for view in ("left", "right"):
-        ren = ViewRenderer(config, rig, view, flight)
+        ren = view_renderer(config, rig, view, flight, threads=1)
         n = config.frames
         bg_idx = np.unique(np.linspace(0, n - 1, N_BACKGROUND).round().astype(int))
         bg = ViewBackground.from_samples([shrink(ren.frame(int(i)), DOWNSCALE) for i in bg_idx])
@@ -210,6 +233,8 @@ def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
             for crop, clab in crops_for(frame, lab, rng, crops_per_ball, spots):
                 s2_crop.append(crop)
                 s2_lab.append(clab)
+        if hasattr(ren, "close"):
+            ren.close()
     if not s1_small:
         return None
     return {"s1_small": np.stack(s1_small), "s1_bg": np.stack(s1_bg),

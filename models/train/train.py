@@ -428,6 +428,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--long-serves", type=int, default=0,
                     help="extra serves at 2.5–3.5 ms exposure and 80–200 rps (the markers' "
                          "hardest case); one in eight held out")
+    ap.add_argument("--cycles-serves", type=int, default=0,
+                    help="extra serves rendered by Cycles (Blender's path tracer, `make cycles`) "
+                         "in six training halls; one in eight held out")
     ap.add_argument("--minutes1", type=float, default=6.0, help="stage-1 training budget")
     ap.add_argument("--minutes2", type=float, default=17.0, help="stage-2 training budget")
     ap.add_argument("--lr", type=float, default=3e-3,
@@ -465,6 +468,16 @@ def main(argv: list[str] | None = None) -> int:
                                                                range(first, first + n_long)))
         val = yolo_dataset.merge(val, simdata.load_dataset(
             args.cache, range(first + n_long, first + args.long_serves)))
+    if args.cycles_serves:
+        first = simdata.CYCLES_SEED0
+        print(f"rendering {args.cycles_serves} serves with Cycles …", flush=True)
+        simdata.build_dataset(args.cache, args.cycles_serves, workers=args.workers,
+                              first_seed=first)
+        n_cy = args.cycles_serves - max(1, args.cycles_serves // 8)
+        train = yolo_dataset.merge(train, simdata.load_dataset(args.cache,
+                                                               range(first, first + n_cy)))
+        val = yolo_dataset.merge(val, simdata.load_dataset(
+            args.cache, range(first + n_cy, first + args.cycles_serves)))
     for folder in args.yolo_detect:
         train = yolo_dataset.merge(train, yolo_dataset.load_detect(folder))
     for folder in args.yolo_segment:
@@ -509,6 +522,7 @@ def main(argv: list[str] | None = None) -> int:
         "trained": time.strftime("%Y-%m-%d"), "torch": torch.__version__,
         "data": {"simulated_serves": args.serves, "held_out_serves": args.val_serves,
                  "long_exposure_serves": args.long_serves,
+                 "cycles_serves": args.cycles_serves,
                  "yolo_detect": [str(p) for p in args.yolo_detect],
                  "yolo_segment": [str(p) for p in args.yolo_segment],
                  "train_frames": int(len(train["s1_lab"])),

@@ -75,6 +75,10 @@ class SimConfig:
     calibration_error: CalibrationError = field(default_factory=CalibrationError)
     player: str = ""
     note: str = ""
+    # "spinscope" (this package's renderer) or "cycles" (Blender's path tracer,
+    # spinscope.sim.cycles); ``hall_seed`` picks the Cycles hall (default: seed).
+    renderer: str = "spinscope"
+    hall_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -165,6 +169,22 @@ class ViewRenderer:
                 rad = rad.copy()
             draw_ball(rad, self.rig, self.view, self.flight, c.t_launch, t_mid, c.appearance)
         return self.sensor.record(rad, flicker_gain(t_mid, c.appearance, self.flicker_phase))
+
+
+RENDERERS = ("spinscope", "cycles")
+
+
+def view_renderer(config: SimConfig, rig_true: Rig, view: View, flight: Flight,
+                  threads: int | None = None) -> Any:
+    """The renderer of one camera's frames that ``config.renderer`` names."""
+    if config.renderer == "cycles":
+        from .cycles import CyclesViewRenderer
+
+        return CyclesViewRenderer(config, rig_true, view, flight, threads=threads)
+    if config.renderer != "spinscope":
+        raise ValueError(f"simulate: renderer must be one of {', '.join(RENDERERS)}, "
+                         f"got {config.renderer!r}")
+    return ViewRenderer(config, rig_true, view, flight)
 
 
 _BG_CACHE: dict[tuple[Any, ...], Background] = {}
@@ -271,6 +291,8 @@ def build_truth(config: SimConfig, rig_true: Rig, launch: machine.Launch,
             "seed": config.seed,
             "t_launch_s": config.t_launch,
             "spin_scale": config.spin_scale,
+            "renderer": config.renderer,
+            **({"cycles": _cycles_look(config)} if config.renderer == "cycles" else {}),
         },
         "flight": {**asdict(flight.params),
                    "ended_by": [s.ended_by for s in flight.segments]},
@@ -279,6 +301,15 @@ def build_truth(config: SimConfig, rig_true: Rig, launch: machine.Launch,
                    "elevation_deg": launch.elevation_deg, "bounce_x": launch.target_bounce_x},
         "true_rig_differs_from_file": config.calibration_error != CalibrationError(),
     }
+
+
+def _cycles_look(config: SimConfig) -> dict[str, Any]:
+    from .cycles import ball_look, camera_look, hall_look
+
+    hall = config.hall_seed if config.hall_seed is not None else config.seed
+    return {"hall": hall_look(hall, config.appearance),
+            "ball": ball_look(config.seed, config.appearance),
+            "camera": asdict(camera_look(config.seed))}
 
 
 def _apparent_radius(rig: Rig, view: View, p: np.ndarray, r: float) -> float:
@@ -350,12 +381,22 @@ def rendered_count(out_dir: str | Path, view: View) -> int:
 
 
 def _write_view(config: SimConfig, rig_true: Rig, view: View, launch: machine.Launch,
-                rot0: Rotation, out_dir: str, png_level: int, frames_as: str = "png") -> int:
+                rot0: Rotation, out_dir: str, png_level: int, frames_as: str = "png",
+                threads: int | None = None) -> int:
     params = replace(config.flight, radius_m=rig_true.ball_radius_m)
     flight = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, params,
                              rot0=rot0, t_max=3.0)
     cv2.setNumThreads(1)
-    renderer = ViewRenderer(config, rig_true, view, flight)
+    renderer = view_renderer(config, rig_true, view, flight, threads=threads)
+    try:
+        return _write_frames(renderer, config, rig_true, view, out_dir, png_level, frames_as)
+    finally:
+        if hasattr(renderer, "close"):
+            renderer.close()
+
+
+def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, out_dir: str,
+                  png_level: int, frames_as: str) -> int:
     if frames_as == "npy":
         W, H = rig_true.image_size
         final = Path(out_dir) / f"{view}.npy"
@@ -397,6 +438,9 @@ def simulate_capture(
     ``frames_as``: ``png`` (a folder of images per view, what any tool reads)
     or ``npy`` (one raw BGR stream per view: no encoding, no decoding).
     """
+    if config.renderer not in RENDERERS:
+        raise ValueError(f"simulate: renderer must be one of {', '.join(RENDERERS)}, "
+                         f"got {config.renderer!r}")
     if frames_as not in FRAME_FORMATS:
         raise ValueError(f"simulate: frames_as must be one of {', '.join(FRAME_FORMATS)}, "
                          f"got {frames_as!r}")
@@ -427,7 +471,7 @@ def simulate_capture(
         # pools are running can deadlock.
         with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
             futs = [pool.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
-                                png_level, frames_as) for v in ("left", "right")]
+                                png_level, frames_as, 1) for v in ("left", "right")]
             for f in futs:
                 f.result()
     else:
@@ -444,10 +488,15 @@ def render_frames(config: SimConfig, rig: Rig | None = None
     """Yield ``(index, left, right)`` BGR frames of a simulated serve, in memory."""
     rig_true = true_rig(config, rig)
     _launch, flight, _ = plan_flight(config, rig_true)
-    left = ViewRenderer(config, rig_true, "left", flight)
-    right = ViewRenderer(config, rig_true, "right", flight)
-    for i in range(config.frames):
-        yield i, left.frame(i), right.frame(i)
+    left = view_renderer(config, rig_true, "left", flight)
+    right = view_renderer(config, rig_true, "right", flight)
+    try:
+        for i in range(config.frames):
+            yield i, left.frame(i), right.frame(i)
+    finally:
+        for r in (left, right):
+            if hasattr(r, "close"):
+                r.close()
 
 
 __all__ = ["CalibrationError", "SimConfig", "SimResult", "render_frames", "simulate_capture"]
