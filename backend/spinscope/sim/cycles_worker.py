@@ -15,7 +15,8 @@ stdout). Requests:
   "ball": [[x, y, z, qw, qx, qy, qz], ...] | null, "samples": n,
   "denoise": "fast" | "high", "matte": false, "out": "path.npy"}`` renders
   the pinhole image's pixels ``box`` (top-down, OpenCV pixel indices) with
-  the ball's poses spread evenly over the shutter (none: no ball), and writes linear RGB float32 (h, w, 3), top row first;
+  the ball's poses spread evenly over the shutter (none: no ball), and
+  writes linear RGB float32 (h, w, 3), top row first;
   ``matte`` paints the ball a bright emitter (its silhouette, for tests).
 
 World frame = the table frame of FORMATS.md (metres); the ball's body frame
