@@ -137,7 +137,7 @@ def new_stats() -> dict[str, Any]:
             "x": [0, 0], "dot_vis": [0, 0], "x_vis": [0, 0], "views_all": 0, "seconds": 0.0,
             "mk_false": 0, "kinds": {v: {"dot": {"dot": 0, "x": 0}, "x": {"dot": 0, "x": 0}}
                                      for v in ("left", "right")}, "calib": [],
-            "radial": []}
+            "radial": [], "mk_radial": []}
 
 
 def marker_blobs(d: ViewDetection) -> list[tuple[float, float, str, float]]:
@@ -238,6 +238,10 @@ def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
                 stats[kind][0] += hit
                 if hit:
                     stats["mk_err"].append(em)
+                    # where on the ball (radii from the true centre): near the
+                    # limb a marker is a foreshortened sliver
+                    stats["mk_radial"].append((math.hypot(mu - lab["u"], mv - lab["v"])
+                                               / max(lab["r"], 1e-6), em))
                 if visible is not None and visible.get((i, view, kind), False):
                     stats[f"{kind}_vis"][1] += 1
                     stats[f"{kind}_vis"][0] += hit
@@ -302,6 +306,11 @@ def print_radial(s: dict[str, Any], indent: str = f"  {'':<34} ") -> None:
                          f"X called dot {int(a[m, 2].sum())} (n={int(m.sum())})")
     print(f"{indent}by position: " + "; ".join(cells) +
           f"; ball radius median {np.median(a[:, 3]):.1f} px")
+    if s["mk_radial"]:
+        m = np.array(s["mk_radial"], float)
+        cells = [f"{lo:.2f}-{min(hi, 1.05):.2f} R: {np.median(m[sel, 1]):.2f} px (n={sel.sum()})"
+                 for lo, hi in RADIAL_BINS if (sel := (m[:, 0] >= lo) & (m[:, 0] < hi)).any()]
+        print(f"{indent}marker centre error median by position: " + "; ".join(cells))
 
 
 def summarise(s: dict[str, Any]) -> dict[str, float]:
@@ -333,6 +342,7 @@ def merge(stats: list[dict[str, Any]]) -> dict[str, Any]:
         out["mk_err"] += s["mk_err"]
         out["calib"] += s["calib"]
         out["radial"] += s["radial"]
+        out["mk_radial"] += s["mk_radial"]
         for view in ("left", "right"):
             for true in ("dot", "x"):
                 for called in ("dot", "x"):
@@ -409,6 +419,8 @@ def main(argv: list[str] | None = None) -> int:
             ("marker centre p95 (px)", "marker_p95_px", "{:.2f}", ""),
             ("false markers / 100 balls", "false_markers_per_100", "{:.1f}", ""),
             ("frame-views per second", "views_per_s", "{:.0f}", "≥ 300")]
+    if args.no_visibility:  # not measured: leave the rows out rather than print zeros
+        rows = [r for r in rows if "visible" not in r[1]]
     print(f"\n{'':<27}" + "".join(f"{n:>12}" for n in names) + f"{'target':>10}")
     for label, key, spec, target in rows:
         print(f"{label:<27}" + "".join(f"{spec.format(table[n][key]):>12}" for n in names)

@@ -195,3 +195,13 @@ def test_cycles_frames_are_reproducible_and_blur_with_the_exposure(small_rig):
         spans.append(max(np.ptp(xs), np.ptp(ys)))
     assert travel(i) > 2.5
     assert spans[1] - spans[0] > 0.6 * travel(i), (spans, travel(i))
+
+
+def test_cli_simulate_without_bpy_is_a_clear_error(monkeypatch, tmp_path, capsys):
+    from spinscope.cli import main
+
+    monkeypatch.setenv("SPINSCOPE_CYCLES_PYTHON", str(tmp_path / "no-such-python"))
+    rc = main(["simulate", "--renderer", "cycles", "--frames", "3", "--workers", "1",
+               "--out", str(tmp_path / "cap")])
+    assert rc != 0
+    assert "make cycles" in capsys.readouterr().err

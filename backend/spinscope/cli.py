@@ -89,6 +89,12 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames-as", choices=("png", "npy"), default="png",
                    help="png: a folder of images per view (any tool reads them); npy: one raw "
                         "stream per view (left.npy, right.npy), nothing to encode or decode")
+    p.add_argument("--renderer", choices=("spinscope", "cycles"), default="spinscope",
+                   help="cycles: Blender's physically based path tracer (needs `make cycles`; "
+                        "~0.5 s per frame with the ball, the hall once per camera)")
+    p.add_argument("--hall", type=int, metavar="N",
+                   help="the Cycles hall (lights, surfaces, boards, people) to draw: "
+                        "default the seed")
     p.set_defaults(func=_cmd_simulate)
 
 
@@ -119,10 +125,12 @@ def sim_config_from_args(a: argparse.Namespace):
                      bounce_x=-0.3 if a.no_bounce else a.bounce_x, spin_scale=a.spin_scale,
                      fps=a.fps, frames=a.frames, seed=a.seed, trigger_skew_s=a.skew_ms / 1000.0,
                      placement=placement, flight=flight, appearance=app,
-                     calibration_error=calib)
+                     calibration_error=calib, renderer=getattr(a, "renderer", "spinscope"),
+                     hall_seed=getattr(a, "hall", None))
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
+    from .sim.cycles import CyclesUnavailable
     from .sim.machine import SettingsError
     from .sim.simulate import simulate_capture
 
@@ -132,7 +140,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         res = simulate_capture(a.out, config, rig=rig, workers=a.workers,
                                frames_as=a.frames_as)
-    except (SettingsError, RigError, ValueError, FileExistsError) as exc:
+    except (SettingsError, RigError, ValueError, FileExistsError, CyclesUnavailable) as exc:
         return _err(str(exc))
     dt = time.perf_counter() - t0
     tr = res.truth

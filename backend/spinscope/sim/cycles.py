@@ -64,7 +64,7 @@ FloatArray = NDArray[np.float64]
 WORKER = Path(__file__).with_name("cycles_worker.py")
 REPO_VENV = Path(__file__).resolve().parents[3] / ".venv-cycles" / "bin" / "python"
 HALL_SAMPLES = 4  # + OIDN's fast mode: ~27 s for a 1772 × 1326 pinhole hall on 2 cores
-CROP_SAMPLES = 24
+CROP_SAMPLES = 8  # + OIDN: ~0.3 s for a ball-sized region on one core
 FEATHER_PX = 6
 
 

@@ -191,10 +191,8 @@ def _ball_material(look: dict[str, Any], radius: float) -> Any:
     bsdf.inputs["Coat Weight"].default_value = float(ball["coat"])
     bsdf.inputs["Coat Roughness"].default_value = 0.15
     bsdf.inputs["Specular IOR Level"].default_value = float(ball["specular"])
-    # Sub-surface light: celluloid is translucent (a soft glow inside the shadow edge).
-    bsdf.inputs["Subsurface Weight"].default_value = float(ball["subsurface"])
-    bsdf.inputs["Subsurface Radius"].default_value = (0.003, 0.002, 0.001)
-    bsdf.inputs["Subsurface Scale"].default_value = 1.0
+    # No sub-surface light (celluloid's faint translucency): its random walk
+    # tripled a crop's render time. The look's "subsurface" is not drawn.
     tc = nt.nodes.new("ShaderNodeTexCoord")
     sep = nt.nodes.new("ShaderNodeSeparateXYZ")
     comb = nt.nodes.new("ShaderNodeCombineXYZ")
@@ -382,6 +380,7 @@ def build_scene(geometry: dict[str, Any], look: dict[str, Any]) -> None:
     sc.render.motion_blur_position = "CENTER"
     sc.render.use_border = True
     sc.render.use_crop_to_border = True
+    sc.render.use_persistent_data = os.environ.get("SPINSCOPE_CYCLES_PERSISTENT", "1") == "1"
     sc.render.resolution_percentage = 100
     world = bpy.data.worlds.new("hall")
     world.use_nodes = True
@@ -515,6 +514,7 @@ def render(req: dict[str, Any]) -> dict[str, Any]:
     # The hall (a 2–3 Mpx still) is denoised the fast way: at full quality OIDN
     # alone would cost ~28 s of the render on 2 cores.
     fast = req.get("denoise") == "fast"
+    sc.cycles.use_denoising = req.get("denoise") != "none"
     sc.cycles.denoising_quality = "FAST" if fast else "HIGH"
     sc.cycles.denoising_prefilter = "FAST" if fast else "ACCURATE"
     ball = bpy.data.objects["ball"]
