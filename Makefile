@@ -36,10 +36,11 @@ $(CYCLES_VENV)/.installed:
 	$(CYCLES_VENV)/bin/pip install -q bpy==5.0.1
 	touch $@
 
-# Retrain the learned detector (PyTorch CPU, ~30 min on 2 cores).
-models: setup
+# Retrain the learned detector on both renderers (PyTorch CPU, ~50 min on 2 cores:
+# 56 serves of spinscope's renderer, 32 path-traced by Cycles).
+models: setup cycles
 	$(BIN)/pip install -q -e '.[train]'
-	$(BIN)/python models/train/train.py --out models/spinscope
+	$(BIN)/python models/train/train.py --out models/spinscope --cycles-serves 32
 
 lint: setup
 	$(BIN)/ruff check .

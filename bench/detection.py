@@ -386,8 +386,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {serve:<22} {n:<10} ball {f['ball_found_pct']:5.1f} %  centre "
                   f"{f['centre_median_px']:.2f}/{f['centre_p95_px']:.2f} px  false "
                   f"{f['false_per_100']:.2f}  dot {f['dot_found_pct']:5.1f} %  X "
-                  f"{f['x_found_pct']:5.1f} %  (of visible {f['dot_found_visible_pct']:5.1f} / "
-                  f"{f['x_found_visible_pct']:5.1f} %)  marker {f['marker_median_px']:.2f}/"
+                  f"{f['x_found_pct']:5.1f} %  "
+                  + ("" if visible is None else f"(of visible {f['dot_found_visible_pct']:5.1f}"
+                     f" / {f['x_found_visible_pct']:5.1f} %)  ")
+                  + f"marker {f['marker_median_px']:.2f}/"
                   f"{f['marker_p95_px']:.2f} px  false markers "
                   f"{f['false_markers_per_100']:.1f}  {f['views_per_s']:.0f} views/s",
                   file=sys.stderr, flush=True)

@@ -596,3 +596,29 @@ def test_the_compiled_rate_vote_scores_as_numpy_does_to_the_last_bit():
         want = [np.sum(np.clip(1 - np.abs(wrap(dpsi - h * dt)) / 0.15, 0, None)) for h in hyps]
         assert np.array_equal(got, want)
         assert _vote(dpsi, dt, 1500.0, 0.15, 50) == _vote_loop(dpsi, dt, 1500.0, 0.15, 50)
+
+
+def test_near_standstill_is_within_eight_degrees_of_a_whole_turn_per_frame():
+    from spinscope.pipeline.spin.checks import near_standstill
+
+    assert near_standstill(223.5, 226.0)  # 4.0° short of a turn: three Cycles serves read so
+    assert near_standstill(228.0, 226.0)
+    assert not near_standstill(220.0, 226.0)  # 9.6°: the fast tier's 220 rps serve
+    assert not near_standstill(2.0, 226.0)  # slow spins are judged by their own checks
+    assert not near_standstill(150.0, 226.0)
+
+
+def test_a_reading_that_barely_moves_between_frames_is_never_confident():
+    """224 rps at 226 fps turns the markers 3.2° short of a whole turn per frame:
+    a highlight fixed on the ball's image reads the same (seen on path-traced
+    footage as confident 223–229 rps readings of 30–60 rps serves)."""
+    omega = 2 * math.pi * 224.0 * np.array([0.0, -1.0, 0.0])
+    t_s, u_s = _sightings(omega, latitude_deg=30, noise_deg=1.0, seed=4, visible_frac=0.8)
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce")
+    assert res.omega_rad_s is not None, res.warnings
+    rps = float(np.linalg.norm(res.omega_rad_s)) / (2 * math.pi)
+    assert rps == pytest.approx(224.0, rel=0.01)  # read right, and
+    assert "near_standstill" in res.flags, (rps, res.flags)  # never confident
+    assert any("whole turn per frame" in w for w in res.warnings)

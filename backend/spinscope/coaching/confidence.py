@@ -40,6 +40,10 @@ FLAGS: dict[str, tuple[str, str]] = {
                              "Record again; check focus and exposure."),
     "low_marker_support": ("Few markers agree with the fitted rotation.",
                            "Record again; check the markers are clearly inked."),
+    "near_standstill": ("The markers barely moved from frame to frame: a highlight or a "
+                        "shadow on the ball would look the same, so this fast reading is "
+                        "doubtful.", "Re-ink the ball with the markers turned away from the "
+                        "spin axis, or record at another frame rate."),
     "markers_near_axis": ("The markers sit close to the spin axis: they only turn on the "
                           "spot, so the images cannot show the rate.",
                           "Re-ink the ball with the markers turned about a quarter turn."),

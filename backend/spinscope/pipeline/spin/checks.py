@@ -21,6 +21,22 @@ MAX_PHASE_RESIDUAL_DEG = 35.0
 # the rate (on the far rig's 5–11 px ball, ≤ 1 px): never a measurement.
 NEAR_AXIS_DEG = 10.0
 
+# A reading whose markers turn less than this between frames, short of a
+# whole turn (rates within ~5 rps of the frame rate at 226 fps), is what a
+# thing fixed on the ball's image — a highlight, a shadow's edge, a marker
+# on the axis — reads as: it is never confident. (A true spin there is above
+# what serve machines give.)
+STANDSTILL_DEG = 8.0
+
+
+def near_standstill(spin_rps: float, fps: float) -> bool:
+    """Whether ``spin_rps`` turns the ball within :data:`STANDSTILL_DEG` of a
+    whole number (≥ 1) of turns per frame: stroboscopic standstill."""
+    turns = spin_rps / fps
+    k = round(turns)
+    return k >= 1 and abs(turns - k) * 360.0 < STANDSTILL_DEG
+
+
 # RMS scatter (deg) of sharp markers about a right rotation is under this;
 # a marker smeared over an arc during the exposure adds a share of its sweep
 # (the centre of a blurred arc sits off the arc, and the detector finds it less

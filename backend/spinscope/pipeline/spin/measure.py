@@ -13,6 +13,7 @@ from .checks import (
     NEAR_AXIS_DEG,
     flag_rate_uncertain,
     marker_residual_limit_deg,
+    near_standstill,
 )
 from .direction import SmearJudge, _alias_pool, _choose_alias
 from .rate import _hypotheses_by_phase, _hypotheses_by_side, _Hypothesis
@@ -146,6 +147,15 @@ def measure_spin(
             f"rotation, over the {limit:.0f}° that "
             + (f"{best.spin_rps:.0f} rps at a {exposure_s * 1000:.2g} ms exposure allows"
                if exposure_s else "sharp markers allow") + "; the reading is doubtful")
+    if near_standstill(best.spin_rps, fps):
+        res.flags.append("near_standstill")
+        res.warnings.append(
+            f"{phase}: {best.spin_rps:.1f} rps turns the ball "
+            f"{abs(best.spin_rps / fps - round(best.spin_rps / fps)) * 360:.1f}° short of a "
+            f"whole turn per frame at {fps:g} fps: the markers barely move between frames, "
+            f"as a highlight or a shadow's edge fixed on the ball's image would; the reading "
+            f"is doubtful (a marker turned off the spin axis, or another frame rate, "
+            f"would decide it)")
     # Markers close to the axis turn on a small circle: the same direction
     # error is a larger error of phase, and the rate comes from the phase.
     rate_axis = best.omega_rad_s / max(float(np.linalg.norm(best.omega_rad_s)), 1e-12)
