@@ -205,3 +205,16 @@ def test_cli_simulate_without_bpy_is_a_clear_error(monkeypatch, tmp_path, capsys
                "--out", str(tmp_path / "cap")])
     assert rc != 0
     assert "make cycles" in capsys.readouterr().err
+
+
+def test_the_analysis_imports_neither_renderer():
+    """The pipeline and the detectors never import the simulator (either renderer)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, spinscope.pipeline.analyze, spinscope.pipeline.detection, "
+            "spinscope.detect.learned, spinscope.capture\n"
+            "bad = sorted(m for m in sys.modules if m.startswith('spinscope.sim') or m == 'bpy')\n"
+            "assert not bad, bad\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
