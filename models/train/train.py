@@ -416,6 +416,18 @@ def export(net: torch.nn.Module, path: Path, shape: tuple[int, ...], in_name: st
                       opset_version=17, dynamo=False)
 
 
+def extra_serves(train: dict[str, Any], val: dict[str, Any], cache: Path, first: int,
+                 count: int, workers: int, what: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Render (or reuse) ``count`` serves from seed ``first`` and add them, one
+    in eight held out."""
+    print(f"rendering {count} {what} …", flush=True)
+    simdata.build_dataset(cache, count, workers=workers, first_seed=first)
+    n = count - max(1, count // 8)
+    train = yolo_dataset.merge(train, simdata.load_dataset(cache, range(first, first + n)))
+    val = yolo_dataset.merge(val, simdata.load_dataset(cache, range(first + n, first + count)))
+    return train, val
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -459,25 +471,11 @@ def main(argv: list[str] | None = None) -> int:
     train = simdata.load_dataset(args.cache, range(0, n_train))
     val = simdata.load_dataset(args.cache, range(n_train, args.serves))
     if args.long_serves:
-        first = simdata.LONG_SEED0
-        print(f"rendering {args.long_serves} long-exposure serves …", flush=True)
-        simdata.build_dataset(args.cache, args.long_serves, workers=args.workers,
-                              first_seed=first)
-        n_long = args.long_serves - max(1, args.long_serves // 8)
-        train = yolo_dataset.merge(train, simdata.load_dataset(args.cache,
-                                                               range(first, first + n_long)))
-        val = yolo_dataset.merge(val, simdata.load_dataset(
-            args.cache, range(first + n_long, first + args.long_serves)))
+        train, val = extra_serves(train, val, args.cache, simdata.LONG_SEED0, args.long_serves,
+                                  args.workers, "long-exposure serves")
     if args.cycles_serves:
-        first = simdata.CYCLES_SEED0
-        print(f"rendering {args.cycles_serves} serves with Cycles …", flush=True)
-        simdata.build_dataset(args.cache, args.cycles_serves, workers=args.workers,
-                              first_seed=first)
-        n_cy = args.cycles_serves - max(1, args.cycles_serves // 8)
-        train = yolo_dataset.merge(train, simdata.load_dataset(args.cache,
-                                                               range(first, first + n_cy)))
-        val = yolo_dataset.merge(val, simdata.load_dataset(
-            args.cache, range(first + n_cy, first + args.cycles_serves)))
+        train, val = extra_serves(train, val, args.cache, simdata.CYCLES_SEED0,
+                                  args.cycles_serves, args.workers, "serves with Cycles")
     for folder in args.yolo_detect:
         train = yolo_dataset.merge(train, yolo_dataset.load_detect(folder))
     for folder in args.yolo_segment:
