@@ -409,9 +409,10 @@ def test_single_view_markers_add_sightings(serve):
     cap = open_capture(serve[0])
     # Without the silhouette fallback, which would swap in the limb markers.
     both = analyze_capture(cap, AnalysisOptions(single_view_markers=False, limb_weight=0.0))
-    assert len(both.sightings) > 0
     one = analyze_capture(cap, AnalysisOptions(limb_weight=0.0))
-    assert len(one.sightings) > len(both.sightings)
+    # On this serve a marker is seldom seen by both cameras at once (0–4 of ~80
+    # sightings, by the weights): the single-view ones are what the spin needs.
+    assert len(one.sightings) > len(both.sightings) + 40
 
 
 def test_missing_learned_model_is_a_clear_error(serve, tmp_path, capsys):

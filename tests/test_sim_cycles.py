@@ -150,10 +150,14 @@ def test_cycles_ball_and_dot_land_where_the_truth_says(small_rig):
     mask = (ball > 0.15 * ball[near].max()) & near
     # Lit from above, the ball's underside may be as dark as the hall behind it:
     # judge the silhouette by its sides and its lit top edge.
-    cu = xx[mask].mean()
-    top = yy[mask].min() - 0.5  # the top row's upper edge
-    assert abs(cu - lab["u"]) < 0.6, (cu, lab)  # side light biases a threshold a little
-    assert abs(top - (lab["v"] - lab["r"])) < 1.0, (top, lab)  # defocus up to 0.9 px σ
+    rows = [np.nonzero(m)[0] for m in mask if m.sum() >= 0.6 * mask.sum(axis=1).max()]
+    cu = float(np.median([(r[0] + r[-1]) / 2 for r in rows]))  # mid of the widest rows
+    # the lit top edge: where the centre column crosses half its peak (sub-pixel)
+    col = ball[:, int(round(cu))] * near[:, int(round(cu))]
+    k = int(np.argmax(col >= 0.5 * col.max()))
+    top = k - 1 + (0.5 * col.max() - col[k - 1]) / (col[k] - col[k - 1])
+    assert abs(cu - lab["u"]) < 0.6, (cu, lab)
+    assert abs(top - (lab["v"] - lab["r"])) < 0.6, (top, lab)
     widest = mask.sum(axis=1).max()
     assert abs(widest - 2 * lab["r"]) < 1.5, (widest, lab)
     ink = np.clip((bare - img).mean(axis=2), 0, None) * mask
