@@ -233,8 +233,7 @@ def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
             for crop, clab in crops_for(frame, lab, rng, crops_per_ball, spots):
                 s2_crop.append(crop)
                 s2_lab.append(clab)
-        if hasattr(ren, "close"):
-            ren.close()
+        ren.close()
     if not s1_small:
         return None
     return {"s1_small": np.stack(s1_small), "s1_bg": np.stack(s1_bg),

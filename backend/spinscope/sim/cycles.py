@@ -377,9 +377,12 @@ class CyclesViewRenderer:
         self.depth = _background(rig_true, view, a).depth_m if a.distractor else None
         hall_pin = self._hall_pinhole()
         W, H = rig_true.image_size
-        mx, my = self.pin.maps(0, 0, W, H)
+        # Where every raw pixel is in the pinhole image: the hall's lookup, and
+        # each frame's ball region is a slice of it.
+        self.map_x, self.map_y = self.pin.maps(0, 0, W, H)
         self.scale = self._exposure_scale()
-        hall = cv2.remap(hall_pin, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        hall = cv2.remap(hall_pin, self.map_x, self.map_y, cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
         self.background = self._camera(hall[..., ::-1] * self.scale, 0, 0)
 
     # -- the hall, once per camera and look (cached on disk)
@@ -397,14 +400,15 @@ class CyclesViewRenderer:
         return img
 
     def _exposure_scale(self) -> float:
-        """Auto exposure: the lit ball's brightest channel at ``ball_level``, from
-        one still render of the ball mid-flight in the left camera."""
-        key = hashlib.sha256(json.dumps([self.geom, self.look, self.config.seed],
+        """Auto exposure: the lit ball's brightest channel, at its 60th percentile
+        (a glossy ball's highlights may clip), at ``ball_level``, from one still
+        render of the ball nearest the left image's centre (both views use it)."""
+        pin = self.pin if self.view == "left" else PinholeView(self.rig, "left")
+        key = hashlib.sha256(json.dumps([self.geom, self.look, self.config.seed, pin.camera],
                                         sort_keys=True).encode()).hexdigest()[:24]
         path = cache_dir() / f"scale-{key}.json"
         if path.is_file():
             return float(json.loads(path.read_text())["scale"])
-        pin = PinholeView(self.rig, "left")
         # The ball where it is nearest the left image's centre.
         W, H = self.rig.image_size
         times = np.linspace(0.0, self.flight.t_end, 60)
@@ -492,7 +496,7 @@ class CyclesViewRenderer:
         y1 = min(int(math.ceil(px[:, 1].max() + rad)), H)
         if x1 <= x0 + 2 or y1 <= y0 + 2:
             return None
-        mx, my = self.pin.maps(x0, y0, x1, y1)
+        mx, my = self.map_x[y0:y1, x0:x1], self.map_y[y0:y1, x0:x1]
         bx0 = max(int(math.floor(mx.min())) - 3, 0)
         by0 = max(int(math.floor(my.min())) - 3, 0)
         bx1 = min(int(math.ceil(mx.max())) + 4, self.pin.width)

@@ -152,11 +152,9 @@ def ball_texture(look: dict[str, Any], radius: float) -> np.ndarray:
     if ball["wear"] > 0:
         coarse = rng.random((16, 32))
         field = np.kron(coarse, np.ones((TEX_H // 16, TEX_W // 32)))
-        import_blur = field  # cheap smoothing: box filter along both axes
-        for axis in (0, 1):
-            import_blur = (np.roll(import_blur, 24, axis) + import_blur
-                           + np.roll(import_blur, -24, axis)) / 3
-        base *= (1.0 - ball["wear"] * import_blur)[..., None]
+        for axis in (0, 1):  # cheap smoothing: a box filter along both axes
+            field = (np.roll(field, 24, axis) + field + np.roll(field, -24, axis)) / 3
+        base *= (1.0 - ball["wear"] * field)[..., None]
     # The seam: a great circle, slightly darker or lighter.
     if ball["seam"]:
         ns = np.asarray(ball["seam_normal"])
@@ -535,8 +533,7 @@ def render(req: dict[str, Any]) -> dict[str, Any]:
             ball.rotation_quaternion = q
             ball.keyframe_insert("location", frame=frame)
             ball.keyframe_insert("rotation_quaternion", frame=frame)
-        for fc in ball.animation_data.action.fcurves if hasattr(
-                ball.animation_data.action, "fcurves") else _fcurves(ball):
+        for fc in _fcurves(ball):
             for kp in fc.keyframe_points:
                 kp.interpolation = "LINEAR"
         turn = float(req.get("turn_deg", 0.0))

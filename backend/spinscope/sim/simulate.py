@@ -170,6 +170,9 @@ class ViewRenderer:
             draw_ball(rad, self.rig, self.view, self.flight, c.t_launch, t_mid, c.appearance)
         return self.sensor.record(rad, flicker_gain(t_mid, c.appearance, self.flicker_phase))
 
+    def close(self) -> None:
+        """Nothing to release (the Cycles renderer stops its worker process here)."""
+
 
 RENDERERS = ("spinscope", "cycles")
 
@@ -391,8 +394,7 @@ def _write_view(config: SimConfig, rig_true: Rig, view: View, launch: machine.La
     try:
         return _write_frames(renderer, config, rig_true, view, out_dir, png_level, frames_as)
     finally:
-        if hasattr(renderer, "close"):
-            renderer.close()
+        renderer.close()
 
 
 def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, out_dir: str,
@@ -494,9 +496,8 @@ def render_frames(config: SimConfig, rig: Rig | None = None
         for i in range(config.frames):
             yield i, left.frame(i), right.frame(i)
     finally:
-        for r in (left, right):
-            if hasattr(r, "close"):
-                r.close()
+        left.close()
+        right.close()
 
 
 __all__ = ["CalibrationError", "SimConfig", "SimResult", "render_frames", "simulate_capture"]
