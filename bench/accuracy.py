@@ -296,6 +296,7 @@ def run_case(case: Case, seed: int, frames: int, root: Path, detector: str,
             "det": res.get("detection", {}), "flags": ms.get("flags", ["not_measured"]),
             "confident": bool(ms.get("confident")), "t_sim": t_sim, "t_an": t_an,
             "method": ms.get("method"), "reading": ms.get("reading"),
+            "marker_weight": ms.get("marker_weight"),
             "refused": bool(res.get("refused")), "k_magnus": config_for(case, seed, frames)
             .flight.k_magnus, "runner_up": (ms.get("runner_up") or {}).get("spin_rps"),
             "markers_used": ms.get("markers_used"), "residual_deg": ms.get("residual_deg"),

@@ -622,3 +622,34 @@ def test_a_reading_that_barely_moves_between_frames_is_never_confident():
     assert rps == pytest.approx(224.0, rel=0.01)  # read right, and
     assert "near_standstill" in res.flags, (rps, res.flags)  # never confident
     assert any("whole turn per frame" in w for w in res.warnings)
+
+
+@pytest.mark.parametrize("weight, faint", [(1.0, False), (0.3, False), (0.05, True)])
+def test_a_reading_of_spots_the_detector_doubted_is_not_confident(weight, faint):
+    """The same right sightings, at the weights a sure and a doubting detector
+    give them: only the doubted ones are flagged (their weights sum under 5)."""
+    axis = np.array([0.1, -0.95, 0.2])
+    axis /= np.linalg.norm(axis)
+    omega = 2 * math.pi * 70 * axis
+    t_s, u_s = _sightings(omega, latitude_deg=35, seed=2, n_frames=140)
+    t_f, xyz = _flight(omega)
+    res = measure_spin(t_s, u_s, np.full(len(t_s), weight), t_f, xyz, np.ones(len(t_f)),
+                       FPS, FlightModel(), "pre_bounce")
+    assert res.marker_weight == pytest.approx(weight * len(t_s))
+    assert np.linalg.norm(res.omega_rad_s - omega) / np.linalg.norm(omega) < 1e-6
+    assert ("faint_markers" in res.flags) == faint
+    if faint:
+        assert any("the detector doubted" in w for w in res.warnings)
+
+
+def test_every_flag_the_pipeline_raises_has_words_for_the_coach():
+    """A new flag without words would show the coach its bare name."""
+    import pathlib
+    import re
+
+    from spinscope.coaching.confidence import FLAGS
+    root = pathlib.Path(__file__).parents[1] / "backend" / "spinscope" / "pipeline"
+    src = "".join(p.read_text() for p in root.rglob("*.py"))
+    raised = set(re.findall(r'flags\.(?:append|insert)\((?:\d+, )?"([a-z_]+)"\)', src))
+    assert {"faint_markers", "near_standstill", "alias_ambiguous"} <= raised
+    assert raised - set(FLAGS) == set()

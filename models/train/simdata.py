@@ -46,6 +46,11 @@ GRAZING_COS = 0.2  # markers seen more edge-on than this are "don't care" in the
 LONG_SEED0 = 100_000  # seeds from here on: long exposure at high spin
 CYCLES_SEED0 = 200_000  # seeds from here on: rendered by Cycles (spinscope.sim.cycles)
 CYCLES_TRAIN_HALLS = 6  # Cycles halls 1..6 for training (the benches hold out 9001–9004)
+# A Cycles serve's cost is Blender's start and the background samples, not its ball
+# crops (~0.4 s a view): take twice the ball frames from each (seeds from 200032 on;
+# the first 32 were rendered with 20).
+CYCLES_BALL_FRAMES = 40
+CYCLES_BALL_FRAMES_FROM = CYCLES_SEED0 + 32
 
 
 def hall_placement(hall: int) -> RigPlacement:
@@ -202,6 +207,8 @@ def render_serve(seed: int, ball_frames: int = 20, empty_frames: int = 4,
                  crops_per_ball: int = 3) -> dict[str, np.ndarray] | None:
     """All training samples of one random serve (both views)."""
     config = cycles_config(seed) if seed >= CYCLES_SEED0 else random_config(seed)
+    if seed >= CYCLES_BALL_FRAMES_FROM:
+        ball_frames = max(ball_frames, CYCLES_BALL_FRAMES)
     rig = true_rig(config)
     try:
         _launch, flight, _ = plan_flight(config, rig)

@@ -40,6 +40,10 @@ FLAGS: dict[str, tuple[str, str]] = {
                              "Record again; check focus and exposure."),
     "low_marker_support": ("Few markers agree with the fitted rotation.",
                            "Record again; check the markers are clearly inked."),
+    "faint_markers": ("The spots this reading rests on are ones the detector doubted were "
+                      "markers (shadow edges and highlights can look like them).",
+                      "Light the ball better, move the cameras closer, or ink larger "
+                      "markers."),
     "near_standstill": ("The markers barely moved from frame to frame: a highlight or a "
                         "shadow on the ball would look the same, so this fast reading is "
                         "doubtful.", "Re-ink the ball with the markers turned away from the "

@@ -178,6 +178,8 @@ def build_result(a: Analysis) -> dict[str, Any]:
         entry["speed_mps"] = _r(speeds.get(phase, math.nan), 3)
         entry["markers_used"] = sp.markers_used
         entry["residual_deg"] = _r(sp.residual_deg, 2) if sp.residual_deg is not None else None
+        # Beyond FORMATS.md: the agreeing sightings' summed detector weights.
+        entry["marker_weight"] = _r(sp.marker_weight, 2)
         entry["rpm"] = _r(rate * 60.0, 1) if rate is not None else None
         entry["omega_rad_s"] = _vec(om, 3) if om is not None else None
         entry["flags"] = flags

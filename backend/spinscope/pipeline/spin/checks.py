@@ -21,6 +21,15 @@ MAX_PHASE_RESIDUAL_DEG = 35.0
 # the rate (on the far rig's 5–11 px ball, ≤ 1 px): never a measurement.
 NEAR_AXIS_DEG = 10.0
 
+# A reading whose agreeing sightings' weights (detector score × the place on
+# the ball's image, 1 for a sure marker well inside the silhouette) sum to
+# less than this rests on spots the detector doubted. On the physically based
+# renderer's Bayer/JPEG serve the markers sat on the ball's shadowed limb and
+# the detector marked the terminator instead: 16 of its faint spots (summing
+# to 2.6) agreed with a confident 192 rps for 56. Right readings' agreeing
+# weights: see docs/benchmarks.md (2026-12-24, second session).
+MIN_MARKER_WEIGHT = 5.0
+
 # A reading whose markers turn less than this between frames, short of a
 # whole turn (rates within ~5 rps of the frame rate at 226 fps), is what a
 # thing fixed on the ball's image — a highlight, a shadow's edge, a marker

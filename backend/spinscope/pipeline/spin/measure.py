@@ -10,13 +10,14 @@ from ..flight import FlightModel
 from .axis import axis_candidates
 from .checks import (
     MAX_PHASE_RESIDUAL_DEG,
+    MIN_MARKER_WEIGHT,
     NEAR_AXIS_DEG,
     flag_rate_uncertain,
     marker_residual_limit_deg,
     near_standstill,
 )
 from .direction import SmearJudge, _alias_pool, _choose_alias
-from .rate import _hypotheses_by_phase, _hypotheses_by_side, _Hypothesis
+from .rate import _hypotheses_by_phase, _hypotheses_by_side, _Hypothesis, agreeing
 from .reading import SpinResult
 from .sphere import TWO_PI, FloatArray, fit_plane
 
@@ -178,4 +179,13 @@ def measure_spin(
         flag_rate_uncertain(res, t, phase)
     if res.markers_used < 2 * min_markers:
         res.flags.append("low_marker_support")
+    res.marker_weight = float(np.sum(w[agreeing(fit, t, u, signs)]))
+    if res.marker_weight < MIN_MARKER_WEIGHT:
+        res.flags.append("faint_markers")
+        res.warnings.append(
+            f"{phase}: the {res.markers_used} sightings that agree with {best.spin_rps:.1f} rps "
+            f"are ones the detector doubted (their weights sum to {res.marker_weight:.1f}, "
+            f"under the {MIN_MARKER_WEIGHT:g} a reading needs): shadow edges, highlights or "
+            f"a ball too small in the image can look like markers; the reading is doubtful "
+            f"(more light on the ball, closer cameras or larger markers would decide it)")
     return res

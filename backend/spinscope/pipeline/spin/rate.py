@@ -379,11 +379,27 @@ class _Hypothesis:
     aliases: bool  # whether ω + k·2π·fps are still open
 
 
+# A sighting this close (deg) to the fitted rotation's marker agrees with it.
+AGREE_DEG = 25.0
+
+
+def _errors_deg(t: FloatArray, u: FloatArray, signs: FloatArray, fit: RotationFit
+                ) -> FloatArray:
+    pred = predicted_dots(fit, t)
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, u * signs[:, None]),
+                                        -1, 1)))
+
+
+def agreeing(fit: RotationFit, t: FloatArray, u: FloatArray, signs: FloatArray
+             ) -> NDArray[np.bool_]:
+    """Which sightings (kinds ``signs``) lie within :data:`AGREE_DEG` of ``fit``."""
+    return _errors_deg(t, u, signs, fit) < AGREE_DEG
+
+
 def _score(t: FloatArray, u: FloatArray, signs: FloatArray, fit: RotationFit
            ) -> tuple[int, float]:
-    pred = predicted_dots(fit, t)
-    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", pred, u * signs[:, None]), -1, 1)))
-    inl = err < 25.0
+    err = _errors_deg(t, u, signs, fit)
+    inl = err < AGREE_DEG
     return int(inl.sum()), float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else 180.0
 
 

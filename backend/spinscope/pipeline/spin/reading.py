@@ -28,6 +28,9 @@ class SpinResult:
     rate_drift_rad_s2: float = 0.0  # d|ω|/dt fitted (a spin decaying in flight)
     rate_time_s: float | None = None  # when omega_rad_s holds, where it drifts
     rate_uncertainty_rad_s: float | None = None  # the rate's standard uncertainty
+    # The summed weights (detector score × place on the ball) of the sightings
+    # that agree with the reading: how much the detector believed in them.
+    marker_weight: float | None = None
 
     def omega_at(self, t: float) -> FloatArray | None:
         """The reading at time ``t``: ``omega_rad_s`` carried along its fitted
