@@ -15,13 +15,18 @@ import pytest
 from spinscope.pipeline.analyze import _smear_worth_fitting
 from spinscope.pipeline.flight import FlightModel
 from spinscope.pipeline.smear import (
+    _EDGE,
+    _N_LAT,
+    _N_LON,
     MIN_MARGIN,
     BallViews,
     SmearFit,
     SmearMeasurement,
     _coverage_jacobian_per_view,
     _coverage_per_view,
+    _frame_maps,
     _solve_darkness,
+    _sphere_coords,
     _tanh_edge,
     _with_mirror,
     coarse_search,
@@ -335,6 +340,68 @@ def test_the_model_derivatives_match_finite_differences():
             got = np.concatenate(jac)[:, i]
             assert np.abs(want).max() > 1e-3, f"column {i} does not move the model"
             assert np.allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max()), i
+
+
+def _random_views(rng, sizes=(40, 25, 33), instants=6):
+    normals = []
+    for p in sizes:
+        n = rng.normal(size=(instants, p, 3))
+        normals.append(n / np.linalg.norm(n, axis=2, keepdims=True))
+    t = np.cumsum(rng.uniform(0.003, 0.006, len(sizes)))
+    return BallViews(t, [rng.normal(0, 0.05, p) for p in sizes], normals,
+                     np.linspace(-1.4e-3, 1.4e-3, instants), 3e-3, np.arange(len(sizes)),
+                     ["left"] * len(sizes))
+
+
+def test_the_compiled_model_is_the_plain_formula(rng):
+    # The compiled coverage and derivatives against the model written out in
+    # NumPy: tanh edges over every sample and instant, the Jacobian as the
+    # normals' product with how the dot moves.
+    v = _random_views(rng, sizes=(300, 180, 240, 90))
+    axis = np.array([0.3, -0.9, 0.3]) / np.linalg.norm([0.3, -0.9, 0.3])
+    dot = np.array([0.8, 0.3, 0.1]) / np.linalg.norm([0.8, 0.3, 0.1])
+    omega, rho = 2 * math.pi * 170.0, 0.3
+    axis_dirs, dot_dirs = rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
+    times = v.t_s[:, None] + v.tau_s[None, :] - v.t_ref
+    dots = rotate_about(dot, axis, omega * times.ravel()).reshape(*times.shape, 3)
+    width = _EDGE * math.sin(rho)
+    cd, cx, jd, jx = _coverage_jacobian_per_view(v, omega, axis, dot, rho, axis_dirs, dot_dirs)
+    plain = _coverage_per_view(v, omega, axis, dot, rho)
+    eps = 1e-7
+    for k, n in enumerate(v.normals):
+        z = np.einsum("jpc,jc->jp", n, dots[k])
+        for sign, cov, cov2 in ((1, cd, plain[0]), (-1, cx, plain[1])):
+            want = (0.5 * (1 + np.tanh((sign * z - math.cos(rho)) / width))).mean(0)
+            assert np.abs(cov[k] - want).max() < 1e-14 and np.abs(cov2[k] - want).max() < 1e-14
+    assert min(max(c.max() for c in cd), max(c.max() for c in cx)) > 0.05, \
+        "both markers must cover some samples"
+    # The rate column against a difference of the plain formula.
+    for jac, sign in ((jd, 1), (jx, -1)):
+        def model(w, sign=sign):
+            d = rotate_about(dot, axis, w * times.ravel()).reshape(*times.shape, 3)
+            return np.concatenate([
+                (0.5 * (1 + np.tanh((sign * np.einsum("jpc,jc->jp", n, d[k]) - math.cos(rho))
+                                    / width))).mean(0) for k, n in enumerate(v.normals)])
+        want = (model(omega + eps) - model(omega - eps)) / (2 * eps)
+        got = np.concatenate(jac)[:, 2]
+        assert np.abs(want).max() > 1e-4
+        assert np.allclose(got, want, rtol=1e-5, atol=1e-6 * np.abs(want).max())
+
+
+def test_the_search_maps_are_the_samples_binned(rng):
+    v = _random_views(rng, sizes=(50, 70), instants=8)
+    axis = np.array([0.0, 1.0, 0.0])
+    row_cell, lon = _sphere_coords(v, axis)
+    for omega in (900.0, -1400.0, 0.0):
+        ink, count = _frame_maps(v, row_cell, lon, omega)
+        turned = lon - omega * v.tau_s[:, None]
+        flat = (row_cell + np.floor(turned / (2 * math.pi) * _N_LON).astype(np.int64)
+                % _N_LON).ravel()
+        size = len(v) * _N_LAT * _N_LON
+        y = np.broadcast_to(-np.concatenate(v.y), turned.shape).ravel()
+        assert np.allclose(ink.ravel(), np.bincount(flat, y, size) / 8, rtol=0, atol=1e-15)
+        assert np.array_equal(count.ravel(), np.bincount(flat, None, size) / 8)
+        assert count.sum() == v.samples
 
 
 def test_views_are_checked():

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from spinscope.calibrate.check import capture_warnings
 from spinscope.capture import Capture, CaptureError
@@ -615,11 +616,14 @@ def read_spins(stage: SpinStage) -> tuple[list[tuple[str, SpinResult]], bool]:
     silhouette were used for one. The segments are read side by side: a long
     exposure's smeared-image fit takes a minute or two per segment, and most
     of it is NumPy work that leaves the interpreter free (1.6x faster on 2
-    cores, the same numbers)."""
+    cores, the same numbers). BLAS runs one thread in each meanwhile: its own
+    threads on top of these two only contend for the cores (the 3 ms serve of
+    `bench/speed.py`: 59 s with them, 40 s without, on 2 cores)."""
     arcs = stage.fl.arcs
     if stage.progress:
         stage.progress("spin", 0, len(arcs))
-    with ThreadPoolExecutor(max_workers=max(1, min(2, len(arcs)))) as pool:
+    with ThreadPoolExecutor(max_workers=max(1, min(2, len(arcs)))) as pool, \
+            threadpool_limits(1, user_api="blas"):
         read = list(pool.map(lambda a: read_segment(stage, *a), arcs))
     spins = [(phase, sp) for (phase, _, _), (sp, _) in zip(arcs, read, strict=True)]
     return spins, any(used for _, used in read)

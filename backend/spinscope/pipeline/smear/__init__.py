@@ -76,7 +76,6 @@ from .model import _coverage_jacobian_per_view as _coverage_jacobian_per_view
 from .model import _coverage_per_view as _coverage_per_view
 from .model import _marker_cover as _marker_cover
 from .model import _marker_directions as _marker_directions
-from .model import _mean0 as _mean0
 from .model import _solve_darkness as _solve_darkness
 from .model import _solve_darkness_columns as _solve_darkness_columns
 from .model import _tanh_edge as _tanh_edge

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
+from numpy.typing import NDArray
 
 from ..spin import (
     rotate_about,
@@ -21,6 +23,11 @@ MAX_RHO_RAD = 0.45
 # Softness of the modelled marker's edge, in units of its radius.
 _EDGE = 0.06
 
+# tanh(u) is -1 to the last bit for u below -19.1 (and the compiled edge,
+# 1 / (1 + e^(-2u)), below 5e-18). Most of the sphere lies there, away from
+# the markers, and is not computed.
+_TANH_SATURATED = 20.0
+
 
 def _marker_directions(views: BallViews, omega_rad_s: float, axis: FloatArray,
                        dot_ref: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -31,31 +38,84 @@ def _marker_directions(views: BallViews, omega_rad_s: float, axis: FloatArray,
     return times, dots.reshape(*times.shape, 3)
 
 
+def _coverage_stacked(views: BallViews, omega_rad_s: float, axis: FloatArray,
+                      dot_ref: FloatArray, rho_rad: float) -> tuple[FloatArray, FloatArray]:
+    """:func:`coverage`, unfiltered, every sample in ``views.stacked``'s order."""
+    _, dots = _marker_directions(views, omega_rad_s, axis, dot_ref)
+    normals, owner = views.stacked
+    return _cover_sums(normals, owner, np.ascontiguousarray(dots), math.cos(rho_rad),
+                       _EDGE * math.sin(rho_rad))
+
+
 def _coverage_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
                        dot_ref: FloatArray, rho_rad: float
                        ) -> tuple[list[FloatArray], list[FloatArray]]:
     """:func:`coverage`, unfiltered, one array per frame-view."""
-    _, dots = _marker_directions(views, omega_rad_s, axis, dot_ref)
-    cos_rho, width = math.cos(rho_rad), _EDGE * math.sin(rho_rad)
-    cd, cx = [], []
-    for n, d in zip(views.normals, dots, strict=True):
-        on_dot, on_x = _marker_cover((n @ d[:, :, None])[..., 0], cos_rho, width)
-        cd.append(_mean0(on_dot))
-        cx.append(_mean0(on_x))
-    return cd, cx
+    cd, cx = _coverage_stacked(views, omega_rad_s, axis, dot_ref, rho_rad)
+    return views.split(cd), views.split(cx)
 
 
-def _mean0(x: FloatArray) -> FloatArray:
-    """``x.mean(0)``, the same sum and division, without ``np.mean``'s own
-    overhead (about 15 µs, on the hundreds of thousands of small arrays of a
-    long exposure's fit)."""
-    return np.asarray(x.sum(0) / len(x))
+@numba.njit(cache=True, nogil=True)
+def _cover_sums(normals: FloatArray, owner: NDArray[np.int64], dots: FloatArray,
+                cos_rho: float, width: float
+                ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """:func:`_marker_cover` of every sample (normals (J, S, 3), its frame-view
+    ``owner`` (S,)) with that frame-view's dot (K, J, 3), averaged over the J
+    instants: the dot's and the X's. The edge 0.5 · (1 + tanh u) is computed as
+    the logistic 1 / (1 + e^(−2u)), the same function to 2e-16 and three times
+    cheaper than tanh."""
+    n_j, n_s = normals.shape[0], normals.shape[1]
+    cd = np.zeros(n_s)
+    cx = np.zeros(n_s)
+    for j in range(n_j):
+        for s in range(n_s):
+            k = owner[s]
+            z = (normals[j, s, 0] * dots[k, j, 0] + normals[j, s, 1] * dots[k, j, 1]
+                 + normals[j, s, 2] * dots[k, j, 2])
+            u = (z - cos_rho) / width
+            if u > -_TANH_SATURATED:  # else the cover is below 5e-18: nothing added
+                cd[s] += 1.0 / (1.0 + math.exp(-2.0 * u))
+            u = (-z - cos_rho) / width
+            if u > -_TANH_SATURATED:
+                cx[s] += 1.0 / (1.0 + math.exp(-2.0 * u))
+    return cd / n_j, cx / n_j
 
 
-# tanh(u) is -1 to the last bit for u below -19.1. Most of the sphere lies
-# there, away from the markers, and is not computed: the same numbers, from
-# about a ninth of the samples.
-_TANH_SATURATED = 20.0
+@numba.njit(cache=True, nogil=True)
+def _cover_jacobian_sums(normals: FloatArray, owner: NDArray[np.int64], dots: FloatArray,
+                         moves: FloatArray, cos_rho: float, sin_rho: float, width: float
+                         ) -> tuple[FloatArray, FloatArray, FloatArray,
+                                    FloatArray]:  # pragma: no cover (compiled)
+    """:func:`_cover_sums` and its derivatives (S, 6) for the dot and the X:
+    along each of the five ways the dot's direction moves (``moves``, (K, J, 5,
+    3) per frame-view and instant), then the marker radius."""
+    n_j, n_s = normals.shape[0], normals.shape[1]
+    cov = np.zeros((2, n_s))
+    jac = np.zeros((2, n_s, 6))
+    for j in range(n_j):
+        for s in range(n_s):
+            k = owner[s]
+            n0, n1, n2 = normals[j, s, 0], normals[j, s, 1], normals[j, s, 2]
+            z = n0 * dots[k, j, 0] + n1 * dots[k, j, 1] + n2 * dots[k, j, 2]
+            for m in range(2):
+                u = ((z if m == 0 else -z) - cos_rho) / width
+                if u <= -_TANH_SATURATED:  # cover and slope below 1e-17: nothing to add
+                    continue
+                sigma = 1.0 / (1.0 + math.exp(-2.0 * u))
+                slope = 2.0 * sigma * (1.0 - sigma)  # dσ/du
+                cov[m, s] += sigma
+                for q in range(5):
+                    jac[m, s, q] += slope * (n0 * moves[k, j, q, 0] + n1 * moves[k, j, q, 1]
+                                             + n2 * moves[k, j, q, 2])
+                jac[m, s, 5] += slope * (sin_rho - u * _EDGE * cos_rho)
+    for m in range(2):
+        sign = 1.0 if m == 0 else -1.0
+        scale = sign / width / n_j
+        for s in range(n_s):
+            for q in range(5):
+                jac[m, s, q] *= scale
+            jac[m, s, 5] = jac[m, s, 5] / n_j / width
+    return cov[0] / n_j, cov[1] / n_j, jac[0], jac[1]
 
 
 def _tanh_edge(u: FloatArray) -> FloatArray:
@@ -73,14 +133,14 @@ def _marker_cover(z: FloatArray, cos_rho: float, width: float) -> tuple[FloatArr
             0.5 * (1 + _tanh_edge((-z - cos_rho) / width)))
 
 
-def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
-                                dot_ref: FloatArray, rho_rad: float,
-                                axis_dirs: FloatArray, dot_dirs: FloatArray
-                                ) -> tuple[list[FloatArray], ...]:
-    """:func:`_coverage_per_view` and its derivatives, one (P, 6) array per
-    frame-view for the dot and one for the X: with respect to the axis moved
-    along each of ``axis_dirs`` (2, 3), the rate (rad/s), the dot moved along
-    each of ``dot_dirs`` (2, 3), and the marker radius (rad)."""
+def _coverage_jacobian_stacked(views: BallViews, omega_rad_s: float, axis: FloatArray,
+                               dot_ref: FloatArray, rho_rad: float,
+                               axis_dirs: FloatArray, dot_dirs: FloatArray
+                               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`_coverage_stacked` and its derivatives, (S, 6) for the dot and
+    (S, 6) for the X: with respect to the axis moved along each of
+    ``axis_dirs`` (2, 3), the rate (rad/s), the dot moved along each of
+    ``dot_dirs`` (2, 3), and the marker radius (rad)."""
     times, dots = _marker_directions(views, omega_rad_s, axis, dot_ref)
     angle = omega_rad_s * times.ravel()
     c, s = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
@@ -93,24 +153,19 @@ def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: Floa
     along_dot = np.stack([rotate_about(h, axis, angle) for h in dot_dirs], 1)
     moves = np.concatenate([along_axis, along_rate, along_dot], 1).reshape(
         *times.shape, 5, 3)
-    cos_rho, sin_rho = math.cos(rho_rad), math.sin(rho_rad)
-    width = _EDGE * sin_rho
-    out: tuple[list[FloatArray], ...] = ([], [], [], [])
-    for n, d, mv in zip(views.normals, dots, moves, strict=True):
-        z = (n @ d[:, :, None])[..., 0]
-        p = n.shape[1]
-        mv_flat = mv.transpose(0, 2, 1).reshape(-1, 5)  # (J·3, 5)
-        for sign, cov, jac in ((1.0, out[0], out[2]), (-1.0, out[1], out[3])):
-            u = (sign * z - cos_rho) / width
-            th = _tanh_edge(u)
-            slope = 0.5 * (1 - th * th)  # dσ/du
-            cov.append(_mean0(0.5 * (1 + th)))
-            # Σ_j σ'(u_jp) n_jp · move_jq, as one matrix product.
-            weighted = (slope[:, :, None] * n).transpose(1, 0, 2).reshape(p, -1)
-            jac.append(np.concatenate([
-                (weighted @ mv_flat) * (sign / width / len(z)),
-                _mean0(slope * (sin_rho - u * _EDGE * cos_rho))[:, None] / width], 1))
-    return out
+    normals, owner = views.stacked
+    return _cover_jacobian_sums(
+        normals, owner, np.ascontiguousarray(dots), np.ascontiguousarray(moves),
+        math.cos(rho_rad), math.sin(rho_rad), _EDGE * math.sin(rho_rad))
+
+
+def _coverage_jacobian_per_view(views: BallViews, omega_rad_s: float, axis: FloatArray,
+                                dot_ref: FloatArray, rho_rad: float,
+                                axis_dirs: FloatArray, dot_dirs: FloatArray
+                                ) -> tuple[list[FloatArray], ...]:
+    """:func:`_coverage_jacobian_stacked`, one array per frame-view."""
+    return tuple(views.split(a) for a in _coverage_jacobian_stacked(
+        views, omega_rad_s, axis, dot_ref, rho_rad, axis_dirs, dot_dirs))
 
 
 def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: FloatArray,
@@ -120,10 +175,11 @@ def coverage(views: BallViews, omega_rad_s: float, axis: FloatArray, dot_ref: Fl
     (signed, right-hand about ``axis``) with the dot at ``dot_ref`` at
     ``views.t_ref``, markers of angular radius ``rho_rad``; ``filtered``: put
     through what :func:`darkening` did to the images (``views.filtered``)."""
-    cd, cx = _coverage_per_view(views, omega_rad_s, axis, dot_ref, rho_rad)
+    cd, cx = _coverage_stacked(views, omega_rad_s, axis, dot_ref, rho_rad)
     if filtered:
-        cd, cx = views.filtered(cd, cx)
-    return np.asarray(np.concatenate(cd), float), np.asarray(np.concatenate(cx), float)
+        both = views.filter_stacked(np.stack([cd, cx], 1))
+        cd, cx = both[:, 0], both[:, 1]
+    return cd, cx
 
 
 def _solve_darkness(y: FloatArray, cd: FloatArray, cx: FloatArray

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
@@ -19,7 +20,7 @@ from .model import (
     _EDGE,
     MAX_RHO_RAD,
     SEARCH_RHO_RAD,
-    _coverage_jacobian_per_view,
+    _coverage_jacobian_stacked,
     _coverage_per_view,
     _marker_cover,
     _solve_darkness,
@@ -68,15 +69,36 @@ def _sphere_coords(views: BallViews, axis: FloatArray) -> tuple[NDArray[np.int64
 def _frame_maps(views: BallViews, row_cell: NDArray[np.int64], lon: FloatArray,
                 omega_rad_s: float) -> tuple[FloatArray, FloatArray]:
     """Ink (−y) and sample counts (K, lat, lon) in the frame turning with the ball."""
-    j = len(views.tau_s)
-    turned = lon - omega_rad_s * views.tau_s[:, None]
-    flat = (row_cell + np.floor(turned / TWO_PI * _N_LON).astype(np.int64) % _N_LON).ravel()
-    size = len(views) * _N_LAT * _N_LON
-    ink = np.bincount(flat, np.broadcast_to(-np.concatenate(views.y), turned.shape).ravel(),
-                      size) / j
-    count = np.bincount(flat, None, size) / j
+    ink, count = _frame_map_sums(row_cell, lon, np.concatenate(views.y), views.tau_s,
+                                 omega_rad_s, len(views) * _N_LAT * _N_LON)
     shape = (len(views), _N_LAT, _N_LON)
     return ink.reshape(shape), count.reshape(shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _frame_map_sums(row_cell: NDArray[np.int64], lon: FloatArray, y: FloatArray,
+                    tau: FloatArray, omega_rad_s: float, size: int
+                    ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """Every sample's −y, and a count, added into its (frame-view, latitude,
+    longitude) cell at each exposure instant (``row_cell``, ``lon``: (J, S)),
+    turned back by ``omega_rad_s`` over the instants ``tau``; divided by the
+    number of instants. A sample's instants fall in neighbouring cells: summed
+    sample by sample, the arrays stay in cache."""
+    ink = np.zeros(size)
+    count = np.zeros(size)
+    n_lon = _N_LON
+    cells = np.empty(lon.shape[0], np.int64)
+    for s in range(lon.shape[1]):
+        # The cells first, then the sums: adding into the same cell instant
+        # after instant would wait on the last store.
+        for j in range(lon.shape[0]):
+            turned = lon[j, s] - omega_rad_s * tau[j]
+            cells[j] = row_cell[j, s] + int(math.floor(turned / TWO_PI * n_lon)) % n_lon
+        ink_s = -y[s]
+        for j in range(lon.shape[0]):
+            ink[cells[j]] += ink_s
+            count[cells[j]] += 1.0
+    return ink / len(tau), count / len(tau)
 
 
 def _correlation_harmonics(maps: FloatArray, templates_f: FloatArray) -> FloatArray:
@@ -215,15 +237,13 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
         # derivative projected off the columns it was solved on (Kaufman's
         # variable projection): the gradient is exact, the step Gauss-Newton's.
         axis, om, dot, rho = unpack(p)
-        cd, cx, jd, jx = _coverage_jacobian_per_view(
+        cd, cx, jd, jx = _coverage_jacobian_stacked(
             views, om, axis, dot, rho, _tangent_derivatives(cand.axis, p[0:2]),
             _tangent_derivatives(cand.dot_ref, p[3:5]))
-        coef, _, used = _solve_darkness_columns(
-            y, *(np.concatenate(m) for m in views.filtered(cd, cx)))
+        both = views.filter_stacked(np.stack([cd, cx], 1))
+        coef, _, used = _solve_darkness_columns(y, both[:, 0], both[:, 1])
         # The filter is linear: filter the one combination the residual takes.
-        moves = [coef[0] * a + coef[1] * b for a, b in zip(jd, jx, strict=True)]
-        g = np.stack([np.concatenate(m) for m in views.filtered(
-            *([m[:, i] for m in moves] for i in range(6)))], 1)
+        g = views.filter_stacked(coef[0] * jd + coef[1] * jx)
         g[:, 2] *= rate_scale
         q, _ = np.linalg.qr(used)
         return np.asarray(g - q @ (q.T @ g))

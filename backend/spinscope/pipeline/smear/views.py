@@ -10,6 +10,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 
 from spinscope.rig import Rig, View, project, rays_world
 
@@ -91,41 +92,67 @@ class BallViews:
                 np.repeat(np.arange(len(self)), [len(y) for y in self.y]))
 
     @cached_property
-    def _filter_layout(self) -> list[tuple[list[int], NDArray[np.int64], NDArray[np.int64]]]:
-        """Per view: its frame-views in frame order, and where their samples go
-        in a (frames × grid points sampled) array (rows, columns)."""
+    def _sample_ends(self) -> list[int]:
+        return np.cumsum([len(y) for y in self.y]).tolist()
+
+    def split(self, x: FloatArray) -> list[FloatArray]:
+        """An array over every sample in :attr:`stacked`'s order (S, ...) as one
+        piece per frame-view (views into it, not copies)."""
+        ends = self._sample_ends
+        return [x[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+
+    @cached_property
+    def _filter_operator(self) -> tuple[sparse.csr_matrix, NDArray[np.int64], FloatArray]:
+        """:meth:`filter_stacked` as a linear map on the samples in
+        :attr:`stacked`'s order: the neighbours' mean (S × S, sparse: each
+        sample, and the samples of the same camera's same grid point in the
+        frames within ``half_window``), each sample's (camera, grid point), and
+        one over the number of samples each of those has."""
         assert self.grid_idx is not None
-        layout = []
-        for view in sorted(set(self.views)):
-            ks = sorted((k for k in range(len(self)) if self.views[k] == view),
-                        key=lambda k: int(self.frames[k]))
-            rows = np.concatenate([np.full(len(self.grid_idx[k]), i) for i, k in enumerate(ks)])
-            # Only the grid points this view ever samples get a column.
-            _, cols = np.unique(np.concatenate([self.grid_idx[k] for k in ks]),
-                                return_inverse=True)
-            layout.append((ks, rows, cols.ravel()))
-        return layout
+        cams = {v: i for i, v in enumerate(sorted(set(self.views)))}
+        sizes = [len(y) for y in self.y]
+        cell = np.concatenate([g + cams[v] * (int(max(int(i.max(initial=0)) for i in
+                                                           self.grid_idx)) + 1)
+                               for g, v in zip(self.grid_idx, self.views, strict=True)])
+        frame = np.repeat(np.asarray(self.frames, np.int64), sizes)
+        # One number per sample that orders by (cell, frame), cells far apart.
+        span = int(frame.max(initial=0) - frame.min(initial=0)) + 2 * self.half_window + 1
+        key = cell * span + (frame - frame.min(initial=0))
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        lo = np.searchsorted(ks, ks - self.half_window, "left")
+        hi = np.searchsorted(ks, ks + self.half_window, "right")
+        n = hi - lo
+        rows = np.repeat(order, n)
+        cols = order[np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+        size = len(cell)
+        mean = sparse.csr_matrix((np.repeat(1.0 / n, n), (rows, cols)), shape=(size, size))
+        _, col, count = np.unique(cell, return_inverse=True, return_counts=True)
+        return mean, col.ravel(), 1.0 / count
+
+    def filter_stacked(self, x: FloatArray) -> FloatArray:
+        """Models of every sample in :attr:`stacked`'s order ((S,) or (S, m)),
+        put through what :func:`darkening` did to the images: per camera and
+        grid point, minus the mean of its frames within ``half_window``, then
+        minus what stays put across the segment (:func:`reference_filter`,
+        without NaN padding)."""
+        if self.grid_idx is None:
+            return x
+        mean, col, inv_count = self._filter_operator
+        z = x - mean @ x
+        flat = z.reshape(len(z), -1)
+        kept = np.empty((len(inv_count), flat.shape[1]))
+        for i in range(flat.shape[1]):
+            kept[:, i] = np.bincount(col, flat[:, i], len(inv_count)) * inv_count
+        return np.asarray((flat - kept[col]).reshape(z.shape))
 
     def filtered(self, *models: list[FloatArray]) -> tuple[list[FloatArray], ...]:
         """Models of every frame-view's samples (one list each), put through
         what :func:`darkening` did to the images (per view, along its frames)."""
         if self.grid_idx is None:
             return models
-        outs: list[list[FloatArray]] = [[np.zeros(0)] * len(self) for _ in models]
-        for ks, rows, cols in self._filter_layout:
-            p = int(cols.max()) + 1
-            # Every model side by side: one filter along the frames for all.
-            dense = np.full((len(ks), p * len(models)), np.nan)
-            for j, values in enumerate(models):
-                dense[rows, cols + j * p] = np.concatenate([values[k] for k in ks])
-            filt = reference_filter(dense, self.frames[ks], self.half_window)
-            ends = np.cumsum([len(self.grid_idx[k]) for k in ks]).tolist()
-            for j, out in enumerate(outs):
-                flat = filt[rows, cols + j * p]
-                # Sliced, not np.split: that costs ~1 ms per hundred pieces.
-                for k, a, b in zip(ks, [0, *ends[:-1]], ends, strict=True):
-                    out[k] = flat[a:b]
-        return tuple(outs)
+        out = self.filter_stacked(np.stack([np.concatenate(m) for m in models], 1))
+        return tuple(self.split(out[:, i]) for i in range(len(models)))
 
 
 def exposure_instants(exposure_s: float, n: int = 10) -> FloatArray:
