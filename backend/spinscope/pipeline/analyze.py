@@ -618,7 +618,7 @@ def read_spins(stage: SpinStage) -> tuple[list[tuple[str, SpinResult]], bool]:
     of it is NumPy work that leaves the interpreter free (1.6x faster on 2
     cores, the same numbers). BLAS runs one thread in each meanwhile: its own
     threads on top of these two only contend for the cores (the 3 ms serve of
-    `bench/speed.py`: 59 s with them, 40 s without, on 2 cores)."""
+    `bench/speed.py`: 59 s with them, 45 s with one, on 2 cores)."""
     arcs = stage.fl.arcs
     if stage.progress:
         stage.progress("spin", 0, len(arcs))

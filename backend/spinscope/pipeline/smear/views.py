@@ -111,8 +111,8 @@ class BallViews:
         assert self.grid_idx is not None
         cams = {v: i for i, v in enumerate(sorted(set(self.views)))}
         sizes = [len(y) for y in self.y]
-        cell = np.concatenate([g + cams[v] * (int(max(int(i.max(initial=0)) for i in
-                                                           self.grid_idx)) + 1)
+        points = max(int(i.max(initial=0)) for i in self.grid_idx) + 1
+        cell = np.concatenate([g + cams[v] * points
                                for g, v in zip(self.grid_idx, self.views, strict=True)])
         frame = np.repeat(np.asarray(self.frames, np.int64), sizes)
         # One number per sample that orders by (cell, frame), cells far apart.

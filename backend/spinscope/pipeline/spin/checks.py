@@ -26,8 +26,9 @@ NEAR_AXIS_DEG = 10.0
 # less than this rests on spots the detector doubted. On the physically based
 # renderer's Bayer/JPEG serve the markers sat on the ball's shadowed limb and
 # the detector marked the terminator instead: 16 of its faint spots (summing
-# to 2.6) agreed with a confident 192 rps for 56. Right readings' agreeing
-# weights: see docs/benchmarks.md (2026-12-24, second session).
+# to 1.44) agreed with a confident 192 rps for 56. Wrong readings there summed
+# to 1.1–3.4, right ones to 6.1 and more: docs/benchmarks.md, "The
+# physically based renderer".
 MIN_MARKER_WEIGHT = 5.0
 
 # A reading whose markers turn less than this between frames, short of a
