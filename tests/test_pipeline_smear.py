@@ -26,6 +26,7 @@ from spinscope.pipeline.smear import (
     _coverage_per_view,
     _frame_maps,
     _solve_darkness,
+    _solve_darkness_columns,
     _sphere_coords,
     _tanh_edge,
     _with_mirror,
@@ -40,6 +41,14 @@ from spinscope.pipeline.smear import (
     smear_axes,
     spin_from_smear,
     surface_normals,
+)
+from spinscope.pipeline.smear.search import (
+    _HARMONICS,
+    _best_cells,
+    _correlation_harmonics,
+    _covered,
+    _harmonic_phasors,
+    _median,
 )
 from spinscope.pipeline.spin import Candidate, SpinResult, rotate_about
 from spinscope.rig import project, rays_world
@@ -394,14 +403,74 @@ def test_the_search_maps_are_the_samples_binned(rng):
     row_cell, lon = _sphere_coords(v, axis)
     for omega in (900.0, -1400.0, 0.0):
         ink, count = _frame_maps(v, row_cell, lon, omega)
-        turned = lon - omega * v.tau_s[:, None]
+        turned = lon - omega * v.tau_s[None, :]  # (samples, instants)
         flat = (row_cell + np.floor(turned / (2 * math.pi) * _N_LON).astype(np.int64)
                 % _N_LON).ravel()
         size = len(v) * _N_LAT * _N_LON
-        y = np.broadcast_to(-np.concatenate(v.y), turned.shape).ravel()
+        y = np.broadcast_to(-np.concatenate(v.y)[:, None], turned.shape).ravel()
         assert np.allclose(ink.ravel(), np.bincount(flat, y, size) / 8, rtol=0, atol=1e-15)
         assert np.array_equal(count.ravel(), np.bincount(flat, None, size) / 8)
         assert count.sum() == v.samples
+
+
+def test_the_single_precision_search_terms_are_the_double_precision_ones(rng):
+    # The coarse search runs in float32: its DFT-by-matrix of the maps and its
+    # phasors (powers, re-seeded in double every 6th) against NumPy's FFT and
+    # exp in double.
+    maps = rng.normal(size=(5, _N_LAT, _N_LON))
+    templates_f = rng.normal(size=(_HARMONICS + 1, _N_LAT, 7)) \
+        + 1j * rng.normal(size=(_HARMONICS + 1, _N_LAT, 7))
+    want = np.matmul(np.fft.rfft(maps, axis=2)[:, :, :_HARMONICS + 1].transpose(2, 0, 1),
+                     templates_f)
+    got = _correlation_harmonics(maps, templates_f.astype(np.complex64))
+    assert got.dtype == np.complex64
+    assert np.abs(got - want).max() < 1e-5 * np.abs(want).max()
+    rates, t = np.linspace(-1400.0, 1400.0, 9), np.linspace(-0.1, 0.1, 11)
+    phasors = _harmonic_phasors(rates, t)
+    m = np.arange(_HARMONICS + 1)[:, None, None]
+    assert np.abs(phasors - np.exp(1j * m * rates[None, :, None] * t[None, None, :])).max() < 2e-6
+
+
+def test_the_search_scores_are_the_formula_written_out(rng):
+    # The compiled scoring against the NumPy it replaced: the dot's score at
+    # (φ, β) plus the X's at the antipode (φ + π, −β), each clipped
+    # correlation squared over its coverage (floored at a quarter of the
+    # median), the best `keep` cells.
+    summed = rng.normal(size=(_N_LON, 9, 2 * _N_LAT)).astype(np.float32)
+    summed[..., _N_LAT:] = np.abs(summed[..., _N_LAT:])
+    summed[:5, :, _N_LAT:] = 0.0  # cells no sample covers
+    frac = rng.uniform(0.2, 1.0, _N_LAT).astype(np.float32)
+    sd, nd = np.split(summed, 2, axis=2)
+    sx = np.roll(sd[:, :, ::-1], _N_LON // 2, axis=0)
+    nx = np.roll(nd[:, :, ::-1], _N_LON // 2, axis=0)
+    nd, nx = nd * frac[None, None, :], nx * frac[None, None, ::-1]
+    floor = np.float32(0.25 * _median(nd[nd > 0]))
+    score = (np.clip(sd, 0, None) ** 2 / np.maximum(nd, floor)
+             + np.clip(sx, 0, None) ** 2 / np.maximum(nx, floor))
+    norm, positive = _covered(summed, frac)
+    assert np.array_equal(norm, nd) and np.array_equal(np.sort(positive), np.sort(nd[nd > 0]))
+    assert _median(positive) == pytest.approx(float(np.median(nd[nd > 0])), rel=1e-7)
+    best = _best_cells(summed, norm, floor, 6)
+    want = np.sort(score, axis=None)[-6:]
+    assert sorted(v for v, *_ in best) == [float(v) for v in want]
+    for v, p, w, b in best:
+        assert score[p, w, b] == np.float32(v)
+    for n in (7, 8):  # odd and even counts
+        a = rng.normal(size=n).astype(np.float32)
+        assert _median(a) == pytest.approx(float(np.median(a)), rel=1e-7)
+
+
+def test_the_darkness_is_the_least_squares_one_even_with_a_marker_unseen(rng):
+    cd, cx = rng.random(400), rng.random(400)
+    y = -0.3 * cd - 0.1 * cx + 0.02 + rng.normal(0, 0.01, 400)
+    for x in (cx, np.zeros(400)):  # an X seen, and one never in view (a zero column)
+        coef, resid, used, gram = _solve_darkness_columns(y, cd, x)
+        cols = np.stack([-cd, -x, np.ones(400)], 1)
+        keep = [0, 1, 2] if x.any() else [0, 2]
+        want, *_ = np.linalg.lstsq(cols[:, keep], y, rcond=None)
+        assert np.allclose(coef[keep], want, rtol=1e-9, atol=1e-12)
+        assert np.allclose(resid, y - cols @ coef, atol=1e-12)
+        assert np.allclose(gram, used.T @ used)
 
 
 def test_views_are_checked():

@@ -186,18 +186,72 @@ def _solve_darkness(y: FloatArray, cd: FloatArray, cx: FloatArray
                     ) -> tuple[FloatArray, FloatArray]:
     """Darkness of dot and X (≥ 0: ink only darkens) and an offset, by linear
     least squares; the coefficients and the residuals."""
-    coef, resid, _ = _solve_darkness_columns(y, cd, cx)
+    coef, resid, _, _ = _solve_darkness_columns(y, cd, cx)
     return coef, resid
 
 
 def _solve_darkness_columns(y: FloatArray, cd: FloatArray, cx: FloatArray
-                            ) -> tuple[FloatArray, FloatArray, FloatArray]:
+                            ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """:func:`_solve_darkness`, and the columns (N, m) it used (those of the
-    markers whose darkness came out above zero, and the offset)."""
-    cols = np.stack([-cd, -cx, np.ones_like(cd)], 1)
+    markers whose darkness came out above zero, and the offset) with their
+    Gram matrix (m, m)."""
+    gram, rhs = _darkness_normal(cd, cx, y)
     for keep in ([0, 1, 2], [0, 2], [1, 2], [2]):
         coef = np.zeros(3)
-        coef[keep], *_ = np.linalg.lstsq(cols[:, keep], y, rcond=None)
+        solved = _solve_normal(gram[np.ix_(keep, keep)], rhs[keep])
+        if solved is None:  # (nearly) dependent columns: the minimum-norm solution
+            cols = np.stack([-cd, -cx, np.ones_like(cd)], 1)[:, keep]
+            solved, *_ = np.linalg.lstsq(cols, y, rcond=None)
+        coef[keep] = solved
         if np.all(coef[:2] >= 0):
             break
-    return coef, np.asarray(y - cols @ coef, np.float64), cols[:, keep]
+    resid = y + coef[0] * cd + coef[1] * cx - coef[2]
+    used = np.stack([-cd, -cx, np.ones_like(cd)], 1)[:, keep]
+    return coef, np.asarray(resid, np.float64), used, gram[np.ix_(keep, keep)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _darkness_normal(cd: FloatArray, cx: FloatArray, y: FloatArray
+                     ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """The normal equations of y ≈ −a·cd − b·cx + c: the Gram matrix of the
+    columns (−cd, −cx, 1) and their products with y, in one pass."""
+    gram = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    for i in range(len(y)):
+        d, x, v = -cd[i], -cx[i], y[i]
+        gram[0, 0] += d * d
+        gram[0, 1] += d * x
+        gram[0, 2] += d
+        gram[1, 1] += x * x
+        gram[1, 2] += x
+        rhs[0] += d * v
+        rhs[1] += x * v
+        rhs[2] += v
+    gram[1, 0], gram[2, 0], gram[2, 1] = gram[0, 1], gram[0, 2], gram[1, 2]
+    gram[2, 2] = len(y)
+    return gram, rhs
+
+
+# Normal equations are solved where the columns' condition number is below
+# ~1e5 (their Gram matrix's below 1e10): the solution is then good to ~1e-6
+# relative, far inside the fit's own tolerance, at a fifth of an SVD's cost.
+_MAX_GRAM_CONDITION = 1e10
+
+
+def _solve_normal(gram: FloatArray, rhs: FloatArray) -> FloatArray | None:
+    """``gram⁻¹ rhs`` for a well-conditioned Gram matrix; None otherwise."""
+    w = np.linalg.eigvalsh(gram)
+    if w[0] <= w[-1] / _MAX_GRAM_CONDITION:
+        return None
+    return np.asarray(np.linalg.solve(gram, rhs))
+
+
+def project_off(used: FloatArray, g: FloatArray, gram: FloatArray | None = None
+                ) -> FloatArray:
+    """``g`` (N, m) minus its projection on the columns of ``used`` (N, c),
+    whose Gram matrix ``gram`` may be given."""
+    solved = _solve_normal(used.T @ used if gram is None else gram, used.T @ g)
+    if solved is None:
+        q, _ = np.linalg.qr(used)
+        return np.asarray(g - q @ (q.T @ g))
+    return np.asarray(g - used @ solved)

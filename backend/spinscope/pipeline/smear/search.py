@@ -26,6 +26,7 @@ from .model import (
     _solve_darkness,
     _solve_darkness_columns,
     coverage,
+    project_off,
 )
 from .views import BallViews, FloatArray
 
@@ -57,65 +58,159 @@ def _templates(rho_rad: float) -> FloatArray:
 
 
 def _sphere_coords(views: BallViews, axis: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
-    """Every sample's cell (J, S) in the (frame-view, latitude) rows of the
-    search maps, and its longitude (rad) about ``axis``."""
+    """Every sample's cell (S, J) in the (frame-view, latitude) rows of the
+    search maps, and its longitude (rad) about ``axis``, at each of the J
+    instants: sample-major, as :func:`_frame_map_sums` reads them."""
     normals, owner = views.stacked
     e1, e2 = _basis(axis)
+    normals = normals.transpose(1, 0, 2)
     lat = np.arcsin(np.clip(normals @ axis, -1, 1))
     lat_cell = np.clip(((lat + math.pi / 2) / math.pi * _N_LAT).astype(np.int64), 0, _N_LAT - 1)
-    return (owner * _N_LAT + lat_cell) * _N_LON, np.arctan2(normals @ e2, normals @ e1)
+    return (owner[:, None] * _N_LAT + lat_cell) * _N_LON, np.arctan2(normals @ e2, normals @ e1)
+
+
+def _frame_map_stack(views: BallViews, row_cell: NDArray[np.int64], lon: FloatArray,
+                     omega_rad_s: float) -> FloatArray:
+    """Ink (−y), then sample counts, (2K, lat, lon) in the frame turning with the ball."""
+    both = _frame_map_sums(row_cell, lon, np.concatenate(views.y), views.tau_s,
+                           omega_rad_s, len(views) * _N_LAT * _N_LON)
+    return both.reshape(2 * len(views), _N_LAT, _N_LON)
 
 
 def _frame_maps(views: BallViews, row_cell: NDArray[np.int64], lon: FloatArray,
                 omega_rad_s: float) -> tuple[FloatArray, FloatArray]:
     """Ink (−y) and sample counts (K, lat, lon) in the frame turning with the ball."""
-    ink, count = _frame_map_sums(row_cell, lon, np.concatenate(views.y), views.tau_s,
-                                 omega_rad_s, len(views) * _N_LAT * _N_LON)
-    shape = (len(views), _N_LAT, _N_LON)
-    return ink.reshape(shape), count.reshape(shape)
+    both = _frame_map_stack(views, row_cell, lon, omega_rad_s)
+    return both[:len(views)], both[len(views):]
 
 
 @numba.njit(cache=True, nogil=True)
 def _frame_map_sums(row_cell: NDArray[np.int64], lon: FloatArray, y: FloatArray,
                     tau: FloatArray, omega_rad_s: float, size: int
-                    ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+                    ) -> FloatArray:  # pragma: no cover (compiled)
     """Every sample's −y, and a count, added into its (frame-view, latitude,
-    longitude) cell at each exposure instant (``row_cell``, ``lon``: (J, S)),
+    longitude) cell at each exposure instant (``row_cell``, ``lon``: (S, J)),
     turned back by ``omega_rad_s`` over the instants ``tau``; divided by the
-    number of instants. A sample's instants fall in neighbouring cells: summed
-    sample by sample, the arrays stay in cache."""
-    ink = np.zeros(size)
-    count = np.zeros(size)
+    number of instants. Ink in ``[:size]``, counts in ``[size:]``. A sample's
+    instants fall in neighbouring cells: summed sample by sample, the arrays
+    stay in cache."""
+    out = np.zeros(2 * size)
     n_lon = _N_LON
-    cells = np.empty(lon.shape[0], np.int64)
-    for s in range(lon.shape[1]):
+    n_j = lon.shape[1]
+    cells = np.empty(n_j, np.int64)
+    for s in range(lon.shape[0]):
         # The cells first, then the sums: adding into the same cell instant
         # after instant would wait on the last store.
-        for j in range(lon.shape[0]):
-            turned = lon[j, s] - omega_rad_s * tau[j]
-            cells[j] = row_cell[j, s] + int(math.floor(turned / TWO_PI * n_lon)) % n_lon
+        for j in range(n_j):
+            turned = lon[s, j] - omega_rad_s * tau[j]
+            c = int(math.floor(turned / TWO_PI * n_lon))
+            while c < 0:  # c % n_lon, without an integer division
+                c += n_lon
+            while c >= n_lon:
+                c -= n_lon
+            cells[j] = row_cell[s, j] + c
         ink_s = -y[s]
-        for j in range(lon.shape[0]):
-            ink[cells[j]] += ink_s
-            count[cells[j]] += 1.0
-    return ink / len(tau), count / len(tau)
+        for j in range(n_j):
+            out[cells[j]] += ink_s
+            out[size + cells[j]] += 1.0
+    return out / len(tau)
 
 
-def _correlation_harmonics(maps: FloatArray, templates_f: FloatArray) -> FloatArray:
+# The first _HARMONICS + 1 terms of the DFT over longitude, as a real matrix
+# whose output pairs (re, im) read as complex64: cheaper than an FFT that
+# computes all 37 (and pocketfft's single precision is slower than its double).
+_LON_DFT = np.empty((_N_LON, 2 * (_HARMONICS + 1)), np.float32)
+_LON_DFT[:, 0::2] = np.cos(np.outer(_LON, np.arange(_HARMONICS + 1)))
+_LON_DFT[:, 1::2] = -np.sin(np.outer(_LON, np.arange(_HARMONICS + 1)))
+
+
+def _correlation_harmonics(maps: FloatArray, templates_f: NDArray[np.complex64]
+                           ) -> NDArray[np.complex64]:
     """Harmonics m = 0.._HARMONICS (over φ) of out[k, b, φ] = Σ_{l,λ} maps[k, l, λ] ·
-    template_b[l, λ − φ], as (m, k, b): by FFT over λ, and never back."""
-    mf = np.fft.rfft(maps, axis=2)[:, :, :_HARMONICS + 1]
+    template_b[l, λ − φ], as (m, k, b): by DFT over λ, and never back. In
+    single precision (see :func:`coarse_search`)."""
+    k, n_lat, n_lon = maps.shape
+    mf = (maps.reshape(-1, n_lon).astype(np.float32) @ _LON_DFT).view(np.complex64)
+    mf = mf.reshape(k, n_lat, _HARMONICS + 1)
     return np.asarray(np.matmul(np.ascontiguousarray(mf.transpose(2, 0, 1)), templates_f))
 
 
-def _harmonic_phasors(rates: FloatArray, t: FloatArray) -> FloatArray:
-    """exp(i m ω t) (m, ω, t) for m = 0.._HARMONICS, by powers of the first."""
+def _median(a: NDArray[np.float32]) -> float:
+    """np.median of a 1-D array, by one partition (numpy's two-point partition
+    for an even count costs 7× more)."""
+    n = len(a)
+    part = np.partition(a, n // 2)
+    upper = float(part[n // 2])
+    return upper if n % 2 else 0.5 * (upper + float(part[:n // 2].max()))
+
+
+def _harmonic_phasors(rates: FloatArray, t: FloatArray) -> NDArray[np.complex64]:
+    """exp(i m ω t) (m, ω, t) for m = 0.._HARMONICS, in single precision: the
+    first in double, the others its powers (each within ~1e-6 of exp)."""
     base = np.exp(1j * np.outer(rates, t))
-    out = np.empty((_HARMONICS + 1, *base.shape), complex)
+    out = np.empty((_HARMONICS + 1, *base.shape), np.complex64)
     out[0] = 1.0
-    for m in range(1, _HARMONICS + 1):
-        np.multiply(out[m - 1], base, out=out[m])
+    out[1] = base
+    # Powers in double every 6th step, so that single-precision rounding does
+    # not build up over 24 products.
+    for m in range(2, _HARMONICS + 1):
+        if m % 6 == 0:
+            out[m] = base ** m
+        else:
+            np.multiply(out[m - 1], out[1], out=out[m])
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _covered(summed: NDArray[np.float32], frac: NDArray[np.float32]
+             ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:  # pragma: no cover
+    """The dot's squared norm n[p, w, b] = count · ``frac[b]`` from the count
+    half of ``summed`` (phase, rate, [correlation b | count b]), and its
+    positive values (for their median)."""
+    n_p, n_w, n_c = summed.shape
+    n_b = n_c // 2
+    norm = np.empty((n_p, n_w, n_b), np.float32)
+    positive = np.empty(n_p * n_w * n_b, np.float32)
+    n = 0
+    for p in range(n_p):
+        for w in range(n_w):
+            for b in range(n_b):
+                v = summed[p, w, n_b + b] * frac[b]
+                norm[p, w, b] = v
+                if v > 0:
+                    positive[n] = v
+                    n += 1
+    return norm, positive[:n]
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_cells(summed: NDArray[np.float32], norm: NDArray[np.float32], floor: np.float32,
+                keep: int) -> list[tuple[float, int, int, int]]:  # pragma: no cover
+    """The ``keep`` best (score, phase, rate, latitude) cells, the score being
+    c_dot² / max(n_dot, floor) + c_X² / max(n_X, floor) with correlations c
+    clipped at 0. The X sits at the antipode: latitude −β, longitude φ + π."""
+    n_p, n_w, n_c = summed.shape
+    n_b = n_c // 2
+    zero = np.float32(0.0)
+    best = np.full(keep, -np.inf, np.float32)
+    where = np.zeros((keep, 3), np.int64)
+    low = 0  # the slot of the lowest kept score
+    for p in range(n_p):
+        q = (p + n_p // 2) % n_p
+        for w in range(n_w):
+            for b in range(n_b):
+                c_dot = max(summed[p, w, b], zero)
+                c_x = max(summed[q, w, n_b - 1 - b], zero)
+                score = (c_dot * c_dot / max(norm[p, w, b], floor)
+                         + c_x * c_x / max(norm[q, w, n_b - 1 - b], floor))
+                if score > best[low]:
+                    best[low] = score
+                    where[low, 0], where[low, 1], where[low, 2] = p, w, b
+                    for i in range(keep):
+                        if best[i] < best[low]:
+                            low = i
+    return [(float(best[i]), where[i, 0], where[i, 1], where[i, 2]) for i in range(keep)
+            if best[i] > -np.inf]
 
 
 def coarse_search(views: BallViews, axis: FloatArray, max_rate_rps: float,
@@ -128,42 +223,44 @@ def coarse_search(views: BallViews, axis: FloatArray, max_rate_rps: float,
     ``step_rps`` steps; the smear (the map turned back over the exposure) is
     taken at the middle of each ``bucket_rps`` band. The score approximates the
     drop in squared residual a dot and an X there would give.
+
+    Maps are summed in double, the rest in single precision (twice as fast):
+    scores come out within ~1e-6 of double precision's, and on the 3 ms serve
+    of `bench/speed.py` every axis kept the same cells.
     """
     axis = axis / np.linalg.norm(axis)
     e1, e2 = _basis(axis)
     templates = _templates(rho_rad)
-    templates_f = np.ascontiguousarray(
-        np.conj(np.fft.rfft(templates, axis=2)[:, :, :_HARMONICS + 1]).transpose(2, 1, 0))
+    templates_f = np.ascontiguousarray(np.conj(np.fft.rfft(templates, axis=2)[
+        :, :, :_HARMONICS + 1]).transpose(2, 1, 0).astype(np.complex64))
     t = views.t_s - views.t_ref
     row_cell, lon = _sphere_coords(views, axis)
+    k = len(views)
+    spectrum = np.zeros((_N_LON // 2 + 1, 0, 2 * _N_LAT), np.complex64)
     found: list[tuple[float, float, int, int]] = []
     for sense in (1.0, -1.0):
         for lo in np.arange(min_rate_rps, max_rate_rps, bucket_rps):
             smear = sense * TWO_PI * (lo + bucket_rps / 2)
-            ink, count = _frame_maps(views, row_cell, lon, smear)
-            stack = np.concatenate([_correlation_harmonics(ink, templates_f),
-                                    _correlation_harmonics(count, templates_f)], axis=2)
+            # Ink and counts in one: (m, [ink k | count k], b).
+            harm = _correlation_harmonics(_frame_map_stack(views, row_cell, lon, smear),
+                                          templates_f)
+            stack = np.concatenate([harm[:, :k], harm[:, k:]], axis=2)
             rates = sense * TWO_PI * np.arange(lo, min(lo + bucket_rps, max_rate_rps), step_rps)
             # Σ_k f_k(φ0 + ω t_k) = Σ_m e^{imφ0} Σ_k f̂_k[m] e^{imωt_k}
-            summed = np.matmul(_harmonic_phasors(rates, t), stack)
-            spectrum = np.zeros((_N_LON // 2 + 1, *summed.shape[1:]), complex)
-            spectrum[:_HARMONICS + 1] = summed
-            sd, nd = np.split(np.fft.irfft(spectrum, n=_N_LON, axis=0), 2, axis=2)
-            # The X sits at the antipode: latitude −β, longitude φ + π.
-            sx = np.roll(sd[:, :, ::-1], _N_LON // 2, axis=0)
-            nx = np.roll(nd[:, :, ::-1], _N_LON // 2, axis=0)
+            if spectrum.shape[1] != len(rates):
+                spectrum = np.zeros((_N_LON // 2 + 1, len(rates), 2 * _N_LAT), np.complex64)
+            np.matmul(_harmonic_phasors(rates, t), stack, out=spectrum[:_HARMONICS + 1])
+            # (phase, rate, [dot's correlation b | its count b])
+            summed = np.fft.irfft(spectrum, n=_N_LON, axis=0)
             # A point crossed by the smear is covered for only part of the
             # exposure: the model's squared norm is that fraction of its count.
             frac = np.minimum(1.0, (math.pi * rho_rad / 2) /
-                              (np.cos(_LAT) * abs(smear) * views.exposure_s + 1e-9))
-            nd, nx = nd * frac[None, None, :], nx * frac[None, None, ::-1]
-            positive = nd[nd > 0]
-            floor = 0.25 * float(np.median(positive)) if positive.size else 1e-9
-            score = (np.clip(sd, 0, None) ** 2 / np.maximum(nd, floor)
-                     + np.clip(sx, 0, None) ** 2 / np.maximum(nx, floor))
-            flat = np.argpartition(score, -keep, axis=None)[-keep:]
-            for p, w, b in zip(*np.unravel_index(flat, score.shape), strict=True):
-                found.append((float(score[p, w, b]), float(rates[w]), int(b), int(p)))
+                              (np.cos(_LAT) * abs(smear) * views.exposure_s + 1e-9)
+                              ).astype(np.float32)
+            norm, positive = _covered(summed, frac)
+            floor = np.float32(0.25 * _median(positive) if positive.size else 1e-9)
+            for value, p, w, b in _best_cells(summed, norm, floor, keep):
+                found.append((float(value), float(rates[w]), int(b), int(p)))
     found.sort(reverse=True)
     out: list[SmearCandidate] = []
     for value, rate, b, p in found:
@@ -241,12 +338,11 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
             views, om, axis, dot, rho, _tangent_derivatives(cand.axis, p[0:2]),
             _tangent_derivatives(cand.dot_ref, p[3:5]))
         both = views.filter_stacked(np.stack([cd, cx], 1))
-        coef, _, used = _solve_darkness_columns(y, both[:, 0], both[:, 1])
+        coef, _, used, gram = _solve_darkness_columns(y, both[:, 0], both[:, 1])
         # The filter is linear: filter the one combination the residual takes.
         g = views.filter_stacked(coef[0] * jd + coef[1] * jx)
         g[:, 2] *= rate_scale
-        q, _ = np.linalg.qr(used)
-        return np.asarray(g - q @ (q.T @ g))
+        return project_off(used, g, gram)
 
     p0 = np.array([0.0, 0.0, cand.omega_rad_s / rate_scale, 0.0, 0.0, rho_rad])
     tilt = 1.0 if axis_tol_deg is None else math.tan(math.radians(axis_tol_deg)) / math.sqrt(2)

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse
 
 from spinscope.rig import Rig, View, project, rays_world
 
@@ -102,12 +102,15 @@ class BallViews:
         return [x[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
 
     @cached_property
-    def _filter_operator(self) -> tuple[sparse.csr_matrix, NDArray[np.int64], FloatArray]:
-        """:meth:`filter_stacked` as a linear map on the samples in
-        :attr:`stacked`'s order: the neighbours' mean (S × S, sparse: each
-        sample, and the samples of the same camera's same grid point in the
-        frames within ``half_window``), each sample's (camera, grid point), and
-        one over the number of samples each of those has."""
+    def _filter_operator(self) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                                        NDArray[np.int64], NDArray[np.int64], FloatArray]:
+        """:meth:`filter_stacked` as index arrays on the samples in
+        :attr:`stacked`'s order: the samples sorted by (camera and grid point,
+        frame) (``order``); for each sorted sample, the sorted positions
+        ``lo``–``hi`` of its neighbours (itself, and the samples of the same
+        camera's same grid point in the frames within ``half_window``); each
+        sample's (camera, grid point) ``col``, and one over the number of
+        samples each of those has."""
         assert self.grid_idx is not None
         cams = {v: i for i, v in enumerate(sorted(set(self.views)))}
         sizes = [len(y) for y in self.y]
@@ -122,13 +125,8 @@ class BallViews:
         ks = key[order]
         lo = np.searchsorted(ks, ks - self.half_window, "left")
         hi = np.searchsorted(ks, ks + self.half_window, "right")
-        n = hi - lo
-        rows = np.repeat(order, n)
-        cols = order[np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
-        size = len(cell)
-        mean = sparse.csr_matrix((np.repeat(1.0 / n, n), (rows, cols)), shape=(size, size))
         _, col, count = np.unique(cell, return_inverse=True, return_counts=True)
-        return mean, col.ravel(), 1.0 / count
+        return order, lo, hi, col.ravel(), 1.0 / count
 
     def filter_stacked(self, x: FloatArray) -> FloatArray:
         """Models of every sample in :attr:`stacked`'s order ((S,) or (S, m)),
@@ -138,13 +136,8 @@ class BallViews:
         without NaN padding)."""
         if self.grid_idx is None:
             return x
-        mean, col, inv_count = self._filter_operator
-        z = x - mean @ x
-        flat = z.reshape(len(z), -1)
-        kept = np.empty((len(inv_count), flat.shape[1]))
-        for i in range(flat.shape[1]):
-            kept[:, i] = np.bincount(col, flat[:, i], len(inv_count)) * inv_count
-        return np.asarray((flat - kept[col]).reshape(z.shape))
+        flat = np.ascontiguousarray(x, np.float64).reshape(len(x), -1)
+        return np.asarray(_apply_filter(*self._filter_operator, flat).reshape(x.shape))
 
     def filtered(self, *models: list[FloatArray]) -> tuple[list[FloatArray], ...]:
         """Models of every frame-view's samples (one list each), put through
@@ -153,6 +146,45 @@ class BallViews:
             return models
         out = self.filter_stacked(np.stack([np.concatenate(m) for m in models], 1))
         return tuple(self.split(out[:, i]) for i in range(len(models)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _apply_filter(order: NDArray[np.int64], lo: NDArray[np.int64], hi: NDArray[np.int64],
+                  col: NDArray[np.int64], inv_count: FloatArray, x: FloatArray
+                  ) -> FloatArray:  # pragma: no cover (compiled)
+    """:meth:`BallViews.filter_stacked` on ``x`` (S, m) with
+    :attr:`BallViews._filter_operator`'s index arrays: each sample minus the
+    mean of its neighbours (contiguous once sorted: running sums that start
+    again at each (camera, grid point)), then minus the mean over its
+    (camera, grid point) ``col``."""
+    n_s, n_m = x.shape
+    xs = np.empty((n_s, n_m))
+    run = np.empty((n_s, n_m))  # running sums, from the start of each grid point's run
+    start = np.empty(n_s, np.int64)
+    for r in range(n_s):
+        new = r == 0 or col[order[r]] != col[order[r - 1]]
+        start[r] = r if new else start[r - 1]
+        for i in range(n_m):
+            v = x[order[r], i]
+            xs[r, i] = v
+            run[r, i] = v if new else run[r - 1, i] + v
+    z = np.empty((n_s, n_m))
+    kept = np.zeros((len(inv_count), n_m))
+    for r in range(n_s):
+        a, b = lo[r], hi[r] - 1
+        w = 1.0 / (b - a + 1)
+        s = order[r]
+        for i in range(n_m):
+            total = run[b, i] - (run[a - 1, i] if a > start[r] else 0.0)
+            z[s, i] = xs[r, i] - w * total
+            kept[col[s], i] += z[s, i]
+    for c in range(len(inv_count)):
+        for i in range(n_m):
+            kept[c, i] *= inv_count[c]
+    for s in range(n_s):
+        for i in range(n_m):
+            z[s, i] -= kept[col[s], i]
+    return z
 
 
 def exposure_instants(exposure_s: float, n: int = 10) -> FloatArray:
