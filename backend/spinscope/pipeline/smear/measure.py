@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,8 +98,13 @@ def distinct(a: FloatArray, b: FloatArray, rel: float = 0.03) -> bool:
 
 
 def _refine_best(views: BallViews, cands: list[SmearCandidate], fits: list[SmearFit],
-                 refine_top: int) -> list[SmearFit]:
-    """Refine the best distinct candidates (and the best one at another rate)."""
+                 refine_top: int, workers: int = 1) -> list[SmearFit]:
+    """Refine the best distinct candidates (and the best one at another rate).
+
+    With ``workers`` > 1, the next two candidates that no refined reading
+    covers are refined side by side; the second's fit is kept only where the
+    first's does not cover it either, which is what refining them one after
+    the other gives."""
     cands = sorted(cands, key=lambda c: -c.score)
 
     def same(f: SmearFit, c: SmearCandidate) -> bool:
@@ -107,12 +114,29 @@ def _refine_best(views: BallViews, cands: list[SmearCandidate], fits: list[Smear
 
     fits = list(fits)
     new = 0
-    for c in cands:
-        if new >= refine_top:
-            break
-        if not any(same(f, c) for f in fits):
-            fits.append(refine(views, c))
+    todo = list(cands)
+    pool = ThreadPoolExecutor(max_workers=2) if workers > 1 else None
+    try:
+        while new < refine_top:
+            todo = [c for c in todo if not any(same(f, c) for f in fits)]
+            if not todo:
+                break
+            pair = todo[:2] if pool is not None and new + 1 < refine_top else todo[:1]
+            if len(pair) == 2:
+                assert pool is not None
+                first, second = pool.map(lambda c: refine(views, c), pair)
+            else:
+                first, second = refine(views, pair[0]), None
+            fits.append(first)
             new += 1
+            todo = todo[1:]
+            if second is not None and not same(first, pair[1]):
+                fits.append(second)
+                new += 1
+                todo = todo[1:]
+    finally:
+        if pool is not None:
+            pool.shutdown()
     fits.sort(key=lambda f: -f.explained)
     # The best reading must meet the best one at another rate, refined too.
     if not any(distinct(f.omega_vec, fits[0].omega_vec) for f in fits[1:]):
@@ -149,34 +173,42 @@ def _measurement(views: BallViews, fits: list[SmearFit]) -> SmearMeasurement:
 
 def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: float,
                   min_rate_rps: float = 20.0, grid_axes: int = 40, per_axis: int = 4,
-                  refine_top: int = 4) -> SmearMeasurement | None:
+                  refine_top: int = 4, workers: int = 2) -> SmearMeasurement | None:
     """The images' best reading of the spin, with the best reading at another rate.
 
     The axes in ``axes`` (e.g. the marker fit's) are searched first; when their
     best reading is not convincing, a coarser search over ``grid_axes`` axes
     spread over the sphere adds the three best of those. The best reading's
     mirror (its rate the other way round its axis) is always refined too. None
-    with no reading.
+    with no reading. The axes are searched ``workers`` at a time.
     """
-    cands: list[SmearCandidate] = []
-    for axis in axes:
-        cands += coarse_search(views, np.asarray(axis, float), max_rate_rps, min_rate_rps,
-                               keep=per_axis)
-    fits = _with_mirror(views, _refine_best(views, cands, [], refine_top)) if cands else []
+    def search(v: BallViews, axes: Sequence[FloatArray], **kw: Any) -> list[list[SmearCandidate]]:
+        # The axes side by side: the search is compiled code and BLAS, which
+        # leave the interpreter free (7 axes of the 3 ms serve: 6.4 -> 3.4 s
+        # on 2 cores). Where the two segments are read side by side too, the
+        # one with more axes gets the larger share of the cores.
+        def one(axis: FloatArray) -> list[SmearCandidate]:
+            return coarse_search(v, np.asarray(axis, float), max_rate_rps, min_rate_rps, **kw)
+        if workers <= 1 or len(axes) <= 1:
+            return [one(a) for a in axes]
+        with ThreadPoolExecutor(max_workers=min(workers, len(axes))) as pool:
+            return list(pool.map(one, axes))
+
+    cands: list[SmearCandidate] = [c for found in search(views, axes, keep=per_axis)
+                                   for c in found]
+    fits = _with_mirror(views, _refine_best(views, cands, [], refine_top, workers)) \
+        if cands else []
     m = _measurement(views, fits) if fits else None
     if grid_axes and (m is None or not m.convincing):
-        coarse = []
-        rough = views.thinned()
-        for axis in _fibonacci_hemisphere(grid_axes):
-            found = coarse_search(rough, axis, max_rate_rps, min_rate_rps, bucket_rps=20.0,
-                                  step_rps=0.25, keep=1)
-            if found:
-                coarse.append((found[0].score, axis))
+        grid = _fibonacci_hemisphere(grid_axes)
+        coarse = [(found[0].score, axis) for found, axis in zip(
+            search(views.thinned(), grid, bucket_rps=20.0, step_rps=0.25, keep=1), grid,
+            strict=True) if found]
         coarse.sort(key=lambda sa: -sa[0])
-        for _, axis in coarse[:3]:
-            cands += coarse_search(views, axis, max_rate_rps, min_rate_rps, keep=per_axis)
+        cands += [c for found in search(views, [a for _, a in coarse[:3]], keep=per_axis)
+                  for c in found]
         if cands:
-            fits = _with_mirror(views, _refine_best(views, cands, fits, refine_top))
+            fits = _with_mirror(views, _refine_best(views, cands, fits, refine_top, workers))
             m = _measurement(views, fits)
     return m
 

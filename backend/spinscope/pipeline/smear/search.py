@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -325,24 +326,35 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
         return _tangent(cand.axis, p[0:2]), p[2] * rate_scale, _tangent(cand.dot_ref, p[3:5]), \
             float(p[5])
 
-    def resid(p: FloatArray) -> FloatArray:
-        axis, om, dot, rho = unpack(p)
-        return _solve_darkness(y, *coverage(views, om, axis, dot, rho))[1]
+    # least_squares asks for the Jacobian where it last asked for the
+    # residual (an accepted step): both come from one pass of the model, the
+    # derivatives kept for that ask.
+    last: dict[str, Any] = {}
 
-    def jac(p: FloatArray) -> FloatArray:
-        # The markers' darkness held at its least-squares value and the
-        # derivative projected off the columns it was solved on (Kaufman's
-        # variable projection): the gradient is exact, the step Gauss-Newton's.
+    def model(p: FloatArray) -> FloatArray:
         axis, om, dot, rho = unpack(p)
         cd, cx, jd, jx = _coverage_jacobian_stacked(
             views, om, axis, dot, rho, _tangent_derivatives(cand.axis, p[0:2]),
             _tangent_derivatives(cand.dot_ref, p[3:5]))
         both = views.filter_stacked(np.stack([cd, cx], 1))
-        coef, _, used, gram = _solve_darkness_columns(y, both[:, 0], both[:, 1])
+        coef, r, used, gram = _solve_darkness_columns(y, both[:, 0], both[:, 1])
+        last.update(p=p.copy(), coef=coef, used=used, gram=gram, jd=jd, jx=jx)
+        return r
+
+    def resid(p: FloatArray) -> FloatArray:
+        return model(p)
+
+    def jac(p: FloatArray) -> FloatArray:
+        # The markers' darkness held at its least-squares value and the
+        # derivative projected off the columns it was solved on (Kaufman's
+        # variable projection): the gradient is exact, the step Gauss-Newton's.
+        if "p" not in last or not np.array_equal(last["p"], p):
+            model(p)
+        coef = last["coef"]
         # The filter is linear: filter the one combination the residual takes.
-        g = views.filter_stacked(coef[0] * jd + coef[1] * jx)
+        g = views.filter_stacked(coef[0] * last["jd"] + coef[1] * last["jx"])
         g[:, 2] *= rate_scale
-        return project_off(used, g, gram)
+        return project_off(last["used"], g, last["gram"])
 
     p0 = np.array([0.0, 0.0, cand.omega_rad_s / rate_scale, 0.0, 0.0, rho_rad])
     tilt = 1.0 if axis_tol_deg is None else math.tan(math.radians(axis_tol_deg)) / math.sqrt(2)
