@@ -200,7 +200,7 @@ def measure_smear(views: BallViews, axes: Sequence[FloatArray], max_rate_rps: fl
         if cands else []
     m = _measurement(views, fits) if fits else None
     if grid_axes and (m is None or not m.convincing):
-        grid = _fibonacci_hemisphere(grid_axes)
+        grid = list(_fibonacci_hemisphere(grid_axes))
         coarse = [(found[0].score, axis) for found, axis in zip(
             search(views.thinned(), grid, bucket_rps=20.0, step_rps=0.25, keep=1), grid,
             strict=True) if found]

@@ -201,7 +201,7 @@ def _solve_darkness_columns(y: FloatArray, cd: FloatArray, cx: FloatArray
         solved = _solve_normal(gram[np.ix_(keep, keep)], rhs[keep])
         if solved is None:  # (nearly) dependent columns: the minimum-norm solution
             cols = np.stack([-cd, -cx, np.ones_like(cd)], 1)[:, keep]
-            solved, *_ = np.linalg.lstsq(cols, y, rcond=None)
+            solved = np.asarray(np.linalg.lstsq(cols, y, rcond=None)[0], np.float64)
         coef[keep] = solved
         if np.all(coef[:2] >= 0):
             break

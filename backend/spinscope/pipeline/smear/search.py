@@ -252,7 +252,7 @@ def coarse_search(views: BallViews, axis: FloatArray, max_rate_rps: float,
                 spectrum = np.zeros((_N_LON // 2 + 1, len(rates), 2 * _N_LAT), np.complex64)
             np.matmul(_harmonic_phasors(rates, t), stack, out=spectrum[:_HARMONICS + 1])
             # (phase, rate, [dot's correlation b | its count b])
-            summed = np.fft.irfft(spectrum, n=_N_LON, axis=0)
+            summed = np.asarray(np.fft.irfft(spectrum, n=_N_LON, axis=0), np.float32)
             # A point crossed by the smear is covered for only part of the
             # exposure: the model's squared norm is that fraction of its count.
             frac = np.minimum(1.0, (math.pi * rho_rad / 2) /
