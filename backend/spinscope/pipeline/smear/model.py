@@ -92,9 +92,12 @@ def _cover_jacobian_sums(normals: FloatArray, owner: NDArray[np.int64], dots: Fl
     n_j, n_s = normals.shape[0], normals.shape[1]
     cov = np.zeros((2, n_s))
     jac = np.zeros((2, n_s, 6))
-    for j in range(n_j):
-        for s in range(n_s):
-            k = owner[s]
+    # Sample by sample, its instants in order (the sums' order, so the same
+    # bits as instant by instant over all samples): a sample's sums stay in
+    # cache, not the whole (2, S, 6) array swept once per instant.
+    for s in range(n_s):
+        k = owner[s]
+        for j in range(n_j):
             n0, n1, n2 = normals[j, s, 0], normals[j, s, 1], normals[j, s, 2]
             z = n0 * dots[k, j, 0] + n1 * dots[k, j, 1] + n2 * dots[k, j, 2]
             for m in range(2):
