@@ -614,11 +614,12 @@ def read_segment(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.
 def read_spins(stage: SpinStage) -> tuple[list[tuple[str, SpinResult]], bool]:
     """Every segment's spin (stages 6–9), and whether the markers near the
     silhouette were used for one. The segments are read side by side: a long
-    exposure's smeared-image fit takes a minute or two per segment, and most
-    of it is NumPy work that leaves the interpreter free (1.6x faster on 2
-    cores, the same numbers). BLAS runs one thread in each meanwhile: its own
-    threads on top of these two only contend for the cores (the 3 ms serve of
-    `bench/speed.py`: 59 s with them, 45 s with one, on 2 cores)."""
+    exposure's smeared-image fit takes 7–10 s of CPU per segment (the 3 ms
+    serve of `bench/speed.py`), most of it compiled code and BLAS that leave
+    the interpreter free (within a segment, its axes and refinements run two
+    at a time too; the same numbers). BLAS runs one thread in each meanwhile:
+    its own threads on top of ours only contend for the cores (that serve,
+    the code of 2026-12-23: 59 s with them, 45 s with one, on 2 cores)."""
     arcs = stage.fl.arcs
     if stage.progress:
         stage.progress("spin", 0, len(arcs))
