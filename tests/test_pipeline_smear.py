@@ -24,7 +24,7 @@ from spinscope.pipeline.smear import (
     SmearMeasurement,
     _coverage_jacobian_per_view,
     _coverage_per_view,
-    _frame_maps,
+    _frame_map_stack,
     _solve_darkness,
     _solve_darkness_columns,
     _sphere_coords,
@@ -402,7 +402,7 @@ def test_the_search_maps_are_the_samples_binned(rng):
     axis = np.array([0.0, 1.0, 0.0])
     row_cell, lon = _sphere_coords(v, axis)
     for omega in (900.0, -1400.0, 0.0):
-        ink, count = _frame_maps(v, row_cell, lon, omega)
+        ink, count = np.split(_frame_map_stack(v, row_cell, lon, omega), 2)
         turned = lon - omega * v.tau_s[None, :]  # (samples, instants)
         flat = (row_cell + np.floor(turned / (2 * math.pi) * _N_LON).astype(np.int64)
                 % _N_LON).ravel()

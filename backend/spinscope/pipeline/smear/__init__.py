@@ -92,7 +92,7 @@ from .search import (
     refine,
 )
 from .search import _correlation_harmonics as _correlation_harmonics
-from .search import _frame_maps as _frame_maps
+from .search import _frame_map_stack as _frame_map_stack
 from .search import _harmonic_phasors as _harmonic_phasors
 from .search import _sphere_coords as _sphere_coords
 from .search import _tangent as _tangent

@@ -78,13 +78,6 @@ def _frame_map_stack(views: BallViews, row_cell: NDArray[np.int64], lon: FloatAr
     return both.reshape(2 * len(views), _N_LAT, _N_LON)
 
 
-def _frame_maps(views: BallViews, row_cell: NDArray[np.int64], lon: FloatArray,
-                omega_rad_s: float) -> tuple[FloatArray, FloatArray]:
-    """Ink (−y) and sample counts (K, lat, lon) in the frame turning with the ball."""
-    both = _frame_map_stack(views, row_cell, lon, omega_rad_s)
-    return both[:len(views)], both[len(views):]
-
-
 @numba.njit(cache=True, nogil=True)
 def _frame_map_sums(row_cell: NDArray[np.int64], lon: FloatArray, y: FloatArray,
                     tau: FloatArray, omega_rad_s: float, size: int
@@ -331,7 +324,7 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
     # derivatives kept for that ask.
     last: dict[str, Any] = {}
 
-    def model(p: FloatArray) -> FloatArray:
+    def resid(p: FloatArray) -> FloatArray:
         axis, om, dot, rho = unpack(p)
         cd, cx, jd, jx = _coverage_jacobian_stacked(
             views, om, axis, dot, rho, _tangent_derivatives(cand.axis, p[0:2]),
@@ -341,15 +334,12 @@ def refine(views: BallViews, cand: SmearCandidate, rho_rad: float = SEARCH_RHO_R
         last.update(p=p.copy(), coef=coef, used=used, gram=gram, jd=jd, jx=jx)
         return r
 
-    def resid(p: FloatArray) -> FloatArray:
-        return model(p)
-
     def jac(p: FloatArray) -> FloatArray:
         # The markers' darkness held at its least-squares value and the
         # derivative projected off the columns it was solved on (Kaufman's
         # variable projection): the gradient is exact, the step Gauss-Newton's.
         if "p" not in last or not np.array_equal(last["p"], p):
-            model(p)
+            resid(p)
         coef = last["coef"]
         # The filter is linear: filter the one combination the residual takes.
         g = views.filter_stacked(coef[0] * last["jd"] + coef[1] * last["jx"])
