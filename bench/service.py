@@ -80,9 +80,13 @@ def main(argv: list[str] | None = None) -> int:
         t2 = time.perf_counter()
         from spinscope.sim.simulate import SimConfig, simulate_capture
 
-        simulate_capture(data / "render-only", SimConfig(frames=args.frames, seed=5), workers=1)
+        # As the service's worker renders: in its own process (a daemonic one
+        # may start no render processes), raw streams.
+        simulate_capture(data / "render-only", SimConfig(frames=args.frames, seed=5), workers=1,
+                         frames_as="npy")
         print(f"of which rendering one simulated serve alone takes {time.perf_counter() - t2:.1f}"
-              f" s (one process): time a real camera does not spend")
+              f" s (one process, raw streams, as a worker does): time a real camera does not "
+              f"spend")
     return 0
 
 

@@ -68,6 +68,7 @@ def drop_cache(folder: Path) -> None:
     for p in folder.iterdir():
         if p.is_file():
             with open(p, "rb") as fh:
+                os.fsync(fh.fileno())  # pages not yet on the disk cannot be dropped
                 os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
 
 

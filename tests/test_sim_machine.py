@@ -71,3 +71,61 @@ def test_a_long_serve_never_touches_the_table():
     L = machine.launch(8, 2, 0, p, bounce_x=-0.3)
     fl = simulate_flight(L.position, L.velocity, L.omega_rad_s, p)
     assert not fl.bounces and fl.segments[-1].ended_by == "floor"
+
+
+def _eager_elevation(pos, speed, yaw, spin, angle_deg, params, bounce_x):
+    """The elevation scan as it was: every grid step flown first."""
+    import math
+
+    from scipy.optimize import brentq
+
+    def first_contact_x(elev_deg):
+        e = math.radians(elev_deg)
+        d = np.array([math.cos(e) * math.cos(yaw), math.cos(e) * math.sin(yaw), math.sin(e)])
+        fl = machine.simulate_flight(pos, speed * d, 2 * math.pi * spin *
+                                     machine.spin_axis_world(d, angle_deg), params,
+                                     t_max=1.6, max_bounces=0)
+        if fl.bounces:
+            return float(fl.bounces[0][1][0])
+        return machine.TABLE_LENGTH_M / 2 if fl.segments[0].ended_by == "net" else -1.0
+
+    grid = np.linspace(-25.0, 45.0, 47)
+    xs = [first_contact_x(g) for g in grid]
+    pairs = list(zip(grid[:-1], grid[1:], xs[:-1], xs[1:], strict=True))
+    if bounce_x < 0:
+        for g0, g1, x0, x1 in pairs:
+            if 0 <= x0 < machine.TABLE_LENGTH_M and x1 < 0:
+                return brentq(lambda g: first_contact_x(g) + 0.5, g0, g1, xtol=1e-3) + 1.0, \
+                    bounce_x
+        return None, bounce_x
+    for target in sorted(np.arange(0.25, 1.30, 0.05), key=lambda x: abs(x - bounce_x)):
+        for g0, g1, x0, x1 in pairs:
+            if (x0 - target) * (x1 - target) <= 0 and x0 != x1:
+                g = brentq(lambda g, tx=target: first_contact_x(g) - tx, g0, g1, xtol=1e-4)
+                if abs(first_contact_x(g) - target) < 0.01:
+                    return float(g), float(target)
+    return None, bounce_x
+
+
+@pytest.mark.parametrize("top, bottom, bounce_x", [(8, 2, 0.7), (2, 9, 0.5), (7, 4, -0.3)])
+def test_the_elevation_scan_flies_only_what_it_reads(monkeypatch, top, bottom, bounce_x):
+    # The head elevation is found on a 47-step grid, each step a flight; the
+    # scan flies a step only when it reaches it, and lands where the scan that
+    # flew every step first did, to the bit.
+    flown = []
+    real_flight = machine.simulate_flight
+
+    def counting(*args, **kwargs):
+        flown.append(1)
+        return real_flight(*args, **kwargs)
+
+    p = FlightParams()
+    monkeypatch.setattr(machine, "simulate_flight", counting)
+    lazy = machine.launch(top, bottom, 0, p, bounce_x=bounce_x)
+    assert len(flown) < 47
+    monkeypatch.setattr(machine, "_solve_elevation", _eager_elevation)
+    full = machine.launch(top, bottom, 0, p, bounce_x=bounce_x)
+    assert lazy.elevation_deg == full.elevation_deg
+    assert lazy.target_bounce_x == full.target_bounce_x
+    assert np.array_equal(lazy.velocity, full.velocity)
+    assert np.array_equal(lazy.omega_rad_s, full.omega_rad_s)

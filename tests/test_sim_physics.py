@@ -173,3 +173,15 @@ def test_draw_lift_spans_a_real_ball_s_range():
     assert k.min() < 0.0008 and k.max() > 0.005  # weak and strong lift both drawn
     deep = [d.lift_crisis_depth for d in draws]
     assert 0.3 < np.mean(np.array(deep) > 0) < 0.7
+
+
+def test_the_written_out_cross_product_is_numpy_s_to_the_bit():
+    # acceleration() writes ω × v out by hand (np.cross's set-up cost most of a
+    # flight's integration): the same products, the same differences.
+    rng = np.random.default_rng(3)
+    p = FlightParams(lift_max=None)  # the lift's own scaling is not what changed
+    for _ in range(200):
+        v, w = rng.normal(scale=8.0, size=3), rng.normal(scale=600.0, size=3)
+        want = p.k_magnus * np.cross(w, v) - p.k_drag * float(np.linalg.norm(v)) * v \
+            - np.array([0.0, 0.0, p.gravity])
+        assert np.array_equal(acceleration(v, w, p), want)

@@ -155,3 +155,44 @@ def test_a_raw_stream_render_reports_its_progress_view_by_view(tmp_path) -> None
     slower = [min(a, b) for a, b in seen]
     assert slower == sorted(slower) and any(0 < m < 30 for m in slower), seen
     assert any(a == 30 and 0 < b < 30 for a, b in seen), seen
+
+
+def test_the_compiled_noise_is_the_lookup_it_replaced() -> None:
+    # The sensor's noise: lut[level · 256 + u] with u the generator's bytes,
+    # pixel by pixel; the compiled pass against NumPy's widen, shift and gather,
+    # the same generator state on both sides.
+    from spinscope.sim.render import Sensor
+
+    img = np.random.default_rng(1).integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    a = Sensor(Appearance(noise_sigma=4.0), np.random.default_rng(5))
+    b = Sensor(Appearance(noise_sigma=4.0), np.random.default_rng(5))
+    for _ in range(2):
+        u = np.frombuffer(a.rng.bytes(img.size), np.uint8).reshape(img.shape)
+        want = a.lut[(img.astype(np.uint16) << 8) | u]
+        got = b._noise(img)
+        assert got.dtype == np.uint8 and got.shape == img.shape
+        assert np.array_equal(got, want)
+    assert not np.array_equal(got, img)  # σ = 4 DN moves most pixels
+
+
+def test_a_raw_stream_holds_the_frames_rendered_in_memory(tmp_path) -> None:
+    # The .npy streams are written frame by frame behind their header: what
+    # np.load reads back is what render_frames gives, the same in two kept
+    # render processes as in this one, and the kept pair serves the next serve.
+    from spinscope.sim import simulate as sim
+
+    config = SimConfig(frames=6, seed=4, t_launch=0.0)
+    frames = list(sim.render_frames(config))
+    sim.simulate_capture(tmp_path / "one", config, workers=1, frames_as="npy")
+    sim.simulate_capture(tmp_path / "kept", config, workers=2, frames_as="npy",
+                         keep_workers=True)
+    pool = sim.render_pool()
+    sim.simulate_capture(tmp_path / "again", config, workers=2, frames_as="npy",
+                         keep_workers=True)
+    assert sim.render_pool() is pool
+    for name in ("one", "kept", "again"):
+        for k, view in ((1, "left"), (2, "right")):
+            stream = np.load(tmp_path / name / f"{view}.npy", mmap_mode="r")
+            assert stream.shape == (6, 1080, 1440, 3) and stream.dtype == np.uint8
+            assert all(np.array_equal(stream[i], f[k]) for i, f in enumerate(frames))
+        assert not list((tmp_path / name).glob("*.part"))

@@ -17,6 +17,8 @@ exposure, acquire into memory and store raw streams; they live in
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -77,8 +79,15 @@ class SimulatedCameraRig:
 
     name = "simulated"
 
-    def __init__(self, workers: int = 1, frames_as: str = "npy"):
-        self.workers = workers
+    def __init__(self, workers: int | None = None, frames_as: str = "npy"):
+        # The two views in two render processes, kept from one serve to the
+        # next (spinscope.sim.simulate.render_pool): on 2 cores a 300-frame
+        # serve renders in 26 s in this process, 17.5 s in the kept pair. A
+        # daemonic process (the service's workers) may not start any: there,
+        # this process renders both.
+        can_fork = not mp.current_process().daemon
+        self.workers = workers if workers is not None else \
+            (min(2, os.cpu_count() or 1) if can_fork else 1)
         self.frames_as = frames_as  # raw streams: nothing to encode here or decode later
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
@@ -106,7 +115,7 @@ class SimulatedCameraRig:
             counter.start()
         try:
             res = simulate_capture(out_dir, config, workers=self.workers,
-                                   frames_as=self.frames_as)
+                                   frames_as=self.frames_as, keep_workers=True)
         finally:
             stop.set()
             if counter.is_alive():
@@ -157,7 +166,8 @@ class SimulatedCameraRig:
                                appearance=Appearance(exposure_s=request.exposure_s),
                                player=request.player, note=request.note)
             folder = scratch / f"ball-{slot:05d}"
-            simulate_capture(folder, config, workers=self.workers, frames_as="npy")
+            simulate_capture(folder, config, workers=self.workers, frames_as="npy",
+                             keep_workers=True)
             stream.rig = json.loads((folder / "rig.json").read_text())
             if not distinct_balls:  # a new ball each time: the last one's files go (the
                 for old in list(pool):  # frames still held stay readable until let go)

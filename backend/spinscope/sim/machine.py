@@ -14,6 +14,7 @@ about the launch direction by the head angle for side-spin serves.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cache
 
@@ -184,18 +185,28 @@ def _solve_elevation(pos: FloatArray, speed: float, yaw: float, spin: float, ang
         return -1.0  # long: past the near end
 
     grid = np.linspace(-25.0, 45.0, 47)
-    xs = [first_contact_x(g) for g in grid]
-    pairs = list(zip(grid[:-1], grid[1:], xs[:-1], xs[1:], strict=True))
+    xs: dict[int, float] = {}
+
+    def pairs() -> Iterator[tuple[float, float, float, float]]:
+        # Neighbouring grid elevations and where they land, flown only as the
+        # scan reaches them: the first crossing is usually below the grid's
+        # middle, and each flight costs ~0.1 s.
+        for i in range(len(grid) - 1):
+            for j in (i, i + 1):
+                if j not in xs:
+                    xs[j] = first_contact_x(float(grid[j]))
+            yield float(grid[i]), float(grid[i + 1]), xs[i], xs[i + 1]
+
     if bounce_x < 0:
         # A long serve: the lowest elevation that clears the whole table, plus 1°.
-        for g0, g1, x0, x1 in pairs:
+        for g0, g1, x0, x1 in pairs():
             if 0 <= x0 < TABLE_LENGTH_M and x1 < 0:
                 g_edge = brentq(lambda g: first_contact_x(g) + 0.5, g0, g1, xtol=1e-3)
                 return g_edge + 1.0, bounce_x
         return None, bounce_x
     # The wanted landing spot first, then the nearest ones a coach would accept.
     for target in sorted(np.arange(0.25, 1.30, 0.05), key=lambda x: abs(x - bounce_x)):
-        for g0, g1, x0, x1 in pairs:
+        for g0, g1, x0, x1 in pairs():
             if (x0 - target) * (x1 - target) <= 0 and x0 != x1:
                 g = brentq(lambda g, tx=target: first_contact_x(g) - tx, g0, g1, xtol=1e-4)
                 if abs(first_contact_x(g) - target) < 0.01:  # not a jump (net, long)

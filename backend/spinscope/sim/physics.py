@@ -172,8 +172,13 @@ def acceleration(v: FloatArray, omega: FloatArray, p: FlightParams) -> FloatArra
         sp = p.radius_m * float(np.linalg.norm(omega)) / speed
         k_m *= 1.0 - p.lift_crisis_depth * math.exp(
             -(((sp - p.lift_crisis_centre) / p.lift_crisis_width) ** 2))
-    return (k_m * np.cross(omega, v) - p.k_drag * speed * v
-            - np.array([0.0, 0.0, p.gravity]))
+    # ω × v written out: the same products and differences as np.cross, whose
+    # general-purpose set-up cost most of a flight's integration (the machine's
+    # elevation search integrates ~50 flights per serve).
+    w0, w1, w2 = float(omega[0]), float(omega[1]), float(omega[2])
+    v0, v1, v2 = float(v[0]), float(v[1]), float(v[2])
+    cross = np.array([w1 * v2 - w2 * v1, w2 * v0 - w0 * v2, w0 * v1 - w1 * v0])
+    return k_m * cross - p.k_drag * speed * v - np.array([0.0, 0.0, p.gravity])
 
 
 def rebound(v: FloatArray, omega: FloatArray, p: FlightParams) -> tuple[FloatArray, FloatArray]:

@@ -12,8 +12,10 @@ import json
 import math
 import multiprocessing as mp
 import os
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -404,14 +406,24 @@ def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, o
         final = Path(out_dir) / f"{view}.npy"
         part = final.with_name(final.name + ".part")
         counter = Path(out_dir) / f".{view}.rendered"
-        arr = np.lib.format.open_memmap(part, mode="w+", dtype=np.uint8,
-                                        shape=(config.frames, H, W, 3))
-        for i in range(config.frames):
-            arr[i] = renderer.frame(i)
-            if i % 5 == 4 or i == config.frames - 1:
-                counter.write_text(str(i + 1))
-        arr.flush()
-        del arr
+        # A .npy header, then the frames as they come: plain writes into the
+        # page cache (a memory map faulted each new page in, then its flush
+        # waited for the disk: 9 of a 300-frame serve's 47 s on one core).
+        with open(part, "wb") as fh:
+            np.lib.format.write_array_header_1_0(
+                fh, {"descr": "|u1", "fortran_order": False, "shape": (config.frames, H, W, 3)})
+            for i in range(config.frames):
+                img = renderer.frame(i)
+                if img.shape != (H, W, 3) or img.dtype != np.uint8:
+                    raise ValueError(f"{view} frame {i}: {img.dtype} {img.shape}, the stream "
+                                     f"holds uint8 ({H}, {W}, 3)")
+                fh.write(np.ascontiguousarray(img).data)
+                if i % 5 == 4 or i == config.frames - 1:
+                    # Whole or not at all: a reader between write_text's
+                    # truncation and its write saw 0 frames.
+                    fresh = counter.with_name(counter.name + ".new")
+                    fresh.write_text(str(i + 1))
+                    fresh.replace(counter)
         part.replace(final)
         counter.unlink()
         return config.frames
@@ -432,11 +444,14 @@ def simulate_capture(
     png_level: int = 1,
     progress: Callable[[str], None] | None = None,
     frames_as: str = "png",
+    keep_workers: bool = False,
 ) -> SimResult:
     """Simulate a serve and write the capture folder and ``<out_dir>.truth.json``.
 
     ``rig`` gives the true cameras (default: the reference rig in its default
-    place). The two views are rendered by two processes when ``workers`` ≥ 2.
+    place). The two views are rendered by two processes when ``workers`` ≥ 2;
+    with ``keep_workers`` those are :func:`render_pool`'s, kept for the next
+    serve (a new pair costs their start and each camera's hall again).
     ``frames_as``: ``png`` (a folder of images per view, what any tool reads)
     or ``npy`` (one raw BGR stream per view: no encoding, no decoding).
     """
@@ -468,14 +483,17 @@ def simulate_capture(
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if progress:
         progress(f"rendering {config.frames} frames × 2 views")
-    if n_workers >= 2:
-        # spawn, not fork: a forked child of a process whose OpenCV/BLAS thread
-        # pools are running can deadlock.
-        with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
-            futs = [pool.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
-                                png_level, frames_as, 1) for v in ("left", "right")]
-            for f in futs:
-                f.result()
+    args = [(config, rig_true, v, launch, rot0, str(out), png_level, frames_as, 1)
+            for v in ("left", "right")]
+    if n_workers >= 2 and keep_workers:
+        try:
+            _render_views(render_pool(), args)
+        except BrokenProcessPool:  # a render process died (killed, out of memory): anew
+            _drop_render_pool()
+            _render_views(render_pool(), args)
+    elif n_workers >= 2:
+        with _new_pool() as pool:
+            _render_views(pool, args)
     else:
         for v in ("left", "right"):
             _write_view(config, rig_true, v, launch, rot0, str(out), png_level, frames_as)
@@ -483,6 +501,37 @@ def simulate_capture(
     truth_path = out.parent / f"{out.name}.truth.json"
     truth_path.write_text(json.dumps(truth, indent=1) + "\n")
     return SimResult(out, truth_path, truth)
+
+
+def _new_pool() -> ProcessPoolExecutor:
+    # spawn, not fork: a forked child of a process whose OpenCV/BLAS thread
+    # pools are running can deadlock.
+    return ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn"))
+
+
+def _render_views(pool: ProcessPoolExecutor, args: list[tuple[Any, ...]]) -> None:
+    for f in [pool.submit(_write_view, *a) for a in args]:
+        f.result()
+
+
+_POOL: list[ProcessPoolExecutor] = []  # render_pool's, once started
+_POOL_LOCK = threading.Lock()
+
+
+def render_pool() -> ProcessPoolExecutor:
+    """Two render processes kept for the life of this one, started on first
+    use: each keeps its imports and its cameras' halls from one serve to the
+    next (the service's simulated rig renders every capture with them)."""
+    with _POOL_LOCK:
+        if not _POOL:
+            _POOL.append(_new_pool())
+        return _POOL[0]
+
+
+def _drop_render_pool() -> None:
+    with _POOL_LOCK:
+        if _POOL:
+            _POOL.pop().shutdown(wait=False, cancel_futures=True)
 
 
 def render_frames(config: SimConfig, rig: Rig | None = None
