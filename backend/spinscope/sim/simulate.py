@@ -521,7 +521,8 @@ _POOL_LOCK = threading.Lock()
 def render_pool() -> ProcessPoolExecutor:
     """Two render processes kept for the life of this one, started on first
     use: each keeps its imports and its cameras' halls from one serve to the
-    next (the service's simulated rig renders every capture with them)."""
+    next. The simulated camera rig renders with them wherever its process may
+    start children (not in the service's daemonic workers)."""
     with _POOL_LOCK:
         if not _POOL:
             _POOL.append(_new_pool())
