@@ -196,3 +196,53 @@ def test_a_raw_stream_holds_the_frames_rendered_in_memory(tmp_path) -> None:
             assert stream.shape == (6, 1080, 1440, 3) and stream.dtype == np.uint8
             assert all(np.array_equal(stream[i], f[k]) for i, f in enumerate(frames))
         assert not list((tmp_path / name).glob("*.part"))
+
+
+def test_kept_render_processes_end_with_the_process_that_started_them(tmp_path) -> None:
+    # A worker killed by kill -9 (or the OOM killer) must not leave its two
+    # render processes waiting on their queue for ever.
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import time\n"
+        "from spinscope.sim.simulate import render_pool\n"
+        "if __name__ == '__main__':\n"
+        "    pool = render_pool()\n"
+        "    for f in [pool.submit(time.sleep, 1.0) for _ in range(2)]:\n"
+        "        f.result()\n"
+        "    print(' '.join(str(p) for p in pool._processes), flush=True)\n"
+        "    time.sleep(120)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        children = [int(p) for p in parent.stdout.readline().split()]
+        assert len(children) == 2 and all(_alive(p) for p in children)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    t_end = time.monotonic() + 15
+    while any(_alive(p) for p in children) and time.monotonic() < t_end:
+        time.sleep(0.2)
+    left = [p for p in children if _alive(p)]
+    for p in left:  # not to leave them behind when this fails
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"render processes {left} outlived their parent"
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie left for init to reap counts as gone
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ", 1)[1][0] != "Z"
+    except OSError:
+        return False

@@ -13,6 +13,7 @@ import math
 import multiprocessing as mp
 import os
 import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -506,7 +507,21 @@ def simulate_capture(
 def _new_pool() -> ProcessPoolExecutor:
     # spawn, not fork: a forked child of a process whose OpenCV/BLAS thread
     # pools are running can deadlock.
-    return ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn"),
+                               initializer=_exit_with_parent, initargs=(os.getpid(),))
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A render process's start: it ends when the process that started it is
+    gone, even by ``kill -9``. Its queue's other end lives in the render
+    process too, so it would otherwise wait on it for ever (two idle
+    processes per killed worker)."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
 def _render_views(pool: ProcessPoolExecutor, args: list[tuple[Any, ...]]) -> None:
