@@ -13,10 +13,12 @@ a real camera does not have — it is printed separately.
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -39,6 +41,14 @@ def wait(url: str, h: dict[str, str], job_ids: list[int], timeout: float) -> dic
     if len(done) < len(job_ids):
         raise TimeoutError(f"{len(job_ids) - len(done)} jobs not finished after {timeout} s")
     return done
+
+
+def _render_alone(out: Path, frames: int, back: Any) -> None:
+    from spinscope.sim.simulate import SimConfig, simulate_capture
+
+    t = time.perf_counter()
+    simulate_capture(out, SimConfig(frames=frames, seed=5), workers=2, frames_as="npy")
+    back.put(time.perf_counter() - t)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,16 +87,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.serves} queued serves: all done in {total:.1f} s → "
               f"{args.serves / total * 60:.2f} serves/min, {total / args.serves:.1f} s per "
               f"serve ({ok}/{args.serves} succeeded)")
-        t2 = time.perf_counter()
-        from spinscope.sim.simulate import SimConfig, simulate_capture
-
-        # As the service's worker renders: in its own process (a daemonic one
-        # may start no render processes), raw streams.
-        simulate_capture(data / "render-only", SimConfig(frames=args.frames, seed=5), workers=1,
-                         frames_as="npy")
-        print(f"of which rendering one simulated serve alone takes {time.perf_counter() - t2:.1f}"
-              f" s (one process, raw streams, as a worker does): time a real camera does not "
-              f"spend")
+        # As the service's worker renders: in a daemonic process (which may
+        # start no render processes: two threads), raw streams, its first serve.
+        ctx = mp.get_context("spawn")
+        back = ctx.Queue()
+        p = ctx.Process(target=_render_alone, args=(data / "render-only", args.frames, back),
+                        daemon=True)
+        p.start()
+        took = back.get(timeout=900)
+        p.join()
+        print(f"of which rendering one simulated serve alone takes {took:.1f} s (a daemonic "
+              f"process as a worker, raw streams, its halls included): time a real camera "
+              f"does not spend")
     return 0
 
 

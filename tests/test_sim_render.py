@@ -246,3 +246,136 @@ def _alive(pid: int) -> bool:
             return fh.read().split(") ", 1)[1][0] != "Z"
     except OSError:
         return False
+
+
+def test_one_pass_exposure_is_opencv_s_transform_and_convert() -> None:
+    # Gain in float32, |·| rounded half to even, saturated: what
+    # cv2.transform (diagonal) then cv2.convertScaleAbs gave, value for value,
+    # ties and saturation included; a patch stands in for the pixels it covers.
+    from spinscope.sim.render import _NO_PATCH, _expose
+
+    rng = np.random.default_rng(0)
+    for trial in range(6):
+        h, w = rng.integers(1, 70, 2)
+        rad = rng.uniform(-0.2, 1.9, (h, w, 3)).astype(np.float32)
+        flat = rad.reshape(-1)
+        k = flat.size // 3
+        g = (np.array([1.0, 1.1, 0.93]) * rng.uniform(120, 200)).astype(np.float32)
+        if trial % 2:  # exact halves: 0.5, 1.5, … 299.5 after the gain
+            g = np.ones(3, np.float32)
+            flat[:k] = rng.integers(-300, 300, k) + 0.5
+        flat[k:k + k // 4] = 0.0
+        want = cv2.convertScaleAbs(cv2.transform(rad, np.diag(g)))
+        assert np.array_equal(_expose(rad, g, _NO_PATCH, 0, 0), want), trial
+        y0, x0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+        sub = rng.uniform(0, 1.5, (int(rng.integers(1, h - y0 + 1)),
+                                   int(rng.integers(1, w - x0 + 1)), 3)).astype(np.float32)
+        full = rad.copy()
+        full[y0:y0 + sub.shape[0], x0:x0 + sub.shape[1]] = sub
+        got = _expose(rad, g, sub, y0, x0)
+        assert np.array_equal(got, cv2.convertScaleAbs(cv2.transform(full, np.diag(g)))), trial
+        assert not np.array_equal(got, want) or np.array_equal(full, rad)
+
+
+def test_the_sensor_s_bytes_are_the_generator_s_bytes() -> None:
+    # The raw words stand in for rng.bytes only where they are its bytes; a
+    # length that leaves half a word held over falls back, and the stream of
+    # bytes stays the generator's either way.
+    from spinscope.sim.render import Sensor
+
+    for sizes in ([4_665_600, 24, 4_665_600], [12, 8, 40], [5, 16, 3, 64]):
+        a = Sensor(Appearance(), np.random.default_rng(9))
+        b = np.random.default_rng(9)
+        for n in sizes:
+            got = a._uniform(n)
+            assert got.dtype == np.uint8 and got.shape == (n,)
+            assert np.array_equal(got, np.frombuffer(b.bytes(n), np.uint8)), (sizes, n)
+
+
+def test_ball_window_rays_are_the_pixel_rays_and_kept(rig) -> None:
+    # Tiles of rays, kept: a window across tile borders gets the rays
+    # pixel_rays gives for its super-sampled points, and a second window over
+    # the same tiles undistorts nothing again.
+    from spinscope.sim import render
+    from spinscope.sim.render import RayTiles, pixel_rays
+
+    tiles = RayTiles(rig, "left", supersample=3, tile=32)
+    x0, y0, x1, y1 = 1400, 50, 1440, 131  # the image's right edge, three tile rows
+    o, d = tiles.window(x0, y0, x1, y1)
+    sub = (np.arange(3) + 0.5) / 3 - 0.5
+    uu, vv = np.meshgrid((np.arange(x0, x1)[:, None] + sub).ravel(),
+                         (np.arange(y0, y1)[:, None] + sub).ravel())
+    o2, d2 = pixel_rays(rig, "left", np.stack([uu, vv], axis=-1).reshape(-1, 2))
+    assert d.shape == d2.shape == ((y1 - y0) * 3 * (x1 - x0) * 3, 3)
+    assert np.array_equal(o, o2)
+    assert np.abs(d - d2).max() < 1e-14
+    calls = []
+    real = render.pixel_rays
+    try:
+        render.pixel_rays = lambda *a: calls.append(a) or real(*a)
+        again = tiles.window(x0 + 5, y0 + 7, x1 - 3, y1 - 20)[1]
+        assert not calls
+        tiles.window(0, 0, 10, 10)
+        assert len(calls) == 1
+    finally:
+        render.pixel_rays = real
+    full = d.reshape((y1 - y0) * 3, (x1 - x0) * 3, 3)
+    assert np.array_equal(again, full[7 * 3:(y1 - 20 - y0) * 3, 5 * 3:(x1 - 3 - x0) * 3]
+                          .reshape(-1, 3))
+
+
+def test_the_ball_is_drawn_over_the_hall_never_into_it(clean_serve) -> None:
+    # Every frame is drawn over the one hall the renderer keeps: it is
+    # read-only, and a ball frame leaves it as it was.
+    config, _flight, views = clean_serve
+    r = views["left"]
+    before = r.background.radiance.copy()
+    assert not r.background.radiance.flags.writeable
+    assert not r.background.depth_m.flags.writeable
+    with_ball = r.frame(60)
+    assert np.array_equal(r.background.radiance, before)
+    empty = r.sensor.record(r.background.radiance, flicker_gain(60 / config.fps,
+                                                                config.appearance, 0.0))
+    assert (np.abs(with_ball.astype(int) - empty.astype(int)).sum(axis=2) > 30).sum() > 50
+
+
+def _render_in_daemon(out: str, back) -> None:  # a daemonic process's target
+    import threading
+
+    from spinscope.sim import simulate as sim
+
+    seen = set()
+    real = sim._write_view
+
+    def spy(*a):
+        seen.add(threading.current_thread().name)
+        return real(*a)
+
+    sim._write_view = spy
+    try:
+        sim.simulate_capture(out, SimConfig(frames=4, seed=4, t_launch=0.0), workers=2,
+                             frames_as="npy")
+        back.put(sorted(seen))
+    except Exception as e:  # reported to the test
+        back.put(repr(e))
+
+
+def test_a_daemonic_process_renders_both_views_at_once_in_threads(tmp_path) -> None:
+    # The service's workers are daemonic: they may start no render processes,
+    # and render the two views in two threads, to the same frames.
+    import multiprocessing as mp
+
+    from spinscope.sim import simulate as sim
+
+    ctx = mp.get_context("spawn")
+    back = ctx.Queue()
+    p = ctx.Process(target=_render_in_daemon, args=(str(tmp_path / "d"), back), daemon=True)
+    p.start()
+    threads = back.get(timeout=240)
+    p.join(30)
+    assert isinstance(threads, list) and len(threads) == 2, threads
+    assert all(t.startswith("render") for t in threads), threads
+    frames = list(sim.render_frames(SimConfig(frames=4, seed=4, t_launch=0.0)))
+    for k, view in ((1, "left"), (2, "right")):
+        stream = np.load(tmp_path / "d" / f"{view}.npy")
+        assert all(np.array_equal(stream[i], f[k]) for i, f in enumerate(frames))

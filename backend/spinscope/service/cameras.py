@@ -17,7 +17,6 @@ exposure, acquire into memory and store raw streams; they live in
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import threading
 import time
@@ -80,14 +79,11 @@ class SimulatedCameraRig:
     name = "simulated"
 
     def __init__(self, workers: int | None = None, frames_as: str = "npy"):
-        # The two views in two render processes, kept from one serve to the
-        # next (spinscope.sim.simulate.render_pool): on 2 cores a 300-frame
-        # serve renders in 26 s in this process, 17.5 s in the kept pair. A
-        # daemonic process (the service's workers) may not start any: there,
-        # this process renders both.
-        can_fork = not mp.current_process().daemon
-        self.workers = workers if workers is not None else \
-            (min(2, os.cpu_count() or 1) if can_fork else 1)
+        # The two views at once: in two render processes kept from one serve
+        # to the next (spinscope.sim.simulate.render_pool), or in two threads
+        # where this process is daemonic (the service's workers) and may not
+        # start any.
+        self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
         self.frames_as = frames_as  # raw streams: nothing to encode here or decode later
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None

@@ -14,6 +14,8 @@ Images are BGR uint8 (OpenCV order).
 from __future__ import annotations
 
 import math
+import sys
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -36,6 +38,8 @@ from . import scene
 from .physics import Flight
 
 FloatArray = NDArray[np.float64]
+# A window of radiance over a frame's: its first row and column, and its pixels.
+Patch = tuple[int, int, NDArray[np.float32]]
 
 BALL_COLOURS_BGR = {"orange": (0.06, 0.38, 0.97), "white": (0.90, 0.90, 0.87)}
 MARKER_BGR = (0.05, 0.05, 0.06)
@@ -240,7 +244,58 @@ def ball_colour_bgr(normals_body: FloatArray, normals_world: FloatArray,
     return np.asarray(base * shade[:, None], dtype=float)
 
 
-def draw_ball(
+class RayTiles:
+    """One camera's rays through the ``supersample``² points of each pixel the
+    ball is drawn over, computed a tile of ``tile``² pixels at a time when the
+    ball first reaches it, and kept: the undistortion of a window's rays was a
+    third of a ball frame's render, and a ball crosses each tile in several
+    frames (and each serve's ball the same tiles as the last)."""
+
+    def __init__(self, rig: Rig, view: View, supersample: int = 3, tile: int = 32,
+                 max_tiles: int = 2000):
+        self.rig, self.view, self.supersample, self.tile = rig, view, supersample, tile
+        self.max_tiles = max_tiles  # 221 kB each at 3² samples: 0.44 GB at most
+        self.centre = rays_world(rig, view, np.zeros((1, 2)))[0]  # as pixel_rays gives it
+        self._tiles: dict[tuple[int, int], FloatArray] = {}
+        self._lock = threading.Lock()
+
+    def window(self, x0: int, y0: int, x1: int, y1: int) -> tuple[FloatArray, FloatArray]:
+        """Camera centre (3,) and ray directions (N,3) of the pixels [x0, x1) ×
+        [y0, y1), row by row of samples (a pixel's s² samples spread over s
+        rows and s columns), as :func:`pixel_rays` of those points gives."""
+        s, T = self.supersample, self.tile
+        d = np.empty(((y1 - y0) * s, (x1 - x0) * s, 3))
+        for ty in range(y0 // T, (y1 - 1) // T + 1):
+            for tx in range(x0 // T, (x1 - 1) // T + 1):
+                rays = self._get(ty, tx)
+                ya, yb = max(y0, ty * T), min(y1, (ty + 1) * T)
+                xa, xb = max(x0, tx * T), min(x1, (tx + 1) * T)
+                d[(ya - y0) * s:(yb - y0) * s, (xa - x0) * s:(xb - x0) * s] = \
+                    rays[(ya - ty * T) * s:(yb - ty * T) * s, (xa - tx * T) * s:(xb - tx * T) * s]
+        return self.centre, d.reshape(-1, 3)
+
+    def _get(self, ty: int, tx: int) -> FloatArray:
+        with self._lock:
+            rays = self._tiles.get((ty, tx))
+        if rays is not None:
+            return rays
+        s, T = self.supersample, self.tile
+        W, H = self.rig.image_size
+        sub = (np.arange(s) + 0.5) / s - 0.5
+        us = (np.arange(tx * T, min((tx + 1) * T, W))[:, None] + sub[None, :]).ravel()
+        vs = (np.arange(ty * T, min((ty + 1) * T, H))[:, None] + sub[None, :]).ravel()
+        uu, vv = np.meshgrid(us, vs)
+        _o, d = pixel_rays(self.rig, self.view, np.stack([uu, vv], axis=-1).reshape(-1, 2))
+        rays = d.reshape(len(vs), len(us), 3)
+        rays.flags.writeable = False
+        with self._lock:
+            if len(self._tiles) >= self.max_tiles:
+                self._tiles.clear()
+            self._tiles[(ty, tx)] = rays
+        return rays
+
+
+def ball_patch(
     radiance: NDArray[np.float32],
     rig: Rig,
     view: View,
@@ -249,23 +304,25 @@ def draw_ball(
     t_mid: float,
     appearance: Appearance,
     supersample: int = 3,
-) -> bool:
-    """Composite the ball (exposure centred at ``t_mid``) into ``radiance`` in place.
-
-    Returns whether any part of the ball was drawn.
+    rays: RayTiles | None = None,
+) -> Patch | None:
+    """The ball (exposure centred at ``t_mid``) composited over ``radiance``:
+    ``(row, column, radiance)`` of the window it covers, or None where no part
+    of it is seen. ``radiance`` is left as it is. ``rays``: the camera's
+    super-sampled pixel rays, kept from frame to frame (default: made anew).
     """
     r = rig.ball_radius_m
     e = appearance.exposure_s
     t0, t1 = t_mid - e / 2, t_mid + e / 2
     ft0, ft1 = t0 - t_launch, t1 - t_launch
     if ft1 <= 0 or ft0 >= flight.t_end:
-        return False
+        return None
     # Coarse look to size the time sampling and the window.
     probe = np.linspace(max(ft0, 0.0), min(ft1, flight.t_end), 3)
     pos = np.array([flight.state(t)[0] for t in probe])
     px = project(rig, pos, view)
     if not np.all(np.isfinite(px)):
-        return False
+        return None
     cam = rig.cam_from_world(view)
     depth = cam.apply(pos)[:, 2]
     f = rig.camera(view).K[0, 0]
@@ -277,13 +334,11 @@ def draw_ball(
     y1 = math.ceil(px[:, 1].max() + rad_px)
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 <= x0 or y1 <= y0:
-        return False
+        return None
     s = supersample
-    sub = (np.arange(s) + 0.5) / s - 0.5
-    us = (np.arange(x0, x1)[:, None] + sub[None, :]).ravel()
-    vs = (np.arange(y0, y1)[:, None] + sub[None, :]).ravel()
-    uu, vv = np.meshgrid(us, vs)
-    o, d = pixel_rays(rig, view, np.stack([uu, vv], axis=-1).reshape(-1, 2))
+    if rays is None or rays.supersample != s:
+        rays = RayTiles(rig, view, s)
+    o, d = rays.window(x0, y0, x1, y1)
     h, w = y1 - y0, x1 - x0
     bg = np.repeat(np.repeat(radiance[y0:y1, x0:x1].astype(float), s, axis=0), s, axis=1)
     bg = bg.reshape(-1, 3)
@@ -313,10 +368,9 @@ def draw_ball(
             colour[hit] = ball_colour_bgr(nb, nw, appearance, r)
         acc += colour
     if not drawn:
-        return False
+        return None
     img = (acc / n_t).reshape(h, s, w, s, 3).mean(axis=(1, 3))
-    radiance[y0:y1, x0:x1] = img.astype(np.float32)
-    return True
+    return y0, x0, img.astype(np.float32)
 
 
 # ---------------------------------------------------------------------------
@@ -407,24 +461,78 @@ class Sensor:
         # Auto gain: a longer exposure is brighter, the camera's gain makes up half.
         self.level = 255.0 * 0.62 * math.sqrt(appearance.exposure_s / 1.0e-3)
 
-    def record(self, radiance: NDArray[np.float32], gain_bgr: FloatArray) -> NDArray[np.uint8]:
-        g = np.diag(gain_bgr * self.level).astype(np.float32)
-        img = np.asarray(cv2.convertScaleAbs(cv2.transform(radiance, g)), np.uint8)  # saturates
+    def record(self, radiance: NDArray[np.float32], gain_bgr: FloatArray,
+               patch: Patch | None = None) -> NDArray[np.uint8]:
+        """The frame the camera records of ``radiance`` (H,W,3) seen with the
+        lights' per-channel ``gain_bgr``; ``patch`` (row, column, radiance)
+        stands in for the pixels it covers (the ball drawn over the hall,
+        without copying the hall)."""
+        g = (np.asarray(gain_bgr, float) * self.level).astype(np.float32)
+        y0, x0, sub = patch if patch is not None else (0, 0, _NO_PATCH)
         if self.a.bayer:
+            img = _expose(radiance, g, sub, y0, x0)
             mosaic = self._noise(_bayer_mosaic(img))
             img = np.asarray(cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR), np.uint8)
         else:
-            img = self._noise(img)
+            img = self._noise(_expose(radiance, g, sub, y0, x0))
         if self.a.jpeg_quality is not None:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.a.jpeg_quality])
             assert ok
             img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), np.uint8)
         return np.asarray(img, dtype=np.uint8)
 
+    def _uniform(self, n: int) -> NDArray[np.uint8]:
+        """``n`` bytes of the generator: ``rng.bytes(n)``'s, without its two
+        copies and its bounded-integer loop. A PCG64's bytes are its raw 64-bit
+        words, little-endian, while no half word is held over and n is a
+        multiple of 8 (a frame of 1440×1080 BGR is): 5 ms a frame, not 12."""
+        bits = self.rng.bit_generator
+        if (n % 8 == 0 and sys.byteorder == "little" and isinstance(bits, np.random.PCG64)
+                and not bits.state["has_uint32"]):
+            return np.asarray(bits.random_raw(n // 8)).view(np.uint8)
+        return np.frombuffer(self.rng.bytes(n), dtype=np.uint8)
+
     def _noise(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        u = np.frombuffer(self.rng.bytes(img.size), dtype=np.uint8)
+        u = self._uniform(img.size)
         return _noise_lookup(np.ascontiguousarray(img).reshape(-1), u, self.lut
                              ).reshape(img.shape)
+
+
+_NO_PATCH = np.zeros((0, 0, 3), np.float32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _expose(rad: NDArray[np.float32], gain: NDArray[np.float32], patch: NDArray[np.float32],
+            y0: int, x0: int) -> NDArray[np.uint8]:  # pragma: no cover (compiled)
+    """Radiance (H,W,3) to 8 bits: each channel times its gain in float32, its
+    magnitude rounded half to even and saturated, as OpenCV's ``transform``
+    with a diagonal matrix and then ``convertScaleAbs`` do, in one pass (theirs
+    were two over a 1440×1080 frame's 19 MB of float32). ``patch`` stands in
+    for the pixels from (y0, x0) on."""
+    H, W, C = rad.shape
+    ph, pw = patch.shape[0], patch.shape[1]
+    out = np.empty(H * W * C, np.uint8)
+    _quantise(rad.reshape(-1), 0, out, 0, H * W, gain)
+    sub = patch.reshape(-1)
+    for y in range(ph):
+        _quantise(sub, y * pw * C, out, ((y0 + y) * W + x0) * C, pw, gain)
+    return out.reshape(H, W, C)
+
+
+@numba.njit(cache=True, nogil=True)
+def _quantise(src: NDArray[np.float32], s: int, out: NDArray[np.uint8], d: int, n: int,
+              gain: NDArray[np.float32]) -> None:  # pragma: no cover (compiled)
+    """``n`` BGR pixels from src[s] on into out[d] on. Adding and taking away
+    2²³ rounds a float32 in [0, 2²³) half to even (the hardware's rounding, as
+    OpenCV's), and the loop stays vectorised where ``rint``'s did not."""
+    g0, g1, g2 = gain[0], gain[1], gain[2]
+    big = np.float32(8388608.0)
+    top = np.float32(256.0)
+    for p in range(n):
+        i, k = s + 3 * p, d + 3 * p
+        out[k] = min(np.int32((min(abs(src[i] * g0), top) + big) - big), 255)  # type: ignore[call-overload]
+        out[k + 1] = min(np.int32((min(abs(src[i + 1] * g1), top) + big) - big), 255)  # type: ignore[call-overload]
+        out[k + 2] = min(np.int32((min(abs(src[i + 2] * g2), top) + big) - big), 255)  # type: ignore[call-overload]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -15,7 +15,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -39,7 +39,15 @@ from spinscope.rig import (
 
 from . import machine
 from .physics import Flight, FlightParams, simulate_flight
-from .render import Appearance, Background, Sensor, draw_ball, draw_person, flicker_gain
+from .render import (
+    Appearance,
+    Background,
+    RayTiles,
+    Sensor,
+    ball_patch,
+    draw_person,
+    flicker_gain,
+)
 from .render import render_background as _render_background
 from .scene import RigPlacement, place_rig
 
@@ -153,6 +161,7 @@ class ViewRenderer:
         self.flight = flight
         seeds = _seeds(config.seed)
         self.background: Background = _background(rig_true, view, config.appearance)
+        self.rays = _rays(rig_true, view)
         self.sensor = Sensor(config.appearance, np.random.default_rng(seeds[view]))
         self.flicker_phase = float(np.random.default_rng(seeds["flicker"]).uniform(0, 2 * math.pi))
         self.skew = config.trigger_skew_s if view == "right" else 0.0
@@ -161,17 +170,16 @@ class ViewRenderer:
         c = self.config
         t_mid = i / c.fps + self.skew
         rad = self.background.radiance
-        need_copy = True
         if c.appearance.distractor:
             rad = rad.copy()
-            need_copy = False
             draw_person(rad, self.background.depth_m, self.rig, self.view, t_mid)
         ft = t_mid - c.t_launch
+        ball = None  # the ball's window, over the hall (which is not copied for it)
         if -c.appearance.exposure_s < ft < self.flight.t_end + c.appearance.exposure_s:
-            if need_copy:
-                rad = rad.copy()
-            draw_ball(rad, self.rig, self.view, self.flight, c.t_launch, t_mid, c.appearance)
-        return self.sensor.record(rad, flicker_gain(t_mid, c.appearance, self.flicker_phase))
+            ball = ball_patch(rad, self.rig, self.view, self.flight, c.t_launch, t_mid,
+                              c.appearance, rays=self.rays)
+        return self.sensor.record(rad, flicker_gain(t_mid, c.appearance, self.flicker_phase),
+                                  ball)
 
     def close(self) -> None:
         """Nothing to release (the Cycles renderer stops its worker process here)."""
@@ -196,14 +204,35 @@ def view_renderer(config: SimConfig, rig_true: Rig, view: View, flight: Flight,
 _BG_CACHE: dict[tuple[Any, ...], Background] = {}
 
 
+def _camera_key(rig: Rig, view: View) -> tuple[Any, ...]:
+    return (view, rig.image_size, rig.world_from_left.R.tobytes(), rig.world_from_left.t.tobytes(),
+            rig.camera(view).K.tobytes(), rig.camera(view).dist.tobytes(), rig.R.tobytes(),
+            rig.T.tobytes())
+
+
+_RAYS_CACHE: dict[tuple[Any, ...], RayTiles] = {}
+
+
+def _rays(rig: Rig, view: View) -> RayTiles:
+    """The camera's kept ball-window rays: a process renders serve after
+    serve from the same cameras."""
+    key = _camera_key(rig, view)
+    if key not in _RAYS_CACHE:
+        if len(_RAYS_CACHE) > 4:
+            _RAYS_CACHE.clear()
+        _RAYS_CACHE[key] = RayTiles(rig, view)
+    return _RAYS_CACHE[key]
+
+
 def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
-    key = (view, rig.image_size, rig.world_from_left.R.tobytes(), rig.world_from_left.t.tobytes(),
-           rig.camera(view).K.tobytes(), rig.camera(view).dist.tobytes(), rig.R.tobytes(),
-           rig.T.tobytes(), appearance.orange_object, appearance.brightness)
+    key = (*_camera_key(rig, view), appearance.orange_object, appearance.brightness)
     if key not in _BG_CACHE:
         if len(_BG_CACHE) > 8:
             _BG_CACHE.clear()
-        _BG_CACHE[key] = _render_background(rig, view, appearance)
+        bg = _render_background(rig, view, appearance)
+        for a in (bg.radiance, bg.depth_m):  # shared by every frame: drawn over, never into
+            a.flags.writeable = False
+        _BG_CACHE[key] = bg
     return _BG_CACHE[key]
 
 
@@ -450,9 +479,10 @@ def simulate_capture(
     """Simulate a serve and write the capture folder and ``<out_dir>.truth.json``.
 
     ``rig`` gives the true cameras (default: the reference rig in its default
-    place). The two views are rendered by two processes when ``workers`` ≥ 2;
-    with ``keep_workers`` those are :func:`render_pool`'s, kept for the next
-    serve (a new pair costs their start and each camera's hall again).
+    place). The two views are rendered at once when ``workers`` ≥ 2: by two
+    processes, with ``keep_workers`` :func:`render_pool`'s, kept for the next
+    serve (a new pair costs their start and each camera's hall again); in a
+    daemonic process, which may not start any, by two threads.
     ``frames_as``: ``png`` (a folder of images per view, what any tool reads)
     or ``npy`` (one raw BGR stream per view: no encoding, no decoding).
     """
@@ -486,7 +516,13 @@ def simulate_capture(
         progress(f"rendering {config.frames} frames × 2 views")
     args = [(config, rig_true, v, launch, rot0, str(out), png_level, frames_as, 1)
             for v in ("left", "right")]
-    if n_workers >= 2 and keep_workers:
+    if n_workers >= 2 and mp.current_process().daemon:
+        # A daemonic process (the service's workers) may not start any: two
+        # threads here. The renderer's heavy steps release the interpreter
+        # (NumPy's loops, the compiled sensor, the file writes): 1.4–1.6× one.
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="render") as threads:
+            _render_views(threads, args)
+    elif n_workers >= 2 and keep_workers:
         try:
             _render_views(render_pool(), args)
         except BrokenProcessPool:  # a render process died (killed, out of memory): anew
@@ -524,7 +560,7 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def _render_views(pool: ProcessPoolExecutor, args: list[tuple[Any, ...]]) -> None:
+def _render_views(pool: Executor, args: list[tuple[Any, ...]]) -> None:
     for f in [pool.submit(_write_view, *a) for a in args]:
         f.result()
 
