@@ -65,3 +65,33 @@ def test_a_damaged_cropped_stream_is_refused_with_the_reason(tmp_path, rng) -> N
     (tmp_path / "junk.crops.npz").write_bytes(b"not a zip")
     with pytest.raises(CaptureError, match="not a readable cropped stream"):
         CropStream(tmp_path / "junk.crops.npz")
+
+
+def test_a_raw_stream_written_frame_by_frame_is_whole_or_absent(tmp_path) -> None:
+    # The frames as they come, behind one header: np.load reads back what
+    # went in, mono and colour; a wrong frame, a frame too many, too few, or
+    # an error on the way leave no stream and no part file behind.
+    from spinscope.capture import RawStreamWriter, write_raw_stream
+
+    rng = np.random.default_rng(3)
+    for shape in ((5, 7), (5, 7, 3)):
+        frames = rng.integers(0, 256, (4, *shape), dtype=np.uint8)
+        path = write_raw_stream(tmp_path / f"s{len(shape)}.npy", frames)
+        assert np.array_equal(np.load(path), frames)
+        with RawStreamWriter(tmp_path / f"w{len(shape)}.npy", 4, shape) as w:
+            for f in frames:
+                w.write(f)
+        assert np.array_equal(np.load(tmp_path / f"w{len(shape)}.npy"), frames)
+    bad = [lambda w: w.write(np.zeros((5, 8, 3), np.uint8)),
+           lambda w: w.write(np.zeros((5, 7, 3), np.float32)),
+           lambda w: [w.write(np.zeros((5, 7, 3), np.uint8)) for _ in range(3)]]
+    for k, act in enumerate(bad):
+        with pytest.raises(ValueError, match="frame"), RawStreamWriter(
+                tmp_path / f"bad{k}.npy", 2, (5, 7, 3)) as w:
+            act(w)
+    with pytest.raises(ValueError, match="1 of 2 frames"), RawStreamWriter(
+            tmp_path / "short.npy", 2, (5, 7, 3)) as w:
+        w.write(np.zeros((5, 7, 3), np.uint8))
+    with pytest.raises(RuntimeError), RawStreamWriter(tmp_path / "err.npy", 2, (5, 7)) as w:
+        raise RuntimeError("the camera went away")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s2.npy", "s3.npy", "w2.npy", "w3.npy"]

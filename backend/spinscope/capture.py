@@ -507,12 +507,64 @@ def write_crop_stream(path: str | Path, frames: NDArray[np.uint8], review: int =
 def write_raw_stream(path: str | Path, frames: NDArray[np.uint8]) -> Path:
     """Write a raw stream (``.npy``) of (N, H, W[, 3]) uint8 frames; the file
     appears whole or not at all."""
-    p = Path(path)
-    tmp = p.with_name(p.name + ".part")
-    with open(tmp, "wb") as fh:
-        np.lib.format.write_array(fh, np.ascontiguousarray(frames), allow_pickle=False)
-    tmp.replace(p)
-    return p
+    frames = np.asarray(frames)
+    with RawStreamWriter(path, len(frames), frames.shape[1:]) as stream:
+        for f in frames:
+            stream.write(f)
+    return Path(path)
+
+
+class RawStreamWriter:
+    """A raw stream (``.npy``) written frame by frame as the frames come:
+    the header for ``count`` frames of ``shape`` (H, W[, 3]) uint8, then each
+    frame with a plain write into the page cache (a memory map faulted each
+    new page in, then its flush waited for the disk). The file appears whole
+    (``close`` after exactly ``count`` frames) or not at all."""
+
+    def __init__(self, path: str | Path, count: int, shape: tuple[int, ...]):
+        self.path = Path(path)
+        self.count, self.shape = int(count), tuple(int(n) for n in shape)
+        if len(self.shape) not in (2, 3) or self.count < 0:
+            raise ValueError(f"raw stream {self.path.name}: {count} frames of {shape}; "
+                             f"frames are (H, W) or (H, W, 3)")
+        self.written = 0
+        self._part = self.path.with_name(self.path.name + ".part")
+        self._fh = open(self._part, "wb")  # closed by close or abort
+        np.lib.format.write_array_header_1_0(
+            self._fh, {"descr": "|u1", "fortran_order": False,
+                       "shape": (self.count, *self.shape)})
+
+    def write(self, frame: NDArray[np.uint8]) -> None:
+        if frame.shape != self.shape or frame.dtype != np.uint8:
+            raise ValueError(f"{self.path.name} frame {self.written}: {frame.dtype} "
+                             f"{frame.shape}, the stream holds uint8 {self.shape}")
+        if self.written >= self.count:
+            raise ValueError(f"{self.path.name}: frame {self.written + 1} of a stream of "
+                             f"{self.count}")
+        self._fh.write(np.ascontiguousarray(frame).data)
+        self.written += 1
+
+    def close(self) -> Path:
+        self._fh.close()
+        if self.written != self.count:
+            self._part.unlink(missing_ok=True)
+            raise ValueError(f"{self.path.name}: {self.written} of {self.count} frames "
+                             f"written; the stream is not kept")
+        self._part.replace(self.path)
+        return self.path
+
+    def abort(self) -> None:
+        self._fh.close()
+        self._part.unlink(missing_ok=True)
+
+    def __enter__(self) -> RawStreamWriter:
+        return self
+
+    def __exit__(self, kind: object, *_: object) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def confined_path(base: Path, name: str, field: str,

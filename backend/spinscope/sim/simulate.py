@@ -26,7 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from spinscope.capture import CaptureMeta, ServeInfo, frame_path, write_capture_json
+from spinscope.capture import (
+    CaptureMeta,
+    RawStreamWriter,
+    ServeInfo,
+    frame_path,
+    write_capture_json,
+)
 from spinscope.rig import (
     TABLE_CORNERS_WORLD,
     Camera,
@@ -433,28 +439,16 @@ def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, o
                   png_level: int, frames_as: str) -> int:
     if frames_as == "npy":
         W, H = rig_true.image_size
-        final = Path(out_dir) / f"{view}.npy"
-        part = final.with_name(final.name + ".part")
         counter = Path(out_dir) / f".{view}.rendered"
-        # A .npy header, then the frames as they come: plain writes into the
-        # page cache (a memory map faulted each new page in, then its flush
-        # waited for the disk: 9 of a 300-frame serve's 47 s on one core).
-        with open(part, "wb") as fh:
-            np.lib.format.write_array_header_1_0(
-                fh, {"descr": "|u1", "fortran_order": False, "shape": (config.frames, H, W, 3)})
+        with RawStreamWriter(Path(out_dir) / f"{view}.npy", config.frames, (H, W, 3)) as stream:
             for i in range(config.frames):
-                img = renderer.frame(i)
-                if img.shape != (H, W, 3) or img.dtype != np.uint8:
-                    raise ValueError(f"{view} frame {i}: {img.dtype} {img.shape}, the stream "
-                                     f"holds uint8 ({H}, {W}, 3)")
-                fh.write(np.ascontiguousarray(img).data)
+                stream.write(renderer.frame(i))
                 if i % 5 == 4 or i == config.frames - 1:
                     # Whole or not at all: a reader between write_text's
                     # truncation and its write saw 0 frames.
                     fresh = counter.with_name(counter.name + ".new")
                     fresh.write_text(str(i + 1))
                     fresh.replace(counter)
-        part.replace(final)
         counter.unlink()
         return config.frames
     (Path(out_dir) / view).mkdir(parents=True, exist_ok=True)
