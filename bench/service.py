@@ -87,8 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.serves} queued serves: all done in {total:.1f} s → "
               f"{args.serves / total * 60:.2f} serves/min, {total / args.serves:.1f} s per "
               f"serve ({ok}/{args.serves} succeeded)")
-        # As the service's worker renders: in a daemonic process (which may
-        # start no render processes: two threads), raw streams, its first serve.
+        # As the service's worker renders: a new daemonic process, the two
+        # views in two threads, raw streams, its first serve (halls included).
         ctx = mp.get_context("spawn")
         back = ctx.Queue()
         p = ctx.Process(target=_render_alone, args=(data / "render-only", args.frames, back),

@@ -221,7 +221,7 @@ def service_figures(detector) -> None:
         t1 = time.perf_counter()
         res = analyze_capture(open_capture(out), AnalysisOptions(), detector=detector).result()
         t2 = time.perf_counter()
-        print(f"capture → result, simulated rig (300 frames, 2 render processes): "
+        print(f"capture → result, simulated rig (300 frames, 2 render threads): "
               f"{t2 - t0:.1f} s = recording {t1 - t0:.1f} s (rendering: time a real camera "
               f"does not spend) + analysis {t2 - t1:.1f} s "
               f"({len(res['segments'])} segments)")

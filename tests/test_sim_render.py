@@ -177,75 +177,22 @@ def test_the_compiled_noise_is_the_lookup_it_replaced() -> None:
 
 def test_a_raw_stream_holds_the_frames_rendered_in_memory(tmp_path) -> None:
     # The .npy streams are written frame by frame behind their header: what
-    # np.load reads back is what render_frames gives, the same in two kept
-    # render processes as in this one, and the kept pair serves the next serve.
+    # np.load reads back is what render_frames gives, one view after the other
+    # as two at once in two threads, and again for the next serve (the halls
+    # and the ball's rays kept).
     from spinscope.sim import simulate as sim
 
     config = SimConfig(frames=6, seed=4, t_launch=0.0)
     frames = list(sim.render_frames(config))
     sim.simulate_capture(tmp_path / "one", config, workers=1, frames_as="npy")
-    sim.simulate_capture(tmp_path / "kept", config, workers=2, frames_as="npy",
-                         keep_workers=True)
-    pool = sim.render_pool()
-    sim.simulate_capture(tmp_path / "again", config, workers=2, frames_as="npy",
-                         keep_workers=True)
-    assert sim.render_pool() is pool
-    for name in ("one", "kept", "again"):
+    sim.simulate_capture(tmp_path / "pair", config, workers=2, frames_as="npy")
+    sim.simulate_capture(tmp_path / "again", config, workers=2, frames_as="npy")
+    for name in ("one", "pair", "again"):
         for k, view in ((1, "left"), (2, "right")):
             stream = np.load(tmp_path / name / f"{view}.npy", mmap_mode="r")
             assert stream.shape == (6, 1080, 1440, 3) and stream.dtype == np.uint8
             assert all(np.array_equal(stream[i], f[k]) for i, f in enumerate(frames))
         assert not list((tmp_path / name).glob("*.part"))
-
-
-def test_kept_render_processes_end_with_the_process_that_started_them(tmp_path) -> None:
-    # A worker killed by kill -9 (or the OOM killer) must not leave its two
-    # render processes waiting on their queue for ever.
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    script = tmp_path / "parent.py"
-    script.write_text(
-        "import time\n"
-        "from spinscope.sim.simulate import render_pool\n"
-        "if __name__ == '__main__':\n"
-        "    pool = render_pool()\n"
-        "    for f in [pool.submit(time.sleep, 1.0) for _ in range(2)]:\n"
-        "        f.result()\n"
-        "    print(' '.join(str(p) for p in pool._processes), flush=True)\n"
-        "    time.sleep(120)\n")
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert parent.stdout is not None
-        children = [int(p) for p in parent.stdout.readline().split()]
-        assert len(children) == 2 and all(_alive(p) for p in children)
-    finally:
-        parent.send_signal(signal.SIGKILL)
-        parent.wait()
-    t_end = time.monotonic() + 15
-    while any(_alive(p) for p in children) and time.monotonic() < t_end:
-        time.sleep(0.2)
-    left = [p for p in children if _alive(p)]
-    for p in left:  # not to leave them behind when this fails
-        os.kill(p, signal.SIGKILL)
-    assert not left, f"render processes {left} outlived their parent"
-
-
-def _alive(pid: int) -> bool:
-    import os
-
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie left for init to reap counts as gone
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(") ", 1)[1][0] != "Z"
-    except OSError:
-        return False
 
 
 def test_one_pass_exposure_is_opencv_s_transform_and_convert() -> None:

@@ -79,10 +79,8 @@ class SimulatedCameraRig:
     name = "simulated"
 
     def __init__(self, workers: int | None = None, frames_as: str = "npy"):
-        # The two views at once: in two render processes kept from one serve
-        # to the next (spinscope.sim.simulate.render_pool), or in two threads
-        # where this process is daemonic (the service's workers) and may not
-        # start any.
+        # The two views at once, in two threads of this process (which keeps
+        # each camera's hall and ball rays from one serve to the next).
         self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
         self.frames_as = frames_as  # raw streams: nothing to encode here or decode later
 
@@ -102,7 +100,7 @@ class SimulatedCameraRig:
                            player=request.player, note=request.note)
         if progress:
             progress("capture", 0, request.frames)
-        # The renderers write each frame as it is done, in other processes:
+        # The renderers write each frame as it is done, in other threads:
         # count them so the coach sees the recording move.
         stop = threading.Event()
         counter = threading.Thread(target=_count_frames, daemon=True,
@@ -111,7 +109,7 @@ class SimulatedCameraRig:
             counter.start()
         try:
             res = simulate_capture(out_dir, config, workers=self.workers,
-                                   frames_as=self.frames_as, keep_workers=True)
+                                   frames_as=self.frames_as)
         finally:
             stop.set()
             if counter.is_alive():
@@ -162,8 +160,7 @@ class SimulatedCameraRig:
                                appearance=Appearance(exposure_s=request.exposure_s),
                                player=request.player, note=request.note)
             folder = scratch / f"ball-{slot:05d}"
-            simulate_capture(folder, config, workers=self.workers, frames_as="npy",
-                             keep_workers=True)
+            simulate_capture(folder, config, workers=self.workers, frames_as="npy")
             stream.rig = json.loads((folder / "rig.json").read_text())
             if not distinct_balls:  # a new ball each time: the last one's files go (the
                 for old in list(pool):  # frames still held stay readable until let go)

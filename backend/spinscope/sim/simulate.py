@@ -10,13 +10,9 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
-import threading
-import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -427,7 +423,6 @@ def _write_view(config: SimConfig, rig_true: Rig, view: View, launch: machine.La
     params = replace(config.flight, radius_m=rig_true.ball_radius_m)
     flight = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, params,
                              rot0=rot0, t_max=3.0)
-    cv2.setNumThreads(1)
     renderer = view_renderer(config, rig_true, view, flight, threads=threads)
     try:
         return _write_frames(renderer, config, rig_true, view, out_dir, png_level, frames_as)
@@ -468,15 +463,14 @@ def simulate_capture(
     png_level: int = 1,
     progress: Callable[[str], None] | None = None,
     frames_as: str = "png",
-    keep_workers: bool = False,
 ) -> SimResult:
     """Simulate a serve and write the capture folder and ``<out_dir>.truth.json``.
 
     ``rig`` gives the true cameras (default: the reference rig in its default
-    place). The two views are rendered at once when ``workers`` ≥ 2: by two
-    processes, with ``keep_workers`` :func:`render_pool`'s, kept for the next
-    serve (a new pair costs their start and each camera's hall again); in a
-    daemonic process, which may not start any, by two threads.
+    place). The two views are rendered at once, in two threads, when
+    ``workers`` ≥ 2 (the default on two cores or more). The renderer's heavy
+    steps release the interpreter, and the threads share this process's
+    halls and ball rays from one serve to the next.
     ``frames_as``: ``png`` (a folder of images per view, what any tool reads)
     or ``npy`` (one raw BGR stream per view: no encoding, no decoding).
     """
@@ -508,23 +502,16 @@ def simulate_capture(
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if progress:
         progress(f"rendering {config.frames} frames × 2 views")
-    args = [(config, rig_true, v, launch, rot0, str(out), png_level, frames_as, 1)
-            for v in ("left", "right")]
-    if n_workers >= 2 and mp.current_process().daemon:
-        # A daemonic process (the service's workers) may not start any: two
-        # threads here. The renderer's heavy steps release the interpreter
-        # (NumPy's loops, the compiled sensor, the file writes): 1.4–1.6× one.
+    if n_workers >= 2:
+        # Two threads, not two processes: as fast as a kept pair of render
+        # processes and faster than a new one (no imports, each camera's hall
+        # made once per process), and a daemonic process (the service's
+        # workers) may start no processes.
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="render") as threads:
-            _render_views(threads, args)
-    elif n_workers >= 2 and keep_workers:
-        try:
-            _render_views(render_pool(), args)
-        except BrokenProcessPool:  # a render process died (killed, out of memory): anew
-            _drop_render_pool()
-            _render_views(render_pool(), args)
-    elif n_workers >= 2:
-        with _new_pool() as pool:
-            _render_views(pool, args)
+            views: tuple[View, View] = ("left", "right")
+            for f in [threads.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
+                                     png_level, frames_as, 1) for v in views]:
+                f.result()
     else:
         for v in ("left", "right"):
             _write_view(config, rig_true, v, launch, rot0, str(out), png_level, frames_as)
@@ -532,52 +519,6 @@ def simulate_capture(
     truth_path = out.parent / f"{out.name}.truth.json"
     truth_path.write_text(json.dumps(truth, indent=1) + "\n")
     return SimResult(out, truth_path, truth)
-
-
-def _new_pool() -> ProcessPoolExecutor:
-    # spawn, not fork: a forked child of a process whose OpenCV/BLAS thread
-    # pools are running can deadlock.
-    return ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn"),
-                               initializer=_exit_with_parent, initargs=(os.getpid(),))
-
-
-def _exit_with_parent(parent: int) -> None:
-    """A render process's start: it ends when the process that started it is
-    gone, even by ``kill -9``. Its queue's other end lives in the render
-    process too, so it would otherwise wait on it for ever (two idle
-    processes per killed worker)."""
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(0)
-
-    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
-
-
-def _render_views(pool: Executor, args: list[tuple[Any, ...]]) -> None:
-    for f in [pool.submit(_write_view, *a) for a in args]:
-        f.result()
-
-
-_POOL: list[ProcessPoolExecutor] = []  # render_pool's, once started
-_POOL_LOCK = threading.Lock()
-
-
-def render_pool() -> ProcessPoolExecutor:
-    """Two render processes kept for the life of this one, started on first
-    use: each keeps its imports and its cameras' halls from one serve to the
-    next. The simulated camera rig renders with them wherever its process may
-    start children (not in the service's daemonic workers)."""
-    with _POOL_LOCK:
-        if not _POOL:
-            _POOL.append(_new_pool())
-        return _POOL[0]
-
-
-def _drop_render_pool() -> None:
-    with _POOL_LOCK:
-        if _POOL:
-            _POOL.pop().shutdown(wait=False, cancel_futures=True)
 
 
 def render_frames(config: SimConfig, rig: Rig | None = None
