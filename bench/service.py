@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -59,46 +60,49 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detector", default="learned")
     args = ap.parse_args(argv)
     data = Path(tempfile.mkdtemp(prefix="spinscope-bench-"))
-    with live_server(data, PASSWORD, "--workers", str(args.workers), "--sim-frames",
-                     str(args.frames), "--detector", args.detector) as live:
-        url, h = live.url, live.headers
-        sid = httpx.post(f"{url}/api/sessions", json={}, headers=h).json()["id"]
+    try:  # its recordings: 2.7 GB a 300-frame serve, which filled a disk once
+        with live_server(data, PASSWORD, "--workers", str(args.workers), "--sim-frames",
+                         str(args.frames), "--detector", args.detector) as live:
+            url, h = live.url, live.headers
+            sid = httpx.post(f"{url}/api/sessions", json={}, headers=h).json()["id"]
 
-        def capture(seed: int) -> int:
-            r = httpx.post(f"{url}/api/serves/capture", headers=h, timeout=30, json={
-                "session_id": sid, "top": 8, "bottom": 2, "seed": seed})
-            r.raise_for_status()
-            return int(r.json()["job"]["id"])
+            def capture(seed: int) -> int:
+                r = httpx.post(f"{url}/api/serves/capture", headers=h, timeout=30, json={
+                    "session_id": sid, "top": 8, "bottom": 2, "seed": seed})
+                r.raise_for_status()
+                return int(r.json()["job"]["id"])
 
-        t0 = time.perf_counter()
-        j = capture(1)
-        job = wait(url, h, [j], 900)[j]
-        latency = time.perf_counter() - t0
-        # Stage split from the server log is not needed: time the capture alone.
-        print(f"{os.cpu_count()} CPUs, {args.workers} worker(s), {args.frames}-frame serves, "
-              f"detector {args.detector}")
-        print(f"one serve: capture request → stored result {latency:.1f} s "
-              f"(status {job['status']})")
-        t1 = time.perf_counter()
-        jobs = [capture(100 + k) for k in range(args.serves)]
-        results = wait(url, h, jobs, 3600)
-        total = time.perf_counter() - t1
-        ok = sum(1 for r in results.values() if r["status"] == "done")
-        print(f"{args.serves} queued serves: all done in {total:.1f} s → "
-              f"{args.serves / total * 60:.2f} serves/min, {total / args.serves:.1f} s per "
-              f"serve ({ok}/{args.serves} succeeded)")
-        # As the service's worker renders: a new daemonic process, the two
-        # views in two threads, raw streams, its first serve (halls included).
-        ctx = mp.get_context("spawn")
-        back = ctx.Queue()
-        p = ctx.Process(target=_render_alone, args=(data / "render-only", args.frames, back),
-                        daemon=True)
-        p.start()
-        took = back.get(timeout=900)
-        p.join()
-        print(f"of which rendering one simulated serve alone takes {took:.1f} s (a daemonic "
-              f"process as a worker, raw streams, its halls included): time a real camera "
-              f"does not spend")
+            t0 = time.perf_counter()
+            j = capture(1)
+            job = wait(url, h, [j], 900)[j]
+            latency = time.perf_counter() - t0
+            # Stage split from the server log is not needed: time the capture alone.
+            print(f"{os.cpu_count()} CPUs, {args.workers} worker(s), {args.frames}-frame serves, "
+                  f"detector {args.detector}")
+            print(f"one serve: capture request → stored result {latency:.1f} s "
+                  f"(status {job['status']})")
+            t1 = time.perf_counter()
+            jobs = [capture(100 + k) for k in range(args.serves)]
+            results = wait(url, h, jobs, 3600)
+            total = time.perf_counter() - t1
+            ok = sum(1 for r in results.values() if r["status"] == "done")
+            print(f"{args.serves} queued serves: all done in {total:.1f} s → "
+                  f"{args.serves / total * 60:.2f} serves/min, {total / args.serves:.1f} s per "
+                  f"serve ({ok}/{args.serves} succeeded)")
+            # As the service's worker renders: a new daemonic process, the two
+            # views in two threads, raw streams, its first serve (halls included).
+            ctx = mp.get_context("spawn")
+            back = ctx.Queue()
+            p = ctx.Process(target=_render_alone, args=(data / "render-only", args.frames, back),
+                            daemon=True)
+            p.start()
+            took = back.get(timeout=900)
+            p.join()
+            print(f"of which rendering one simulated serve alone takes {took:.1f} s (a daemonic "
+                  f"process as a worker, raw streams, its halls included): time a real camera "
+                  f"does not spend")
+    finally:
+        shutil.rmtree(data, ignore_errors=True)
     return 0
 
 
