@@ -224,19 +224,25 @@ def test_one_pass_exposure_is_opencv_s_transform_and_convert() -> None:
         assert not np.array_equal(got, want) or np.array_equal(full, rad)
 
 
-def test_the_sensor_s_bytes_are_the_generator_s_bytes() -> None:
-    # The raw words stand in for rng.bytes only where they are its bytes; a
-    # length that leaves half a word held over falls back, and the stream of
-    # bytes stays the generator's either way.
+def test_the_sensor_s_words_are_the_generator_s_bytes() -> None:
+    # The compiled PCG64 stands in for rng.bytes only where its words are
+    # those bytes; a length that leaves half a word held over falls back. The
+    # noise is the lookup at the generator's bytes either way, and the
+    # generator goes on from where rng.bytes would have left it.
     from spinscope.sim.render import Sensor
 
+    pick = np.random.default_rng(3)
     for sizes in ([4_665_600, 24, 4_665_600], [12, 8, 40], [5, 16, 3, 64]):
-        a = Sensor(Appearance(), np.random.default_rng(9))
-        b = np.random.default_rng(9)
-        for n in sizes:
-            got = a._uniform(n)
-            assert got.dtype == np.uint8 and got.shape == (n,)
-            assert np.array_equal(got, np.frombuffer(b.bytes(n), np.uint8)), (sizes, n)
+        for seed in (9, 2**63 + 11):
+            a = Sensor(Appearance(noise_sigma=4.0), np.random.default_rng(seed))
+            b = np.random.default_rng(seed)
+            for n in sizes:
+                img = pick.integers(0, 256, n, dtype=np.uint8)
+                u = np.frombuffer(b.bytes(n), np.uint8)
+                got = a._noise(img)
+                assert got.dtype == np.uint8 and got.shape == (n,)
+                assert np.array_equal(got, a.lut[(img.astype(np.uint16) << 8) | u]), (sizes, n)
+            assert a.rng.integers(0, 2**62, 5).tolist() == b.integers(0, 2**62, 5).tolist()
 
 
 def test_ball_window_rays_are_the_pixel_rays_and_kept(rig) -> None:
@@ -269,6 +275,51 @@ def test_ball_window_rays_are_the_pixel_rays_and_kept(rig) -> None:
     full = d.reshape((y1 - y0) * 3, (x1 - x0) * 3, 3)
     assert np.array_equal(again, full[7 * 3:(y1 - 20 - y0) * 3, 5 * 3:(x1 - 3 - x0) * 3]
                           .reshape(-1, 3))
+
+
+def test_the_compiled_shading_is_ball_colour_bgr_sample_by_sample() -> None:
+    # The compiled window: for each time sample, rays that miss the ball see
+    # the hall, rays that hit it the colour ball_colour_bgr gives their body
+    # and world normals; dot and X hits included, and a sample outside the
+    # flight sees only the hall.
+    from scipy.spatial.transform import Rotation
+
+    from spinscope.sim.render import MARKER_BGR, _marker_params, _shade_window, ball_colour_bgr
+
+    rng = np.random.default_rng(4)
+    r = 0.02
+    a = Appearance()
+    o = np.array([0.1, -2.0, 0.5])
+    centres = np.array([[0.0, 0.0, 0.3], [0.004, 0.0, 0.301], [0.0, 0.0, 0.0]])
+    rots = Rotation.random(3, random_state=5)
+    body = np.stack([rots[k].inv().as_matrix() for k in range(3)])
+    alive = np.array([True, True, False])
+    aim = centres[0] + rng.uniform(-1.3 * r, 1.3 * r, (6000, 3)) - o
+    d = aim / np.linalg.norm(aim, axis=1, keepdims=True)
+    bg = rng.uniform(0, 1, (6000, 3))
+    acc, drawn = _shade_window(o, d, bg, centres, body, alive, r, *_marker_params(a, r))
+    want = np.zeros_like(bg)
+    hits = marks = 0
+    for k in (0, 1):  # as the NumPy renderer drew each sample
+        oc = o - centres[k]
+        b = d @ oc
+        disc = b * b - (oc @ oc - r * r)
+        hit = disc > 0
+        th = -b[hit] - np.sqrt(disc[hit])
+        nw = (o + th[:, None] * d[hit] - centres[k]) / r
+        colour = bg.copy()
+        colour[hit] = ball_colour_bgr(rots[k].inv().apply(nw), nw, a, r)
+        want += colour
+        hits += int(hit.sum())
+        ratio = colour[hit] / np.asarray(MARKER_BGR)
+        marks += int((np.ptp(ratio, axis=1) < 1e-9).sum())  # a marker's colour, shaded
+    want += bg  # the sample outside the flight
+    assert drawn and hits > 4000 and marks > 50, (hits, marks)
+    assert np.abs(acc - want).max() < 1e-12
+    wide = aim + np.array([0.0, 0.0, 12 * r])  # every ray passes above the ball
+    wide /= np.linalg.norm(wide, axis=1, keepdims=True)
+    none, drawn = _shade_window(o, wide, bg, centres, body, alive, r, *_marker_params(a, r))
+    assert not drawn and np.array_equal(none, 3 * bg)
 
 
 def test_the_ball_is_drawn_over_the_hall_never_into_it(clean_serve) -> None:

@@ -244,6 +244,69 @@ def ball_colour_bgr(normals_body: FloatArray, normals_world: FloatArray,
     return np.asarray(base * shade[:, None], dtype=float)
 
 
+def _marker_params(appearance: Appearance, radius_m: float
+                   ) -> tuple[FloatArray, FloatArray, float, float, float, FloatArray]:
+    """:func:`ball_colour_bgr`'s constants for :func:`_shade_window`: the
+    ball's and the markers' colours, the dot's cos, the X's half line width
+    and half size (m), the light's direction."""
+    cos_dot = math.cos(math.asin(min(appearance.dot_diameter_m / 2 / radius_m, 0.99)))
+    return (np.array(BALL_COLOURS_BGR[appearance.ball_colour], float),
+            np.array(MARKER_BGR, float), cos_dot, appearance.x_line_m / 2,
+            appearance.x_size_m / 2, np.asarray(LIGHT_DIR, float))
+
+
+@numba.njit(cache=True, nogil=True)
+def _shade_window(o: FloatArray, d: FloatArray, bg: FloatArray, centres: FloatArray,
+                  body: FloatArray, alive: NDArray[np.bool_], r: float, ball: FloatArray,
+                  marker: FloatArray, cos_dot: float, half_line: float, half_size: float,
+                  light: FloatArray) -> tuple[FloatArray, bool]:  # pragma: no cover (compiled)
+    """The sum over the exposure's time samples of what each ray (centre
+    ``o``, directions ``d`` (N,3)) sees: the ball of radius ``r`` at
+    ``centres[k]``, shaded as :func:`ball_colour_bgr` shades it (``body[k]``
+    turns world normals into the ball's frame), where it hits the ball, else
+    the hall behind (``bg`` (N,3)). Returns (sums (N,3), any ray hit)."""
+    n, n_t = d.shape[0], centres.shape[0]
+    acc = np.zeros((n, 3))
+    drawn = False
+    rr = r * r
+    root2 = math.sqrt(2.0)
+    for k in range(n_t):
+        if not alive[k]:
+            for i in range(n):
+                for c in range(3):
+                    acc[i, c] += bg[i, c]
+            continue
+        p0, p1, p2 = centres[k, 0], centres[k, 1], centres[k, 2]
+        oc0, oc1, oc2 = o[0] - p0, o[1] - p1, o[2] - p2
+        cc = oc0 * oc0 + oc1 * oc1 + oc2 * oc2 - rr
+        m = body[k]
+        for i in range(n):
+            d0, d1, d2 = d[i, 0], d[i, 1], d[i, 2]
+            b = d0 * oc0 + d1 * oc1 + d2 * oc2
+            disc = b * b - cc
+            if disc <= 0:
+                for c in range(3):
+                    acc[i, c] += bg[i, c]
+                continue
+            drawn = True
+            th = -b - math.sqrt(disc)
+            w0 = (o[0] + th * d0 - p0) / r
+            w1 = (o[1] + th * d1 - p1) / r
+            w2 = (o[2] + th * d2 - p2) / r
+            q0 = m[0, 0] * w0 + m[0, 1] * w1 + m[0, 2] * w2
+            q1 = m[1, 0] * w0 + m[1, 1] * w1 + m[1, 2] * w2
+            q2 = m[2, 0] * w0 + m[2, 1] * w1 + m[2, 2] * w2
+            a_, b_ = q0 * r, q1 * r
+            dark = q2 > cos_dot or (
+                q2 < 0 and (abs(a_ - b_) / root2 < half_line or abs(a_ + b_) / root2 < half_line)
+                and math.hypot(a_, b_) < half_size)
+            lam = min(max(w0 * light[0] + w1 * light[1] + w2 * light[2], 0.0), 1.0)
+            shade = 0.30 + 0.80 * lam
+            for c in range(3):
+                acc[i, c] += (marker[c] if dark else ball[c]) * shade
+    return acc, drawn
+
+
 class RayTiles:
     """One camera's rays through the ``supersample``² points of each pixel the
     ball is drawn over, computed a tile of ``tile``² pixels at a time when the
@@ -346,27 +409,19 @@ def ball_patch(
     rate = float(np.linalg.norm(flight.state(max(min(t_mid - t_launch, flight.t_end), 0))[2]))
     n_t = exposure_samples(rate / (2 * math.pi), speed_px, e)
     times = t0 + e * (np.arange(n_t) + 0.5) / n_t
-    acc = np.zeros_like(bg)
-    drawn = False
-    for tt in times:
+    # The ball's centre and body-from-world matrix at each time sample; a
+    # sample before launch or after the flight's end sees the hall.
+    alive = np.zeros(n_t, np.bool_)
+    centres = np.zeros((n_t, 3))
+    body = np.zeros((n_t, 3, 3))
+    for k, tt in enumerate(times):
         ft = tt - t_launch
-        if ft < 0 or ft > flight.t_end:
-            acc += bg
-            continue
-        p, _v, _w, rot = flight.state(ft)
-        oc = o - p
-        b = d @ oc
-        c = oc @ oc - r * r
-        disc = b * b - c
-        hit = disc > 0
-        colour = bg.copy()
-        if np.any(hit):
-            drawn = True
-            th = -b[hit] - np.sqrt(disc[hit])
-            nw = (o + th[:, None] * d[hit] - p) / r
-            nb = rot.inv().apply(nw)
-            colour[hit] = ball_colour_bgr(nb, nw, appearance, r)
-        acc += colour
+        if 0 <= ft <= flight.t_end:
+            p, _v, _w, rot = flight.state(ft)
+            alive[k], centres[k], body[k] = True, p, rot.inv().as_matrix()
+    acc, drawn = _shade_window(np.ascontiguousarray(o, dtype=float), np.ascontiguousarray(d),
+                               np.ascontiguousarray(bg), centres, body, alive, r,
+                               *_marker_params(appearance, r))
     if not drawn:
         return None
     img = (acc / n_t).reshape(h, s, w, s, 3).mean(axis=(1, 3))
@@ -481,21 +536,74 @@ class Sensor:
             img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), np.uint8)
         return np.asarray(img, dtype=np.uint8)
 
-    def _uniform(self, n: int) -> NDArray[np.uint8]:
-        """``n`` bytes of the generator: ``rng.bytes(n)``'s, without its two
-        copies and its bounded-integer loop. A PCG64's bytes are its raw 64-bit
-        words, little-endian, while no half word is held over and n is a
-        multiple of 8 (a frame of 1440×1080 BGR is): 5 ms a frame, not 12."""
-        bits = self.rng.bit_generator
-        if (n % 8 == 0 and sys.byteorder == "little" and isinstance(bits, np.random.PCG64)
-                and not bits.state["has_uint32"]):
-            return np.asarray(bits.random_raw(n // 8)).view(np.uint8)
-        return np.frombuffer(self.rng.bytes(n), dtype=np.uint8)
-
     def _noise(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        u = self._uniform(img.size)
-        return _noise_lookup(np.ascontiguousarray(img).reshape(-1), u, self.lut
-                             ).reshape(img.shape)
+        """``img`` with each pixel's noise drawn: lut[value · 256 + u], u the
+        generator's next ``img.size`` bytes (``rng.bytes``'s). A PCG64's bytes
+        are its 64-bit words, little-endian, while no half word is held over
+        and the size is a multiple of 8 (a 1440×1080 BGR frame's is): those
+        words are then made in the same compiled pass as the lookup, and the
+        generator is advanced past them (2 ms a frame, where its raw words, a
+        copy and the lookup took 11–17)."""
+        flat = np.ascontiguousarray(img).reshape(-1)
+        bits = self.rng.bit_generator
+        if (flat.size % 8 == 0 and sys.byteorder == "little"
+                and isinstance(bits, np.random.PCG64) and not bits.state["has_uint32"]):
+            st = bits.state["state"]
+            s, inc = int(st["state"]), int(st["inc"])
+            out = _pcg64_noise(flat, np.uint64(s >> 64), np.uint64(s & _U64),
+                               np.uint64(inc >> 64), np.uint64(inc & _U64), self.lut)
+            bits.advance(flat.size // 8)
+        else:
+            u = np.frombuffer(self.rng.bytes(flat.size), dtype=np.uint8)
+            out = _noise_lookup(flat, u, self.lut)
+        return out.reshape(img.shape)
+
+
+_U64 = (1 << 64) - 1
+# PCG64's 128-bit multiplier (NumPy's, O'Neill's default), as two 64-bit halves.
+_PCG_MULT_HI = np.uint64(0x2360ED051FC65DA4)
+_PCG_MULT_LO = np.uint64(0x4385DF649FCCF645)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mul_hi64(a: np.uint64, b: np.uint64) -> np.uint64:  # pragma: no cover (compiled)
+    """The upper 64 bits of the 128-bit product a·b, from 32-bit halves."""
+    m32 = np.uint64(0xFFFFFFFF)
+    s32 = np.uint64(32)
+    a0, a1 = a & m32, a >> s32
+    b0, b1 = b & m32, b >> s32
+    t = a1 * b0 + ((a0 * b0) >> s32)
+    w1 = (t & m32) + a0 * b1
+    return a1 * b1 + (t >> s32) + (w1 >> s32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pcg64_noise(img: NDArray[np.uint8], s_hi: np.uint64, s_lo: np.uint64, inc_hi: np.uint64,
+                 inc_lo: np.uint64, lut: NDArray[np.uint8]
+                 ) -> NDArray[np.uint8]:  # pragma: no cover (compiled)
+    """lut[img · 256 + u] with u the bytes of the PCG64 words that follow the
+    state (s_hi, s_lo), increment (inc_hi, inc_lo): NumPy's PCG64 — the
+    128-bit state stepped by ·multiplier + increment, then XSL-RR output (the
+    halves' xor rotated right by the top 6 bits) — one word per 8 bytes,
+    little-endian. ``img.size`` must be a multiple of 8."""
+    out = np.empty_like(img)
+    mh, ml = _PCG_MULT_HI, _PCG_MULT_LO
+    s58, s64m = np.uint64(58), np.uint64(63)
+    eight, ff = np.uint64(8), np.uint64(0xFF)
+    hi, lo = s_hi, s_lo
+    for k in range(img.size // 8):
+        nlo = lo * ml
+        nhi = _mul_hi64(lo, ml) + lo * mh + hi * ml
+        lo = nlo + inc_lo
+        hi = nhi + inc_hi + (np.uint64(1) if lo < nlo else np.uint64(0))
+        x = hi ^ lo
+        r = hi >> s58
+        w = (x >> r) | (x << ((np.uint64(64) - r) & s64m))
+        for j in range(8):
+            i = 8 * k + j
+            out[i] = lut[(np.int64(img[i]) << 8) | np.int64(w & ff)]
+            w = w >> eight
+    return out
 
 
 _NO_PATCH = np.zeros((0, 0, 3), np.float32)

@@ -399,30 +399,32 @@ FRAME_FORMATS = ("png", "npy")
 
 
 def rendered_count(out_dir: str | Path, view: View) -> int:
-    """How many frames of ``view`` the renderer has written so far (PNG files, or
-    the count a raw stream's renderer keeps beside it)."""
-    counter = Path(out_dir) / f".{view}.rendered"
-    if counter.is_file():
+    """How many frames of ``view`` the renderer has written so far: PNG files,
+    or the whole frames a raw stream being written holds (its ``.part``
+    file's size past the header: no counter file beside it, whose every
+    replacement waited on the file system)."""
+    out = Path(out_dir)
+    part = out / f"{view}.npy.part"
+    raw = out / f"{view}.npy"
+    for path in (part, raw):
         try:
-            return int(counter.read_text() or 0)
-        except ValueError:
+            with open(path, "rb") as fh:
+                np.lib.format.read_magic(fh)
+                shape, _fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                start = fh.tell()
+                size = os.fstat(fh.fileno()).st_size
+        except (OSError, ValueError):
+            continue
+        per = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
+        if not shape or per <= 0:
             return 0
-    raw = Path(out_dir) / f"{view}.npy"
-    if raw.is_file():  # a finished raw stream
-        try:
-            return int(np.load(raw, mmap_mode="r").shape[0])
-        except (ValueError, OSError):
-            return 0
-    folder = Path(out_dir) / view
+        return int(min(shape[0], max(0, size - start) // per))
+    folder = out / view
     return sum(1 for _ in folder.glob("*.png")) if folder.is_dir() else 0
 
 
-def _write_view(config: SimConfig, rig_true: Rig, view: View, launch: machine.Launch,
-                rot0: Rotation, out_dir: str, png_level: int, frames_as: str = "png",
-                threads: int | None = None) -> int:
-    params = replace(config.flight, radius_m=rig_true.ball_radius_m)
-    flight = simulate_flight(launch.position, launch.velocity, launch.omega_rad_s, params,
-                             rot0=rot0, t_max=3.0)
+def _write_view(config: SimConfig, rig_true: Rig, view: View, flight: Flight, out_dir: str,
+                png_level: int, frames_as: str = "png", threads: int | None = None) -> int:
     renderer = view_renderer(config, rig_true, view, flight, threads=threads)
     try:
         return _write_frames(renderer, config, rig_true, view, out_dir, png_level, frames_as)
@@ -434,17 +436,9 @@ def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, o
                   png_level: int, frames_as: str) -> int:
     if frames_as == "npy":
         W, H = rig_true.image_size
-        counter = Path(out_dir) / f".{view}.rendered"
         with RawStreamWriter(Path(out_dir) / f"{view}.npy", config.frames, (H, W, 3)) as stream:
-            for i in range(config.frames):
+            for i in range(config.frames):  # rendered_count reads the progress off its size
                 stream.write(renderer.frame(i))
-                if i % 5 == 4 or i == config.frames - 1:
-                    # Whole or not at all: a reader between write_text's
-                    # truncation and its write saw 0 frames.
-                    fresh = counter.with_name(counter.name + ".new")
-                    fresh.write_text(str(i + 1))
-                    fresh.replace(counter)
-        counter.unlink()
         return config.frames
     (Path(out_dir) / view).mkdir(parents=True, exist_ok=True)
     for i in range(config.frames):
@@ -486,7 +480,7 @@ def simulate_capture(
     out.mkdir(parents=True, exist_ok=True)
     rig_true = true_rig(config, rig)
     machine.validate_settings(config.top, config.bottom, config.angle_deg)
-    launch, flight, rot0 = plan_flight(config, rig_true)
+    launch, flight, _rot0 = plan_flight(config, rig_true)
     rig_file = written_rig(rig_true, config.calibration_error, _seeds(config.seed)["calib"])
     raw = frames_as == "npy"
     meta = CaptureMeta(
@@ -509,12 +503,12 @@ def simulate_capture(
         # workers) may start no processes.
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="render") as threads:
             views: tuple[View, View] = ("left", "right")
-            for f in [threads.submit(_write_view, config, rig_true, v, launch, rot0, str(out),
+            for f in [threads.submit(_write_view, config, rig_true, v, flight, str(out),
                                      png_level, frames_as, 1) for v in views]:
                 f.result()
     else:
         for v in ("left", "right"):
-            _write_view(config, rig_true, v, launch, rot0, str(out), png_level, frames_as)
+            _write_view(config, rig_true, v, flight, str(out), png_level, frames_as)
     truth = build_truth(config, rig_true, launch, flight, out.name)
     truth_path = out.parent / f"{out.name}.truth.json"
     truth_path.write_text(json.dumps(truth, indent=1) + "\n")
