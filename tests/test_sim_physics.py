@@ -185,3 +185,26 @@ def test_the_written_out_cross_product_is_numpy_s_to_the_bit():
         want = p.k_magnus * np.cross(w, v) - p.k_drag * float(np.linalg.norm(v)) * v \
             - np.array([0.0, 0.0, p.gravity])
         assert np.array_equal(acceleration(v, w, p), want)
+
+
+@pytest.mark.parametrize("omega", [np.array([0.0, -600.0, 40.0]), np.zeros(3)])
+def test_poses_are_state_s_one_by_one(omega):
+    # The renderer's batch of time samples: the same centres and orientations,
+    # bit for bit, as state gives one by one, across the bounce and without
+    # spin; position and spin are state's parts.
+    from scipy.spatial.transform import Rotation
+
+    params = replace(FlightParams(), spin_decay_per_s=0.4)
+    fl = simulate_flight(P0, V0, omega, params, rot0=Rotation.random(random_state=2),
+                         t_max=0.9)
+    assert len(fl.segments) >= 2
+    ts = np.concatenate([np.linspace(0, fl.t_end, 41), [fl.segments[0].t1]])
+    pos, rots = fl.poses(ts)
+    assert pos.shape == (len(ts), 3) and len(rots) == len(ts)
+    for j, t in enumerate(ts):
+        p, _v, w, rot = fl.state(t)
+        assert np.array_equal(pos[j], p) and np.array_equal(fl.position(t), p)
+        assert np.array_equal(fl.spin(t), w)
+        assert np.array_equal(rots[j].as_quat(), rot.as_quat()), t
+    empty, none = fl.poses(np.zeros(0))
+    assert empty.shape == (0, 3) and len(none) == 0

@@ -377,3 +377,31 @@ def test_a_daemonic_process_renders_both_views_at_once_in_threads(tmp_path) -> N
     for k, view in ((1, "left"), (2, "right")):
         stream = np.load(tmp_path / "d" / f"{view}.npy")
         assert all(np.array_equal(stream[i], f[k]) for i, f in enumerate(frames))
+
+
+def test_a_kept_hall_is_kept_for_its_own_look_only(rig, monkeypatch) -> None:
+    # The hall is kept per camera and look: a serve in a hall with posts, an
+    # uneven light or another table colour is not drawn over the last
+    # serve's hall, and the same look (another exposure) gets the hall kept.
+    from spinscope.sim import simulate as sim
+    from spinscope.sim.render import Background
+
+    drawn = []
+
+    def fake(rig_, view, appearance):  # the render itself is tested above
+        drawn.append(appearance)
+        return Background(np.zeros((2, 2, 3), np.float32), np.zeros((2, 2), np.float32))
+
+    monkeypatch.setattr(sim, "_render_background", fake)
+    monkeypatch.setattr(sim, "_BG_CACHE", {})
+    base = Appearance()
+    first = sim._background(rig, "left", base)
+    assert sim._background(rig, "left", replace(base, exposure_s=3e-3, flicker=0.0)) is first
+    assert sim._background(rig, "right", base) is not first
+    for change in ({"light_falloff": 0.4}, {"light_spot": 0.5}, {"net_posts": True},
+                   {"table_bgr": (0.1, 0.3, 0.1)}, {"light_spot_xy": (0.5, 0.5)},
+                   {"brightness": 0.7}, {"orange_object": True}):
+        look = replace(base, **change)
+        assert sim._background(rig, "left", look) is not first, change
+        assert sim._background(rig, "left", look) is sim._background(rig, "left", look)
+    assert len(drawn) == 2 + 7

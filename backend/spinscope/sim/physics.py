@@ -155,6 +155,42 @@ class Flight:
         rot = s.rot0 if rate == 0 else Rotation.from_rotvec(w0 / rate * angle) * s.rot0
         return y[:3], y[3:], omega, rot
 
+    def position(self, t: float) -> FloatArray:
+        """The centre (3,) at time t ≥ 0: :meth:`state`'s, without the spin."""
+        s = self.segments[self._segment_index(t)]
+        return self._eval(s, min(max(t, s.t0), s.t1))[:3]
+
+    def spin(self, t: float) -> FloatArray:
+        """World ω (3,) at time t ≥ 0: :meth:`state`'s, without the ODE."""
+        s = self.segments[self._segment_index(t)]
+        dt = min(max(t, s.t0), s.t1) - s.t0
+        return s.omega0_rad_s * math.exp(-self.params.spin_decay_per_s * dt)
+
+    def poses(self, ts: FloatArray) -> tuple[FloatArray, Rotation]:
+        """Centres (n,3) and orientations (n rotations) at times ``ts`` ≥ 0, as
+        :meth:`state` gives them one by one, the rotations made in one call
+        (each of ``state``'s took 0.2 ms, three quarters of it)."""
+        ts = [float(t) for t in np.asarray(ts, dtype=float).reshape(-1)]
+        segs = [self.segments[self._segment_index(t)] for t in ts]
+        if not ts or any(not np.any(s.omega0_rad_s) for s in segs):
+            # state's orientation is rot0 itself without spin: one by one
+            states = [self.state(t) for t in ts]
+            return (np.array([st[0] for st in states]).reshape(-1, 3),
+                    Rotation.concatenate([st[3] for st in states]) if states
+                    else Rotation.identity(0))
+        k = self.params.spin_decay_per_s
+        pos = np.empty((len(ts), 3))
+        rotvec = np.empty((len(ts), 3))
+        for j, (t, s) in enumerate(zip(ts, segs, strict=True)):
+            tt = min(max(t, s.t0), s.t1)
+            pos[j] = self._eval(s, tt)[:3]
+            dt = tt - s.t0
+            w0 = s.omega0_rad_s
+            rate = float(np.linalg.norm(w0))
+            angle = rate * dt if k == 0 else rate * (1 - math.exp(-k * dt)) / k
+            rotvec[j] = w0 / rate * angle
+        return pos, Rotation.from_rotvec(rotvec) * Rotation.concatenate([s.rot0 for s in segs])
+
     def segment_at(self, t: float) -> int:
         return self._segment_index(t)
 

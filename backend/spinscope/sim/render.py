@@ -382,7 +382,7 @@ def ball_patch(
         return None
     # Coarse look to size the time sampling and the window.
     probe = np.linspace(max(ft0, 0.0), min(ft1, flight.t_end), 3)
-    pos = np.array([flight.state(t)[0] for t in probe])
+    pos = np.array([flight.position(t) for t in probe])
     px = project(rig, pos, view)
     if not np.all(np.isfinite(px)):
         return None
@@ -406,19 +406,18 @@ def ball_patch(
     bg = np.repeat(np.repeat(radiance[y0:y1, x0:x1].astype(float), s, axis=0), s, axis=1)
     bg = bg.reshape(-1, 3)
     speed_px = float(np.linalg.norm(px[-1] - px[0])) / max(e, 1e-9)
-    rate = float(np.linalg.norm(flight.state(max(min(t_mid - t_launch, flight.t_end), 0))[2]))
+    rate = float(np.linalg.norm(flight.spin(max(min(t_mid - t_launch, flight.t_end), 0))))
     n_t = exposure_samples(rate / (2 * math.pi), speed_px, e)
     times = t0 + e * (np.arange(n_t) + 0.5) / n_t
     # The ball's centre and body-from-world matrix at each time sample; a
     # sample before launch or after the flight's end sees the hall.
-    alive = np.zeros(n_t, np.bool_)
+    ft = times - t_launch
+    alive = (ft >= 0) & (ft <= flight.t_end)
     centres = np.zeros((n_t, 3))
     body = np.zeros((n_t, 3, 3))
-    for k, tt in enumerate(times):
-        ft = tt - t_launch
-        if 0 <= ft <= flight.t_end:
-            p, _v, _w, rot = flight.state(ft)
-            alive[k], centres[k], body[k] = True, p, rot.inv().as_matrix()
+    if alive.any():
+        centres[alive], rots = flight.poses(ft[alive])
+        body[alive] = rots.inv().as_matrix()
     acc, drawn = _shade_window(np.ascontiguousarray(o, dtype=float), np.ascontiguousarray(d),
                                np.ascontiguousarray(bg), centres, body, alive, r,
                                *_marker_params(appearance, r))

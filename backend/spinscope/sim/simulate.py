@@ -227,7 +227,9 @@ def _rays(rig: Rig, view: View) -> RayTiles:
 
 
 def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
-    key = (*_camera_key(rig, view), appearance.orange_object, appearance.brightness)
+    a = appearance  # every field render_background reads, and no other
+    key = (*_camera_key(rig, view), a.orange_object, a.brightness, tuple(a.table_bgr),
+           a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)
     if key not in _BG_CACHE:
         if len(_BG_CACHE) > 8:
             _BG_CACHE.clear()
