@@ -170,18 +170,18 @@ class Flight:
         """Centres (n,3) and orientations (n rotations) at times ``ts`` ≥ 0, as
         :meth:`state` gives them one by one, the rotations made in one call
         (each of ``state``'s took 0.2 ms, three quarters of it)."""
-        ts = [float(t) for t in np.asarray(ts, dtype=float).reshape(-1)]
-        segs = [self.segments[self._segment_index(t)] for t in ts]
-        if not ts or any(not np.any(s.omega0_rad_s) for s in segs):
+        times = [float(t) for t in np.asarray(ts, dtype=float).reshape(-1)]
+        segs = [self.segments[self._segment_index(t)] for t in times]
+        if not times or any(not np.any(s.omega0_rad_s) for s in segs):
             # state's orientation is rot0 itself without spin: one by one
-            states = [self.state(t) for t in ts]
+            states = [self.state(t) for t in times]
             return (np.array([st[0] for st in states]).reshape(-1, 3),
                     Rotation.concatenate([st[3] for st in states]) if states
                     else Rotation.identity(0))
         k = self.params.spin_decay_per_s
-        pos = np.empty((len(ts), 3))
-        rotvec = np.empty((len(ts), 3))
-        for j, (t, s) in enumerate(zip(ts, segs, strict=True)):
+        pos = np.empty((len(times), 3))
+        rotvec = np.empty((len(times), 3))
+        for j, (t, s) in enumerate(zip(times, segs, strict=True)):
             tt = min(max(t, s.t0), s.t1)
             pos[j] = self._eval(s, tt)[:3]
             dt = tt - s.t0

@@ -234,8 +234,8 @@ def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
         if len(_BG_CACHE) > 8:
             _BG_CACHE.clear()
         bg = _render_background(rig, view, appearance)
-        for a in (bg.radiance, bg.depth_m):  # shared by every frame: drawn over, never into
-            a.flags.writeable = False
+        for arr in (bg.radiance, bg.depth_m):  # shared by every frame: drawn over, never into
+            arr.flags.writeable = False
         _BG_CACHE[key] = bg
     return _BG_CACHE[key]
 
