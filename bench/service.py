@@ -3,9 +3,10 @@
     python bench/service.py [--workers 2] [--serves 10] [--frames 300] [--detector classical]
 
 Starts the real server (`spinscope serve`) on a temporary data directory with
-the simulated camera rig, then (1) captures one serve and times the request
-until its result is stored, (2) queues ``--serves`` captures at once and
-times until all are done. Prints both, with the machine's CPU count: the
+the simulated camera rig, then (1) captures one serve as soon as the server
+is up and times the request until its result is stored, then a second one
+alone (the worker warm), (2) queues ``--serves`` captures at once and times
+until all are done. Prints both, with the machine's CPU count: the
 simulated rig renders every frame, so capture time here is rendering time that
 a real camera does not have — it is printed separately.
 """
@@ -80,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{os.cpu_count()} CPUs, {args.workers} worker(s), {args.frames}-frame serves, "
                   f"detector {args.detector}")
             print(f"one serve: capture request → stored result {latency:.1f} s "
+                  f"(status {job['status']}; the first, asked for as the server started)")
+            t0 = time.perf_counter()
+            j = capture(2)
+            job = wait(url, h, [j], 900)[j]
+            print(f"the next serve alone: {time.perf_counter() - t0:.1f} s "
                   f"(status {job['status']})")
             t1 = time.perf_counter()
             jobs = [capture(100 + k) for k in range(args.serves)]

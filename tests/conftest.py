@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,19 @@ import pytest
 
 from spinscope.rig import Camera, Rig
 from spinscope.sim.scene import reference_rig
+
+# Servers the tests start skip their workers' warm-up (each would render the
+# simulated hall behind the tests that follow); tests/test_worker_warm_up.py
+# runs it.
+os.environ.setdefault("SPINSCOPE_WARM_UP", "off")
+
+
+@pytest.fixture(autouse=True)
+def _workers_start_cold(monkeypatch):
+    """In-process workers skip their warm-up too (settings made with env={})."""
+    from spinscope.service import worker
+
+    monkeypatch.setattr(worker, "warm_up", lambda settings, detectors: None)
 
 
 @pytest.fixture(scope="session")

@@ -245,6 +245,36 @@ def test_the_sensor_s_words_are_the_generator_s_bytes() -> None:
             assert a.rng.integers(0, 2**62, 5).tolist() == b.integers(0, 2**62, 5).tolist()
 
 
+def test_a_recorded_frame_is_the_exposure_then_the_noise(rig) -> None:
+    # The sensor's fused pass (exposure and noise a row at a time, the PCG64
+    # stepped in it) against the two passes it stands for: _expose, then the
+    # lookup at rng.bytes; with and without a patch, on sizes whose bytes are
+    # whole words and on sizes that fall back; the generator goes on alike.
+    from spinscope.sim.render import Sensor, _expose
+
+    rng = np.random.default_rng(8)
+    for h, w in ((37, 64), (5, 8), (1080, 1440), (7, 13), (3, 5)):
+        a = Sensor(Appearance(noise_sigma=3.0), np.random.default_rng(21))
+        b = np.random.default_rng(21)
+        for with_patch in (False, True, False):
+            rad = rng.uniform(0, 1.3, (h, w, 3)).astype(np.float32)
+            gain = rng.uniform(0.8, 1.2, 3)
+            patch = None
+            if with_patch:
+                y0, x0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+                sub = rng.uniform(0, 1.5, (int(rng.integers(1, h - y0 + 1)),
+                                           int(rng.integers(1, w - x0 + 1)), 3)
+                                  ).astype(np.float32)
+                patch = (y0, x0, sub)
+            got = a.record(rad, gain, patch)
+            g = (gain * a.level).astype(np.float32)
+            y0, x0, sub = patch or (0, 0, np.zeros((0, 0, 3), np.float32))
+            level = _expose(rad, g, sub, y0, x0)
+            u = np.frombuffer(b.bytes(level.size), np.uint8).reshape(level.shape)
+            assert np.array_equal(got, a.lut[(level.astype(np.uint16) << 8) | u]), (h, w)
+        assert a.rng.integers(0, 2**62, 3).tolist() == b.integers(0, 2**62, 3).tolist()
+
+
 def test_ball_window_rays_are_the_pixel_rays_and_kept(rig) -> None:
     # Tiles of rays, kept: a window across tile borders gets the rays
     # pixel_rays gives for its super-sampled points, and a second window over

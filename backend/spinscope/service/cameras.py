@@ -84,6 +84,14 @@ class SimulatedCameraRig:
         self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
         self.frames_as = frames_as  # raw streams: nothing to encode here or decode later
 
+    def prepare(self) -> None:
+        """Ready this process for its first serve: the reference hall as both
+        cameras see it and the renderer's compiled steps (a worker does this
+        as it starts; a serve asked for meanwhile waits for the same halls)."""
+        from spinscope.sim.simulate import prepare
+
+        prepare()
+
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
         from spinscope.sim.physics import draw_lift

@@ -32,6 +32,8 @@ def add_setting_options(p: argparse.ArgumentParser, names: list[str]) -> None:
         if f.name not in names:
             continue
         default = getattr(defaults, f.name)
+        if isinstance(default, bool):
+            default = "on" if default else "off"
         p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
                        metavar=f.name.upper(),
                        help=f"{HELP[f.name]} (env SPINSCOPE_{f.name.upper()}; default "

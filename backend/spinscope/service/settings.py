@@ -53,6 +53,7 @@ class Settings:
     sim_seed: int | None = None  # serve N of the simulated rig is seeded sim_seed + N
     viewer_port: int = 0  # loopback port of the viser server (0: 8099 or the next free)
     cors_origins: tuple[str, ...] = field(default_factory=tuple)
+    warm_up: bool = True  # a worker readies its detector and the simulated halls as it starts
 
     @property
     def db_path(self) -> Path:
@@ -108,7 +109,14 @@ HELP = {
     "sim_seed": "repeatable simulated serves: serve N is seeded SIM_SEED + N (unset: the clock)",
     "viewer_port": "loopback port of the 3D viewer (viser); never exposed, the API proxies it",
     "cors_origins": "comma-separated browser origins allowed to call the API",
+    "warm_up": "on: each worker loads its detector and (simulated camera) renders the "
+               "hall as it starts, so the first serve does not wait for them; off: on "
+               "first use",
 }
+
+
+_BOOL_WORDS = {"on": True, "off": False, "true": True, "false": False, "yes": True, "no": False,
+               "1": True, "0": False}
 
 
 def _convert(name: str, typ: Any, value: Any) -> Any:
@@ -122,6 +130,13 @@ def _convert(name: str, typ: Any, value: Any) -> Any:
             return float(value)
         if name in ("data", "model_dir", "genicam_cti"):
             return Path(value)
+        if name == "warm_up":
+            if isinstance(value, bool):
+                return value
+            word = str(value).strip().lower()
+            if word not in _BOOL_WORDS:
+                raise ValueError("use on or off")
+            return _BOOL_WORDS[word]
         if name in ("cors_origins", "camera_serials"):
             if isinstance(value, str):
                 return tuple(v.strip() for v in value.split(",") if v.strip())

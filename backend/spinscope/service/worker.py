@@ -82,13 +82,40 @@ class Detectors:
 
     def __init__(self) -> None:
         self._made: dict[tuple[str, str], Any] = {}
+        self._lock = threading.Lock()  # the warm-up's thread and the jobs' ask at once
 
     def get(self, settings: Settings) -> Any:
         key = (settings.detector, str(settings.model_dir or ""))
-        if key not in self._made:
-            opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
-            self._made[key] = make_detector(settings.detector, **opts)
-        return self._made[key]
+        with self._lock:
+            if key not in self._made:
+                opts = {"model_dir": settings.model_dir} if settings.model_dir else {}
+                self._made[key] = make_detector(settings.detector, **opts)
+            return self._made[key]
+
+
+def warm_up(settings: Settings, detectors: Detectors) -> None:
+    """What a worker's first serve would otherwise wait for, done as the
+    worker starts: its detector loaded, and the camera rig readied (the
+    simulated rig renders the hall and compiles its renderer: ~10 s of a
+    first serve). A serve that comes meanwhile waits only for what is still
+    being made. Failures are logged, not raised: the serve would meet them
+    and report them."""
+    t = time.perf_counter()
+    try:
+        detectors.get(settings)
+        ready = getattr(make_camera_rig(settings), "prepare", None)
+        if ready is not None:
+            ready()
+    except Exception as exc:  # a warm-up must not take the worker down
+        log.warning("warm-up failed (%s); the first serve will try again", exc)
+        return
+    log.info("worker warmed up in %.1f s", time.perf_counter() - t)
+
+
+def _start_warm_up(settings: Settings, detectors: Detectors) -> None:
+    if settings.warm_up:
+        threading.Thread(target=warm_up, args=(settings, detectors), name="warm-up",
+                         daemon=True).start()
 
 
 def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
@@ -263,6 +290,7 @@ def worker_main(settings: Settings, stop: threading.Event | None = None,
     done = 0
     delay = 1.0
     detectors = Detectors()
+    _start_warm_up(settings, detectors)
     while not stop.is_set():
         try:
             if _took_live(conn, settings, worker, stop, detectors):
@@ -301,6 +329,7 @@ def _dramatiq_main(settings: Settings, stop: threading.Event, poll_s: float,
     migrate(conn)
     worker = f"{socket.gethostname()}:{os.getpid()}"
     detectors = Detectors()
+    _start_warm_up(settings, detectors)
     done = [0]
     job_conn = connect(settings.database)  # the Dramatiq thread's own
     job_queue = DramatiqJobQueue(job_conn, settings.lease_s, settings.max_attempts,

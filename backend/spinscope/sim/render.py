@@ -535,23 +535,31 @@ class Sensor:
             img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), np.uint8)
         return np.asarray(img, dtype=np.uint8)
 
+    def _pcg_state(self, n: int) -> tuple[np.uint64, np.uint64, np.uint64, np.uint64] | None:
+        """The generator's PCG64 state and increment (high, low halves) where
+        its next ``n`` bytes (``rng.bytes``') are its next n/8 64-bit words,
+        little-endian: no half word held over, n a multiple of 8 (a 1440×1080
+        BGR frame's is). None where they are not: ``rng.bytes`` then."""
+        bits = self.rng.bit_generator
+        if (n % 8 or sys.byteorder != "little" or not isinstance(bits, np.random.PCG64)
+                or bits.state["has_uint32"]):
+            return None
+        st = bits.state["state"]
+        s, inc = int(st["state"]), int(st["inc"])
+        return (np.uint64(s >> 64), np.uint64(s & _U64), np.uint64(inc >> 64),
+                np.uint64(inc & _U64))
+
     def _noise(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """``img`` with each pixel's noise drawn: lut[value · 256 + u], u the
-        generator's next ``img.size`` bytes (``rng.bytes``'s). A PCG64's bytes
-        are its 64-bit words, little-endian, while no half word is held over
-        and the size is a multiple of 8 (a 1440×1080 BGR frame's is): those
-        words are then made in the same compiled pass as the lookup, and the
-        generator is advanced past them (2 ms a frame, where its raw words, a
-        copy and the lookup took 11–17)."""
+        generator's next ``img.size`` bytes (``rng.bytes``'s), made in the
+        lookup's compiled pass where they are the PCG64's words, the
+        generator then advanced past them (6 ms a 1440×1080 frame, where its
+        raw words, a copy and the lookup took 11–17)."""
         flat = np.ascontiguousarray(img).reshape(-1)
-        bits = self.rng.bit_generator
-        if (flat.size % 8 == 0 and sys.byteorder == "little"
-                and isinstance(bits, np.random.PCG64) and not bits.state["has_uint32"]):
-            st = bits.state["state"]
-            s, inc = int(st["state"]), int(st["inc"])
-            out = _pcg64_noise(flat, np.uint64(s >> 64), np.uint64(s & _U64),
-                               np.uint64(inc >> 64), np.uint64(inc & _U64), self.lut)
-            bits.advance(flat.size // 8)
+        pcg = self._pcg_state(flat.size)
+        if pcg is not None:
+            out = _pcg64_noise(flat, *pcg, self.lut)
+            self.rng.bit_generator.advance(flat.size // 8)
         else:
             u = np.frombuffer(self.rng.bytes(flat.size), dtype=np.uint8)
             out = _noise_lookup(flat, u, self.lut)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -226,18 +227,51 @@ def _rays(rig: Rig, view: View) -> RayTiles:
     return _RAYS_CACHE[key]
 
 
+_BG_LOCK = threading.Lock()
+_BG_MAKING: dict[tuple[Any, ...], threading.Lock] = {}
+
+
 def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
+    """The camera's hall in this look, ray-traced once per process (about 4 s
+    at 1440×1080) and kept. Made once even when asked for at once from two
+    threads (a worker's warm-up and its first serve): the second waits for
+    the first's."""
     a = appearance  # every field render_background reads, and no other
     key = (*_camera_key(rig, view), a.orange_object, a.brightness, tuple(a.table_bgr),
            a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)
-    if key not in _BG_CACHE:
-        if len(_BG_CACHE) > 8:
-            _BG_CACHE.clear()
-        bg = _render_background(rig, view, appearance)
-        for arr in (bg.radiance, bg.depth_m):  # shared by every frame: drawn over, never into
-            arr.flags.writeable = False
-        _BG_CACHE[key] = bg
-    return _BG_CACHE[key]
+    with _BG_LOCK:
+        bg = _BG_CACHE.get(key)
+        making = _BG_MAKING.setdefault(key, threading.Lock())
+    if bg is not None:
+        return bg
+    with making:
+        with _BG_LOCK:
+            bg = _BG_CACHE.get(key)
+        if bg is None:
+            bg = _render_background(rig, view, appearance)
+            for arr in (bg.radiance, bg.depth_m):  # shared by every frame: drawn over, never into
+                arr.flags.writeable = False
+            with _BG_LOCK:
+                if len(_BG_CACHE) > 8:
+                    _BG_CACHE.clear()
+                    _BG_MAKING.clear()
+                _BG_CACHE[key] = bg
+    return bg
+
+
+def prepare(config: SimConfig | None = None, rig: Rig | None = None) -> None:
+    """Make ready what a process's first serve would otherwise wait for: both
+    cameras' halls (``config``'s look; default: the reference hall), and the
+    renderer's compiled steps, by rendering one frame of each view with the
+    ball in it, the two views in two threads. The ball's rays of that frame
+    are kept too."""
+    config = config or SimConfig(frames=1)
+    rig_true = true_rig(config, rig)
+    _launch, flight, _ = plan_flight(config, rig_true)
+    i = int((config.t_launch + 0.4 * flight.t_end) * config.fps)
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="prepare") as threads:
+        list(threads.map(lambda v: ViewRenderer(config, rig_true, v, flight).frame(i),
+                         ("left", "right")))
 
 
 def true_rig(config: SimConfig, rig: Rig | None = None) -> Rig:
@@ -532,4 +566,5 @@ def render_frames(config: SimConfig, rig: Rig | None = None
         right.close()
 
 
-__all__ = ["CalibrationError", "SimConfig", "SimResult", "render_frames", "simulate_capture"]
+__all__ = ["CalibrationError", "SimConfig", "SimResult", "prepare", "render_frames",
+           "simulate_capture"]
