@@ -559,7 +559,9 @@ class Sensor:
         pcg = self._pcg_state(flat.size)
         if pcg is not None:
             out = _pcg64_noise(flat, *pcg, self.lut)
-            self.rng.bit_generator.advance(flat.size // 8)
+            bits = self.rng.bit_generator
+            assert isinstance(bits, np.random.PCG64)  # as _pcg_state found it
+            bits.advance(flat.size // 8)
         else:
             u = np.frombuffer(self.rng.bytes(flat.size), dtype=np.uint8)
             out = _noise_lookup(flat, u, self.lut)
