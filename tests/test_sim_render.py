@@ -245,11 +245,10 @@ def test_the_sensor_s_words_are_the_generator_s_bytes() -> None:
             assert a.rng.integers(0, 2**62, 5).tolist() == b.integers(0, 2**62, 5).tolist()
 
 
-def test_a_recorded_frame_is_the_exposure_then_the_noise(rig) -> None:
-    # The sensor's fused pass (exposure and noise a row at a time, the PCG64
-    # stepped in it) against the two passes it stands for: _expose, then the
-    # lookup at rng.bytes; with and without a patch, on sizes whose bytes are
-    # whole words and on sizes that fall back; the generator goes on alike.
+def test_a_recorded_frame_is_the_exposure_then_the_noise() -> None:
+    # What the sensor records: _expose, then the lookup at rng.bytes; with
+    # and without a patch, on sizes whose bytes are whole PCG64 words and on
+    # sizes that fall back; the generator goes on alike.
     from spinscope.sim.render import Sensor, _expose
 
     rng = np.random.default_rng(8)

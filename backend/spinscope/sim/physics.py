@@ -141,55 +141,58 @@ class Flight:
     def _eval(s: Segment, t: float) -> FloatArray:
         return np.asarray(s.solution(t), dtype=np.float64)  # type: ignore[operator]
 
+    def _at(self, t: float) -> tuple[Segment, float]:
+        """The segment of time t and t clamped into it."""
+        s = self.segments[self._segment_index(t)]
+        return s, min(max(t, s.t0), s.t1)
+
+    def _turn(self, s: Segment, dt: float) -> FloatArray | None:
+        """The rotation vector the ball has turned through ``dt`` into segment
+        ``s`` (spin decaying), or None without spin (the orientation is then
+        ``s.rot0`` itself)."""
+        k = self.params.spin_decay_per_s
+        w0 = s.omega0_rad_s
+        rate = float(np.linalg.norm(w0))
+        if rate == 0:
+            return None
+        angle = rate * dt if k == 0 else rate * (1 - math.exp(-k * dt)) / k
+        return np.asarray(w0 / rate * angle)
+
     def state(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray, Rotation]:
         """(position (3,), velocity (3,), ω (3,), orientation) at time t ≥ 0."""
-        s = self.segments[self._segment_index(t)]
-        tt = min(max(t, s.t0), s.t1)
+        s, tt = self._at(t)
         y = self._eval(s, tt)
-        k = self.params.spin_decay_per_s
-        dt = tt - s.t0
-        w0 = s.omega0_rad_s
-        omega = w0 * math.exp(-k * dt)
-        rate = float(np.linalg.norm(w0))
-        angle = rate * dt if k == 0 else rate * (1 - math.exp(-k * dt)) / k
-        rot = s.rot0 if rate == 0 else Rotation.from_rotvec(w0 / rate * angle) * s.rot0
-        return y[:3], y[3:], omega, rot
+        return y[:3], y[3:], self._omega(s, tt), self._orientation(s, tt)
 
     def position(self, t: float) -> FloatArray:
         """The centre (3,) at time t ≥ 0: :meth:`state`'s, without the spin."""
-        s = self.segments[self._segment_index(t)]
-        return self._eval(s, min(max(t, s.t0), s.t1))[:3]
+        s, tt = self._at(t)
+        return self._eval(s, tt)[:3]
 
     def spin(self, t: float) -> FloatArray:
         """World ω (3,) at time t ≥ 0: :meth:`state`'s, without the ODE."""
-        s = self.segments[self._segment_index(t)]
-        dt = min(max(t, s.t0), s.t1) - s.t0
-        return s.omega0_rad_s * math.exp(-self.params.spin_decay_per_s * dt)
+        return self._omega(*self._at(t))
+
+    def _omega(self, s: Segment, tt: float) -> FloatArray:
+        return s.omega0_rad_s * math.exp(-self.params.spin_decay_per_s * (tt - s.t0))
+
+    def _orientation(self, s: Segment, tt: float) -> Rotation:
+        turn = self._turn(s, tt - s.t0)
+        return s.rot0 if turn is None else Rotation.from_rotvec(turn) * s.rot0
 
     def poses(self, ts: FloatArray) -> tuple[FloatArray, Rotation]:
         """Centres (n,3) and orientations (n rotations) at times ``ts`` ≥ 0, as
         :meth:`state` gives them one by one, the rotations made in one call
         (each of ``state``'s took 0.2 ms, three quarters of it)."""
-        times = [float(t) for t in np.asarray(ts, dtype=float).reshape(-1)]
-        segs = [self.segments[self._segment_index(t)] for t in times]
-        if not times or any(not np.any(s.omega0_rad_s) for s in segs):
-            # state's orientation is rot0 itself without spin: one by one
-            states = [self.state(t) for t in times]
-            return (np.array([st[0] for st in states]).reshape(-1, 3),
-                    Rotation.concatenate([st[3] for st in states]) if states
-                    else Rotation.identity(0))
-        k = self.params.spin_decay_per_s
-        pos = np.empty((len(times), 3))
-        rotvec = np.empty((len(times), 3))
-        for j, (t, s) in enumerate(zip(times, segs, strict=True)):
-            tt = min(max(t, s.t0), s.t1)
-            pos[j] = self._eval(s, tt)[:3]
-            dt = tt - s.t0
-            w0 = s.omega0_rad_s
-            rate = float(np.linalg.norm(w0))
-            angle = rate * dt if k == 0 else rate * (1 - math.exp(-k * dt)) / k
-            rotvec[j] = w0 / rate * angle
-        return pos, Rotation.from_rotvec(rotvec) * Rotation.concatenate([s.rot0 for s in segs])
+        at = [self._at(float(t)) for t in np.asarray(ts, dtype=float).reshape(-1)]
+        pos = np.array([self._eval(s, tt)[:3] for s, tt in at]).reshape(-1, 3)
+        turns = [self._turn(s, tt - s.t0) for s, tt in at]
+        if not at:
+            return pos, Rotation.identity(0)
+        if any(v is None for v in turns):  # no spin: rot0 itself there, one by one
+            return pos, Rotation.concatenate([self._orientation(s, tt) for s, tt in at])
+        return pos, Rotation.from_rotvec(np.array(turns)) * Rotation.concatenate(
+            [s.rot0 for s, _tt in at])
 
     def segment_at(self, t: float) -> int:
         return self._segment_index(t)

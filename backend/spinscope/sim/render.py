@@ -228,18 +228,16 @@ def ball_colour_bgr(normals_body: FloatArray, normals_world: FloatArray,
     Body frame: the dot marker is centred on +z, the X on −z with its arms
     along the body's x = ±y diagonals.
     """
-    base = np.broadcast_to(np.array(BALL_COLOURS_BGR[appearance.ball_colour]),
-                           normals_body.shape).copy()
+    ball, marker, cos_dot, half, half_size, light = _marker_params(appearance, radius_m)
+    base = np.broadcast_to(ball, normals_body.shape).copy()
     qz = normals_body[:, 2]
-    cos_dot = math.cos(math.asin(min(appearance.dot_diameter_m / 2 / radius_m, 0.99)))
     is_dot = qz > cos_dot
     a = normals_body[:, 0] * radius_m
     b = normals_body[:, 1] * radius_m
-    half = appearance.x_line_m / 2
     arm = (np.abs(a - b) / math.sqrt(2) < half) | (np.abs(a + b) / math.sqrt(2) < half)
-    is_x = (qz < 0) & arm & (np.hypot(a, b) < appearance.x_size_m / 2)
-    base[is_dot | is_x] = MARKER_BGR
-    lambert = np.clip(normals_world @ LIGHT_DIR, 0.0, 1.0)
+    is_x = (qz < 0) & arm & (np.hypot(a, b) < half_size)
+    base[is_dot | is_x] = marker
+    lambert = np.clip(normals_world @ light, 0.0, 1.0)
     shade = 0.30 + 0.80 * lambert
     return np.asarray(base * shade[:, None], dtype=float)
 

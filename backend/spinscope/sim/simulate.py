@@ -241,9 +241,9 @@ def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
            a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)
     with _BG_LOCK:
         bg = _BG_CACHE.get(key)
+        if bg is not None:
+            return bg
         making = _BG_MAKING.setdefault(key, threading.Lock())
-    if bg is not None:
-        return bg
     with making:
         with _BG_LOCK:
             bg = _BG_CACHE.get(key)
