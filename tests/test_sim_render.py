@@ -195,6 +195,48 @@ def test_a_raw_stream_holds_the_frames_rendered_in_memory(tmp_path) -> None:
         assert not list((tmp_path / name).glob("*.part"))
 
 
+def test_a_bayer_camera_s_raw_stream_is_its_mosaic_and_reads_as_its_frames(tmp_path) -> None:
+    # A Bayer look's raw stream holds the camera's mosaic (a third of the
+    # bytes), and capture.json says which: reading it back demosaics it into
+    # the very frames the renderer gives in memory, both views. A look with a
+    # JPEG stage after the mosaic keeps its BGR frames.
+    from spinscope.sim import simulate as sim
+
+    config = SimConfig(frames=5, seed=4, t_launch=0.0, appearance=Appearance(bayer=True))
+    frames = list(sim.render_frames(config))
+    sim.simulate_capture(tmp_path / "raw", config, workers=2, frames_as="npy")
+    meta = json.loads((tmp_path / "raw" / "capture.json").read_text())
+    assert meta["pixel_format"] == "BayerBG8"
+    assert np.load(tmp_path / "raw" / "left.npy", mmap_mode="r").shape == (5, 1080, 1440)
+    cap = open_capture(tmp_path / "raw")
+    for i, left, right in frames:
+        assert np.array_equal(cap.left.read(i), left) and np.array_equal(cap.right.read(i), right)
+    jpeg = replace(config, appearance=Appearance(bayer=True, jpeg_quality=90))
+    sim.simulate_capture(tmp_path / "jpeg", jpeg, workers=1, frames_as="npy")
+    assert json.loads((tmp_path / "jpeg" / "capture.json").read_text())["pixel_format"] == "BGR8"
+    assert np.load(tmp_path / "jpeg" / "left.npy", mmap_mode="r").shape == (5, 1080, 1440, 3)
+
+
+@pytest.mark.parametrize("size", [(1080, 1440), (37, 53)])
+def test_the_mosaic_exposure_is_the_exposure_then_the_mosaic(size) -> None:
+    # The one pass that quantises only the samples a Bayer mosaic keeps gives
+    # what exposing all three channels and then picking them gave, with the
+    # ball's window anywhere (at a corner, against the far edges), odd sizes
+    # and out-of-range radiance included.
+    from spinscope.sim.render import _NO_PATCH, _bayer_mosaic, _expose, _expose_mosaic
+
+    rng = np.random.default_rng(3)
+    h, w = size
+    rad = rng.uniform(0.0, 1.3, (h, w, 3)).astype(np.float32)
+    rad[1, 2], rad[2, 1], rad[3, 3] = -0.4, 1e9, np.float32(0.5) / np.float32(190.7)
+    patch = rng.uniform(0.0, 1.3, (9, 11, 3)).astype(np.float32)
+    gain = np.array([150.3, 170.1, 190.7], np.float32)
+    for sub, y0, x0 in ((_NO_PATCH, 0, 0), (patch, 0, 0), (patch, 3, 7), (patch, h - 9, w - 11)):
+        want = _bayer_mosaic(_expose(rad, gain, sub, y0, x0))
+        got = _expose_mosaic(rad, gain, sub, y0, x0)
+        assert got.shape == (h, w) and np.array_equal(got, want)
+
+
 def test_one_pass_exposure_is_opencv_s_transform_and_convert() -> None:
     # Gain in float32, |·| rounded half to even, saturated: what
     # cv2.transform (diagonal) then cv2.convertScaleAbs gave, value for value,

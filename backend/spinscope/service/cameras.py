@@ -73,6 +73,17 @@ class LiveStream:
     in_memory: bool = False
 
 
+def demo_look(exposure_s: float) -> Any:
+    """The simulated hall's cameras: colour cameras that send their Bayer
+    mosaic, as the thesis's FLIR Blackfly S BFS-U3-16S2C do at 226 FPS (USB
+    3.1 carries 1440×1080 at that rate only as 8-bit Bayer). The raw
+    streams hold the mosaic, a third of a BGR frame's bytes; reading a frame
+    demosaics it (~1.5 ms)."""
+    from spinscope.sim.render import Appearance
+
+    return Appearance(exposure_s=exposure_s, bayer=True)
+
+
 class SimulatedCameraRig:
     """Renders the requested serve with the simulator (the embedded default)."""
 
@@ -88,14 +99,13 @@ class SimulatedCameraRig:
         """Ready this process for its first serve: the reference hall as both
         cameras see it and the renderer's compiled steps (a worker does this
         as it starts; a serve asked for meanwhile waits for the same halls)."""
-        from spinscope.sim.simulate import prepare
+        from spinscope.sim.simulate import SimConfig, prepare
 
-        prepare()
+        prepare(SimConfig(frames=1, appearance=demo_look(SimConfig().appearance.exposure_s)))
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
         from spinscope.sim.physics import draw_lift
-        from spinscope.sim.render import Appearance
         from spinscope.sim.simulate import SimConfig, simulate_capture
 
         seed = request.seed if request.seed is not None else int(time.time() * 1000) % 100000
@@ -104,7 +114,7 @@ class SimulatedCameraRig:
         lift = draw_lift(np.random.default_rng([seed, 7]))
         config = SimConfig(top=request.top, bottom=request.bottom, angle_deg=request.angle_deg,
                            frames=request.frames, fps=request.fps, seed=seed, flight=lift,
-                           appearance=Appearance(exposure_s=request.exposure_s),
+                           appearance=demo_look(request.exposure_s),
                            player=request.player, note=request.note)
         if progress:
             progress("capture", 0, request.frames)
@@ -149,7 +159,6 @@ class SimulatedCameraRig:
 
         from spinscope.capture import open_capture
         from spinscope.sim.physics import draw_lift
-        from spinscope.sim.render import Appearance
         from spinscope.sim.simulate import SimConfig, simulate_capture
 
         seed0 = request.seed if request.seed is not None else int(time.time() * 1000) % 100000
@@ -165,7 +174,7 @@ class SimulatedCameraRig:
             config = SimConfig(top=request.top, bottom=request.bottom,
                                angle_deg=request.angle_deg, frames=request.frames,
                                fps=request.fps, seed=seed, flight=lift,
-                               appearance=Appearance(exposure_s=request.exposure_s),
+                               appearance=demo_look(request.exposure_s),
                                player=request.player, note=request.note)
             folder = scratch / f"ball-{slot:05d}"
             simulate_capture(folder, config, workers=self.workers, frames_as="npy")

@@ -499,6 +499,13 @@ def flicker_gain(t: float, appearance: Appearance, phase: float) -> FloatArray:
                       * np.sin(2 * math.pi * f * t + phase + offsets), dtype=float)
 
 
+def raw_format(appearance: Appearance) -> str:
+    """The pixels a camera of this look sends (capture.json's
+    ``pixel_format``): a Bayer camera's own mosaic, B at (0, 0) (GenICam's
+    ``BayerBG8``), where no JPEG stage comes after it; BGR8 frames otherwise."""
+    return "BayerBG8" if appearance.bayer and appearance.jpeg_quality is None else "BGR8"
+
+
 class Sensor:
     """Turns radiance into recorded 8-bit BGR frames: gain, noise, Bayer, JPEG."""
 
@@ -513,17 +520,26 @@ class Sensor:
         # Auto gain: a longer exposure is brighter, the camera's gain makes up half.
         self.level = 255.0 * 0.62 * math.sqrt(appearance.exposure_s / 1.0e-3)
 
+    @property
+    def raw_format(self) -> str:
+        """What ``record(raw=True)`` gives: :func:`raw_format`."""
+        return raw_format(self.a)
+
     def record(self, radiance: NDArray[np.float32], gain_bgr: FloatArray,
-               patch: Patch | None = None) -> NDArray[np.uint8]:
+               patch: Patch | None = None, raw: bool = False) -> NDArray[np.uint8]:
         """The frame the camera records of ``radiance`` (H,W,3) seen with the
         lights' per-channel ``gain_bgr``; ``patch`` (row, column, radiance)
         stands in for the pixels it covers (the ball drawn over the hall,
-        without copying the hall)."""
+        without copying the hall). ``raw``: the pixels as the camera sends
+        them (:attr:`raw_format`): a Bayer camera's (H,W) mosaic, which
+        demosaicing (capture's ``to_bgr``) turns into the very BGR frame
+        ``record`` gives."""
         g = (np.asarray(gain_bgr, float) * self.level).astype(np.float32)
         y0, x0, sub = patch if patch is not None else (0, 0, _NO_PATCH)
         if self.a.bayer:
-            img = _expose(radiance, g, sub, y0, x0)
-            mosaic = self._noise(_bayer_mosaic(img))
+            mosaic = self._noise(_expose_mosaic(radiance, g, sub, y0, x0))
+            if raw:
+                return mosaic
             img = np.asarray(cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR), np.uint8)
         else:
             img = self._noise(_expose(radiance, g, sub, y0, x0))
@@ -632,6 +648,57 @@ def _expose(rad: NDArray[np.float32], gain: NDArray[np.float32], patch: NDArray[
     for y in range(ph):
         _quantise(sub, y * pw * C, out, ((y0 + y) * W + x0) * C, pw, gain)
     return out.reshape(H, W, C)
+
+
+@numba.njit(cache=True, nogil=True)
+def _expose_mosaic(rad: NDArray[np.float32], gain: NDArray[np.float32],
+                   patch: NDArray[np.float32], y0: int, x0: int
+                   ) -> NDArray[np.uint8]:  # pragma: no cover (compiled)
+    """``_bayer_mosaic(_expose(...))`` in one pass that quantises only the
+    sample each pixel keeps (B at even rows and columns, R at odd ones, G
+    between): a third of the work, the same values."""
+    H, W = rad.shape[0], rad.shape[1]
+    ph, pw = patch.shape[0], patch.shape[1]
+    out = np.empty((H, W), np.uint8)
+    src = rad.reshape(-1)
+    dst = out.reshape(-1)
+    for y in range(H):
+        ce = y & 1  # B, G on even rows; G, R on odd ones
+        ge, go = gain[ce], gain[ce + 1]
+        s, d = (y * W) * 3 + ce, y * W
+        for x in range(W // 2):
+            dst[d + 2 * x] = _quantise_gain(src[s + 6 * x], ge)
+            dst[d + 2 * x + 1] = _quantise_gain(src[s + 6 * x + 4], go)
+        if W & 1:
+            dst[d + W - 1] = _quantise_gain(src[s + 3 * (W - 1)], ge)
+    for y in range(ph):
+        for x in range(pw):
+            yy, xx = y0 + y, x0 + x
+            out[yy, xx] = _quantise_one(patch[y, x, _bayer_channel(yy, xx)], gain, yy, xx)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bayer_channel(y: int, x: int) -> int:  # pragma: no cover (compiled)
+    """The BGR channel a BayerBG mosaic keeps at (y, x): B, G / G, R."""
+    return 2 * (y & 1) if (x & 1) == (y & 1) else 1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _quantise_gain(v: np.float32, g: np.float32) -> np.uint8:  # pragma: no cover (compiled)
+    big = np.float32(8388608.0)
+    top = np.float32(256.0)
+    return np.uint8(min(np.int32((min(abs(v * g), top) + big) - big), 255))  # type: ignore[call-overload]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _quantise_one(v: np.float32, gain: NDArray[np.float32], y: int, x: int
+                  ) -> np.uint8:  # pragma: no cover (compiled)
+    """One sample as ``_quantise`` does it, with its channel's gain."""
+    big = np.float32(8388608.0)
+    top = np.float32(256.0)
+    return np.uint8(min(np.int32((min(abs(v * gain[_bayer_channel(y, x)]), top) + big) - big),  # type: ignore[call-overload]
+                        255))
 
 
 @numba.njit(cache=True, nogil=True)

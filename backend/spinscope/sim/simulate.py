@@ -50,6 +50,7 @@ from .render import (
     ball_patch,
     draw_person,
     flicker_gain,
+    raw_format,
 )
 from .render import render_background as _render_background
 from .scene import RigPlacement, place_rig
@@ -169,7 +170,12 @@ class ViewRenderer:
         self.flicker_phase = float(np.random.default_rng(seeds["flicker"]).uniform(0, 2 * math.pi))
         self.skew = config.trigger_skew_s if view == "right" else 0.0
 
-    def frame(self, i: int) -> NDArray[np.uint8]:
+    @property
+    def raw_format(self) -> str:
+        """The pixels ``frame(i, raw=True)`` gives (``Sensor.raw_format``)."""
+        return str(self.sensor.raw_format)
+
+    def frame(self, i: int, raw: bool = False) -> NDArray[np.uint8]:
         c = self.config
         t_mid = i / c.fps + self.skew
         rad = self.background.radiance
@@ -182,7 +188,7 @@ class ViewRenderer:
             ball = ball_patch(rad, self.rig, self.view, self.flight, c.t_launch, t_mid,
                               c.appearance, rays=self.rays)
         return self.sensor.record(rad, flicker_gain(t_mid, c.appearance, self.flicker_phase),
-                                  ball)
+                                  ball, raw=raw)
 
     def close(self) -> None:
         """Nothing to release (the Cycles renderer stops its worker process here)."""
@@ -472,9 +478,13 @@ def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, o
                   png_level: int, frames_as: str) -> int:
     if frames_as == "npy":
         W, H = rig_true.image_size
-        with RawStreamWriter(Path(out_dir) / f"{view}.npy", config.frames, (H, W, 3)) as stream:
+        # The camera's own pixels: a Bayer camera's mosaic is a third of the
+        # bytes to make noisy and to write, and reads back as the same frame.
+        mosaic = raw_pixel_format(config) != "BGR8"
+        shape = (H, W) if mosaic else (H, W, 3)
+        with RawStreamWriter(Path(out_dir) / f"{view}.npy", config.frames, shape) as stream:
             for i in range(config.frames):  # rendered_count reads the progress off its size
-                stream.write(renderer.frame(i))
+                stream.write(renderer.frame(i, raw=True) if mosaic else renderer.frame(i))
         return config.frames
     (Path(out_dir) / view).mkdir(parents=True, exist_ok=True)
     for i in range(config.frames):
@@ -483,6 +493,14 @@ def _write_frames(renderer: Any, config: SimConfig, rig_true: Rig, view: View, o
         if not ok:
             raise OSError(f"cannot write {frame_path(out_dir, view, i)}")
     return config.frames
+
+
+def raw_pixel_format(config: SimConfig) -> str:
+    """capture.json's ``pixel_format`` for ``config``'s raw streams: the
+    mosaic a Bayer camera sends (``BayerBG8``) where the look has one and no
+    JPEG stage after it, and the spinscope renderer draws it; BGR8 frames
+    otherwise."""
+    return raw_format(config.appearance) if config.renderer == "spinscope" else "BGR8"
 
 
 def simulate_capture(
@@ -522,7 +540,7 @@ def simulate_capture(
     meta = CaptureMeta(
         fps=config.fps, frame_count=config.frames, rig="rig.json",
         left="left.npy" if raw else "left", right="right.npy" if raw else "right",
-        pixel_format="BGR8" if raw else None,
+        pixel_format=raw_pixel_format(config) if raw else None,
         timestamps={"left": np.arange(config.frames) / config.fps,
                     "right": np.arange(config.frames) / config.fps},
         serve=ServeInfo(config.top, config.bottom, config.angle_deg, config.player, config.note),
@@ -539,13 +557,17 @@ def simulate_capture(
         # workers) may start no processes.
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="render") as threads:
             views: tuple[View, View] = ("left", "right")
-            for f in [threads.submit(_write_view, config, rig_true, v, flight, str(out),
-                                     png_level, frames_as, 1) for v in views]:
+            jobs = [threads.submit(_write_view, config, rig_true, v, flight, str(out),
+                                   png_level, frames_as, 1) for v in views]
+            # The truth meanwhile: the render threads spend most of their
+            # time in compiled steps that let this one run.
+            truth = build_truth(config, rig_true, launch, flight, out.name)
+            for f in jobs:
                 f.result()
     else:
         for v in ("left", "right"):
             _write_view(config, rig_true, v, flight, str(out), png_level, frames_as)
-    truth = build_truth(config, rig_true, launch, flight, out.name)
+        truth = build_truth(config, rig_true, launch, flight, out.name)
     truth_path = out.parent / f"{out.name}.truth.json"
     truth_path.write_text(json.dumps(truth, indent=1) + "\n")
     return SimResult(out, truth_path, truth)
