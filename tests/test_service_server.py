@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import time
@@ -39,7 +40,19 @@ def wait_done(s: Server, job_id: int, timeout: float = 240) -> dict:
     raise TimeoutError(f"job {job_id}: {job}")
 
 
-# 56 s: the same path (a real server and worker, capture → progress events →
+def stage_line(s: Server, job_id: int, timeout: float = 30) -> str:
+    """The worker's log line of a job's seconds per stage (written after the
+    recording is trimmed, which is after the job is done)."""
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        m = re.search(rf"job {job_id}: (.*)", Path(s.log.name).read_text(errors="replace"))
+        if m:
+            return m.group(1)
+        time.sleep(0.3)
+    raise TimeoutError(f"no stage line for job {job_id}")
+
+
+# 25–56 s: the same path (a real server and worker, capture → progress events →
 # a stored result within 3 % of the truth) is what tests/test_dashboard.py's
 # capture drives from a browser in the default suite; make test-all runs both.
 @pytest.mark.slow
@@ -68,6 +81,8 @@ def test_capture_to_result_over_http_with_progress_events(server: Server) -> Non
     pre = serve["result"]["segments"]["pre_bounce"]
     assert pre["spin_rps"] == pytest.approx(truth["segments"][0]["spin_rps"], rel=0.03)
     print(f"capture request → stored result: {time.time() - t0:.1f} s")
+    assert re.fullmatch(r"recorded in [\d.]+ s, measured in [\d.]+ s, stored in [\d.]+ s, "
+                        r"trimmed in [\d.]+ s", stage_line(server, job_id))
 
 
 def _import(s: Server, data: Path, src: Path, name: str, sid: int) -> dict:
@@ -97,6 +112,10 @@ def test_kill_9_of_a_worker_mid_job_loses_nothing(server: Server, data: Path,
     assert conn.execute("SELECT COUNT(*) FROM results").fetchone()[0] == 1
     serve = server.get(f"/api/serves/{queued['serve']['id']}").json()
     assert serve["status"] == "done" and serve["result"]["segments"]["pre_bounce"]["spin_rps"]
+    # The attempt that finished logs its stages (an import has no recording).
+    took = stage_line(server, job_id)
+    assert re.fullmatch(r"measured in [\d.]+ s, stored in [\d.]+ s, trimmed in [\d.]+ s",
+                        took), took
 
 
 @pytest.mark.slow  # 45 s: two API processes and a worker; make test-all runs it

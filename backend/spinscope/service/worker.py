@@ -133,6 +133,8 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
 
     recordings = storage.recordings(settings)
     capture_dir = recordings.local(serve["capture_dir"])
+    took: dict[str, float] = {}  # seconds per stage, for the log
+    t = time.perf_counter()
     try:
         if recordings.remote:  # the recording from the store (an upload may still be arriving)
             try:
@@ -148,6 +150,8 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
             req = CaptureRequest(**job.payload["request"])
             make_camera_rig(settings).capture(req, capture_dir, progress)
             recordings.publish(capture_dir)  # safe in the store before it is measured
+            took["recorded"] = time.perf_counter() - t
+            t = time.perf_counter()
         store.update(conn, "serves", serve["id"], {"status": "analyzing", "updated_at": now(),
                                                    "disk_bytes": storage.disk_bytes(capture_dir)})
         options = AnalysisOptions(detector=settings.detector)
@@ -161,6 +165,8 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
         else:
             analysis = analyze_capture(cap, options, detector=detector, progress=progress)
         result = analysis.result()
+        took["measured"] = time.perf_counter() - t
+        t = time.perf_counter()
         result_path = capture_dir / "result.json"
         tmp = result_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(result, indent=1) + "\n")
@@ -176,6 +182,8 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
             queue.complete(job.id, worker, conn=conn)
             store.store_result(conn, serve["id"], result, result_path)
             store.mark_done(conn, serve["id"], rig_row["id"])
+        took["stored"] = time.perf_counter() - t
+        t = time.perf_counter()
     except BaseException:
         if recordings.remote:
             recordings.evict(capture_dir)  # the store keeps it; the next attempt fetches it
@@ -192,6 +200,8 @@ def process(job: Job, settings: Settings, queue: SQLiteJobQueue, worker: str,
     finally:
         if recordings.remote:
             recordings.evict(capture_dir)
+    took["trimmed"] = time.perf_counter() - t
+    log.info("job %s: %s", job.id, ", ".join(f"{k} in {v:.1f} s" for k, v in took.items()))
 
 
 def _complete_capture(capture_dir: Path) -> bool:
