@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -295,7 +296,11 @@ def test_the_session_summary_shows_the_apis_numbers(coach_page, captured, server
     assert row.locator("th").inner_text() == f"top {g['top']:.1f} / bottom {g['bottom']:.1f} · 0°"
     assert int(cells[0]) == g["serves"]
     assert float(cells[1].split("±")[0]) == pytest.approx(g["pre_bounce"]["rps_mean"], abs=0.05)
-    assert cells[2].startswith(g["pre_bounce"]["clock_mean"].split(":")[0])
+    # The page reads the clock to the quarter hour (format.js clockText, JS
+    # rounding half up); the API gives it to the minute.
+    quarters = math.floor(g["pre_bounce"]["clock_mean_deg"] / 7.5 + 0.5) % 48
+    h, m = divmod(quarters * 15, 60)
+    assert cells[2].startswith(f"{h or 12}:{m:02d}"), (cells[2], g["pre_bounce"]["clock_mean"])
     assert float(cells[4].split("±")[0]) == pytest.approx(g["post_bounce"]["rps_mean"], abs=0.05)
     assert "Tuesday squad" in page.inner_text("h1")
     shot(page, "summary")
