@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import math
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +20,12 @@ from spinscope.sim.scene import reference_rig
 # simulated hall behind the tests that follow); tests/test_worker_warm_up.py
 # runs it.
 os.environ.setdefault("SPINSCOPE_WARM_UP", "off")
+# Halls made by the simulator are kept for this run's processes (servers
+# included), never in the user's own cache, and removed after the run.
+if "SPINSCOPE_HALL_CACHE" not in os.environ:
+    _HALLS = tempfile.mkdtemp(prefix="spinscope-halls-")
+    os.environ["SPINSCOPE_HALL_CACHE"] = _HALLS
+    atexit.register(shutil.rmtree, _HALLS, ignore_errors=True)
 
 
 @pytest.fixture(autouse=True)

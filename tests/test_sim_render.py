@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 
 import cv2
@@ -465,6 +466,7 @@ def test_a_kept_hall_is_kept_for_its_own_look_only(rig, monkeypatch) -> None:
 
     monkeypatch.setattr(sim, "_render_background", fake)
     monkeypatch.setattr(sim, "_BG_CACHE", {})
+    monkeypatch.setenv("SPINSCOPE_HALL_CACHE", "off")  # this process's halls only
     base = Appearance()
     first = sim._background(rig, "left", base)
     assert sim._background(rig, "left", replace(base, exposure_s=3e-3, flicker=0.0)) is first
@@ -476,3 +478,67 @@ def test_a_kept_hall_is_kept_for_its_own_look_only(rig, monkeypatch) -> None:
         assert sim._background(rig, "left", look) is not first, change
         assert sim._background(rig, "left", look) is sim._background(rig, "left", look)
     assert len(drawn) == 2 + 7
+
+
+def test_a_made_hall_is_kept_on_disk_for_the_next_process(rig, monkeypatch, tmp_path) -> None:
+    # The next process reads the hall back instead of ray-tracing it: the
+    # same arrays, read-only. A damaged or foreign file is made again; the
+    # code that makes halls is part of the key; only the newest few are
+    # kept; a disk that cannot be written to costs only the next ray-trace.
+    import subprocess
+    import sys
+
+    from spinscope.sim import simulate as sim
+    from spinscope.sim.render import Background
+
+    drawn = []
+
+    def fake(rig_, view, appearance):
+        drawn.append(view)
+        H, W = rig_.image_size[1], rig_.image_size[0]
+        rad = np.random.default_rng(len(drawn)).random((H, W, 3), dtype=np.float32)
+        return Background(rad, np.full((H, W), np.inf, np.float32))
+
+    monkeypatch.setattr(sim, "_render_background", fake)
+    monkeypatch.setattr(sim, "_BG_CACHE", {})
+    monkeypatch.setenv("SPINSCOPE_HALL_CACHE", str(tmp_path / "halls"))
+    look = Appearance(light_spot=0.321)
+    first = sim._background(rig, "left", look)
+    files = list((tmp_path / "halls").glob("hall-*.npz"))
+    assert drawn == ["left"] and len(files) == 1
+    monkeypatch.setattr(sim, "_BG_CACHE", {})  # as a new process
+    again = sim._background(rig, "left", look)
+    assert drawn == ["left"] and again is not first
+    assert np.array_equal(again.radiance, first.radiance)
+    assert np.array_equal(again.depth_m, first.depth_m)
+    assert not again.radiance.flags.writeable
+    # Another process names the same file for the same camera and look.
+    code = ("import sys; from spinscope.sim import simulate as s; from spinscope.sim.render "
+            "import Appearance; from spinscope.sim.scene import reference_rig; r = "
+            "reference_rig(); a = Appearance(light_spot=0.321); print(s._hall_file((*s."
+            "_camera_key(r, 'left'), a.orange_object, a.brightness, tuple(a.table_bgr), "
+            "a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ}, check=True).stdout.strip()
+    assert out == str(files[0])
+    files[0].write_bytes(b"not a hall")  # damaged: made again and written again
+    monkeypatch.setattr(sim, "_BG_CACHE", {})
+    sim._background(rig, "left", look)
+    assert drawn == ["left", "left"]
+    monkeypatch.setattr(sim, "_BG_CACHE", {})
+    sim._background(rig, "left", look)
+    assert drawn == ["left", "left"]
+    monkeypatch.setattr(sim, "_hall_code_version", lambda: "other code")
+    monkeypatch.setattr(sim, "_BG_CACHE", {})
+    sim._background(rig, "left", look)
+    assert drawn == ["left"] * 3
+    monkeypatch.setattr(sim, "HALLS_KEPT_ON_DISK", 2)
+    for k in range(3):
+        sim._background(rig, "right", Appearance(light_spot=0.1 * k))
+    assert len(list((tmp_path / "halls").glob("hall-*.npz"))) == 2
+    assert not list((tmp_path / "halls").glob(".*.tmp"))
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("SPINSCOPE_HALL_CACHE", str(tmp_path / "file" / "halls"))
+    assert sim._background(rig, "right", Appearance(light_spot=0.9)).radiance.shape[2] == 3
+    monkeypatch.setenv("SPINSCOPE_HALL_CACHE", "off")
+    assert sim.hall_cache_dir() is None

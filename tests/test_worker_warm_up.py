@@ -49,6 +49,7 @@ def test_two_threads_asking_for_one_hall_get_it_made_once(rig, monkeypatch) -> N
 
     monkeypatch.setattr(sim, "_render_background", slow)
     monkeypatch.setattr(sim, "_BG_CACHE", {})
+    monkeypatch.setenv("SPINSCOPE_HALL_CACHE", "off")
     got = []
     look = Appearance(light_spot=0.123)
     threads = [threading.Thread(target=lambda: got.append(sim._background(rig, "left", look)))

@@ -8,10 +8,14 @@ for the service's simulated camera.
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import hashlib
 import json
 import math
 import os
 import threading
+import zipfile
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -235,13 +239,90 @@ def _rays(rig: Rig, view: View) -> RayTiles:
 
 _BG_LOCK = threading.Lock()
 _BG_MAKING: dict[tuple[Any, ...], threading.Lock] = {}
+HALL_CACHE_ENV = "SPINSCOPE_HALL_CACHE"
+HALLS_KEPT_ON_DISK = 8  # a look's two halls are 50 MB
+
+
+def hall_cache_dir() -> Path | None:
+    """Where made halls are kept between processes: ``$SPINSCOPE_HALL_CACHE``
+    (``off``: nowhere), else ``$XDG_CACHE_HOME/spinscope/halls`` or
+    ``~/.cache/spinscope/halls``."""
+    env = os.environ.get(HALL_CACHE_ENV, "").strip()
+    if env.lower() == "off":
+        return None
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "spinscope" / "halls"
+
+
+@functools.cache
+def _hall_code_version() -> str:
+    """What a kept hall was made by: the code that ray-traces it (this
+    package's render and scene, the rig's lens model) and the libraries
+    whose arithmetic it uses. Any change makes a new hall."""
+    import spinscope.rig as rig_module
+
+    from . import render as render_module
+    from . import scene as scene_module
+
+    h = hashlib.sha256()
+    for mod in (render_module, scene_module, rig_module):
+        h.update(Path(str(mod.__file__)).read_bytes())
+    h.update(f"{np.__version__} {cv2.__version__}".encode())
+    return h.hexdigest()[:16]
+
+
+def _hall_file(key: tuple[Any, ...]) -> Path | None:
+    folder = hall_cache_dir()
+    if folder is None:
+        return None
+    digest = hashlib.sha256(repr((_hall_code_version(), key)).encode()).hexdigest()[:32]
+    return folder / f"hall-{digest}.npz"
+
+
+def _load_hall(path: Path, shape: tuple[int, int]) -> Background | None:
+    """A kept hall, or None where it is missing, unreadable or not this
+    camera's size (then it is made again)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            rad, depth = np.asarray(z["radiance"]), np.asarray(z["depth_m"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    H, W = shape
+    if rad.shape != (H, W, 3) or depth.shape != (H, W) or rad.dtype != np.float32 \
+            or depth.dtype != np.float32:
+        return None
+    os.utime(path)  # kept the longest: the halls in use
+    return Background(rad, depth)
+
+
+def _keep_hall(path: Path, bg: Background) -> None:
+    """Write the hall for the next process (whole or not at all), and keep
+    only the most recently used few. A full or read-only disk only costs the
+    next process the ray-tracing."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as fh:
+            np.savez(fh, radiance=bg.radiance, depth_m=bg.depth_m)
+        tmp.replace(path)
+        kept = sorted(path.parent.glob("hall-*.npz"), key=lambda q: q.stat().st_mtime,
+                      reverse=True)
+        for old in kept[HALLS_KEPT_ON_DISK:]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
 
 
 def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
-    """The camera's hall in this look, ray-traced once per process (about 4 s
-    at 1440×1080) and kept. Made once even when asked for at once from two
-    threads (a worker's warm-up and its first serve): the second waits for
-    the first's."""
+    """The camera's hall in this look, ray-traced once (about 5 s at
+    1440×1080) and kept: in this process, and on disk for the next ones
+    (:func:`hall_cache_dir`, keyed by the camera, the look and the code that
+    made it; read back in ~0.1 s). Made once even when asked for at once
+    from two threads (a worker's warm-up and its first serve): the second
+    waits for the first's."""
     a = appearance  # every field render_background reads, and no other
     key = (*_camera_key(rig, view), a.orange_object, a.brightness, tuple(a.table_bgr),
            a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)
@@ -254,7 +335,12 @@ def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
         with _BG_LOCK:
             bg = _BG_CACHE.get(key)
         if bg is None:
-            bg = _render_background(rig, view, appearance)
+            path = _hall_file(key)
+            bg = _load_hall(path, (rig.image_size[1], rig.image_size[0])) if path else None
+            if bg is None:
+                bg = _render_background(rig, view, appearance)
+                if path is not None:
+                    _keep_hall(path, bg)
             for arr in (bg.radiance, bg.depth_m):  # shared by every frame: drawn over, never into
                 arr.flags.writeable = False
             with _BG_LOCK:
