@@ -24,6 +24,8 @@ x-spinscope-env: &env
   SPINSCOPE_KEEP_FRAMES: ${SPINSCOPE_KEEP_FRAMES:-crops}
   SPINSCOPE_MAX_ATTEMPTS: ${SPINSCOPE_MAX_ATTEMPTS:-3}
   SPINSCOPE_LEASE_S: ${SPINSCOPE_LEASE_S:-60}
+  # The simulated rig's halls, ray-traced once and kept on the volume across restarts.
+  SPINSCOPE_HALL_CACHE: /data/cache/halls
 
 x-club-env: &club-env
   <<: *env

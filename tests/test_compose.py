@@ -16,7 +16,8 @@ from spinscope.service.settings import Settings
 
 COMPOSE = yaml.safe_load((Path(__file__).parents[1] / "docker-compose.yml").read_text())
 SERVICES = COMPOSE["services"]
-NOT_SETTINGS = {"SPINSCOPE_STATION_KEY"}  # read by `spinscope station` itself
+# Read by `spinscope station` itself, and by the simulator (its kept halls).
+NOT_SETTINGS = {"SPINSCOPE_STATION_KEY", "SPINSCOPE_HALL_CACHE"}
 
 
 def _interpolate(text: str) -> str:
