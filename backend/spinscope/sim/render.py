@@ -686,19 +686,17 @@ def _bayer_channel(y: int, x: int) -> int:  # pragma: no cover (compiled)
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _quantise_gain(v: np.float32, g: np.float32) -> np.uint8:  # pragma: no cover (compiled)
+    """One sample times its gain, as ``_quantise`` quantises it."""
     big = np.float32(8388608.0)
     top = np.float32(256.0)
-    return np.uint8(min(np.int32((min(abs(v * g), top) + big) - big), 255))  # type: ignore[call-overload]
+    return np.uint8(min(np.int32((min(abs(v * g), top) + big) - big), 255))  # type: ignore[arg-type]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _quantise_one(v: np.float32, gain: NDArray[np.float32], y: int, x: int
                   ) -> np.uint8:  # pragma: no cover (compiled)
     """One sample as ``_quantise`` does it, with its channel's gain."""
-    big = np.float32(8388608.0)
-    top = np.float32(256.0)
-    return np.uint8(min(np.int32((min(abs(v * gain[_bayer_channel(y, x)]), top) + big) - big),  # type: ignore[call-overload]
-                        255))
+    return _quantise_gain(v, gain[_bayer_channel(y, x)])
 
 
 @numba.njit(cache=True, nogil=True)
