@@ -59,14 +59,16 @@ def test_the_backoff_expires_and_a_success_clears_it():
 
 def test_an_unknown_user_costs_the_same_work_as_a_known_one(client):
     _login(client, "nobody-0", "warm-up-pass")  # the dummy hash is made once
-    def best(user: str) -> float:
-        times = []
-        for i in range(3):
+    # The two users' tries interleaved, the fastest of each kept: a busy
+    # moment of the machine (a CI run's other processes) slows one try, not
+    # one user's.
+    times: dict[str, list[float]] = {"admin": [], "nobody-at-all": []}
+    for i in range(3):  # as many failures as before: within the address's allowance
+        for user, got in times.items():
             t = time.perf_counter()
             assert _login(client, user, f"wrong-pass-{i}").status_code in (401, 429)
-            times.append(time.perf_counter() - t)
-        return min(times)
-    known, unknown = best("admin"), best("nobody-at-all")
+            got.append(time.perf_counter() - t)
+    known, unknown = min(times["admin"]), min(times["nobody-at-all"])
     assert 0.5 < unknown / known < 1.6, (known, unknown)
 
 

@@ -520,25 +520,20 @@ class Sensor:
         # Auto gain: a longer exposure is brighter, the camera's gain makes up half.
         self.level = 255.0 * 0.62 * math.sqrt(appearance.exposure_s / 1.0e-3)
 
-    @property
-    def raw_format(self) -> str:
-        """What ``record(raw=True)`` gives: :func:`raw_format`."""
-        return raw_format(self.a)
-
     def record(self, radiance: NDArray[np.float32], gain_bgr: FloatArray,
                patch: Patch | None = None, raw: bool = False) -> NDArray[np.uint8]:
         """The frame the camera records of ``radiance`` (H,W,3) seen with the
         lights' per-channel ``gain_bgr``; ``patch`` (row, column, radiance)
         stands in for the pixels it covers (the ball drawn over the hall,
         without copying the hall). ``raw``: the pixels as the camera sends
-        them (:attr:`raw_format`): a Bayer camera's (H,W) mosaic, which
+        them (:func:`raw_format`): a Bayer camera's (H,W) mosaic, which
         demosaicing (capture's ``to_bgr``) turns into the very BGR frame
         ``record`` gives."""
         g = (np.asarray(gain_bgr, float) * self.level).astype(np.float32)
         y0, x0, sub = patch if patch is not None else (0, 0, _NO_PATCH)
         if self.a.bayer:
             mosaic = self._noise(_expose_mosaic(radiance, g, sub, y0, x0))
-            if raw:
+            if raw and raw_format(self.a) != "BGR8":  # nothing comes after the mosaic
                 return mosaic
             img = np.asarray(cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR), np.uint8)
         else:

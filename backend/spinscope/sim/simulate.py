@@ -174,12 +174,9 @@ class ViewRenderer:
         self.flicker_phase = float(np.random.default_rng(seeds["flicker"]).uniform(0, 2 * math.pi))
         self.skew = config.trigger_skew_s if view == "right" else 0.0
 
-    @property
-    def raw_format(self) -> str:
-        """The pixels ``frame(i, raw=True)`` gives (``Sensor.raw_format``)."""
-        return str(self.sensor.raw_format)
-
     def frame(self, i: int, raw: bool = False) -> NDArray[np.uint8]:
+        """Frame ``i`` as BGR, or with ``raw`` as the camera sends it
+        (:func:`raw_pixel_format`)."""
         c = self.config
         t_mid = i / c.fps + self.skew
         rad = self.background.radiance
@@ -293,7 +290,8 @@ def _load_hall(path: Path, shape: tuple[int, int]) -> Background | None:
     if rad.shape != (H, W, 3) or depth.shape != (H, W) or rad.dtype != np.float32 \
             or depth.dtype != np.float32:
         return None
-    os.utime(path)  # kept the longest: the halls in use
+    with contextlib.suppress(OSError):
+        os.utime(path)  # kept the longest: the halls in use
     return Background(rad, depth)
 
 
