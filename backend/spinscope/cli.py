@@ -67,7 +67,9 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--marker-mm", type=float, default=10.0, help="dot diameter and X size")
     g.add_argument("--flicker", type=float, default=0.12, help="mains flicker, relative swing")
     g.add_argument("--noise", type=float, default=1.5, help="read noise, DN")
-    g.add_argument("--bayer", action="store_true", help="Bayer mosaic + demosaicing")
+    g.add_argument("--bayer", action="store_true",
+                   help="a Bayer colour camera: mosaic + demosaicing (with --frames-as npy the "
+                   "streams hold the mosaic, BayerBG8)")
     g.add_argument("--jpeg", type=int, metavar="Q", help="JPEG-compress frames at quality Q")
     g.add_argument("--skew-ms", type=float, default=0.0,
                    help="right camera triggers this much later (0–0.5)")
