@@ -109,7 +109,7 @@ def warm_up(settings: Settings, detectors: Detectors) -> None:
     except Exception as exc:  # a warm-up must not take the worker down
         log.warning("warm-up failed (%s); the first serve will try again", exc)
         return
-    log.info("worker warmed up in %.1f s", time.perf_counter() - t)
+    log.info("warmed up in %.1f s", time.perf_counter() - t)  # the logger names the worker
 
 
 def _start_warm_up(settings: Settings, detectors: Detectors) -> None:
