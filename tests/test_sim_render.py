@@ -515,9 +515,8 @@ def test_a_made_hall_is_kept_on_disk_for_the_next_process(rig, monkeypatch, tmp_
     # Another process names the same file for the same camera and look.
     code = ("import sys; from spinscope.sim import simulate as s; from spinscope.sim.render "
             "import Appearance; from spinscope.sim.scene import reference_rig; r = "
-            "reference_rig(); a = Appearance(light_spot=0.321); print(s._hall_file((*s."
-            "_camera_key(r, 'left'), a.orange_object, a.brightness, tuple(a.table_bgr), "
-            "a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)))")
+            "reference_rig(); a = Appearance(light_spot=0.321); "
+            "print(s._hall_file(s._hall_key(r, 'left', a)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={**os.environ}, check=True).stdout.strip()
     assert out == str(files[0])

@@ -669,7 +669,8 @@ def _expose_mosaic(rad: NDArray[np.float32], gain: NDArray[np.float32],
     for y in range(ph):
         for x in range(pw):
             yy, xx = y0 + y, x0 + x
-            out[yy, xx] = _quantise_one(patch[y, x, _bayer_channel(yy, xx)], gain, yy, xx)
+            c = _bayer_channel(yy, xx)
+            out[yy, xx] = _quantise_gain(patch[y, x, c], gain[c])
     return out
 
 
@@ -685,13 +686,6 @@ def _quantise_gain(v: np.float32, g: np.float32) -> np.uint8:  # pragma: no cove
     big = np.float32(8388608.0)
     top = np.float32(256.0)
     return np.uint8(min(np.int32((min(abs(v * g), top) + big) - big), 255))  # type: ignore[arg-type]
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _quantise_one(v: np.float32, gain: NDArray[np.float32], y: int, x: int
-                  ) -> np.uint8:  # pragma: no cover (compiled)
-    """One sample as ``_quantise`` does it, with its channel's gain."""
-    return _quantise_gain(v, gain[_bayer_channel(y, x)])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -314,6 +314,14 @@ def _keep_hall(path: Path, bg: Background) -> None:
             tmp.unlink(missing_ok=True)
 
 
+def _hall_key(rig: Rig, view: View, appearance: Appearance) -> tuple[Any, ...]:
+    """What a hall depends on: the camera, and every field of the look that
+    render_background reads (and no other)."""
+    a = appearance
+    return (*_camera_key(rig, view), a.orange_object, a.brightness, tuple(a.table_bgr),
+            a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)
+
+
 def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
     """The camera's hall in this look, ray-traced once (about 5 s at
     1440×1080) and kept: in this process, and on disk for the next ones
@@ -321,9 +329,7 @@ def _background(rig: Rig, view: View, appearance: Appearance) -> Background:
     made it; read back in ~0.1 s). Made once even when asked for at once
     from two threads (a worker's warm-up and its first serve): the second
     waits for the first's."""
-    a = appearance  # every field render_background reads, and no other
-    key = (*_camera_key(rig, view), a.orange_object, a.brightness, tuple(a.table_bgr),
-           a.light_falloff, a.light_spot, tuple(a.light_spot_xy), a.net_posts)
+    key = _hall_key(rig, view, appearance)
     with _BG_LOCK:
         bg = _BG_CACHE.get(key)
         if bg is not None:
