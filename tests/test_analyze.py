@@ -636,3 +636,30 @@ def test_a_slow_spin_s_plus_minus_does_not_send_it_to_the_smeared_images():
     assert _doubtful(SpinResult(np.array([0.0, 5.0, 0.0]), 170, 1.3,
                                 flags=["rate_uncertain", "high_marker_residual"]))
     assert not _doubtful(SpinResult(np.zeros(3), 40, 3.0, flags=["no_rotation"]))
+
+
+def test_frames_after_the_ball_has_left_both_views_are_not_searched(tmp_path):
+    """A recording that runs on after the ball is gone: the frames after it left
+    both views are skipped, and what was searched is found exactly as a search
+    of every frame finds it (every later stage is a function of the
+    detections and the frames, so the answer is the same to the last digit)."""
+    from spinscope.capture import open_capture
+    from spinscope.pipeline.analyze import CapturePairs, _detect_all, analyze_capture
+    from spinscope.pipeline.detection import make_detector
+
+    cap_dir = tmp_path / "serve"
+    simulate_capture(cap_dir, SimConfig(top=9, bottom=4, frames=170, seed=11, t_launch=0.02),
+                     workers=2, frames_as="npy")
+    cap = open_capture(cap_dir)
+    det = make_detector("learned")
+    cut = analyze_capture(cap, detector=det)
+    res = cut.result()
+    searched = res["detection"]["searched_frames"]
+    full = _detect_all(CapturePairs(cap), det, 11, None, cap.rig.image_size)
+    assert full.info["searched_frames"] == len(full) == 170
+    # The ball's last frame, then a few more (8 quiet frames after the later
+    # view loses it); nothing is found in what was skipped.
+    last = max(i for i in range(170) if full.left[i].ball or full.right[i].ball)
+    assert res["detection"]["last_frame"] <= last < searched <= last + 12 < 170
+    assert cut.detections.left == full.left and cut.detections.right == full.right
+    assert res["segments"][1]["confident"], res["segments"]

@@ -111,3 +111,55 @@ def test_sightings_carry_the_kind_evidence_of_each_marker():
     assert by[("right", "x")] == pytest.approx(kind_logit(0.6, 0.4))
     assert by[("right", "dot")] < 0 < by[("right", "x")]
     assert len(s.subset(s.views == "left").logits) == 1
+
+
+def _ball(u, v, r=10.0):
+    from spinscope.pipeline.detection import BallDetection, ViewDetection
+    return ViewDetection(BallDetection(u, v, r))
+
+
+def _run_watch(watch, tracks):
+    """Feed per-frame (left, right) centres (None: nothing found); the first
+    frame after which the watch says stop, or None."""
+    from spinscope.pipeline.detection import ViewDetection
+    for i, pair in enumerate(tracks):
+        dets = [ViewDetection() if c is None else _ball(*c) for c in pair]
+        if watch.update(i, *dets):
+            return i
+    return None
+
+
+def test_the_search_stops_once_the_ball_has_left_both_views_for_good():
+    from spinscope.pipeline.detection import ExitWatch
+    # The left view loses it through the right border (frame 20), the right
+    # view through the bottom (frame 25); quiet for 8 frames after the later.
+    left = [(1300 + 7 * i, 500) for i in range(20)] + [None] * 40
+    right = [(700, 900 + 7 * i) for i in range(25)] + [None] * 35
+    tracks = list(zip(left, right, strict=True))
+    assert _run_watch(ExitWatch((1440, 1080)), tracks) == 25 + 8 - 1
+    # Nothing stops before the flight has been seen in both views in min_seen frames.
+    assert _run_watch(ExitWatch((1440, 1080), min_seen=21), tracks) is None
+    # Something found after (a second ball, a person) undoes that view's exit.
+    late = list(tracks)
+    late[30] = (late[30][0], (200.0, 300.0))
+    assert _run_watch(ExitWatch((1440, 1080)), late) is None
+
+
+@pytest.mark.parametrize("case", ["rising out of the top", "lost mid-image", "a gap in the track",
+                                  "out through the world-up border of a rolled camera"])
+def test_a_ball_that_may_come_back_keeps_every_frame_searched(case):
+    from spinscope.pipeline.detection import ExitWatch
+    up = ((0.0, -1.0), (0.0, -1.0))
+    right = [(700, 300 + 7 * i) for i in range(20)] + [None] * 40  # out through the bottom
+    if case == "rising out of the top":  # a lob: it falls back into the picture
+        left = [(700, 140 - 7 * i) for i in range(20)] + [None] * 40
+    elif case == "lost mid-image":  # behind the net post, a person, missed frames
+        left = [(300 + 7 * i, 500) for i in range(20)] + [None] * 40
+    elif case == "a gap in the track":  # no step to carry on: where was it going?
+        left = [(1300 + 7 * i, 500) for i in range(18)] + [None, (1433, 500)] + [None] * 40
+        left[17] = None
+    else:  # a camera on its side: the right border is up in the world
+        left = [(1300 + 7 * i, 500) for i in range(20)] + [None] * 40
+        up = ((1.0, 0.0), (0.0, -1.0))
+    tracks = list(zip(left, right, strict=True))
+    assert _run_watch(ExitWatch((1440, 1080), up), tracks) is None

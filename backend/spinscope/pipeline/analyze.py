@@ -23,7 +23,14 @@ from spinscope.calibrate.check import capture_warnings
 from spinscope.capture import Capture, CaptureError
 from spinscope.rig import Rig, rig_warnings
 
-from .detection import Detector, FrameDetections, Image, ViewDetection, make_detector
+from .detection import (
+    Detector,
+    ExitWatch,
+    FrameDetections,
+    Image,
+    ViewDetection,
+    make_detector,
+)
 from .flight import FlightModel
 from .rebound import BounceSpin, across_bounce
 from .result import build_result
@@ -142,6 +149,9 @@ class AnalysisOptions:
     max_rate_rps: float = 230.0
     min_markers: int = 8
     background_samples: int = 11
+    # Stop searching frames once the ball has left both views for good
+    # (:class:`ExitWatch`); False searches every frame.
+    stop_when_ball_leaves: bool = True
     # Beyond the thesis: a marker seen by one camera only still gives a direction
     # (its ray meets the ball sphere). False keeps only markers seen in both.
     single_view_markers: bool = True
@@ -210,8 +220,24 @@ def _checked(i: int, pair: tuple[NDArray[Any], NDArray[Any]],
     return pair
 
 
+def image_up(rig: Rig) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The image direction of world up in each view (at the image's centre);
+    straight up in the image where the rig is not placed at a table."""
+    out = []
+    for view in ("left", "right"):
+        d = rig.cam_from_world(view).R @ np.array([0.0, 0.0, 1.0])
+        norm = float(np.hypot(d[0], d[1]))
+        out.append((float(d[0] / norm), float(d[1] / norm))
+                   if rig.world_from_left_given and norm > 0.1 else (0.0, -1.0))
+    return out[0], out[1]
+
+
 def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
-                progress: Progress | None, image_size: tuple[int, int]) -> FrameDetections:
+                progress: Progress | None, image_size: tuple[int, int],
+                watch: ExitWatch | None = None) -> FrameDetections:
+    """Every frame's detections, in order. With ``watch``, the frames after the
+    ball has left both views are not searched (they get empty detections);
+    ``info["searched_frames"]`` says how many were."""
     n = len(pairs)
 
     def read(i: int) -> tuple[NDArray[Any], NDArray[Any]]:
@@ -225,6 +251,7 @@ def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
     right: list[ViewDetection] = []
     # Decode a few frames ahead on other threads (PNG decoding releases the GIL).
     ahead = 4
+    searched = n
     with ThreadPoolExecutor(max_workers=2) as pool:
         pending = deque(pool.submit(read, i) for i in range(min(n, ahead)))
         for i in range(n):
@@ -234,9 +261,17 @@ def _detect_all(pairs: FramePairs, detector: Detector, n_samples: int,
             dl, dr = detector.detect(i, li, ri)
             left.append(dl)
             right.append(dr)
-            if progress and (i % 10 == 0 or i == n - 1):
-                progress("detect", i + 1, n)
-    return FrameDetections(left, right)
+            gone = watch is not None and i < n - 1 and watch.update(i, dl, dr)
+            if progress and (i % 10 == 0 or i == n - 1 or gone):
+                progress("detect", n if gone else i + 1, n)
+            if gone:
+                searched = i + 1
+                for f in pending:
+                    f.cancel()
+                break
+    left += [ViewDetection() for _ in range(n - searched)]
+    right += [ViewDetection() for _ in range(n - searched)]
+    return FrameDetections(left, right, {"searched_frames": searched})
 
 
 def analyze_frames(
@@ -274,7 +309,9 @@ def analyze_frames(
             f"ball in both views in ≥ {MIN_BALL_FRAMES}: record the whole serve")
     # Every frame is checked against the rig's image size as it is read.
     size = (int(rig.image_size[0]), int(rig.image_size[1]))
-    dets = _detect_all(pairs, det, opt.background_samples, progress, size)
+    watch = ExitWatch(size, image_up(rig), min_seen=MIN_BALL_FRAMES) \
+        if opt.stop_when_ball_leaves else None
+    dets = _detect_all(pairs, det, opt.background_samples, progress, size, watch)
     timing["detect"] = time.perf_counter() - t0
     if progress:
         progress("reconstruct", 0, 1)

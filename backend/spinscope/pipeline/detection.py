@@ -109,6 +109,78 @@ class FrameDetections:
         return out
 
 
+# -- when the ball has left -------------------------------------------------
+
+Vec2 = tuple[float, float]
+
+
+@dataclass
+class _ViewExit:
+    last: tuple[int, float, float] | None = None  # frame, u, v of the newest ball
+    step: Vec2 | None = None  # its move from the frame before, where both were seen
+    left_at: int | None = None  # the frame from which it is out of the view
+
+
+class ExitWatch:
+    """Tells when the ball has left both views for good, so that the frames
+    after it need not be searched (a recording often runs on well after the
+    ball is gone: the service's demo serve has the ball in 106 of its 300).
+
+    A view's ball has *left* when its last move, carried on for up to ``lead``
+    frames, takes its centre out of the image — a ball whose centre is out is
+    never reported — through any border but the one world-up points to in that
+    view (``up_px``: a ball rising out of the top falls back in), and nothing
+    has been found in that view since. The search ends once the ball has been
+    seen in both views in ``min_seen`` frames and has been gone from both for
+    ``quiet`` frames. Anything found in a view after its ball left (a second
+    ball, a person) undoes that view's exit: with doubt, every frame is
+    searched, as without the watch. Pure: detections in, a yes/no out.
+    """
+
+    def __init__(self, image_size: tuple[int, int], up_px: tuple[Vec2, Vec2] = ((0.0, -1.0),
+                 (0.0, -1.0)), min_seen: int = 8, quiet: int = 8, lead: int = 4):
+        self.size = image_size
+        self.up = up_px
+        self.min_seen, self.quiet, self.lead = min_seen, quiet, lead
+        self.views = (_ViewExit(), _ViewExit())
+        self.seen_both = 0
+
+    def update(self, index: int, left: ViewDetection, right: ViewDetection) -> bool:
+        """Take frame ``index``'s detections; True when no later frame needs searching."""
+        both = left.ball is not None and right.ball is not None
+        self.seen_both += both
+        for k, d in enumerate((left, right)):
+            self._update_view(self.views[k], self.up[k], index, d)
+        if self.seen_both < self.min_seen:
+            return False
+        return all(v.left_at is not None and index - v.left_at + 1 >= self.quiet
+                   for v in self.views)
+
+    def _update_view(self, s: _ViewExit, up: Vec2, index: int, d: ViewDetection) -> None:
+        if d.ball is not None:
+            last = s.last
+            s.step = (d.ball.u - last[1], d.ball.v - last[2]) \
+                if last is not None and last[0] == index - 1 else None
+            s.last = (index, d.ball.u, d.ball.v)
+            s.left_at = None
+            return
+        if s.left_at is None and s.last is not None and s.last[0] == index - 1 \
+                and s.step is not None and self._carried_out(s.last[1], s.last[2], s.step, up):
+            s.left_at = index
+
+    def _carried_out(self, u: float, v: float, step: Vec2, up: Vec2) -> bool:
+        w, h = self.size
+        for k in range(1, self.lead + 1):
+            pu, pv = u + k * step[0], v + k * step[1]
+            out = [n for n, crossed in (((-1.0, 0.0), pu < -0.5), ((1.0, 0.0), pu > w - 0.5),
+                                        ((0.0, -1.0), pv < -0.5), ((0.0, 1.0), pv > h - 0.5))
+                   if crossed]
+            if out:
+                # Out through a corner counts if either border may.
+                return any(nu * up[0] + nv * up[1] <= 0.5 for nu, nv in out)
+        return False
+
+
 class Detector(Protocol):
     """Finds the ball and its markers in synchronised frame pairs.
 

@@ -83,7 +83,10 @@ def _rates(a: Analysis) -> dict[str, Any]:
     return {"ball_left": _r(frac("left", "ball")), "ball_right": _r(frac("right", "ball")),
             "marker_left": _r(frac("left", "marker")),
             "marker_right": _r(frac("right", "marker")),
-            "first_frame": first, "last_frame": last}
+            "first_frame": first, "last_frame": last,
+            # Beyond FORMATS.md: frames 0 .. searched_frames − 1 were searched;
+            # the rest came after the ball had left both views.
+            "searched_frames": int(a.detections.info.get("searched_frames", a.frame_count))}
 
 
 def _marker_reprojection(a: Analysis) -> float:
