@@ -69,8 +69,17 @@ test-frontend: frontend/node_modules/.installed
 	cd frontend && node --test tests/
 
 # The default suite, then a club's deployment on real servers (test-cluster).
+# The suite runs in PYTEST_JOBS processes (pytest-xdist): one process alone kept
+# only ~1 of 2 cores busy (browsers, servers and child processes are waited on).
+# A file's tests stay in one process, so its module fixtures are made once.
+# Schemathesis runs one case of one operation under xdist and skips the rest, so
+# its file runs on its own, in one process.
+PYTEST_JOBS ?= 2
+ONE_PROCESS := tests/security/test_schemathesis.py
 test: lint opencv-samples test-frontend cycles
-	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CYCLES=1 $(BIN)/pytest
+	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CYCLES=1 \
+	  $(BIN)/pytest -n $(PYTEST_JOBS) --dist loadfile --ignore=$(ONE_PROCESS)
+	$(BIN)/pytest -p no:xdist $(ONE_PROCESS)
 	$(MAKE) test-cluster
 
 # A club's deployment on Debian's PostgreSQL and redis-server (apt-get install postgresql
@@ -86,7 +95,9 @@ test-cluster: setup
 	SPINSCOPE_REQUIRE_CLUSTER=1 $(BIN)/pytest -q -m cluster
 
 test-all: lint opencv-samples test-frontend cycles
-	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_REQUIRE_CYCLES=1 $(BIN)/pytest -m ''
+	SPINSCOPE_REQUIRE_SAMPLES=1 SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_REQUIRE_CYCLES=1 \
+	  $(BIN)/pytest -m '' -n $(PYTEST_JOBS) --dist loadfile --ignore=$(ONE_PROCESS)
+	$(BIN)/pytest -p no:xdist -m '' $(ONE_PROCESS)
 	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql $(BIN)/pytest -q $(SERVICE_TESTS)
 	SPINSCOPE_REQUIRE_CLUSTER=1 SPINSCOPE_TEST_DATABASE=postgresql SPINSCOPE_TEST_TASK_ENGINE=dramatiq \
 	  $(BIN)/pytest -q $(SERVICE_TESTS)

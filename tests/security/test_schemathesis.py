@@ -7,9 +7,18 @@ it forbids, derandomized (a fixed seed)."""
 from __future__ import annotations
 
 import atexit
+import os
 import shutil
 import tempfile
 from pathlib import Path
+
+import pytest
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Under pytest-xdist the per-operation cases collapse into one test that
+    # runs a single operation, and the negative test skips: a pass would mean nothing.
+    pytest.skip("schemathesis cannot run under pytest-xdist (-n): `make test` runs this "
+                "file in a process of its own (pytest -p no:xdist)", allow_module_level=True)
 
 import schemathesis
 from fastapi.testclient import TestClient
