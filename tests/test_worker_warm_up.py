@@ -37,6 +37,26 @@ def test_the_warm_up_leaves_the_first_serve_nothing_to_make(tmp_path, monkeypatc
     assert not made
 
 
+def test_the_warm_up_compiles_the_code_an_analysis_runs(tmp_path) -> None:
+    # The flight integrator, the smoother's motion model and the rate vote are
+    # compiled for the very argument types the analysis passes them: calling
+    # them as it does adds no second compiled version (which would be compiled
+    # during the first serve, ~8 s on a new install).
+    from spinscope.pipeline import flight, trajectory
+    from spinscope.pipeline.flight import FlightModel
+    from spinscope.pipeline.spin import rate
+
+    REAL_WARM_UP(_settings(tmp_path), worker_mod.Detectors())
+    kernels = (flight._rk4_compiled, trajectory._fx_compiled, rate._vote_scores)
+    before = [list(k.signatures) for k in kernels]
+    assert all(len(b) >= 1 for b in before), before
+    flight.propagate(np.zeros(3), np.array([-5.0, 0.0, 1.0]), np.zeros(3),
+                     np.linspace(0, 0.01, 4), 0.1, 0.001, 9.81)
+    trajectory._fx(np.arange(9.0), 1 / 226, FlightModel())
+    rate._vote(np.array([0.1, 0.2, 0.4]), np.array([1.0, 2.0, 4.0]) / 226, 1400.0, 0.2, 8)
+    assert [list(k.signatures) for k in kernels] == before
+
+
 def test_two_threads_asking_for_one_hall_get_it_made_once(rig, monkeypatch) -> None:
     # The warm-up and a serve that comes meanwhile: the second waits for the
     # first's hall instead of making it again.

@@ -736,6 +736,19 @@ def _exposure_can_smear(exposure_s: float, max_rate_rps: float) -> bool:
     return 360.0 * max_rate_rps * exposure_s > MAX_SMEAR_DEG
 
 
+def compile_kernels() -> None:
+    """Compile what every analysis runs, or load it from numba's cache: the
+    flight integrator, the smoother's motion model and the rate vote. On a new
+    install (an empty cache) a first analysis otherwise spends ~8 s compiling
+    them; a worker calls this as it starts. The smeared-image fit's kernels
+    compile when a long exposure first needs them."""
+    from . import flight, trajectory
+    from .spin import rate
+
+    for module in (flight, trajectory, rate):
+        module.compile_kernels()
+
+
 def analyze_capture(capture: Capture, options: AnalysisOptions | None = None,
                     detector: Detector | None = None,
                     progress: Progress | None = None) -> Analysis:

@@ -146,6 +146,13 @@ def _rk4_compiled(p0: FloatArray, v0: FloatArray, w: FloatArray, times: FloatArr
     return P, V
 
 
+def compile_kernels() -> None:
+    """Compile :func:`_rk4_compiled` for the arguments :func:`propagate` gives
+    it (or load it from numba's cache): a worker does this as it starts."""
+    a1, a2, f = numba.types.float64[::1], numba.types.float64[:, ::1], numba.types.float64
+    _rk4_compiled.compile((a2, a2, a2, a1, a1, a1, f, f))
+
+
 def propagate_numpy(p0: FloatArray, v0: FloatArray, omega: FloatArray, times: FloatArray,
                     k_drag: FloatArray | float, k_magnus: FloatArray | float, gravity: float,
                     max_step: float = 1.0e-3) -> tuple[FloatArray, FloatArray]:

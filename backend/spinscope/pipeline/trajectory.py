@@ -209,6 +209,13 @@ def _fx_compiled(x: FloatArray, dt: float, kd: float, g: float
     return out
 
 
+def compile_kernels() -> None:
+    """Compile :func:`_fx_compiled` for the arguments :func:`_fx` gives it
+    (or load it from numba's cache): a worker does this as it starts."""
+    a1, f = numba.types.float64[::1], numba.types.float64
+    _fx_compiled.compile((a1, f, f, f))
+
+
 def _fx_numpy(x: FloatArray, dt: float, model: FlightModel) -> FloatArray:
     """:func:`_fx` in numpy (the reference the tests hold the compiled one to)."""
     p, v, a_x = x[0:3], x[3:6], x[6:9]

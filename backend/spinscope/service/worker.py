@@ -35,6 +35,7 @@ from spinscope.pipeline.analyze import (
     FramePairs,
     analyze_capture,
     analyze_frames,
+    compile_kernels,
 )
 from spinscope.pipeline.detection import make_detector
 from spinscope.rig import RigError, rig_to_dict
@@ -95,17 +96,19 @@ class Detectors:
 
 def warm_up(settings: Settings, detectors: Detectors) -> None:
     """What a worker's first serve would otherwise wait for, done as the
-    worker starts: its detector loaded, and the camera rig readied (the
+    worker starts: its detector loaded, the camera rig readied (the
     simulated rig renders the hall and compiles its renderer: ~10 s of a
-    first serve). A serve that comes meanwhile waits only for what is still
-    being made. Failures are logged, not raised: the serve would meet them
-    and report them."""
+    first serve) and the analysis's compiled code made (~8 s on a new
+    install, whose numba cache is empty; loaded from it after). A serve that
+    comes meanwhile waits only for what is still being made. Failures are
+    logged, not raised: the serve would meet them and report them."""
     t = time.perf_counter()
     try:
         detectors.get(settings)
         ready = getattr(make_camera_rig(settings), "prepare", None)
         if ready is not None:
             ready()
+        compile_kernels()
     except Exception as exc:  # a warm-up must not take the worker down
         log.warning("warm-up failed (%s); the first serve will try again", exc)
         return

@@ -155,6 +155,13 @@ def _vote_scores(dpsi: FloatArray, dt: FloatArray, hyps: FloatArray, tol: float
     return out
 
 
+def compile_kernels() -> None:
+    """Compile :func:`_vote_scores` for the arguments :func:`_vote` gives it
+    (or load it from numba's cache): a worker does this as it starts."""
+    a1, f = numba.types.float64[::1], numba.types.float64
+    _vote_scores.compile((a1, a1, a1, f))
+
+
 def _vote_loop(dpsi: FloatArray, dt: FloatArray, max_rate_rad_s: float, tol_rad: float,
                iterations: int) -> float:
     """:func:`_vote`, one hypothesis at a time."""
