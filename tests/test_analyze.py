@@ -644,7 +644,12 @@ def test_frames_after_the_ball_has_left_both_views_are_not_searched(tmp_path):
     of every frame finds it (every later stage is a function of the
     detections and the frames, so the answer is the same to the last digit)."""
     from spinscope.capture import open_capture
-    from spinscope.pipeline.analyze import CapturePairs, _detect_all, analyze_capture
+    from spinscope.pipeline.analyze import (
+        AnalysisOptions,
+        CapturePairs,
+        _detect_all,
+        analyze_capture,
+    )
     from spinscope.pipeline.detection import make_detector
 
     cap_dir = tmp_path / "serve"
@@ -655,7 +660,8 @@ def test_frames_after_the_ball_has_left_both_views_are_not_searched(tmp_path):
     cut = analyze_capture(cap, detector=det)
     res = cut.result()
     searched = res["detection"]["searched_frames"]
-    full = _detect_all(CapturePairs(cap), det, 11, None, cap.rig.image_size)
+    full = _detect_all(CapturePairs(cap), det, AnalysisOptions().background_samples, None,
+                       cap.rig.image_size)
     assert full.info["searched_frames"] == len(full) == 170
     # The ball's last frame, then a few more (8 quiet frames after the later
     # view loses it); nothing is found in what was skipped.
