@@ -62,6 +62,10 @@ def main() -> None:
               f"{c['frames_dropped']['right']}")
         print(f"  achieved       {c.get('achieved_fps', float('nan')):.1f} FPS "
               f"(acquisition {st['seconds']:.2f} s)")
+        exp = c["exposure_s_read_back"]
+        print(f"  exposure       {a.exposure_ms:g} ms asked, read back left "
+              f"{1e3 * exp['left']:.3f} ms, right {1e3 * exp['right']:.3f} ms; frame-rate cap "
+              f"read back {c['max_fps_read_back']['left']} FPS")
         print(f"  CPU            {st['cpu_ms_per_frame']:.2f} ms per stereo frame in this "
               f"process (the emulator's image generation included); the copy into the ring "
               f"{st['copy_ms_per_frame']:.2f} ms")

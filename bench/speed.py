@@ -244,8 +244,9 @@ def service_figures(detector) -> None:
         print(f"emulator capture, 1440×1080 BayerRG8, 226 FPS asked for 1 s: "
               f"{json.loads((got / 'capture.json').read_text())['frame_count']} of 226 frames "
               f"per camera, dropped {c['frames_dropped']}, reached "
-              f"{c.get('achieved_fps', float('nan')):.1f} FPS (the emulator's own limit is "
-              f"~90), CPU {st['cpu_ms_per_frame']:.2f} ms per stereo frame, the copy "
+              f"{c.get('achieved_fps', float('nan')):.1f} FPS at "
+              f"{1e3 * c['exposure_s_read_back']['left']:.3f} ms exposure (read back), CPU "
+              f"{st['cpu_ms_per_frame']:.2f} ms per stereo frame, the copy "
               f"{st['copy_ms_per_frame']:.2f} ms")
     finally:
         shutil.rmtree(root, ignore_errors=True)

@@ -45,23 +45,33 @@ def test_pylon_emulator_replays_simulator_frames_under_software_trigger(short_ca
 
 
 def test_pylon_reads_back_what_the_cameras_run_at(short_capture, tmp_path):
-    # The emulator sets 1234.56 µs as 1235 µs, and its frame-rate limiter
-    # stops at 5000 FPS: capture.json keeps what the cameras run at, not what
-    # was asked, and says where they differ.
+    # The emulator's frame-rate limiter stops at 5000 FPS, and its exposure
+    # (ExposureTimeAbs, the node that sets its frame timing) cannot go below
+    # 100 µs: capture.json keeps what the cameras run at, not what was asked,
+    # and says where they differ. The emulator also has an ExposureTime node
+    # that takes any value and changes nothing: read back from there, 50 µs
+    # would have been reported while the camera went on exposing 10 ms.
     cap, _ = short_capture
     rig = json.loads((cap / "rig.json").read_text())
-    out = tmp_path / "pylon"
+    cams = PylonCameraRig(image_dirs=(cap / "left", cap / "right"))
     req = CaptureRequest(7, 4, 0, frames=12, fps=6000.0, exposure_s=1.23456e-4, rig=rig)
-    PylonCameraRig(image_dirs=(cap / "left", cap / "right")).capture(req, out)
+    meta = json.loads((cams.capture(req, tmp_path / "fast") / "capture.json").read_text())
+    cam = meta["camera"]
+    got = cam["exposure_s_read_back"]
+    assert set(got) == {"left", "right"} and got["left"] == pytest.approx(req.exposure_s)
+    assert cam["max_fps_read_back"]["left"] == pytest.approx(5000.0)
+    assert any("at most 5000.0 FPS" in w for w in cam["warnings"]), cam["warnings"]
+
+    req = CaptureRequest(7, 4, 0, frames=12, fps=50.0, exposure_s=5e-5, rig=rig)
+    out = cams.capture(req, tmp_path / "short")
     meta = json.loads((out / "capture.json").read_text())
     cam = meta["camera"]
     got = cam["exposure_s_read_back"]
-    assert set(got) == {"left", "right"} and got["left"] is not None
-    assert got["left"] != req.exposure_s and abs(got["left"] - req.exposure_s) < 1e-6
+    assert got == {"left": pytest.approx(0.01), "right": pytest.approx(0.01)}, got
     assert meta["exposure_s"] == got["left"] and cam["exposure_s_requested"] == req.exposure_s
     assert open_capture(out).meta.exposure_s == got["left"]
-    assert cam["max_fps_read_back"]["left"] == pytest.approx(5000.0)
-    assert any("at most 5000.0 FPS" in w for w in cam["warnings"]), cam["warnings"]
+    assert any("exposes 10.000 ms, not the 0.050 ms asked" in w for w in cam["warnings"]), \
+        cam["warnings"]
 
 
 def test_pylon_refuses_a_rig_of_another_size_and_no_rig(short_capture, tmp_path):

@@ -233,11 +233,22 @@ def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, 
     return out_dir
 
 
+# A camera's exposure nodes (µs), the one read back first. SFNC 2 cameras
+# have ``ExposureTime`` only; older (GigE) ones ``ExposureTimeAbs``. pylon's
+# emulator has both, and only ``ExposureTimeAbs`` sets its frame timing: its
+# ``ExposureTime`` takes any value and changes nothing (asked for 1 ms, it
+# went on exposing its default 10 ms and delivered 74 FPS of the 226 asked).
+# So every one a camera has is set, and the legacy one, where there is one,
+# is what is read back.
+EXPOSURE_NODES = ("ExposureTimeAbs", "ExposureTime")
+
+
 def running_at(get: Any) -> RunningAt:
     """What a camera runs at, through ``get(node name) -> value`` (which raises
     for a node the camera does not have): its exposure (GenICam's
-    ``ExposureTime``, µs) and its frame-rate cap (``ResultingFrameRate``)."""
-    exposure_us = _read_float(get, ("ExposureTime", "ExposureTimeAbs"))
+    ``ExposureTime``, or ``ExposureTimeAbs`` where it has that: see
+    :data:`EXPOSURE_NODES`; µs) and its frame-rate cap (``ResultingFrameRate``)."""
+    exposure_us = _read_float(get, EXPOSURE_NODES)
     return RunningAt(None if exposure_us is None else exposure_us * 1e-6,
                      _read_float(get, ("ResultingFrameRate", "ResultingFrameRateAbs",
                                        "AcquisitionResultingFrameRate")))
@@ -450,13 +461,17 @@ class PylonCameraRig:
             raise CameraError(f"pylon: camera {k} cannot deliver {size[0]}×{size[1]} frames, "
                               f"the image size in rig.json ({exc})") from exc
         exposure_us = request.exposure_s * 1e6
-        for node in ("ExposureTime", "ExposureTimeAbs"):
+        set_nodes = []
+        for node in EXPOSURE_NODES:  # all it has (EXPOSURE_NODES says why)
             if hasattr(cam, node):
                 try:
                     getattr(cam, node).Value = exposure_us
-                    break
-                except Exception:  # read-only on some models
-                    log.warning("pylon: cannot set %s", node)
+                    set_nodes.append(node)
+                except Exception:  # read-only or unavailable on some models
+                    pass
+        if not set_nodes:
+            log.warning("pylon: camera %s: cannot set its exposure (%s); it runs at its own, "
+                        "read back into capture.json", k, " or ".join(EXPOSURE_NODES))
         if self.pixel_format is not None:
             if self.pixel_format not in cam.PixelFormat.Symbolics:
                 raise CameraError(f"pylon: camera {k} has no pixel format {self.pixel_format} "
@@ -620,9 +635,8 @@ class GenicamCameraRig:
             except Exception:
                 return False
 
-        for name in ("ExposureTime", "ExposureTimeAbs"):
-            if try_set(name, request.exposure_s * 1e6):
-                break
+        for name in EXPOSURE_NODES:  # all it has (EXPOSURE_NODES says why)
+            try_set(name, request.exposure_s * 1e6)
         try_set("TriggerSelector", "FrameStart")
         ok = try_set("TriggerMode", "On") and try_set("TriggerSource", "Software")
         if not ok:
