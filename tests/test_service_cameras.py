@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import time
 from pathlib import Path
 
 import cv2
@@ -226,3 +227,48 @@ def test_pylon_runs_on_for_live_mode_until_stopped(short_capture, tmp_path) -> N
     ts = [g[0] for g in got]
     assert all(b > a for a, b in itertools.pairwise(ts))
     assert 0.05 < ts[-1] - ts[0] < 2.0  # paced at ~100 FPS by the host
+
+
+class _SlowCamera:
+    """A camera whose frames are never retrieved in this test: it is always
+    ready for the next trigger and counts the ones it gets."""
+
+    def __init__(self, fail_at: int | None = None) -> None:
+        self.fired: list[float] = []
+        self.fail_at = fail_at
+
+    def WaitForFrameTriggerReady(self, timeout_ms, handling) -> bool:
+        return True
+
+    def ExecuteSoftwareTrigger(self) -> None:
+        if self.fail_at is not None and len(self.fired) == self.fail_at:
+            raise RuntimeError("trigger overrun")
+        self.fired.append(time.perf_counter())
+
+
+def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
+    # Triggering and retrieving in turn made each frame wait for the last one
+    # to arrive (195-217 FPS of 226 at 1440×1080 on the emulator). The
+    # trigger thread fires every pair on time with nothing retrieved at all,
+    # records each time before firing, and never fires early.
+    from spinscope.service.sdk_cameras import _SoftwareTrigger
+
+    cams = [_SlowCamera(), _SlowCamera()]
+    skew: list[float] = []
+    trig = _SoftwareTrigger(cams, 200.0, 20, pylon, skew)
+    trig.t_start = time.perf_counter()
+    trig.start()
+    trig.join(timeout=5.0)
+    assert not trig.is_alive() and trig.error is None
+    assert len(cams[0].fired) == len(cams[1].fired) == len(trig.times) == len(skew) == 20
+    since = np.asarray(cams[0].fired) - trig.t_start
+    assert np.all(since >= np.arange(20) / 200.0 - 1e-4)  # never before its time
+    assert since[-1] < 19 / 200.0 + 0.5  # and all of them, nothing waited for
+
+    bad = [_SlowCamera(fail_at=3), _SlowCamera()]
+    trig = _SoftwareTrigger(bad, 200.0, 20, pylon, [])
+    trig.t_start = time.perf_counter()
+    trig.start()
+    trig.join(timeout=5.0)
+    assert isinstance(trig.error, RuntimeError) and len(trig.times) == 4
+    assert len(bad[0].fired) == 3  # the retrieving thread raises it (see _grab)

@@ -38,6 +38,7 @@ as asked.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -162,6 +163,53 @@ class _Grab:
     copy_s: float = 0.0
     elapsed: float = 0.0
     cpu_s: float = 0.0
+
+
+class _SoftwareTrigger(threading.Thread):
+    """The host's triggers on their own thread, paced at ``fps`` from the
+    host clock: frame ``i``'s pair fires at ``t_start + i / fps`` once both
+    cameras are ready for it, whether or not frame ``i − 1`` has been
+    retrieved yet. Triggering and retrieving in turn on one thread made
+    every frame wait for the one before it to arrive: at 1440×1080 on
+    pylon's emulator that held 226 FPS asked to 195–217. ``times[i]`` is
+    when pair ``i`` was fired (host time), appended before firing, so a frame
+    that arrives finds its time there; a failure is kept in ``error`` for
+    the retrieving thread to raise."""
+
+    def __init__(self, cams: Any, fps: float, frames: int | None, pylon: Any,
+                 skew: list[float]) -> None:
+        super().__init__(name="software-trigger", daemon=True)
+        self.cams, self.fps, self.frames, self.pylon, self.skew = cams, fps, frames, pylon, skew
+        self.times: list[float] = []
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+        self.t_start = 0.0
+
+    def run(self) -> None:
+        py = self.pylon
+        i = 0
+        try:
+            while (self.frames is None or i < self.frames) and not self.done.is_set():
+                wait = self.t_start + i / self.fps - time.perf_counter()
+                if wait > 0 and self.done.wait(wait):
+                    return
+                for cam in self.cams:
+                    while not cam.WaitForFrameTriggerReady(100, py.TimeoutHandling_Return):
+                        if self.done.is_set():
+                            return
+                t_trigger = time.time()
+                self.times.append(t_trigger)
+                self.cams[0].ExecuteSoftwareTrigger()
+                self.cams[1].ExecuteSoftwareTrigger()
+                # between the middles of the two commands
+                self.skew.append((time.time() - t_trigger) / 2)
+                i += 1
+        except Exception as exc:  # raised by the retrieving thread
+            self.error = exc
+
+    def time_of(self, i: int) -> float:
+        """When pair ``i`` was fired (it has been: its frame arrived)."""
+        return self.times[i] if i < len(self.times) else time.time()
 
 
 @dataclass(frozen=True)
@@ -375,6 +423,7 @@ class PylonCameraRig:
             cam.Attach(tlf.CreateDevice(dev))
         hardware = self.trigger != "software"
         timeout_ms = int(max(2000.0, 20_000.0 / request.fps))
+        trigger: _SoftwareTrigger | None = None
         try:
             cams.Open()
             for k, cam in enumerate(cams):
@@ -386,27 +435,23 @@ class PylonCameraRig:
             # The triggered camera waits for the one that triggers it.
             for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
                 cam.StartGrabbing(pylon.GrabStrategy_OneByOne)
+            if not hardware:
+                trigger = _SoftwareTrigger(cams, request.fps, frames, pylon, grab.skew)
             t_start = time.perf_counter()
             cpu0 = time.process_time()
+            if trigger is not None:
+                trigger.t_start = t_start
+                trigger.start()
             last_number = dict.fromkeys(VIEWS, 0)
             i = 0
             while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
-                t_trigger = 0.0
-                if not hardware:
-                    wait = t_start + i / request.fps - time.perf_counter()
-                    if wait > 0:
-                        time.sleep(wait)
-                    for cam in cams:
-                        cam.WaitForFrameTriggerReady(2000, pylon.TimeoutHandling_ThrowException)
-                    t_trigger = time.time()
-                    cams[0].ExecuteSoftwareTrigger()
-                    cams[1].ExecuteSoftwareTrigger()
-                    # between the middles of the two commands
-                    grab.skew.append((time.time() - t_trigger) / 2)
                 stamps: dict[str, float] = {}
                 for view, cam in zip(VIEWS, cams, strict=True):
                     res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
                     if res is None or not res.IsValid():
+                        if trigger is not None and trigger.error is not None:
+                            raise CameraError(f"pylon: triggering frame {len(trigger.times)} "
+                                              f"failed: {trigger.error}") from trigger.error
                         raise CameraError(self._no_frame(view, i, timeout_ms))
                     try:
                         if not res.GrabSucceeded():
@@ -423,7 +468,9 @@ class PylonCameraRig:
                         stamp = int(res.TimeStamp)
                     finally:
                         res.Release()
-                    stamps[view] = t_trigger if not hardware else \
+                    # A frame lost before this one shifts it to a later trigger.
+                    stamps[view] = trigger.time_of(i + grab.dropped[view]) \
+                        if trigger is not None else \
                         (stamp * 1e-9 if stamp > 0 else time.time())
                 grab.elapsed = time.perf_counter() - t_start
                 grab.cpu_s = time.process_time() - cpu0
@@ -432,6 +479,9 @@ class PylonCameraRig:
         except genicam.GenericException as exc:
             raise CameraError(f"pylon: {exc}") from exc
         finally:
+            if trigger is not None:
+                trigger.done.set()
+                trigger.join(timeout=5.0)
             if cams.IsGrabbing():
                 cams.StopGrabbing()
             cams.Close()
