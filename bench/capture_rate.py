@@ -24,6 +24,7 @@ from pathlib import Path
 
 os.environ.setdefault("PYLON_CAMEMU", "2")
 
+from host import host_line
 from spinscope.rig import rig_to_dict
 from spinscope.service.cameras import CaptureRequest
 from spinscope.service.sdk_cameras import PylonCameraRig
@@ -55,6 +56,7 @@ def main() -> None:
         c = meta["camera"]
         st = cam.last_stats
         size = sum(p.stat().st_size for p in out.iterdir())
+        print(host_line())
         print(f"pylon emulator, test image, {W}x{H} {c['pixel_format']}, software trigger "
               f"at {a.fps:g} FPS for {a.seconds:g} s ({frames} frames asked per camera)")
         print(f"  delivered      {meta['frame_count']} per camera")

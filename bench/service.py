@@ -28,6 +28,7 @@ from typing import Any
 
 import httpx
 
+from host import host_line
 from live_server import live_server
 
 PASSWORD = "bench-pass-1"
@@ -101,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
             job = wait(url, h, [j], 900)[j]
             latency = time.perf_counter() - t0
             first = j
+            print(host_line())
             print(f"{os.cpu_count()} CPUs, {args.workers} worker(s), {args.frames}-frame serves, "
                   f"detector {args.detector}")
             print(f"one serve: capture request → stored result {latency:.1f} s "

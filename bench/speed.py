@@ -51,6 +51,7 @@ from spinscope.sim.simulate import simulate_capture
 
 sys.path.insert(0, str(Path(__file__).parent))
 from accuracy import HARD_APP, HARD_CAL, Case, config_for
+from host import host_line
 
 SERVES = [  # (case, frames): the serves, and the hard tier's smear fit
     (Case("topspin-60", 7, 4, target_rps=60), 157),
@@ -147,6 +148,7 @@ def main() -> None:
     ap.add_argument("--no-service", action="store_true",
                     help="skip capture → result on the simulated rig and the emulator capture")
     a = ap.parse_args()
+    print(host_line(), flush=True)
     root = a.keep or Path(tempfile.mkdtemp(prefix="spinscope-speed-"))
     root.mkdir(parents=True, exist_ok=True)
     detector = make_detector("learned")
