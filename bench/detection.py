@@ -1,7 +1,7 @@
 """2D detection quality and speed: the learned detector beside the classical one.
 
     python bench/detection.py [--detectors learned,classical] [--frames 200] [--json]
-                              [--renderer spinscope|cycles]
+                              [--renderer spinscope|cycles] [--model-dir DIR]
 
 Renders a fixed, seeded set of serves in memory (strong flicker and noise, long
 exposure blur with Bayer + JPEG, a walking person and an orange box, a white
@@ -194,9 +194,10 @@ def marker_visibility(config: SimConfig, frames: list[tuple[np.ndarray, np.ndarr
 
 
 def run_detector(name: str, frames: list[tuple[np.ndarray, np.ndarray]],
-                 truth: list[dict[str, Any]], visible: Visibility | None = None
-                 ) -> dict[str, Any]:
-    det = make_detector(name)
+                 truth: list[dict[str, Any]], visible: Visibility | None = None,
+                 model_dir: Path | None = None) -> dict[str, Any]:
+    det = make_detector(name, model_dir=model_dir) if model_dir and name == "learned" \
+        else make_detector(name)
     n = len(frames)
     idx = np.unique(np.linspace(0, n - 1, min(n, AnalysisOptions().background_samples))
                     .round().astype(int))
@@ -362,6 +363,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="skip the noise-free renders that tell which facing markers are visible")
     ap.add_argument("--renderer", choices=["spinscope", "cycles"], default="spinscope",
                     help="cycles: the held-out serves of Blender's path tracer (make cycles)")
+    ap.add_argument("--model-dir", type=Path, default=None,
+                    help="the learned detector's models from this folder (default: the "
+                         "shipped models/spinscope), e.g. weights trained on one renderer")
     args = ap.parse_args(argv)
     if args.renderer == "cycles":
         args.no_visibility = True
@@ -380,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
                  for i in range(len(frames))]
         visible = None if args.no_visibility else marker_visibility(config, frames, truth)
         for n in names:
-            s = run_detector(n, frames, truth, visible)
+            s = run_detector(n, frames, truth, visible, args.model_dir)
             per[n].append(s)
             f = summarise(s)
             print(f"  {serve:<22} {n:<10} ball {f['ball_found_pct']:5.1f} %  centre "
@@ -406,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"(target ≥ {targets['identity']})")
             print_radial(merge(short), indent=f"  {n}: ≤ 1 ms ")
     table = {n: summarise(merge(per[n])) for n in names}
-    print(f"\nrenderer: {args.renderer}")
+    print(f"\nrenderer: {args.renderer}"
+          + (f"; learned models from {args.model_dir}" if args.model_dir else ""))
     rows = [("ball found per view (%)", "ball_found_pct", "{:.1f}", targets["found"]),
             ("ball centre median (px)", "centre_median_px", "{:.2f}", targets["centre"]),
             ("ball centre p95 (px)", "centre_p95_px", "{:.2f}", ""),

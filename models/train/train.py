@@ -435,7 +435,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("models/spinscope"))
     ap.add_argument("--cache", type=Path, default=Path("sessions/train-cache"),
                     help="where rendered training serves are kept (reruns reuse them)")
-    ap.add_argument("--serves", type=int, default=56, help="simulated serves to render")
+    ap.add_argument("--serves", type=int, default=56,
+                    help="serves of spinscope's renderer to render (0: none, e.g. to train on "
+                         "Cycles alone and measure the gap to spinscope's renderer)")
     ap.add_argument("--val-serves", type=int, default=6, help="of those, held out")
     ap.add_argument("--long-serves", type=int, default=0,
                     help="extra serves at 2.5–3.5 ms exposure and 80–200 rps (the markers' "
@@ -465,11 +467,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"training on {engine.label}", flush=True)
     t_start = time.perf_counter()
 
-    print(f"rendering {args.serves} simulated serves into {args.cache} …", flush=True)
-    simdata.build_dataset(args.cache, args.serves, workers=args.workers)
-    n_train = args.serves - args.val_serves
-    train = simdata.load_dataset(args.cache, range(0, n_train))
-    val = simdata.load_dataset(args.cache, range(n_train, args.serves))
+    train: dict[str, Any] = {}
+    val: dict[str, Any] = {}
+    if args.serves:  # 0: none of spinscope's renderer (e.g. Cycles alone, for the gap)
+        if not 0 < args.val_serves < args.serves:
+            ap.error(f"--val-serves must be between 1 and {args.serves - 1} (of --serves "
+                     f"{args.serves}), got {args.val_serves}")
+        print(f"rendering {args.serves} simulated serves into {args.cache} …", flush=True)
+        simdata.build_dataset(args.cache, args.serves, workers=args.workers)
+        n_train = args.serves - args.val_serves
+        train = simdata.load_dataset(args.cache, range(0, n_train))
+        val = simdata.load_dataset(args.cache, range(n_train, args.serves))
+    elif not args.cycles_serves:
+        ap.error("nothing to train on: give --serves or --cycles-serves")
     if args.long_serves:
         train, val = extra_serves(train, val, args.cache, simdata.LONG_SEED0, args.long_serves,
                                   args.workers, "long-exposure serves")
