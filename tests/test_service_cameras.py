@@ -255,8 +255,7 @@ def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
 
     cams = [_SlowCamera(), _SlowCamera()]
     skew: list[float] = []
-    trig = _SoftwareTrigger(cams, 200.0, 20, pylon, skew)
-    trig.t_start = time.perf_counter()
+    trig = _SoftwareTrigger(cams, 200.0, 20, pylon, skew, time.perf_counter())
     trig.start()
     trig.join(timeout=5.0)
     assert not trig.is_alive() and trig.error is None
@@ -266,8 +265,7 @@ def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
     assert since[-1] < 19 / 200.0 + 0.5  # and all of them, nothing waited for
 
     bad = [_SlowCamera(fail_at=3), _SlowCamera()]
-    trig = _SoftwareTrigger(bad, 200.0, 20, pylon, [])
-    trig.t_start = time.perf_counter()
+    trig = _SoftwareTrigger(bad, 200.0, 20, pylon, [], time.perf_counter())
     trig.start()
     trig.join(timeout=5.0)
     assert isinstance(trig.error, RuntimeError) and len(trig.times) == 4

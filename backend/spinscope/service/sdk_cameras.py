@@ -177,13 +177,13 @@ class _SoftwareTrigger(threading.Thread):
     the retrieving thread to raise."""
 
     def __init__(self, cams: Any, fps: float, frames: int | None, pylon: Any,
-                 skew: list[float]) -> None:
+                 skew: list[float], t_start: float) -> None:
         super().__init__(name="software-trigger", daemon=True)
         self.cams, self.fps, self.frames, self.pylon, self.skew = cams, fps, frames, pylon, skew
+        self.t_start = t_start
         self.times: list[float] = []
         self.error: BaseException | None = None
         self.done = threading.Event()
-        self.t_start = 0.0
 
     def run(self) -> None:
         py = self.pylon
@@ -435,12 +435,10 @@ class PylonCameraRig:
             # The triggered camera waits for the one that triggers it.
             for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
                 cam.StartGrabbing(pylon.GrabStrategy_OneByOne)
-            if not hardware:
-                trigger = _SoftwareTrigger(cams, request.fps, frames, pylon, grab.skew)
             t_start = time.perf_counter()
             cpu0 = time.process_time()
-            if trigger is not None:
-                trigger.t_start = t_start
+            if not hardware:
+                trigger = _SoftwareTrigger(cams, request.fps, frames, pylon, grab.skew, t_start)
                 trigger.start()
             last_number = dict.fromkeys(VIEWS, 0)
             i = 0
@@ -450,7 +448,8 @@ class PylonCameraRig:
                     res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
                     if res is None or not res.IsValid():
                         if trigger is not None and trigger.error is not None:
-                            raise CameraError(f"pylon: triggering frame {len(trigger.times)} "
+                            # its time is appended before it fires
+                            raise CameraError(f"pylon: triggering frame {len(trigger.times) - 1} "
                                               f"failed: {trigger.error}") from trigger.error
                         raise CameraError(self._no_frame(view, i, timeout_ms))
                     try:
@@ -511,15 +510,15 @@ class PylonCameraRig:
             raise CameraError(f"pylon: camera {k} cannot deliver {size[0]}×{size[1]} frames, "
                               f"the image size in rig.json ({exc})") from exc
         exposure_us = request.exposure_s * 1e6
-        set_nodes = []
+        exposure_set = False
         for node in EXPOSURE_NODES:  # all it has (EXPOSURE_NODES says why)
             if hasattr(cam, node):
                 try:
                     getattr(cam, node).Value = exposure_us
-                    set_nodes.append(node)
+                    exposure_set = True
                 except Exception:  # read-only or unavailable on some models
                     pass
-        if not set_nodes:
+        if not exposure_set:
             log.warning("pylon: camera %s: cannot set its exposure (%s); it runs at its own, "
                         "read back into capture.json", k, " or ".join(EXPOSURE_NODES))
         if self.pixel_format is not None:
