@@ -7,7 +7,8 @@ Two emulated Basler cameras in their generated test-image mode, software
 triggered at the requested rate (the host paces the triggers), acquired into
 the preallocated ring (:class:`spinscope.service.sdk_cameras.FrameRing`) and
 stored as raw streams when the recording is over. Prints the frames delivered
-per camera, the frames dropped (gaps in the cameras' frame numbers), the rate
+per camera, the frames dropped (gaps in the cameras' frame numbers) and those
+let go because the other camera dropped their partner, the rate
 achieved, the CPU time per stereo frame in the acquisition loop, the trigger
 skew between the two cameras, and how long storing took.
 """
@@ -61,7 +62,9 @@ def main() -> None:
               f"at {a.fps:g} FPS for {a.seconds:g} s ({frames} frames asked per camera)")
         print(f"  delivered      {meta['frame_count']} per camera")
         print(f"  dropped        left {c['frames_dropped']['left']}, right "
-              f"{c['frames_dropped']['right']}")
+              f"{c['frames_dropped']['right']}; let go unpaired (the other camera dropped "
+              f"its partner) left {c['frames_unpaired']['left']}, right "
+              f"{c['frames_unpaired']['right']}")
         print(f"  achieved       {c.get('achieved_fps', float('nan')):.1f} FPS "
               f"(acquisition {st['seconds']:.2f} s)")
         exp = c["exposure_s_read_back"]

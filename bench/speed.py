@@ -9,7 +9,9 @@ For each serve (simulated once, its frames then stored both ways):
 * ``raw, cold``  — the same on raw streams (``left.npy``, ``right.npy``) with
   their pages dropped from the OS cache first, so they come from the disk;
 * ``raw, worker`` — a worker's second serve (detector built, the flight
-  integrator compiled), the raw streams' pages dropped from the cache;
+  integrator compiled), the raw streams' pages dropped from the cache; the
+  storage's cold read rate is measured just before it and printed beside it
+  (a serve's 1.47 GB of colour frames from 0.5 GB/s storage take ~3 s alone);
 * ``memory``     — a worker analysing frames already in memory (the live path).
 
 Every mode must give the same result; a mismatch is printed. Per view, the
@@ -71,6 +73,24 @@ def drop_cache(folder: Path) -> None:
             with open(p, "rb") as fh:
                 os.fsync(fh.fileno())  # pages not yet on the disk cannot be dropped
                 os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
+
+
+def read_rate(folder: Path) -> float:
+    """GB/s at which the capture's raw streams come back from the storage with
+    their pages dropped (read in 16 MB blocks), their pages dropped again
+    after. The from-disk figures depend on it: a 157-frame serve is 1.47 GB of
+    colour frames, and on storage that delivers 0.5 GB/s the analysis waits
+    ~3 s for it whatever the detector costs."""
+    drop_cache(folder)
+    total, buf = 0, bytearray(16 << 20)
+    t0 = time.perf_counter()
+    for p in sorted(folder.glob("*.npy")):
+        with open(p, "rb", buffering=0) as fh:
+            while n := fh.readinto(buf):
+                total += n
+    dt = time.perf_counter() - t0
+    drop_cache(folder)
+    return total / 1e9 / max(dt, 1e-9)
 
 
 def as_png(raw: Path, png: Path) -> None:
@@ -169,7 +189,7 @@ def main() -> None:
             drop_cache(raw)
             t_raw, res_raw = cold(raw, root / f"{name}.raw.json")
             analyze_capture(open_capture(raw), AnalysisOptions(), detector=detector)  # warm
-            drop_cache(raw)
+            gbps = read_rate(raw)  # the storage as the worker's run will find it
             t0 = time.perf_counter()
             res_worker = analyze_capture(open_capture(raw), AnalysisOptions(),
                                          detector=detector).result()
@@ -185,17 +205,18 @@ def main() -> None:
             thesis = thesis_inference(a.thesis_models, png) if a.thesis_models else None
             ok = all(same(res_png, r) for r in (res_raw, res_worker, res_mem))
             rows.append((case.name, frames, frames / cap.meta.fps, t_png, t_raw, t_worker, t_mem,
-                         thesis, ok, res_worker["timing_s"]))
+                         thesis, ok, res_worker["timing_s"], gbps))
             print(f"  [{case.name}] png {t_png:.2f} s, raw {t_raw:.2f} s, worker {t_worker:.2f} "
-                  f"s, memory {t_mem:.2f} s, same result: {ok}", file=sys.stderr, flush=True)
+                  f"s (storage {gbps:.2f} GB/s), memory {t_mem:.2f} s, same result: {ok}",
+                  file=sys.stderr, flush=True)
     finally:
         if not a.keep:
             shutil.rmtree(root, ignore_errors=True)
     print(f"{'serve':<22}{'frames':>7}{'rec s':>7}{'png cold':>10}{'raw cold':>10}"
           f"{'raw worker':>12}{'memory':>8}{'thesis inf':>12}{'raw/thesis':>12}"
           f"{'worker/thesis':>15}{'ours ms/view':>14}{'thesis ms/view':>16}  same  "
-          f"worker stages (detect / 3D / spin)")
-    for name, n, rec, tp, tr, tw, tm, th, ok, st in rows:
+          f"worker stages (detect / 3D / spin)  storage GB/s")
+    for name, n, rec, tp, tr, tw, tm, th, ok, st, gbps in rows:
         share = f"{tr / th:.3f}×" if th else "–"
         wshare = f"{tw / th:.3f}×" if th else "–"
         ths = f"{th:.1f}" if th else "–"
@@ -203,7 +224,11 @@ def main() -> None:
         print(f"{name:<22}{n:>7}{rec:>7.2f}{tp:>10.2f}{tr:>10.2f}{tw:>12.2f}{tm:>8.2f}"
               f"{ths:>12}{share:>12}{wshare:>15}{1e3 * st['detect'] / (2 * n):>14.2f}"
               f"{per_view:>16}  {'yes' if ok else 'NO':<5} "
-              f"{st['detect']:.2f} / {st['reconstruct']:.2f} / {st['spin']:.2f}")
+              f"{st['detect']:.2f} / {st['reconstruct']:.2f} / {st['spin']:.2f}"
+              f"{gbps:>15.2f}")
+    if rows:
+        print("storage GB/s: the raw streams read back cold just before the worker's run; "
+              "from disk the worker cannot beat (serve bytes) / (that rate)")
     if not a.thesis_models:
         print("thesis architecture: not timed (pass --thesis-models DIR with YOLO11n "
               "detect.onnx at 640 and YOLO11n-seg segment.onnx at 128)")
@@ -245,7 +270,8 @@ def service_figures(detector) -> None:
         st = cam.last_stats
         print(f"emulator capture, 1440×1080 BayerRG8, 226 FPS asked for 1 s: "
               f"{json.loads((got / 'capture.json').read_text())['frame_count']} of 226 frames "
-              f"per camera, dropped {c['frames_dropped']}, reached "
+              f"per camera, dropped {c['frames_dropped']}, unpaired {c['frames_unpaired']}, "
+              f"reached "
               f"{c.get('achieved_fps', float('nan')):.1f} FPS at "
               f"{1e3 * c['exposure_s_read_back']['left']:.3f} ms exposure (read back), CPU "
               f"{st['cpu_ms_per_frame']:.2f} ms per stereo frame, the copy "

@@ -111,6 +111,12 @@ def test_harvesters_records_from_the_genicam_simulator_producer(short_capture, t
     meta = json.loads((out / "capture.json").read_text())
     assert meta["camera"]["backend"] == "genicam" and meta["exposure_s"] == 1e-3
     assert meta["camera"]["trigger"].startswith("free-running")  # viky has no trigger
+    # Its RGBa8 frames are kept in colour (before: their first channel only, a
+    # blank grey), and it runs at its frame-rate limiter's 200 FPS (the FPS
+    # asked, capped): before, the limiter stayed at the producer's 20 FPS.
+    assert meta["pixel_format"] == "RGB8" and np.load(out / "left.npy").ndim == 4
+    assert c.stream("left").read(0).std() > 0
+    assert meta["camera"]["achieved_fps"] > 60
     rig["image_size"] = [1440, 1080]
     with pytest.raises(CameraError, match="400×400"):
         GenicamCameraRig(cti=_viky_cti()).capture(CaptureRequest(7, 4, 0, frames=2, rig=rig),
@@ -255,7 +261,7 @@ def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
 
     cams = [_SlowCamera(), _SlowCamera()]
     skew: list[float] = []
-    trig = _SoftwareTrigger(cams, 200.0, 20, pylon, skew, time.perf_counter())
+    trig = _SoftwareTrigger.pylon(cams, pylon, 200.0, 20, skew, time.perf_counter())
     trig.start()
     trig.join(timeout=5.0)
     assert not trig.is_alive() and trig.error is None
@@ -265,8 +271,193 @@ def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
     assert since[-1] < 19 / 200.0 + 0.5  # and all of them, nothing waited for
 
     bad = [_SlowCamera(fail_at=3), _SlowCamera()]
-    trig = _SoftwareTrigger(bad, 200.0, 20, pylon, [], time.perf_counter())
+    trig = _SoftwareTrigger.pylon(bad, pylon, 200.0, 20, [], time.perf_counter())
     trig.start()
     trig.join(timeout=5.0)
     assert isinstance(trig.error, RuntimeError) and len(trig.times) == 4
     assert len(bad[0].fired) == 3  # the retrieving thread raises it (see _grab)
+
+
+# -- the GenICam backend's triggers, on fake harvesters cameras ---------------
+# The simulator producer has no trigger, so how the backend sets a camera up
+# and paces it is checked on fakes that keep harvesters' shapes: a node map of
+# nodes with ``.value``/``.max``/``.execute()``, and buffers from ``try_fetch``.
+
+
+class _Node:
+    def __init__(self, value=None, maximum=None, on_execute=None) -> None:
+        self.value, self.max, self._on_execute = value, maximum, on_execute
+
+    def execute(self) -> None:
+        assert self._on_execute is not None
+        self._on_execute()
+
+
+class _FakeGenicam:
+    """One GenICam camera: 64×48 Mono8; under software trigger a frame per
+    TriggerSoftware; free-running without a trigger; no frame on a line that
+    gets no pulse. ``skip`` frame ids are never delivered (dropped)."""
+
+    def __init__(self, triggerable: bool = True, skip: tuple[int, ...] = ()) -> None:
+        import queue
+
+        nodes = {"Width": _Node(64), "Height": _Node(48), "PixelFormat": _Node("Mono8"),
+                 "ExposureTime": _Node(5000.0), "AcquisitionFrameRateEnable": _Node(False),
+                 "AcquisitionFrameRate": _Node(30.0, 1000.0),
+                 "ResultingFrameRate": _Node(900.0)}
+        if triggerable:
+            nodes.update({k: _Node() for k in ("TriggerSelector", "TriggerMode",
+                                               "TriggerSource", "TriggerActivation",
+                                               "LineSelector", "LineMode", "LineSource")})
+            nodes["TriggerSoftware"] = _Node(on_execute=self._exposed)
+        self.remote_device = type("Dev", (), {})()
+        self.remote_device.node_map = type("NodeMap", (), nodes)()
+        self.nodes = nodes
+        self.num_buffers = 3
+        self.fired: list[float] = []
+        self.started_at: float | None = None
+        self.skip = skip
+        self._queue: queue.Queue = queue.Queue()
+        self._next_id = 1
+        self.queued: list[int] = []  # buffers handed back to the producer
+
+    def _exposed(self) -> None:
+        self.fired.append(time.perf_counter())
+        fid = self._next_id
+        self._next_id += 1
+        if fid not in self.skip:
+            self._queue.put(fid)
+
+    def start(self) -> None:
+        self.started_at = time.perf_counter()
+
+    def stop(self) -> None: ...
+
+    def destroy(self) -> None: ...
+
+    def try_fetch(self, timeout: float):
+        import queue
+
+        mode = self.nodes.get("TriggerMode")
+        if mode is None or mode.value == "Off":  # free-running
+            time.sleep(1.0 / self.nodes["AcquisitionFrameRate"].value)
+            self._exposed()
+        try:
+            fid = self._queue.get(timeout=min(timeout, 0.05))
+        except queue.Empty:
+            return None
+        comp = type("Comp", (), {"data": np.full(64 * 48, fid % 256, np.uint8), "width": 64,
+                                 "height": 48, "num_components_per_pixel": 1})()
+        buf = type("Buf", (), {})()
+        buf.module = type("Mod", (), {"frame_id": fid})()
+        buf.payload = type("Payload", (), {"components": [comp]})()
+        buf.timestamp, buf.timestamp_frequency = 0, 1_000_000_000
+        buf.queue = lambda: self.queued.append(fid)
+        return buf
+
+
+def _fake_genicam_rig(monkeypatch, cams, **kw):
+    rig = GenicamCameraRig(**kw)
+    reset = []
+    monkeypatch.setattr(rig, "_open", lambda: (type("H", (), {"reset": lambda s: reset.append(
+        1)})(), cams))
+    return rig, reset
+
+
+def _small_rig(short_capture, size=(64, 48)):
+    cap, _ = short_capture
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["image_size"] = list(size)
+    return rig
+
+
+def test_genicam_software_trigger_is_paced_counts_drops_and_reports_skew(
+        short_capture, tmp_path, monkeypatch) -> None:
+    """Before: the GenICam backend triggered and fetched in turn, never set
+    the frame-rate limiter (GenICam's simulator producer then ran at its
+    default 20 FPS of 226 asked), and kept no skew or drops."""
+    cams = [_FakeGenicam(), _FakeGenicam(skip=(5,))]
+    rig, reset = _fake_genicam_rig(monkeypatch, cams)
+    req = CaptureRequest(7, 4, 0, frames=30, fps=500.0, exposure_s=1e-3,
+                         rig=_small_rig(short_capture))
+    out = rig.capture(req, tmp_path / "gc")
+    meta = json.loads((out / "capture.json").read_text())
+    cam = meta["camera"]
+    assert cam["backend"] == "genicam" and cam["trigger"] == "software"
+    assert cam["frames_dropped"] == {"left": 0, "right": 1}
+    assert 0 <= cam["trigger_skew_ms"]["median"] < 5
+    assert cam["exposure_s_read_back"] == {"left": 1e-3, "right": 1e-3}
+    for c in cams:
+        n = c.nodes
+        assert n["TriggerMode"].value == "On" and n["TriggerSource"].value == "Software"
+        assert n["TriggerSelector"].value == "FrameStart"
+        assert n["AcquisitionFrameRate"].value == pytest.approx(525.0)  # above the FPS
+        assert n["AcquisitionFrameRateEnable"].value is True and c.num_buffers == 32
+    # paced from the host clock at the FPS asked, both cameras per pair
+    fired = np.asarray(cams[0].fired)
+    assert float(np.median(np.diff(fired))) == pytest.approx(1 / 500.0, rel=0.2)
+    assert len(cams[1].fired) >= 31  # the lost frame was made up by a later trigger
+    # The right camera lost frame 5: the left's frame 5 has no partner and
+    # is let go, so every pair is one trigger, and the recording reads back
+    # in step (before, each later pair was two instants one trigger apart).
+    assert cam["frames_unpaired"] == {"left": 1, "right": 0}
+    t = meta["timestamps"]
+    assert t["left"] == t["right"] and len(t["left"]) == 30
+    for view in ("left", "right"):
+        raw = np.load(out / f"{view}.npy")
+        assert raw[:, 0, 0].tolist() == [1, 2, 3, 4, *range(6, 32)], view
+    assert np.diff(t["left"])[3] == pytest.approx(2 * np.median(np.diff(t["left"])), rel=0.5)
+    assert open_capture(out).frame_count == 30
+    assert 5 in cams[0].queued and sorted(cams[1].queued)[:4] == [1, 2, 3, 4]
+    assert reset == [1]
+
+
+@pytest.mark.parametrize("trigger", ["line", "strobe"])
+def test_genicam_hardware_trigger_is_configured_and_a_missing_pulse_is_named(
+        short_capture, tmp_path, monkeypatch, trigger) -> None:
+    cams = [_FakeGenicam(), _FakeGenicam()]
+    started: list[int] = []
+    for k, c in enumerate(cams):
+        c.start = lambda k=k: started.append(k)
+    rig, reset = _fake_genicam_rig(monkeypatch, cams, trigger=trigger)
+    req = CaptureRequest(7, 4, 0, frames=5, fps=226.0, rig=_small_rig(short_capture))
+    monkeypatch.setattr(time, "perf_counter", time.perf_counter)
+    want = "no pulse reached Line1" if trigger == "line" else "cable from the left camera's Line2"
+    t0 = time.perf_counter()
+    with pytest.raises(CameraError, match=want):
+        # The strobe's leader free-runs (it delivers), the follower gets no pulse.
+        rig.capture(req, tmp_path / "hw")
+    assert time.perf_counter() - t0 < 10
+    follower = cams[1].nodes
+    assert follower["TriggerMode"].value == "On" and follower["TriggerSource"].value == "Line1"
+    assert follower["TriggerActivation"].value == "RisingEdge"
+    assert follower["LineSelector"].value == "Line1" and follower["LineMode"].value == "Input"
+    if trigger == "strobe":
+        lead = cams[0].nodes
+        assert lead["TriggerMode"].value == "Off" and lead["LineSelector"].value == "Line2"
+        assert lead["LineMode"].value == "Output" and lead["LineSource"].value == "ExposureActive"
+        assert lead["AcquisitionFrameRate"].value == pytest.approx(226.0)
+        assert started == [1, 0]  # the follower listens before the leader runs
+    else:
+        assert started == [0, 1]
+    assert not (tmp_path / "hw" / "capture.json").exists() and reset == [1]
+
+
+def test_genicam_runs_on_for_live_mode_until_stopped(short_capture, tmp_path,
+                                                     monkeypatch) -> None:
+    import threading
+
+    cams = [_FakeGenicam(), _FakeGenicam()]
+    rig, _ = _fake_genicam_rig(monkeypatch, cams)
+    stop = threading.Event()
+    stream = rig.live(CaptureRequest(7, 4, 0, fps=200.0, rig=_small_rig(short_capture)),
+                      stop, tmp_path)
+    got = []
+    for t, left, right in stream.frames:
+        got.append((t, left.shape, int(left[0, 0]), int(right[0, 0])))
+        if len(got) == 10:
+            stop.set()
+    assert len(got) == 10 and stream.pixel_format == "Mono8"
+    assert [g[2] for g in got] == [g[3] for g in got] == list(range(1, 11))
+    ts = [g[0] for g in got]
+    assert all(b > a for a, b in itertools.pairwise(ts)) and ts[-1] - ts[0] < 2.0

@@ -19,7 +19,7 @@ from spinscope.service.settings import SettingsError, load_settings
     ({"viewer_port": 70000}, "viewer_port"), ({"keep_full_frames": -2}, "keep_full_frames"),
     ({"cors_origins": "club.example"}, "cors_origins"), ({"lease_s": "inf"}, "lease_s"),
     ({"camera_trigger": "sometimes"}, "camera_trigger"),
-    ({"camera_trigger": "line"}, "camera_trigger=line needs camera=pylon"),
+    ({"camera_trigger": "line"}, "camera_trigger=line needs real cameras"),
 ])
 def test_a_bad_setting_is_refused_at_start_naming_it(tmp_path: Path, cli, named):
     with pytest.raises(SettingsError, match=named):

@@ -232,6 +232,10 @@ def _count_frames(out_dir: Path, total: int, progress: Progress | None,
             progress("capture", min(done, total), total)
 
 
+# The backends whose cameras run on for live session mode and stations.
+LIVE_CAMERAS = ("simulated", "pylon", "genicam")
+
+
 def make_camera_rig(settings: Settings) -> CameraRig:
     """The camera rig the settings name (``camera``, ``camera_serials``, ``genicam_cti``)."""
     kind = settings.camera
@@ -246,5 +250,8 @@ def make_camera_rig(settings: Settings) -> CameraRig:
                                           trigger_line=settings.camera_trigger_line,
                                           strobe_line=settings.camera_strobe_line)
     if kind == "genicam":
-        return sdk_cameras.GenicamCameraRig(settings.genicam_cti, serials)
+        return sdk_cameras.GenicamCameraRig(settings.genicam_cti, serials,
+                                            trigger=settings.camera_trigger,
+                                            trigger_line=settings.camera_trigger_line,
+                                            strobe_line=settings.camera_strobe_line)
     raise CameraError(f"unknown camera backend {kind!r} (simulated, pylon, genicam)")

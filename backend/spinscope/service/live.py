@@ -49,7 +49,7 @@ from spinscope.live import ServeCutter, Window, mouth_window
 from spinscope.rig import rig_from_dict
 
 from . import store
-from .cameras import CameraError, CaptureRequest, LiveStream, make_camera_rig
+from .cameras import LIVE_CAMERAS, CameraError, CaptureRequest, LiveStream, make_camera_rig
 from .db import connect, transaction
 from .jobs import make_queue
 from .settings import Settings
@@ -141,7 +141,7 @@ def run_live(live: dict[str, Any], settings: Settings, worker: str,
         camera = make_camera_rig(settings)
         if not hasattr(camera, "live"):
             raise CameraError(f"live session mode needs a camera rig that runs on "
-                              f"(simulated or pylon), not {settings.camera}")
+                              f"({', '.join(LIVE_CAMERAS)}), not {settings.camera}")
         payload = json.loads(live["payload"])
         beater.start()
         measurer.start()

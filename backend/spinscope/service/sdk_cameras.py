@@ -40,6 +40,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,7 +80,9 @@ def raw_format(pixel_format: str) -> str:
     """The raw stream's ``pixel_format`` (capture.json) for what a camera
     delivers: GenICam's name without ``Packed``; deeper pixels are kept at 8
     bits (their top bits)."""
-    pf = pixel_format.replace("Packed", "").replace("BGRA", "BGR").replace("RGBA", "RGB")
+    pf = pixel_format.replace("Packed", "")
+    for alpha, plain in (("BGRA", "BGR"), ("RGBA", "RGB"), ("BGRa", "BGR"), ("RGBa", "RGB")):
+        pf = pf.replace(alpha, plain)  # SFNC's RGBA8Packed, PFNC's RGBa8
     for depth in ("10", "12", "16"):
         if pf.endswith(depth):
             pf = pf[: -len(depth)] + "8"
@@ -163,49 +166,73 @@ class _Grab:
     copy_s: float = 0.0
     elapsed: float = 0.0
     cpu_s: float = 0.0
+    triggered: bool = True  # False: a camera without a trigger, free-running
+    unpaired: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
+    last_number: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
+    first_number: dict[str, int | None] = field(default_factory=dict)
 
 
 class _SoftwareTrigger(threading.Thread):
     """The host's triggers on their own thread, paced at ``fps`` from the
-    host clock: frame ``i``'s pair fires at ``t_start + i / fps`` once both
-    cameras are ready for it, whether or not frame ``i − 1`` has been
-    retrieved yet. Triggering and retrieving in turn on one thread made
-    every frame wait for the one before it to arrive: at 1440×1080 on
-    pylon's emulator that held 226 FPS asked to 195–217. ``times[i]`` is
-    when pair ``i`` was fired (host time), appended before firing, so a frame
-    that arrives finds its time there; a failure is kept in ``error`` for
-    the retrieving thread to raise."""
+    host clock: frame ``i``'s pair fires at ``t_start + i / fps`` (once
+    ``wait_ready(done)`` says both cameras are ready for it, where the SDK can
+    tell), whether or not frame ``i − 1`` has been retrieved yet. Triggering
+    and retrieving in turn on one thread made every frame wait for the one
+    before it to arrive: at 1440×1080 on pylon's emulator that held 226 FPS
+    asked to 195–217. ``fire()`` triggers both cameras, left first;
+    ``times[i]`` is when pair ``i`` was fired (host time), appended before
+    firing, so a frame that arrives finds its time there; a failure is kept
+    in ``error`` for the retrieving thread to raise."""
 
-    def __init__(self, cams: Any, fps: float, frames: int | None, pylon: Any,
-                 skew: list[float], t_start: float) -> None:
+    def __init__(self, fire: Callable[[], None],
+                 wait_ready: Callable[[threading.Event], bool] | None, fps: float,
+                 frames: int | None, skew: list[float], t_start: float) -> None:
         super().__init__(name="software-trigger", daemon=True)
-        self.cams, self.fps, self.frames, self.pylon, self.skew = cams, fps, frames, pylon, skew
-        self.t_start = t_start
+        self.fire, self.wait_ready = fire, wait_ready
+        self.fps, self.frames, self.skew, self.t_start = fps, frames, skew, t_start
         self.times: list[float] = []
         self.error: BaseException | None = None
         self.done = threading.Event()
 
+    @classmethod
+    def pylon(cls, cams: Any, pylon: Any, fps: float, frames: int | None,
+              skew: list[float], t_start: float) -> _SoftwareTrigger:
+        """pylon's: it waits until both cameras can take the next trigger."""
+        def fire() -> None:
+            cams[0].ExecuteSoftwareTrigger()
+            cams[1].ExecuteSoftwareTrigger()
+
+        def ready(done: threading.Event) -> bool:
+            for cam in cams:
+                while not cam.WaitForFrameTriggerReady(100, pylon.TimeoutHandling_Return):
+                    if done.is_set():
+                        return False
+            return True
+
+        return cls(fire, ready, fps, frames, skew, t_start)
+
     def run(self) -> None:
-        py = self.pylon
         i = 0
         try:
             while (self.frames is None or i < self.frames) and not self.done.is_set():
                 wait = self.t_start + i / self.fps - time.perf_counter()
                 if wait > 0 and self.done.wait(wait):
                     return
-                for cam in self.cams:
-                    while not cam.WaitForFrameTriggerReady(100, py.TimeoutHandling_Return):
-                        if self.done.is_set():
-                            return
+                if self.wait_ready is not None and not self.wait_ready(self.done):
+                    return
                 t_trigger = time.time()
                 self.times.append(t_trigger)
-                self.cams[0].ExecuteSoftwareTrigger()
-                self.cams[1].ExecuteSoftwareTrigger()
+                self.fire()
                 # between the middles of the two commands
                 self.skew.append((time.time() - t_trigger) / 2)
                 i += 1
         except Exception as exc:  # raised by the retrieving thread
             self.error = exc
+
+    def stop(self) -> None:
+        self.done.set()
+        if self.is_alive():
+            self.join(timeout=5.0)
 
     def time_of(self, i: int) -> float:
         """When pair ``i`` was fired (it has been: its frame arrived)."""
@@ -262,9 +289,11 @@ def _finish(out_dir: Path, request: CaptureRequest, rig: Rig, stamps: dict[str, 
         achieved = (len(stamps["left"]) - 1) / (stamps["left"][-1] - t0)
         extra["achieved_fps"] = round(achieved, 2)
         if achieved < 0.95 * request.fps:
-            extra["warning"] = (f"triggered at {achieved:.1f} FPS, below the requested "
-                                f"{request.fps:g}: the host could not keep up; the recorded "
-                                f"timestamps are the real ones")
+            how = "triggered" if not str(extra.get("trigger", "")).startswith("free") \
+                else "free-running"
+            extra["warning"] = (f"recorded at {achieved:.1f} FPS ({how}), below the requested "
+                                f"{request.fps:g}: the host or the cameras could not keep up; "
+                                f"the recorded timestamps are the real ones")
             warnings.append(extra["warning"])
     for w in warnings:
         log.warning("%s", w)
@@ -315,26 +344,130 @@ def _read_float(get: Any, names: tuple[str, ...]) -> float | None:
     return None
 
 
-class PylonCameraRig:
-    """Two Basler cameras (pypylon), triggered together: by the host
-    (``software``), an external pulse (``line``) or the left camera's strobe
-    (``strobe``) — the module docstring."""
+class _PylonNodes:
+    """A pylon camera's GenICam features by their SFNC names."""
 
-    name = "pylon"
+    def __init__(self, cam: Any) -> None:
+        self.cam = cam
 
-    def __init__(self, serials: tuple[str, str] | None = None,
-                 image_dirs: tuple[Path, Path] | None = None, trigger: str = "software",
-                 trigger_line: str = "Line1", strobe_line: str = "Line2",
-                 test_image: str | None = None, pixel_format: str | None = None):
+    def has(self, name: str) -> bool:
+        return hasattr(self.cam, name)
+
+    def get(self, name: str) -> Any:
+        return getattr(self.cam, name).Value
+
+    def set(self, name: str, value: Any) -> None:
+        getattr(self.cam, name).Value = value
+
+    def max(self, name: str) -> Any:
+        return getattr(self.cam, name).Max
+
+
+class _GenicamNodes(_PylonNodes):
+    """A harvesters node map's features by their SFNC names."""
+
+    def get(self, name: str) -> Any:
+        return getattr(self.cam, name).value
+
+    def set(self, name: str, value: Any) -> None:
+        getattr(self.cam, name).value = value
+
+    def max(self, name: str) -> Any:
+        return getattr(self.cam, name).max
+
+
+def set_exposure(nodes: _PylonNodes, exposure_s: float, sdk: str, k: int) -> None:
+    """Every exposure node the camera has (:data:`EXPOSURE_NODES` says why)."""
+    done = False
+    for node in EXPOSURE_NODES:
+        if nodes.has(node):
+            try:
+                nodes.set(node, exposure_s * 1e6)
+                done = True
+            except Exception:  # read-only or unavailable on some models
+                pass
+    if not done:
+        log.warning("%s: camera %s: cannot set its exposure (%s); it runs at its own, "
+                    "read back into capture.json", sdk, k, " or ".join(EXPOSURE_NODES))
+
+
+def configure_trigger(nodes: _PylonNodes, k: int, fps: float, trigger: str, trigger_line: str,
+                      strobe_line: str, sdk: str) -> bool:
+    """Camera ``k``'s trigger by GenICam's standard names (SFNC), as
+    ``trigger`` says (the module docstring). The frame-rate limiter is set
+    to the rate asked (the strobe's leader, or a camera that cannot be
+    triggered) or a little above it (a triggered camera), so that it does not
+    hold back triggers: the cap read back is then the camera's own.
+
+    True where the camera is triggered (or leads the strobe); False where a
+    camera without the trigger nodes was asked for ``software``: it then
+    free-runs at the limiter's rate (GenICam's simulator producer has no
+    trigger). A hardware trigger the camera cannot do raises, naming the lines."""
+    leader = trigger == "strobe" and k == 0
+    triggered = trigger != "software" or nodes.has("TriggerSoftware")
+    try:
+        if nodes.has("AcquisitionFrameRateEnable"):
+            nodes.set("AcquisitionFrameRateEnable", True)
+        for node in ("AcquisitionFrameRate", "AcquisitionFrameRateAbs"):
+            if nodes.has(node):
+                want = fps if leader or not triggered else 1.05 * fps
+                nodes.set(node, min(want, float(nodes.max(node))))
+                break
+    except Exception:
+        log.warning("%s: camera %s: cannot set its frame-rate limiter", sdk, k)
+    if not triggered:
+        log.warning("%s: camera %s has no software trigger (TriggerSoftware); its frames "
+                    "are free-running at the frame-rate limiter's rate", sdk, k)
+        return False
+    try:
+        nodes.set("TriggerSelector", "FrameStart")
+        if leader:  # the left camera free-runs and strobes the right one
+            nodes.set("TriggerMode", "Off")
+            nodes.set("LineSelector", strobe_line)
+            nodes.set("LineMode", "Output")
+            nodes.set("LineSource", "ExposureActive")
+            return True
+        nodes.set("TriggerMode", "On")
+        if trigger == "software":
+            nodes.set("TriggerSource", "Software")
+            return True
+        nodes.set("TriggerSource", trigger_line)
+        nodes.set("TriggerActivation", "RisingEdge")
+        if nodes.has("LineSelector"):
+            nodes.set("LineSelector", trigger_line)
+            nodes.set("LineMode", "Input")
+    except Exception as exc:
+        raise CameraError(f"{sdk}: camera {k} cannot be set up for the {trigger} "
+                          f"trigger ({exc}); check camera_trigger_line / "
+                          f"camera_strobe_line name lines this model has") from exc
+    return True
+
+
+class _TriggeredRig:
+    """What both SDK backends share: the trigger settings, recording into the
+    ring and live streaming over one acquisition loop (``_grab``), and the
+    messages for a frame that never came."""
+
+    name = "sdk"
+
+    def __init__(self, serials: tuple[str, str] | None, trigger: str, trigger_line: str,
+                 strobe_line: str) -> None:
         if trigger not in TRIGGERS:
             raise CameraError(f"camera_trigger must be one of {', '.join(TRIGGERS)}, "
                               f"got {trigger!r}")
         self.serials = serials
-        self.image_dirs = image_dirs  # emulator only: replay these folders
-        self.test_image = test_image  # emulator only: its generated test image (Testimage1)
         self.trigger, self.trigger_line, self.strobe_line = trigger, trigger_line, strobe_line
-        self.pixel_format = pixel_format  # None: the first of PIXEL_FORMATS the camera has
         self.last_stats: dict[str, Any] = {}
+
+    def _grab(self, request: CaptureRequest, rig: Rig, grab: _Grab, sink: Any, ready: Any,
+              frames: int | None = None, stop: Any = None
+              ) -> Iterator[tuple[int, dict[str, float]]]:
+        """Open, configure and run both cameras; for each frame pair hand each
+        view's buffer to ``sink(view, array)`` while the SDK holds it (one
+        copy, no conversion), then yield ``(index, {view: timestamp s})`` —
+        ``frames`` pairs, or until ``stop`` is set. ``ready(pixel formats)``
+        runs before the first frame; ``grab`` collects what it ran at."""
+        raise NotImplementedError
 
     def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
                 ) -> Path:
@@ -355,11 +488,14 @@ class PylonCameraRig:
                 progress("capture", i + 1, request.frames)
         n = max(request.frames, 1)
         self.last_stats = {"frames": request.frames, "dropped": grab.dropped,
+                           "unpaired": grab.unpaired,
                            "seconds": round(grab.elapsed, 4),
                            "cpu_ms_per_frame": round(1e3 * grab.cpu_s / n, 3),
                            "copy_ms_per_frame": round(1e3 * grab.copy_s / n, 3)}
-        extra: dict[str, Any] = {"backend": "pylon", "pixel_format": grab.fmt,
-                                 "trigger": self.trigger, "frames_dropped": grab.dropped,
+        trigger = self.trigger if grab.triggered else "free-running (no TriggerSoftware)"
+        extra: dict[str, Any] = {"backend": self.name, "pixel_format": grab.fmt,
+                                 "trigger": trigger, "frames_dropped": grab.dropped,
+                                 "frames_unpaired": grab.unpaired,
                                  "acquisition_cpu_ms_per_frame":
                                      self.last_stats["cpu_ms_per_frame"]}
         if grab.skew:
@@ -396,13 +532,92 @@ class PylonCameraRig:
         stream.frames = frames()
         return stream
 
+    def _no_frame(self, view: str, i: int, timeout_ms: int) -> str:
+        wait = f"no {view} frame {i} within {timeout_ms / 1000:g} s"
+        if self.trigger == "line":
+            return (f"{self.name}: {wait} on the hardware trigger: no pulse reached "
+                    f"{self.trigger_line} of the {view} camera — check the trigger generator "
+                    f"and its cable, or set camera_trigger=software")
+        if self.trigger == "strobe":
+            return (f"{self.name}: {wait}: the right camera waits for the left camera's strobe "
+                    f"on its {self.trigger_line} — check the cable from the left camera's "
+                    f"{self.strobe_line} to the right camera's {self.trigger_line}, or set "
+                    f"camera_trigger=software")
+        return f"{self.name}: {wait} after its software trigger"
+
+    @staticmethod
+    def _stamp(trigger: _SoftwareTrigger | None, grab: _Grab, view: str, number: int | None,
+               i: int, camera_ns: int, t_pair: float) -> float:
+        """A frame's time: its software trigger's (found by the camera's frame
+        number, which counts triggers; without one, a frame lost before this
+        one shifts it to a later trigger), else the camera's own clock, else
+        ``t_pair``, the host time the loop began to wait for the pair (one
+        time for both views: which view's buffer is fetched first says
+        nothing of when either was exposed)."""
+        if trigger is not None:
+            first = grab.first_number.get(view)
+            k = number - first if number is not None and first is not None else \
+                i + grab.dropped[view]
+            return trigger.time_of(k)
+        return camera_ns * 1e-9 if camera_ns > 0 else t_pair
+
+    @staticmethod
+    def _take(fetch: Callable[[str], tuple[int | None, Any]], grab: _Grab, view: str
+              ) -> tuple[int | None, Any]:
+        """The next frame of ``view``; gaps in its frame numbers are frames the
+        camera dropped."""
+        number, handle = fetch(view)
+        last = grab.last_number
+        if number is not None:
+            if last[view] and number > last[view] + 1:
+                grab.dropped[view] += number - last[view] - 1
+            last[view] = number
+        return number, handle
+
+    def _pair(self, fetch: Callable[[str], tuple[int | None, Any]],
+              release: Callable[[Any], None], grab: _Grab) -> dict[str, tuple[int | None, Any]]:
+        """The next two frames of one instant. ``fetch(view)`` gives a
+        view's next ``(frame number or None, SDK buffer)``. The frame numbers
+        count triggers (from each camera's first frame of the recording), so
+        where one camera dropped a frame the other's frame of that trigger
+        has no partner: it is released (``grab.unpaired``) and the pair is
+        the next frame both have. Without that, every frame after a drop
+        paired two instants one trigger apart, and capture.json's timestamps
+        (rightly) made the recording unreadable as out of step."""
+        got = {v: self._take(fetch, grab, v) for v in VIEWS}
+        if not grab.first_number:
+            grab.first_number = {v: got[v][0] for v in VIEWS}
+        first = grab.first_number
+        while all(got[v][0] is not None and first[v] is not None for v in VIEWS):
+            ahead = (got["left"][0] - first["left"]) - (got["right"][0] - first["right"])  # type: ignore[operator]
+            if ahead == 0:
+                break
+            behind = "right" if ahead > 0 else "left"
+            release(got[behind][1])
+            grab.unpaired[behind] += 1
+            got[behind] = self._take(fetch, grab, behind)
+        return got
+
+
+class PylonCameraRig(_TriggeredRig):
+    """Two Basler cameras (pypylon), triggered together: by the host
+    (``software``), an external pulse (``line``) or the left camera's strobe
+    (``strobe``) — the module docstring."""
+
+    name = "pylon"
+
+    def __init__(self, serials: tuple[str, str] | None = None,
+                 image_dirs: tuple[Path, Path] | None = None, trigger: str = "software",
+                 trigger_line: str = "Line1", strobe_line: str = "Line2",
+                 test_image: str | None = None, pixel_format: str | None = None):
+        super().__init__(serials, trigger, trigger_line, strobe_line)
+        self.image_dirs = image_dirs  # emulator only: replay these folders
+        self.test_image = test_image  # emulator only: its generated test image (Testimage1)
+        self.pixel_format = pixel_format  # None: the first of PIXEL_FORMATS the camera has
+
     def _grab(self, request: CaptureRequest, rig: Rig, grab: _Grab, sink: Any, ready: Any,
-              frames: int | None = None, stop: Any = None) -> Any:
-        """Open, configure and run both cameras; for each frame pair hand each
-        view's buffer to ``sink(view, array)`` while the SDK holds it (one
-        copy, no conversion), then yield ``(index, {view: timestamp s})`` —
-        ``frames`` pairs, or until ``stop`` is set. ``ready(pixel formats)``
-        runs before the first frame; ``grab`` collects what it ran at."""
+              frames: int | None = None, stop: Any = None
+              ) -> Iterator[tuple[int, dict[str, float]]]:
         try:
             from pypylon import genicam, pylon
         except ImportError as exc:
@@ -438,39 +653,40 @@ class PylonCameraRig:
             t_start = time.perf_counter()
             cpu0 = time.process_time()
             if not hardware:
-                trigger = _SoftwareTrigger(cams, request.fps, frames, pylon, grab.skew, t_start)
+                # Fired until stopped: a frame a camera drops is made up by a later trigger.
+                trigger = _SoftwareTrigger.pylon(cams, pylon, request.fps, None, grab.skew,
+                                                 t_start)
                 trigger.start()
-            last_number = dict.fromkeys(VIEWS, 0)
+            by_view = dict(zip(VIEWS, cams, strict=True))
             i = 0
+
+            def fetch(view: str) -> tuple[int | None, Any]:
+                res = by_view[view].RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
+                if res is None or not res.IsValid():
+                    _raise_trigger_error(self.name, trigger)
+                    raise CameraError(self._no_frame(view, i, timeout_ms))
+                if not res.GrabSucceeded():
+                    why = res.GetErrorDescription()
+                    res.Release()
+                    raise CameraError(f"pylon: {view} frame {i} failed: {why}")
+                return int(res.ImageNumber), res
+
             while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
                 stamps: dict[str, float] = {}
-                for view, cam in zip(VIEWS, cams, strict=True):
-                    res = cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
-                    if res is None or not res.IsValid():
-                        if trigger is not None and trigger.error is not None:
-                            # its time is appended before it fires
-                            raise CameraError(f"pylon: triggering frame {len(trigger.times) - 1} "
-                                              f"failed: {trigger.error}") from trigger.error
-                        raise CameraError(self._no_frame(view, i, timeout_ms))
-                    try:
-                        if not res.GrabSucceeded():
-                            raise CameraError(f"pylon: {view} frame {i} failed: "
-                                              f"{res.GetErrorDescription()}")
-                        number = int(res.ImageNumber)
-                        if last_number[view] and number > last_number[view] + 1:
-                            grab.dropped[view] += number - last_number[view] - 1
-                        last_number[view] = number
+                t_pair = time.time()
+                pair = self._pair(fetch, lambda r: r.Release(), grab)
+                try:
+                    for view in VIEWS:
+                        number, res = pair[view]
                         c0 = time.perf_counter()
                         with res.GetArrayZeroCopy() as arr:
                             sink(view, arr)
                         grab.copy_s += time.perf_counter() - c0
-                        stamp = int(res.TimeStamp)
-                    finally:
+                        stamps[view] = self._stamp(trigger, grab, view, number, i,
+                                                   int(res.TimeStamp), t_pair)
+                finally:
+                    for _n, res in pair.values():
                         res.Release()
-                    # A frame lost before this one shifts it to a later trigger.
-                    stamps[view] = trigger.time_of(i + grab.dropped[view]) \
-                        if trigger is not None else \
-                        (stamp * 1e-9 if stamp > 0 else time.time())
                 grab.elapsed = time.perf_counter() - t_start
                 grab.cpu_s = time.process_time() - cpu0
                 yield i, stamps
@@ -479,24 +695,10 @@ class PylonCameraRig:
             raise CameraError(f"pylon: {exc}") from exc
         finally:
             if trigger is not None:
-                trigger.done.set()
-                trigger.join(timeout=5.0)
+                trigger.stop()
             if cams.IsGrabbing():
                 cams.StopGrabbing()
             cams.Close()
-
-    def _no_frame(self, view: str, i: int, timeout_ms: int) -> str:
-        wait = f"no {view} frame {i} within {timeout_ms / 1000:g} s"
-        if self.trigger == "line":
-            return (f"pylon: {wait} on the hardware trigger: no pulse reached "
-                    f"{self.trigger_line} of the {view} camera — check the trigger generator "
-                    f"and its cable, or set camera_trigger=software")
-        if self.trigger == "strobe":
-            return (f"pylon: {wait}: the right camera waits for the left camera's strobe on "
-                    f"its {self.trigger_line} — check the cable from the left camera's "
-                    f"{self.strobe_line} to the right camera's {self.trigger_line}, or set "
-                    f"camera_trigger=software")
-        return f"pylon: {wait} after its software trigger"
 
     @staticmethod
     def _running_at(cam: Any) -> RunningAt:
@@ -509,18 +711,7 @@ class PylonCameraRig:
         except Exception as exc:
             raise CameraError(f"pylon: camera {k} cannot deliver {size[0]}×{size[1]} frames, "
                               f"the image size in rig.json ({exc})") from exc
-        exposure_us = request.exposure_s * 1e6
-        exposure_set = False
-        for node in EXPOSURE_NODES:  # all it has (EXPOSURE_NODES says why)
-            if hasattr(cam, node):
-                try:
-                    getattr(cam, node).Value = exposure_us
-                    exposure_set = True
-                except Exception:  # read-only or unavailable on some models
-                    pass
-        if not exposure_set:
-            log.warning("pylon: camera %s: cannot set its exposure (%s); it runs at its own, "
-                        "read back into capture.json", k, " or ".join(EXPOSURE_NODES))
+        set_exposure(_PylonNodes(cam), request.exposure_s, "pylon", k)
         if self.pixel_format is not None:
             if self.pixel_format not in cam.PixelFormat.Symbolics:
                 raise CameraError(f"pylon: camera {k} has no pixel format {self.pixel_format} "
@@ -542,52 +733,33 @@ class PylonCameraRig:
         self._configure_trigger(cam, k, request.fps)
 
     def _configure_trigger(self, cam: Any, k: int, fps: float) -> None:
-        """Trigger nodes by GenICam's standard names (SFNC). The frame-rate
-        limiter is set to the rate asked (the strobe's leader) or a little
-        above it (a triggered camera), so that it does not hold back triggers:
-        the cap read back is then the camera's own."""
-        leader = self.trigger == "strobe" and k == 0
-        try:
-            if hasattr(cam, "AcquisitionFrameRateEnable"):
-                cam.AcquisitionFrameRateEnable.Value = True
-                for node in ("AcquisitionFrameRate", "AcquisitionFrameRateAbs"):
-                    if hasattr(cam, node):
-                        rate = getattr(cam, node)
-                        rate.Value = min(fps if leader else 1.05 * fps, rate.Max)
-                        break
-        except Exception:
-            log.warning("pylon: camera %s: cannot set its frame-rate limiter", k)
-        try:
-            cam.TriggerSelector.Value = "FrameStart"
-            if leader:  # the left camera free-runs and strobes the right one
-                cam.TriggerMode.Value = "Off"
-                cam.LineSelector.Value = self.strobe_line
-                cam.LineMode.Value = "Output"
-                cam.LineSource.Value = "ExposureActive"
-                return
-            cam.TriggerMode.Value = "On"
-            if self.trigger == "software":
-                cam.TriggerSource.Value = "Software"
-                return
-            cam.TriggerSource.Value = self.trigger_line
-            cam.TriggerActivation.Value = "RisingEdge"
-            if hasattr(cam, "LineSelector"):
-                cam.LineSelector.Value = self.trigger_line
-                cam.LineMode.Value = "Input"
-        except Exception as exc:
-            raise CameraError(f"pylon: camera {k} cannot be set up for the {self.trigger} "
-                              f"trigger ({exc}); check camera_trigger_line / "
-                              f"camera_strobe_line name lines this model has") from exc
+        configure_trigger(_PylonNodes(cam), k, fps, self.trigger, self.trigger_line,
+                          self.strobe_line, "pylon")
 
 
-class GenicamCameraRig:
-    """Two GenICam cameras through a GenTL producer (harvesters)."""
+def _raise_trigger_error(sdk: str, trigger: _SoftwareTrigger | None) -> None:
+    """A frame that did not come because its trigger failed says so."""
+    if trigger is not None and trigger.error is not None:
+        # its time is appended before it fires
+        raise CameraError(f"{sdk}: triggering frame {len(trigger.times) - 1} failed: "
+                          f"{trigger.error}") from trigger.error
+
+
+class GenicamCameraRig(_TriggeredRig):
+    """Two GenICam cameras (FLIR included) through their vendor's GenTL
+    producer (``.cti``) and harvesters, triggered together as
+    ``camera_trigger`` says, like :class:`PylonCameraRig`. A camera without a
+    software trigger (GenICam's simulator producer) free-runs at the FPS
+    asked, and capture.json says so."""
 
     name = "genicam"
 
-    def __init__(self, cti: Path | None = None, serials: tuple[str, str] | None = None):
+    def __init__(self, cti: Path | None = None, serials: tuple[str, str] | None = None,
+                 trigger: str = "software", trigger_line: str = "Line1",
+                 strobe_line: str = "Line2", buffers: int = 32):
+        super().__init__(serials, trigger, trigger_line, strobe_line)
         self.cti = cti
-        self.serials = serials
+        self.buffers = buffers  # the producer's queue: frames that wait for the loop
 
     def _producer(self) -> Path:
         import os
@@ -604,14 +776,12 @@ class GenicamCameraRig:
         raise CameraError("genicam: no GenTL producer (.cti): set genicam_cti or "
                           "GENICAM_GENTL64_PATH to your camera vendor's producer")
 
-    def capture(self, request: CaptureRequest, out_dir: Path, progress: Progress | None = None
-                ) -> Path:
+    def _open(self) -> tuple[Any, list[Any]]:
         try:
             from harvesters.core import Harvester
         except ImportError as exc:
             raise CameraError("the genicam backend needs harvesters: "
                               "pip install harvesters") from exc
-        rig = _rig(request.rig)
         h = Harvester()
         h.add_file(str(self._producer()))
         h.update()
@@ -628,69 +798,125 @@ class GenicamCameraRig:
                 h.reset()
                 raise CameraError(f"genicam: cameras {self.serials} not all found "
                                   f"(found {serials})") from exc
-        ias = [h.create(k) for k in order]
-        triggered = [self._configure(ia.remote_device.node_map, request) for ia in ias]
-        running = {view: self._running_at(ia.remote_device.node_map)
-                   for view, ia in zip(VIEWS, ias, strict=True)}
-        stamps: dict[str, list[float]] = {v: [] for v in VIEWS}
-        rings: dict[str, FrameRing] = {}
-        fmt = ""
+        return h, [h.create(k) for k in order]
+
+    def _grab(self, request: CaptureRequest, rig: Rig, grab: _Grab, sink: Any, ready: Any,
+              frames: int | None = None, stop: Any = None
+              ) -> Iterator[tuple[int, dict[str, float]]]:
+        h, ias = self._open()
+        nodes = [_GenicamNodes(ia.remote_device.node_map) for ia in ias]
+        timeout_ms = int(max(2000.0, 20_000.0 / request.fps))
+        trigger: _SoftwareTrigger | None = None
+        started: list[Any] = []
         try:
+            for k, n in enumerate(nodes):
+                self._configure(n, request, k, rig.image_size)
+            grab.triggered = all([configure_trigger(  # every camera, not the first only
+                n, k, request.fps, self.trigger, self.trigger_line, self.strobe_line,
+                "genicam") for k, n in enumerate(nodes)])
+            grab.running = {view: running_at(n.get) for view, n in zip(VIEWS, nodes,
+                                                                        strict=True)}
+            formats = {v: str(n.get("PixelFormat")) if n.has("PixelFormat") else "Mono8"
+                       for v, n in zip(VIEWS, nodes, strict=True)}
+            grab.fmt = formats["left"]
+            ready(formats)
             for ia in ias:
+                try:
+                    ia.num_buffers = max(int(ia.num_buffers), self.buffers)
+                except Exception:
+                    log.warning("genicam: cannot set the producer's buffer count")
+            # The triggered camera waits for the one that triggers it.
+            for ia in reversed(ias) if self.trigger == "strobe" else ias:
                 ia.start()
+                started.append(ia)
             t_start = time.perf_counter()
-            for i in range(request.frames):
-                wait = t_start + i / request.fps - time.perf_counter()
-                if wait > 0:
-                    time.sleep(wait)
-                t = time.time()
-                for ia, trig in zip(ias, triggered, strict=True):
-                    if trig:
-                        ia.remote_device.node_map.TriggerSoftware.execute()
-                for view, ia in zip(VIEWS, ias, strict=True):
-                    with ia.fetch(timeout=5.0) as buf:
+            cpu0 = time.process_time()
+            if self.trigger == "software" and grab.triggered:
+                execs = [n.cam.TriggerSoftware for n in nodes]
+
+                def fire() -> None:
+                    execs[0].execute()
+                    execs[1].execute()
+
+                # Fired until stopped: a frame a camera drops is made up by a later trigger.
+                trigger = _SoftwareTrigger(fire, None, request.fps, None, grab.skew, t_start)
+                trigger.start()
+            by_view = dict(zip(VIEWS, ias, strict=True))
+            i = 0
+
+            def fetch(view: str) -> tuple[int | None, Any]:
+                buf = by_view[view].try_fetch(timeout=timeout_ms / 1000)
+                if buf is None:
+                    _raise_trigger_error(self.name, trigger)
+                    raise CameraError(self._no_frame(view, i, timeout_ms))
+                return _frame_id(buf), buf
+
+            while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
+                stamps: dict[str, float] = {}
+                t_pair = time.time()
+                pair = self._pair(fetch, lambda b: b.queue(), grab)
+                try:
+                    for view in VIEWS:
+                        number, buf = pair[view]
                         comp = buf.payload.components[0]
-                        fmt = str(comp.data_format)
                         ch = int(comp.num_components_per_pixel or 1)
                         shape = (comp.height, comp.width, ch) if ch > 1 else \
                             (comp.height, comp.width)
-                        if view not in rings:
-                            rings[view] = FrameRing(view, request.frames, rig.image_size, fmt)
-                        rings[view].put(np.asarray(comp.data).reshape(shape))
-                    stamps[view].append(t)
-                if progress and i % 10 == 0:
-                    progress("capture", i + 1, request.frames)
+                        c0 = time.perf_counter()
+                        sink(view, np.asarray(comp.data).reshape(shape))
+                        grab.copy_s += time.perf_counter() - c0
+                        stamp = _timestamp_ns(buf) if trigger is None else 0
+                        stamps[view] = self._stamp(trigger, grab, view, number, i, stamp, t_pair)
+                finally:
+                    for _n, buf in pair.values():
+                        buf.queue()  # back to the producer
+                grab.elapsed = time.perf_counter() - t_start
+                grab.cpu_s = time.process_time() - cpu0
+                yield i, stamps
+                i += 1
         finally:
+            if trigger is not None:
+                trigger.stop()
+            for ia in started:
+                try:
+                    ia.stop()
+                except Exception:
+                    log.exception("genicam: stopping a camera")
             for ia in ias:
-                ia.stop()
                 ia.destroy()
             h.reset()
-        return _finish(out_dir, request, rig, stamps, {
-            "backend": "genicam", "pixel_format": fmt,
-            "trigger": "software" if all(triggered) else "free-running (no TriggerSoftware)"},
-            running, rings)
 
     @staticmethod
-    def _running_at(nm: Any) -> RunningAt:
-        return running_at(lambda name: getattr(nm, name).value)
+    def _configure(nodes: _GenicamNodes, request: CaptureRequest, k: int,
+                   size: tuple[int, int]) -> None:
+        """Image size and exposure (the trigger is :func:`configure_trigger`'s)."""
+        try:
+            if (int(nodes.get("Width")), int(nodes.get("Height"))) != tuple(size):
+                nodes.set("Width", size[0])
+                nodes.set("Height", size[1])
+        except Exception as exc:
+            w, h = (nodes.get("Width"), nodes.get("Height")) if nodes.has("Width") else ("?", "?")
+            raise CameraError(f"genicam: camera {k} delivers {w}×{h} frames and cannot be set "
+                              f"to {size[0]}×{size[1]}, the image size in rig.json: calibrate "
+                              f"the rig at the cameras' size ({exc})") from exc
+        set_exposure(nodes, request.exposure_s, "genicam", k)
 
-    @staticmethod
-    def _configure(nm: Any, request: CaptureRequest) -> bool:
-        """Software trigger and exposure where the device has them; True if triggered."""
-        def try_set(name: str, value: Any) -> bool:
-            try:
-                getattr(nm, name).value = value
-                return True
-            except Exception:
-                return False
 
-        for name in EXPOSURE_NODES:  # all it has (EXPOSURE_NODES says why)
-            try_set(name, request.exposure_s * 1e6)
-        try_set("TriggerSelector", "FrameStart")
-        ok = try_set("TriggerMode", "On") and try_set("TriggerSource", "Software")
-        if not ok:
-            log.warning("genicam: device has no software trigger; frames are free-running")
-        return ok
+def _frame_id(buf: Any) -> int | None:
+    """The producer's frame number of a harvesters buffer (None where it keeps none)."""
+    try:
+        return int(buf.module.frame_id)
+    except Exception:
+        return None
+
+
+def _timestamp_ns(buf: Any) -> int:
+    """The camera's timestamp of a buffer in ns (0 where it keeps none)."""
+    try:
+        ts, hz = int(buf.timestamp), int(buf.timestamp_frequency)
+    except Exception:
+        return 0
+    return ts * 1_000_000_000 // hz if ts > 0 and hz > 0 else 0
 
 
 __all__ = ["FrameRing", "GenicamCameraRig", "PylonCameraRig", "raw_format", "to_bgr"]

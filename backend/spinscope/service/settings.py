@@ -38,7 +38,7 @@ class Settings:
     camera: str = "simulated"  # simulated | pylon | genicam
     camera_serials: tuple[str, ...] = field(default_factory=tuple)  # left, right
     genicam_cti: Path | None = None
-    camera_trigger: str = "software"  # software | line | strobe (sdk_cameras)
+    camera_trigger: str = "software"  # software | line | strobe (sdk_cameras, both SDKs)
     camera_trigger_line: str = "Line1"  # the cameras' trigger input (line, strobe)
     camera_strobe_line: str = "Line2"  # the left camera's output to the right's input (strobe)
     max_attempts: int = 3
@@ -191,9 +191,10 @@ def check(s: Settings) -> None:
     if s.camera_trigger not in ("software", "line", "strobe"):
         raise SettingsError(f"camera_trigger must be software, line or strobe, got "
                             f"{s.camera_trigger!r}")
-    if s.camera_trigger != "software" and s.camera != "pylon":
-        raise SettingsError(f"camera_trigger={s.camera_trigger} needs camera=pylon (the "
-                            f"hardware triggers are wired for Basler cameras so far)")
+    if s.camera_trigger != "software" and s.camera not in ("pylon", "genicam"):
+        raise SettingsError(f"camera_trigger={s.camera_trigger} needs real cameras "
+                            f"(camera=pylon or genicam): the simulated rig has no trigger "
+                            f"lines")
     if s.camera_serials and len(s.camera_serials) != 2:
         raise SettingsError("camera_serials must name two cameras: LEFT,RIGHT")
     if s.database_url is not None and not s.database_url.startswith(

@@ -236,13 +236,13 @@ def record(settings: Any, request: Any, outbox: Outbox, stop: threading.Event,
     ~3 % of the frames' bytes) unless ``full_frames``."""
     import tempfile
 
-    from .cameras import CameraError, make_camera_rig
+    from .cameras import LIVE_CAMERAS, CameraError, make_camera_rig
     from .live import cut_serves, write_cut
 
     camera = make_camera_rig(settings)
     if not hasattr(camera, "live"):
-        raise StationError(f"a station needs cameras that run on (simulated or pylon), not "
-                           f"{settings.camera}")
+        raise StationError(f"a station needs cameras that run on ({', '.join(LIVE_CAMERAS)}), "
+                           f"not {settings.camera}")
     scratch = Path(tempfile.mkdtemp(prefix="station-", dir=outbox.root))
     n = 0
     try:

@@ -14,6 +14,7 @@ from fastapi.responses import Response
 from spinscope.coaching.summary import SUMMARY_CSV_HEADER, session_summary, summary_rows
 
 from .. import store
+from ..cameras import LIVE_CAMERAS
 from ..db import now, transaction
 from ..deps import BODY, COACH, Coach, Conf, Db, answers, field_error
 from ..export import csv_cell
@@ -121,10 +122,10 @@ def arm_live(session_id: int, body: LiveIn, conn: Db, settings: Conf, _c: Coach
         raise field_error(exc.field, str(exc)) from exc
     if body.player_id is not None:
         store.get(conn, "players", body.player_id, "player")
-    if settings.camera not in ("simulated", "pylon"):
+    if settings.camera not in LIVE_CAMERAS:
         raise HTTPException(409, f"live session mode needs a camera rig that runs on "
-                                 f"(camera=simulated or pylon); this service has camera="
-                                 f"{settings.camera}")
+                                 f"(camera={' or '.join(LIVE_CAMERAS)}); this service has "
+                                 f"camera={settings.camera}")
     refuse_when_disk_low(settings)
     with transaction(conn):
         active = store.active_live(conn)
