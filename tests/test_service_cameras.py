@@ -461,3 +461,19 @@ def test_genicam_runs_on_for_live_mode_until_stopped(short_capture, tmp_path,
     assert [g[2] for g in got] == [g[3] for g in got] == list(range(1, 11))
     ts = [g[0] for g in got]
     assert all(b > a for a, b in itertools.pairwise(ts)) and ts[-1] - ts[0] < 2.0
+
+
+def test_genicam_camera_without_software_trigger_free_runs_not_left_waiting(
+        short_capture, tmp_path, monkeypatch) -> None:
+    # A camera with trigger nodes but no TriggerSoftware, left in TriggerMode
+    # On by an earlier set-up, would wait for a trigger that never comes.
+    cams = [_FakeGenicam(), _FakeGenicam()]
+    for c in cams:
+        delattr(type(c.remote_device.node_map), "TriggerSoftware")
+        c.nodes["TriggerMode"].value = "On"
+    rig, _ = _fake_genicam_rig(monkeypatch, cams)
+    req = CaptureRequest(7, 4, 0, frames=6, fps=200.0, rig=_small_rig(short_capture))
+    meta = json.loads((rig.capture(req, tmp_path / "free") / "capture.json").read_text())
+    assert meta["camera"]["trigger"].startswith("free-running") and meta["frame_count"] == 6
+    assert all(c.nodes["TriggerMode"].value == "Off" for c in cams)
+    assert all(c.nodes["AcquisitionFrameRate"].value == pytest.approx(200.0) for c in cams)

@@ -418,6 +418,11 @@ def configure_trigger(nodes: _PylonNodes, k: int, fps: float, trigger: str, trig
     if not triggered:
         log.warning("%s: camera %s has no software trigger (TriggerSoftware); its frames "
                     "are free-running at the frame-rate limiter's rate", sdk, k)
+        if nodes.has("TriggerMode"):  # not left waiting for a trigger set up before
+            try:
+                nodes.set("TriggerMode", "Off")
+            except Exception:
+                log.warning("%s: camera %s: cannot switch its trigger off", sdk, k)
         return False
     try:
         nodes.set("TriggerSelector", "FrameStart")
