@@ -900,7 +900,10 @@ class GenicamCameraRig(_TriggeredRig):
                 nodes.set("Width", size[0])
                 nodes.set("Height", size[1])
         except Exception as exc:
-            w, h = (nodes.get("Width"), nodes.get("Height")) if nodes.has("Width") else ("?", "?")
+            try:
+                w, h = nodes.get("Width"), nodes.get("Height")
+            except Exception:
+                w = h = "?"
             raise CameraError(f"genicam: camera {k} delivers {w}×{h} frames and cannot be set "
                               f"to {size[0]}×{size[1]}, the image size in rig.json: calibrate "
                               f"the rig at the cameras' size ({exc})") from exc
