@@ -10,8 +10,9 @@ For each serve (simulated once, its frames then stored both ways):
   their pages dropped from the OS cache first, so they come from the disk;
 * ``raw, worker`` — a worker's second serve (detector built, the flight
   integrator compiled), the raw streams' pages dropped from the cache; the
-  storage's cold read rate is measured just before it and printed beside it
-  (a serve's 1.47 GB of colour frames from 0.5 GB/s storage take ~3 s alone);
+  bytes it brought in from the storage are printed beside it, with the
+  storage's cold read rate measured just after it (a serve is 1.47 GB of
+  colour frames; a tracked frame is read only around the ball);
 * ``memory``     — a worker analysing frames already in memory (the live path).
 
 Every mode must give the same result; a mismatch is printed. Per view, the
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -73,6 +75,19 @@ def drop_cache(folder: Path) -> None:
             with open(p, "rb") as fh:
                 os.fsync(fh.fileno())  # pages not yet on the disk cannot be dropped
                 os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
+
+
+def read_from_storage() -> int | None:
+    """Bytes this process has had brought in from the storage so far (Linux's
+    /proc/self/io ``read_bytes``: page-cache misses, readahead included; all
+    threads), or None where the system does not count them."""
+    try:
+        for line in Path("/proc/self/io").read_text().splitlines():
+            if line.startswith("read_bytes:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def read_rate(folder: Path) -> float:
@@ -189,11 +204,19 @@ def main() -> None:
             drop_cache(raw)
             t_raw, res_raw = cold(raw, root / f"{name}.raw.json")
             analyze_capture(open_capture(raw), AnalysisOptions(), detector=detector)  # warm
-            gbps = read_rate(raw)  # the storage as the worker's run will find it
+            drop_cache(raw)
+            b0 = read_from_storage()
             t0 = time.perf_counter()
             res_worker = analyze_capture(open_capture(raw), AnalysisOptions(),
                                          detector=detector).result()
             t_worker = time.perf_counter() - t0
+            b1 = read_from_storage()
+            read_gb = (b1 - b0) / 1e9 if b0 is not None and b1 is not None else math.nan
+            # The storage as the worker's run found it. Measured after, not
+            # before: a virtual machine's disk keeps what was read in the
+            # host's cache, so reading the files first would have sped the run
+            # up (a first read here came at 0.5 GB/s, the run after it at ~3).
+            gbps = read_rate(raw)
             cap = open_capture(raw)
             pairs = MemoryPairs([(np.array(cap.left.read(i)), np.array(cap.right.read(i)))
                                  for i in range(cap.frame_count)])
@@ -205,9 +228,10 @@ def main() -> None:
             thesis = thesis_inference(a.thesis_models, png) if a.thesis_models else None
             ok = all(same(res_png, r) for r in (res_raw, res_worker, res_mem))
             rows.append((case.name, frames, frames / cap.meta.fps, t_png, t_raw, t_worker, t_mem,
-                         thesis, ok, res_worker["timing_s"], gbps))
+                         thesis, ok, res_worker["timing_s"], gbps, read_gb))
             print(f"  [{case.name}] png {t_png:.2f} s, raw {t_raw:.2f} s, worker {t_worker:.2f} "
-                  f"s (storage {gbps:.2f} GB/s), memory {t_mem:.2f} s, same result: {ok}",
+                  f"s (read {read_gb:.2f} GB from storage at {gbps:.2f} GB/s), memory "
+                  f"{t_mem:.2f} s, same result: {ok}",
                   file=sys.stderr, flush=True)
     finally:
         if not a.keep:
@@ -215,8 +239,8 @@ def main() -> None:
     print(f"{'serve':<22}{'frames':>7}{'rec s':>7}{'png cold':>10}{'raw cold':>10}"
           f"{'raw worker':>12}{'memory':>8}{'thesis inf':>12}{'raw/thesis':>12}"
           f"{'worker/thesis':>15}{'ours ms/view':>14}{'thesis ms/view':>16}  same  "
-          f"worker stages (detect / 3D / spin)  storage GB/s")
-    for name, n, rec, tp, tr, tw, tm, th, ok, st, gbps in rows:
+          f"worker stages (detect / 3D / spin)  worker read GB at GB/s")
+    for name, n, rec, tp, tr, tw, tm, th, ok, st, gbps, read_gb in rows:
         share = f"{tr / th:.3f}×" if th else "–"
         wshare = f"{tw / th:.3f}×" if th else "–"
         ths = f"{th:.1f}" if th else "–"
@@ -225,10 +249,11 @@ def main() -> None:
               f"{ths:>12}{share:>12}{wshare:>15}{1e3 * st['detect'] / (2 * n):>14.2f}"
               f"{per_view:>16}  {'yes' if ok else 'NO':<5} "
               f"{st['detect']:.2f} / {st['reconstruct']:.2f} / {st['spin']:.2f}"
-              f"{gbps:>15.2f}")
+              f"{read_gb:>11.2f} at {gbps:.2f}")
     if rows:
-        print("storage GB/s: the raw streams read back cold just before the worker's run; "
-              "from disk the worker cannot beat (serve bytes) / (that rate)")
+        print("worker read: what the worker's run brought in from the storage (a tracked frame "
+              "needs only the rows around the ball; the recording stops being read when the ball "
+              "has gone), and the storage's rate, its pages dropped, just after the run")
     if not a.thesis_models:
         print("thesis architecture: not timed (pass --thesis-models DIR with YOLO11n "
               "detect.onnx at 640 and YOLO11n-seg segment.onnx at 128)")
