@@ -653,3 +653,51 @@ def test_every_flag_the_pipeline_raises_has_words_for_the_coach():
     raised = set(re.findall(r'flags\.(?:append|insert)\((?:\d+, )?"([a-z_]+)"\)', src))
     assert {"faint_markers", "near_standstill", "alias_ambiguous"} <= raised
     assert raised - set(FLAGS) == set()
+
+
+def _strobed(omega, keep_phases, n_frames=60, latitude_deg=15.0, noise_deg=1.0, seed=3):
+    """Sightings of a spin near a third of the frame rate: the marker recurs at
+    three phases (drifting slowly); only frames ``i % 3 in keep_phases`` show
+    it (at the others neither marker faces the camera)."""
+    rng = np.random.default_rng(seed)
+    rate = np.linalg.norm(omega)
+    axis = omega / rate
+    e1 = np.cross(axis, [0.3, 0.5, 0.8])
+    e1 /= np.linalg.norm(e1)
+    lat = math.radians(latitude_deg)
+    u0 = math.sin(lat) * axis + math.cos(lat) * e1
+    i = np.arange(n_frames)
+    i = i[np.isin(i % 3, keep_phases)]
+    t = i / FPS
+    u = rotate_about(u0, axis, rate * t)
+    u = u + rng.normal(scale=math.radians(noise_deg), size=u.shape)
+    return t, u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+def test_sightings_bunched_at_two_phases_leave_the_axis_uncertain():
+    # 75.1 rps at 226 fps is 0.332 of a turn per frame: each marker shows at
+    # the same three phases, and where one of them never faces a camera the
+    # other two hold the rate but not the plane of the circle (clean tier,
+    # draw 8: a 75 rps topspin read its axis 27.5° off, the rate right). The
+    # plane check over all sightings passed it; over the agreeing ones it fails.
+    omega = 2 * math.pi * 75.1 * np.array([0.0, -1.0, 0.0])
+    t_f, xyz = _flight(omega)
+    t_s, u_s = _strobed(omega, keep_phases=(0, 1))
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce")
+    assert res.omega_rad_s is not None
+    assert "axis_uncertain" in res.flags, res.flags
+    assert any("1/3 of a turn per frame" in w for w in res.warnings), res.warnings
+    # All three phases seen: the circle is held, no flag.
+    t_s, u_s = _strobed(omega, keep_phases=(0, 1, 2))
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "post_bounce")
+    assert "axis_uncertain" not in res.flags, res.flags
+    axis = res.omega_rad_s / np.linalg.norm(res.omega_rad_s)
+    assert math.degrees(math.acos(min(abs(float(axis @ [0.0, -1.0, 0.0])), 1.0))) < 3.0
+    # An ordinary spin seen all round: no flag either.
+    omega = 2 * math.pi * 60.0 * np.array([0.1, -0.95, 0.2]) / np.linalg.norm([0.1, -0.95, 0.2])
+    t_s, u_s = _sightings(omega, latitude_deg=35, seed=2, noise_deg=1.0)
+    res = measure_spin(t_s, u_s, np.ones(len(t_s)), t_f, xyz, np.ones(len(t_f)), FPS,
+                       FlightModel(), "pre_bounce")
+    assert "axis_uncertain" not in res.flags, res.flags

@@ -27,6 +27,10 @@ FLAGS: dict[str, tuple[str, str]] = {
                               "is uncertain.", "Move a camera so it sees the ball's other side."),
     "no_rotation": ("No rotation was found between frames.",
                     "If the ball did spin, check the markers are visible in the frames."),
+    "axis_uncertain": ("The marker sightings this reading rests on bunch in a few places "
+                       "on the ball, so the spin axis is not pinned down (the rate may be "
+                       "right).", "Record at another frame rate: a spin near a third of it "
+                       "keeps showing the markers at the same places."),
     "rate_not_found": ("No constant spin rate fits the marker positions.",
                        "Record again; a shorter exposure helps."),
     "magnus_ambiguous": ("The images pick this spin, but the flight would need a lift no "

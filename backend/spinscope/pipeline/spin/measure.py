@@ -179,7 +179,25 @@ def measure_spin(
         flag_rate_uncertain(res, t, phase)
     if res.markers_used < 2 * min_markers:
         res.flags.append("low_marker_support")
-    res.marker_weight = float(np.sum(w[agreeing(fit, t, u, signs)]))
+    agree = agreeing(fit, t, u, signs)
+    # The plane check above counts every sighting; the reading rests on those
+    # that agree with it. Where they bunch in a few places (a spin near a
+    # third of the frame rate shows each marker at the same few phases) their
+    # circle's plane — the axis — is barely held: a 75 rps topspin at 226 fps
+    # read its axis 27.5° off with the rate right (clean tier, draw 8).
+    held = fit_plane((u * signs[:, None])[agree], w[agree])
+    if int(agree.sum()) >= 3 and not held.well_conditioned:
+        res.flags.append("axis_uncertain")
+        res.warnings.append(
+            f"{phase}: the {int(agree.sum())} sightings that agree with {best.spin_rps:.1f} rps "
+            f"bunch in a few places on the spin circle ({held.coverage_deg:.0f}° of it, "
+            f"spread {held.conditioning:.3f} across where 0.02 pins the axis): the axis is "
+            f"uncertain" + (f" — at {fps:g} fps the spin turns the ball close to "
+                            f"{_strobe_fraction(best.spin_rps, fps)} of a turn per frame, so "
+                            f"the markers keep showing at the same phases; another frame "
+                            f"rate would spread them" if _strobe_fraction(best.spin_rps, fps)
+                            else ""))
+    res.marker_weight = float(np.sum(w[agree]))
     if res.marker_weight < MIN_MARKER_WEIGHT:
         res.flags.append("faint_markers")
         res.warnings.append(
@@ -189,3 +207,14 @@ def measure_spin(
             f"a ball too small in the image can look like markers; the reading is doubtful "
             f"(more light on the ball, closer cameras or larger markers would decide it)")
     return res
+
+
+def _strobe_fraction(spin_rps: float, fps: float) -> str:
+    """"1/3", "2/5"… where the spin is within 2° a frame of that many turns per
+    frame (stroboscopic: the markers recur at a few fixed phases), else ""."""
+    turns = abs(spin_rps) / fps
+    for q in (2, 3, 4, 5):
+        for k in range(1, 2 * q):
+            if math.gcd(k, q) == 1 and abs(turns - k / q) * 360.0 < 2.0 * q:
+                return f"{k}/{q}"
+    return ""
