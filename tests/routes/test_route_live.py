@@ -52,17 +52,26 @@ def test_a_player_cannot_arm_the_rig(client, coach) -> None:
     assert client.post(f"/api/sessions/{sid}/live", json=ARM, headers=ann).status_code == 403
 
 
-def test_a_camera_that_cannot_run_on_is_refused(tmp_path: Path) -> None:
+def test_every_built_in_camera_runs_on_and_another_is_refused(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    # GenICam runs on for live mode since 2026-12-25 (it was refused before);
+    # a backend that cannot is still refused with its name.
     from fastapi.testclient import TestClient
 
     from spinscope.service.app import create_app
+    from spinscope.service.routes import sessions
     from spinscope.service.server import prepare_data
 
     s = load_settings({"data": tmp_path / "d", "admin_password": "coach-pass-1",
-                       "camera": "genicam"}, env={})
+                       "camera": "genicam", "workers": 0}, env={})
     prepare_data(s)
     c = TestClient(create_app(s))
     h = login(c)
+    sid = make_session(c, h)
+    r = c.post(f"/api/sessions/{sid}/live", json=ARM, headers=h)
+    assert r.status_code == 202 and r.json()["status"] == "armed", r.text
+    assert c.delete(f"/api/sessions/{sid}/live", headers=h).status_code == 200
+    monkeypatch.setattr(sessions, "LIVE_CAMERAS", ("simulated", "pylon"))
     sid = make_session(c, h)
     r = c.post(f"/api/sessions/{sid}/live", json=ARM, headers=h)
     assert r.status_code == 409 and "camera=genicam" in r.json()["detail"]
