@@ -187,16 +187,15 @@ def measure_spin(
     # read its axis 27.5° off with the rate right (clean tier, draw 8).
     held = fit_plane((u * signs[:, None])[agree], w[agree])
     if int(agree.sum()) >= 3 and not held.well_conditioned:
+        strobe = _strobe_fraction(best.spin_rps, fps)
         res.flags.append("axis_uncertain")
         res.warnings.append(
             f"{phase}: the {int(agree.sum())} sightings that agree with {best.spin_rps:.1f} rps "
             f"bunch in a few places on the spin circle ({held.coverage_deg:.0f}° of it, "
             f"spread {held.conditioning:.3f} across where 0.02 pins the axis): the axis is "
-            f"uncertain" + (f" — at {fps:g} fps the spin turns the ball close to "
-                            f"{_strobe_fraction(best.spin_rps, fps)} of a turn per frame, so "
-                            f"the markers keep showing at the same phases; another frame "
-                            f"rate would spread them" if _strobe_fraction(best.spin_rps, fps)
-                            else ""))
+            f"uncertain" + (f" — at {fps:g} fps the spin turns the ball close to {strobe} "
+                            f"of a turn per frame, so the markers keep showing at the same "
+                            f"phases; another frame rate would spread them" if strobe else ""))
     res.marker_weight = float(np.sum(w[agree]))
     if res.marker_weight < MIN_MARKER_WEIGHT:
         res.flags.append("faint_markers")
