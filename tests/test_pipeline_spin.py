@@ -28,18 +28,24 @@ from spinscope.sim.physics import FlightParams, simulate_flight
 FPS = 226.0
 
 
-def _sightings(omega, n_frames=60, latitude_deg=30.0, seed=0, noise_deg=0.0, mislabel=0.0,
-               visible_frac=0.5):
-    """Dot directions of a ball turning at ω, seen in some frames, some as the X."""
-    rng = np.random.default_rng(seed)
+def _turning_dot(omega, latitude_deg, t):
+    """The dot direction (N,3) at times ``t`` of a ball turning at ω, the dot
+    ``latitude_deg`` above its spin plane."""
     rate = np.linalg.norm(omega)
     axis = omega / rate
     e1 = np.cross(axis, [0.3, 0.5, 0.8])
     e1 /= np.linalg.norm(e1)
     lat = math.radians(latitude_deg)
     u0 = math.sin(lat) * axis + math.cos(lat) * e1
+    return rotate_about(u0, axis, rate * t)
+
+
+def _sightings(omega, n_frames=60, latitude_deg=30.0, seed=0, noise_deg=0.0, mislabel=0.0,
+               visible_frac=0.5):
+    """Dot directions of a ball turning at ω, seen in some frames, some as the X."""
+    rng = np.random.default_rng(seed)
     t = np.arange(n_frames) / FPS
-    u = rotate_about(u0, axis, rate * t)
+    u = _turning_dot(omega, latitude_deg, t)
     if noise_deg:
         u = u + rng.normal(scale=math.radians(noise_deg), size=u.shape)
         u /= np.linalg.norm(u, axis=1, keepdims=True)
@@ -660,16 +666,10 @@ def _strobed(omega, keep_phases, n_frames=60, latitude_deg=15.0, noise_deg=1.0, 
     three phases (drifting slowly); only frames ``i % 3 in keep_phases`` show
     it (at the others neither marker faces the camera)."""
     rng = np.random.default_rng(seed)
-    rate = np.linalg.norm(omega)
-    axis = omega / rate
-    e1 = np.cross(axis, [0.3, 0.5, 0.8])
-    e1 /= np.linalg.norm(e1)
-    lat = math.radians(latitude_deg)
-    u0 = math.sin(lat) * axis + math.cos(lat) * e1
     i = np.arange(n_frames)
     i = i[np.isin(i % 3, keep_phases)]
     t = i / FPS
-    u = rotate_about(u0, axis, rate * t)
+    u = _turning_dot(omega, latitude_deg, t)
     u = u + rng.normal(scale=math.radians(noise_deg), size=u.shape)
     return t, u / np.linalg.norm(u, axis=1, keepdims=True)
 
