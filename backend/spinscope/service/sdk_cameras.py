@@ -37,6 +37,8 @@ as asked.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import threading
 import time
@@ -46,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from spinscope.capture import (
     RAW_PIXEL_FORMATS,
@@ -603,6 +606,40 @@ class _TriggeredRig:
             got[behind] = self._take(fetch, grab, behind)
         return got
 
+    def _record(self, fetch: Callable[[int, str], tuple[int | None, Any]],
+                release: Callable[[Any], None], pixels: Callable[[Any], Any],
+                camera_ns: Callable[[Any], int], grab: _Grab, sink: Any,
+                trigger: _SoftwareTrigger | None, t_start: float, frames: int | None,
+                stop: Any) -> Iterator[tuple[int, dict[str, float]]]:
+        """The recording loop both SDKs share, once their cameras grab: pair
+        ``i``'s two frames (:meth:`_pair`), each handed to ``sink`` as the
+        SDK's own array (``pixels(handle)``, a context manager) and stamped
+        (:meth:`_stamp`), then given back to the SDK (``release``), until
+        ``frames`` pairs or ``stop`` is set. ``fetch(i, view)`` gives a view's
+        next ``(frame number or None, SDK handle)``, raising where none came."""
+        cpu0 = time.process_time()
+        i = 0
+        while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
+            stamps: dict[str, float] = {}
+            t_pair = time.time()
+            pair = self._pair(functools.partial(fetch, i), release, grab)
+            try:
+                for view in VIEWS:
+                    number, handle = pair[view]
+                    c0 = time.perf_counter()
+                    with pixels(handle) as arr:
+                        sink(view, arr)
+                    grab.copy_s += time.perf_counter() - c0
+                    stamps[view] = self._stamp(trigger, grab, view, number, i,
+                                               camera_ns(handle), t_pair)
+            finally:
+                for _n, handle in pair.values():
+                    release(handle)
+            grab.elapsed = time.perf_counter() - t_start
+            grab.cpu_s = time.process_time() - cpu0
+            yield i, stamps
+            i += 1
+
 
 class PylonCameraRig(_TriggeredRig):
     """Two Basler cameras (pypylon), triggered together: by the host
@@ -656,16 +693,14 @@ class PylonCameraRig(_TriggeredRig):
             for cam in reversed(list(cams)) if self.trigger == "strobe" else cams:
                 cam.StartGrabbing(pylon.GrabStrategy_OneByOne)
             t_start = time.perf_counter()
-            cpu0 = time.process_time()
             if not hardware:
                 # Fired until stopped: a frame a camera drops is made up by a later trigger.
                 trigger = _SoftwareTrigger.pylon(cams, pylon, request.fps, None, grab.skew,
                                                  t_start)
                 trigger.start()
             by_view = dict(zip(VIEWS, cams, strict=True))
-            i = 0
 
-            def fetch(view: str) -> tuple[int | None, Any]:
+            def fetch(i: int, view: str) -> tuple[int | None, Any]:
                 res = by_view[view].RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
                 if res is None or not res.IsValid():
                     _raise_trigger_error(self.name, trigger)
@@ -676,26 +711,9 @@ class PylonCameraRig(_TriggeredRig):
                     raise CameraError(f"pylon: {view} frame {i} failed: {why}")
                 return int(res.ImageNumber), res
 
-            while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
-                stamps: dict[str, float] = {}
-                t_pair = time.time()
-                pair = self._pair(fetch, lambda r: r.Release(), grab)
-                try:
-                    for view in VIEWS:
-                        number, res = pair[view]
-                        c0 = time.perf_counter()
-                        with res.GetArrayZeroCopy() as arr:
-                            sink(view, arr)
-                        grab.copy_s += time.perf_counter() - c0
-                        stamps[view] = self._stamp(trigger, grab, view, number, i,
-                                                   int(res.TimeStamp), t_pair)
-                finally:
-                    for _n, res in pair.values():
-                        res.Release()
-                grab.elapsed = time.perf_counter() - t_start
-                grab.cpu_s = time.process_time() - cpu0
-                yield i, stamps
-                i += 1
+            yield from self._record(fetch, lambda r: r.Release(),
+                                    lambda r: r.GetArrayZeroCopy(), lambda r: int(r.TimeStamp),
+                                    grab, sink, trigger, t_start, frames, stop)
         except genicam.GenericException as exc:
             raise CameraError(f"pylon: {exc}") from exc
         finally:
@@ -835,7 +853,6 @@ class GenicamCameraRig(_TriggeredRig):
                 ia.start()
                 started.append(ia)
             t_start = time.perf_counter()
-            cpu0 = time.process_time()
             if self.trigger == "software" and grab.triggered:
                 execs = [n.cam.TriggerSoftware for n in nodes]
 
@@ -847,38 +864,17 @@ class GenicamCameraRig(_TriggeredRig):
                 trigger = _SoftwareTrigger(fire, None, request.fps, None, grab.skew, t_start)
                 trigger.start()
             by_view = dict(zip(VIEWS, ias, strict=True))
-            i = 0
 
-            def fetch(view: str) -> tuple[int | None, Any]:
+            def fetch(i: int, view: str) -> tuple[int | None, Any]:
                 buf = by_view[view].try_fetch(timeout=timeout_ms / 1000)
                 if buf is None:
                     _raise_trigger_error(self.name, trigger)
                     raise CameraError(self._no_frame(view, i, timeout_ms))
                 return _frame_id(buf), buf
 
-            while (frames is None or i < frames) and not (stop is not None and stop.is_set()):
-                stamps: dict[str, float] = {}
-                t_pair = time.time()
-                pair = self._pair(fetch, lambda b: b.queue(), grab)
-                try:
-                    for view in VIEWS:
-                        number, buf = pair[view]
-                        comp = buf.payload.components[0]
-                        ch = int(comp.num_components_per_pixel or 1)
-                        shape = (comp.height, comp.width, ch) if ch > 1 else \
-                            (comp.height, comp.width)
-                        c0 = time.perf_counter()
-                        sink(view, np.asarray(comp.data).reshape(shape))
-                        grab.copy_s += time.perf_counter() - c0
-                        stamp = _timestamp_ns(buf) if trigger is None else 0
-                        stamps[view] = self._stamp(trigger, grab, view, number, i, stamp, t_pair)
-                finally:
-                    for _n, buf in pair.values():
-                        buf.queue()  # back to the producer
-                grab.elapsed = time.perf_counter() - t_start
-                grab.cpu_s = time.process_time() - cpu0
-                yield i, stamps
-                i += 1
+            yield from self._record(fetch, lambda b: b.queue(),  # back to the producer
+                                    _pixels, _timestamp_ns, grab, sink, trigger, t_start,
+                                    frames, stop)
         finally:
             if trigger is not None:
                 trigger.stop()
@@ -916,6 +912,14 @@ def _frame_id(buf: Any) -> int | None:
         return int(buf.module.frame_id)
     except Exception:
         return None
+
+
+def _pixels(buf: Any) -> contextlib.nullcontext[NDArray[Any]]:
+    """A harvesters buffer's pixels, (H, W) or (H, W, channels), not copied."""
+    comp = buf.payload.components[0]
+    ch = int(comp.num_components_per_pixel or 1)
+    shape = (comp.height, comp.width, ch) if ch > 1 else (comp.height, comp.width)
+    return contextlib.nullcontext(np.asarray(comp.data).reshape(shape))
 
 
 def _timestamp_ns(buf: Any) -> int:
