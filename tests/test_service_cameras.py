@@ -156,6 +156,7 @@ def test_pylon_acquires_into_memory_and_stores_raw_streams(short_capture, tmp_pa
     c = open_capture(out)
     assert c.frame_count == 40 and c.left.read(3).shape == (480, 640, 3)
     assert meta["camera"]["frames_dropped"] == {"left": 0, "right": 0}
+    assert meta["camera"]["frames_failed"] == {"left": 0, "right": 0}
     assert meta["camera"]["trigger"] == "software"
     assert 0 <= meta["camera"]["trigger_skew_ms"]["median"] < 5
     assert cam.last_stats["copy_ms_per_frame"] > 0
@@ -276,6 +277,90 @@ def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
     trig.join(timeout=5.0)
     assert isinstance(trig.error, RuntimeError) and len(trig.times) == 4
     assert len(bad[0].fired) == 3  # the retrieving thread raises it (see _grab)
+
+
+# -- frame numbers: drops, a wrapping counter, incomplete transfers -----------
+# What the SDKs number frames with, scripted: no camera needed.
+
+
+def _scripted(numbers: dict[str, list[int]]):
+    its = {v: iter(ns) for v, ns in numbers.items()}
+    released: list[tuple[str, int]] = []
+
+    def fetch(view: str):
+        n = next(its[view])
+        return n, (view, n)
+
+    return fetch, released.append, released
+
+
+@pytest.mark.parametrize("left, right, pairs, dropped, unpaired, let_go", [
+    # A USB3 camera's block ID counts from 0: a frame lost right after frame
+    # 0 is a drop like any other (the count began at 1 and missed it).
+    ([0, 2, 3], [0, 1, 2, 3], [0, 2, 3], {"left": 1, "right": 0}, {"left": 0, "right": 1},
+     [("right", 1)]),
+    # A GigE camera's 16-bit block ID runs to 65535 and starts again at 1; the
+    # right camera lost 65535. Before, its 1 read as 65533 triggers behind.
+    ([65534, 65535, 1, 2], [65534, 1, 2], [65534, 65536, 65537], {"left": 0, "right": 1},
+     {"left": 1, "right": 0}, [("left", 65535)]),
+])
+def test_frames_pair_by_number_across_drops_and_a_counter_that_wraps(
+        left, right, pairs, dropped, unpaired, let_go) -> None:
+    rig = PylonCameraRig()
+    grab = sdk_cameras._Grab()
+    fetch, release, released = _scripted({"left": left, "right": right})
+    got = [rig._pair(fetch, release, grab) for _ in pairs]
+    assert [(p["left"][0], p["right"][0]) for p in got] == [(n, n) for n in pairs]
+    assert grab.dropped == dropped and grab.unpaired == unpaired
+    assert released == let_go
+
+
+class _Result:
+    """A pylon grab result: complete or not, with its block ID and the
+    host's image number."""
+
+    def __init__(self, ok: bool = True, block: int = 0, image: int = 1) -> None:
+        self.ok, self.BlockID, self.ImageNumber, self.released = ok, block, image, False
+
+    def IsValid(self) -> bool:
+        return True
+
+    def GrabSucceeded(self) -> bool:
+        return self.ok
+
+    def GetErrorDescription(self) -> str:
+        return "The buffer was incompletely grabbed."
+
+    def Release(self) -> None:
+        self.released = True
+
+
+def test_a_frame_that_arrives_incomplete_is_a_dropped_frame_not_a_lost_recording() -> None:
+    """Before, one incomplete transfer stopped the recording and lost the serve."""
+    grab = sdk_cameras._Grab()
+    bad, good = _Result(False, 5), _Result(True, 6)
+    results = iter([bad, good])
+    none = lambda: CameraError("no frame")  # noqa: E731
+    res = sdk_cameras._pylon_retrieve(lambda: next(results), "left", 5, grab, none)
+    assert res is good and bad.released and grab.failed == {"left": 1, "right": 0}
+    # Many in a row is a link that cannot carry the frames: stopped, saying so.
+    with pytest.raises(CameraError, match="9 right frames in a row arrived incomplete.*cable"):
+        sdk_cameras._pylon_retrieve(lambda: _Result(False), "right", 7, grab, none)
+    assert grab.failed["right"] == 9
+    with pytest.raises(CameraError, match="no frame"):
+        sdk_cameras._pylon_retrieve(lambda: None, "left", 8, grab, none)
+
+
+def test_pylon_numbers_frames_by_the_camera_s_block_id() -> None:
+    """pylon's ImageNumber counts what the host retrieved and never has a gap;
+    the block ID counts what the camera sent, so a lost frame shows."""
+    numbering: dict[str, str] = {}
+    usb = [_Result(block=b, image=k + 1) for k, b in enumerate([0, 1, 3])]
+    assert [sdk_cameras._pylon_number(r, False, numbering, "left") for r in usb] == [0, 1, 3]
+    # a GigE camera without block IDs (always 0): the host's count
+    gige = [_Result(block=0, image=k) for k in (1, 2, 3)]
+    assert [sdk_cameras._pylon_number(r, True, numbering, "right") for r in gige] == [1, 2, 3]
+    assert sdk_cameras._pylon_number(_Result(block=2**64 - 1), False, {}, "left") is None
 
 
 # -- the GenICam backend's triggers, on fake harvesters cameras ---------------

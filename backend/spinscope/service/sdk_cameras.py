@@ -157,6 +157,18 @@ def write_rings(out_dir: Path, rings: dict[str, FrameRing]) -> None:
         write_raw_stream(out_dir / f"{view}.npy", ring.recorded())
 
 
+# A GigE Vision camera's block ID (without the extended ID mode) counts its
+# frames 1…65535 and starts again at 1 (0 means it keeps none); a USB3 Vision
+# camera's counts from 0 in 64 bits (pylon's PylonGrabResult_t.BlockID).
+BLOCK_ID_16_BIT = 65535
+BLOCK_ID_INVALID = 2**64 - 1
+
+# Frames a camera may deliver incomplete (a transfer that lost packets) in a
+# row before the recording stops: fewer are dropped frames, counted, and the
+# other camera's partners let go.
+MAX_FAILED_IN_A_ROW = 8
+
+
 @dataclass
 class _Grab:
     """What a pylon acquisition ran at: the pixel format, the cameras' read-back,
@@ -171,8 +183,11 @@ class _Grab:
     cpu_s: float = 0.0
     triggered: bool = True  # False: a camera without a trigger, free-running
     unpaired: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
-    last_number: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
+    last_number: dict[str, int] = field(default_factory=dict)  # unwrapped
+    last_raw: dict[str, int] = field(default_factory=dict)  # as the camera numbered it
+    wrapped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
     first_number: dict[str, int | None] = field(default_factory=dict)
+    failed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(VIEWS, 0))
 
 
 class _SoftwareTrigger(threading.Thread):
@@ -504,6 +519,7 @@ class _TriggeredRig:
         extra: dict[str, Any] = {"backend": self.name, "pixel_format": grab.fmt,
                                  "trigger": trigger, "frames_dropped": grab.dropped,
                                  "frames_unpaired": grab.unpaired,
+                                 "frames_failed": grab.failed,
                                  "acquisition_cpu_ms_per_frame":
                                      self.last_stats["cpu_ms_per_frame"]}
         if grab.skew:
@@ -573,13 +589,21 @@ class _TriggeredRig:
     def _take(fetch: Callable[[str], tuple[int | None, Any]], grab: _Grab, view: str
               ) -> tuple[int | None, Any]:
         """The next frame of ``view``; gaps in its frame numbers are frames the
-        camera dropped."""
+        camera dropped. A number lower than the last is the counter wrapping
+        (a GigE camera's 16-bit block ID runs 1…65535, then 1 again), and is
+        unwrapped, so numbers keep counting triggers across it."""
         number, handle = fetch(view)
-        last = grab.last_number
-        if number is not None:
-            if last[view] and number > last[view] + 1:
-                grab.dropped[view] += number - last[view] - 1
-            last[view] = number
+        if number is None:
+            return None, handle
+        last_raw = grab.last_raw.get(view)
+        if last_raw is not None and number < last_raw:
+            grab.wrapped[view] += BLOCK_ID_16_BIT if last_raw <= BLOCK_ID_16_BIT else 2**32
+        grab.last_raw[view] = number
+        number += grab.wrapped[view]
+        last = grab.last_number.get(view)
+        if last is not None and number > last + 1:
+            grab.dropped[view] += number - last - 1
+        grab.last_number[view] = number
         return number, handle
 
     def _pair(self, fetch: Callable[[str], tuple[int | None, Any]],
@@ -699,17 +723,18 @@ class PylonCameraRig(_TriggeredRig):
                                                  t_start)
                 trigger.start()
             by_view = dict(zip(VIEWS, cams, strict=True))
+            gige = {v: "gige" in str(c.GetDeviceInfo().GetDeviceClass()).lower()
+                    for v, c in by_view.items()}
+            numbering: dict[str, str] = {}
 
             def fetch(i: int, view: str) -> tuple[int | None, Any]:
-                res = by_view[view].RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
-                if res is None or not res.IsValid():
+                def none_came() -> CameraError:
                     _raise_trigger_error(self.name, trigger)
-                    raise CameraError(self._no_frame(view, i, timeout_ms))
-                if not res.GrabSucceeded():
-                    why = res.GetErrorDescription()
-                    res.Release()
-                    raise CameraError(f"pylon: {view} frame {i} failed: {why}")
-                return int(res.ImageNumber), res
+                    return CameraError(self._no_frame(view, i, timeout_ms))
+
+                res = _pylon_retrieve(lambda: by_view[view].RetrieveResult(
+                    timeout_ms, pylon.TimeoutHandling_Return), view, i, grab, none_came)
+                return _pylon_number(res, gige[view], numbering, view), res
 
             yield from self._record(fetch, lambda r: r.Release(),
                                     lambda r: r.GetArrayZeroCopy(), lambda r: int(r.TimeStamp),
@@ -758,6 +783,45 @@ class PylonCameraRig(_TriggeredRig):
     def _configure_trigger(self, cam: Any, k: int, fps: float) -> None:
         configure_trigger(_PylonNodes(cam), k, fps, self.trigger, self.trigger_line,
                           self.strobe_line, "pylon")
+
+
+def _pylon_retrieve(retrieve: Callable[[], Any], view: str, i: int, grab: _Grab,
+                    none_came: Callable[[], Exception]) -> Any:
+    """``view``'s next complete pylon grab result. One that arrived incomplete
+    (a transfer that lost packets) is released and counted in
+    ``grab.failed``, and the next one taken: its frame is a dropped one, and
+    the pairing lets the other camera's go. :data:`MAX_FAILED_IN_A_ROW` of
+    them in a row stop the recording, saying what to check."""
+    why = ""
+    for _ in range(MAX_FAILED_IN_A_ROW + 1):
+        res = retrieve()
+        if res is None or not res.IsValid():
+            raise none_came()
+        if res.GrabSucceeded():
+            return res
+        why = str(res.GetErrorDescription())
+        res.Release()
+        grab.failed[view] += 1
+        log.warning("pylon: %s frame %d arrived incomplete (%s)", view, i, why)
+    raise CameraError(
+        f"pylon: {MAX_FAILED_IN_A_ROW + 1} {view} frames in a row arrived incomplete at "
+        f"frame {i} ({why}): the link cannot carry the frames — check the cable and the "
+        f"USB/network port the camera is on (one camera per port), or ask for a lower fps "
+        f"or a smaller image")
+
+
+def _pylon_number(res: Any, gige: bool, numbering: dict[str, str], view: str) -> int | None:
+    """A pylon frame's number: the camera's block ID, which counts the frames
+    it sent, so frames lost on the way leave a gap (pylon's ImageNumber
+    counts those the host retrieved, and never shows one). Where the camera
+    keeps no block ID (a GigE camera's 0), the host's count; an invalid one
+    gives no number (the frame is paired by its place)."""
+    if view not in numbering:
+        numbering[view] = "host" if gige and int(res.BlockID) == 0 else "camera"
+    if numbering[view] == "host":
+        return int(res.ImageNumber)
+    block = int(res.BlockID)
+    return None if block == BLOCK_ID_INVALID else block
 
 
 def _raise_trigger_error(sdk: str, trigger: _SoftwareTrigger | None) -> None:
