@@ -279,6 +279,34 @@ def test_software_triggers_are_paced_and_do_not_wait_for_the_frames() -> None:
     assert len(bad[0].fired) == 3  # the retrieving thread raises it (see _grab)
 
 
+@pytest.mark.parametrize("min_gap_s", [0.0, 0.018])
+def test_a_late_trigger_thread_does_not_fire_two_triggers_back_to_back(min_gap_s) -> None:
+    """A GenICam camera cannot say when it is ready: a trigger thread held up
+    for 100 ms fired the late triggers back to back, and a camera still
+    reading out ignores such a trigger (no frame, and no gap in its frame
+    numbers: every later pair one trigger apart). With the camera's shortest
+    period as the least gap the triggers come late but apart, and catch up."""
+    from spinscope.service.sdk_cameras import _SoftwareTrigger
+
+    fired: list[float] = []
+
+    def fire() -> None:
+        fired.append(time.perf_counter())
+        if len(fired) == 4:
+            time.sleep(0.1)  # the host held the thread up
+
+    trig = _SoftwareTrigger(fire, None, 50.0, 20, [], time.perf_counter(), min_gap_s=min_gap_s)
+    trig.start()
+    trig.join(timeout=10.0)
+    assert not trig.is_alive() and trig.error is None and len(fired) == 20
+    gaps = np.diff(fired)
+    if min_gap_s:
+        # (6 ms allowed for the host between the trigger's clock and the fake's)
+        assert gaps[4:].min() > min_gap_s - 0.006, gaps
+    else:  # before: the two triggers the stall held back went at once
+        assert gaps[4:].min() < 0.006, gaps
+
+
 # -- frame numbers: drops, a wrapping counter, incomplete transfers -----------
 # What the SDKs number frames with, scripted: no camera needed.
 

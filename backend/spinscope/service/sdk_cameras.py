@@ -40,6 +40,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -163,6 +164,14 @@ def write_rings(out_dir: Path, rings: dict[str, FrameRing]) -> None:
 BLOCK_ID_16_BIT = 65535
 BLOCK_ID_INVALID = 2**64 - 1
 
+# A triggered camera's frame-rate limiter is set this much above the FPS asked,
+# so that it never holds back a trigger that comes on time.
+LIMITER_ABOVE_FPS = 1.05
+
+# Two software triggers are at least this share of the camera's shortest frame
+# period apart where the SDK cannot say when the camera is ready again.
+TRIGGER_GAP_MARGIN = 1.02
+
 # Frames a camera may deliver incomplete (a transfer that lost packets) in a
 # row before the recording stops: fewer are dropped frames, counted, and the
 # other camera's partners let go.
@@ -200,14 +209,23 @@ class _SoftwareTrigger(threading.Thread):
     asked to 195–217. ``fire()`` triggers both cameras, left first;
     ``times[i]`` is when pair ``i`` was fired (host time), appended before
     firing, so a frame that arrives finds its time there; a failure is kept
-    in ``error`` for the retrieving thread to raise."""
+    in ``error`` for the retrieving thread to raise.
+
+    Where the SDK cannot say when a camera is ready (``wait_ready`` None),
+    two triggers are never fired closer than ``min_gap_s``: a trigger thread
+    held up (the GIL, a loaded host) would otherwise fire the late trigger
+    and the next one back to back, and a camera still reading out ignores
+    the second. An ignored trigger makes no frame and leaves no gap in the
+    frame numbers, so every later pair would be one trigger apart."""
 
     def __init__(self, fire: Callable[[], None],
                  wait_ready: Callable[[threading.Event], bool] | None, fps: float,
-                 frames: int | None, skew: list[float], t_start: float) -> None:
+                 frames: int | None, skew: list[float], t_start: float,
+                 min_gap_s: float = 0.0) -> None:
         super().__init__(name="software-trigger", daemon=True)
         self.fire, self.wait_ready = fire, wait_ready
         self.fps, self.frames, self.skew, self.t_start = fps, frames, skew, t_start
+        self.min_gap_s = min_gap_s
         self.times: list[float] = []
         self.error: BaseException | None = None
         self.done = threading.Event()
@@ -232,14 +250,20 @@ class _SoftwareTrigger(threading.Thread):
     def run(self) -> None:
         i = 0
         try:
+            last = -math.inf
             while (self.frames is None or i < self.frames) and not self.done.is_set():
-                wait = self.t_start + i / self.fps - time.perf_counter()
+                now = time.perf_counter()
+                wait = max(self.t_start + i / self.fps, last + self.min_gap_s) - now
                 if wait > 0 and self.done.wait(wait):
                     return
+                if self.min_gap_s > 0.0:  # an Event's wait may come back a little early
+                    while time.perf_counter() < last + self.min_gap_s:
+                        pass
                 if self.wait_ready is not None and not self.wait_ready(self.done):
                     return
                 t_trigger = time.time()
                 self.times.append(t_trigger)
+                last = time.perf_counter()
                 self.fire()
                 # between the middles of the two commands
                 self.skew.append((time.time() - t_trigger) / 2)
@@ -428,7 +452,7 @@ def configure_trigger(nodes: _PylonNodes, k: int, fps: float, trigger: str, trig
             nodes.set("AcquisitionFrameRateEnable", True)
         for node in ("AcquisitionFrameRate", "AcquisitionFrameRateAbs"):
             if nodes.has(node):
-                want = fps if leader or not triggered else 1.05 * fps
+                want = fps if leader or not triggered else LIMITER_ABOVE_FPS * fps
                 nodes.set(node, min(want, float(nodes.max(node))))
                 break
     except Exception:
@@ -924,8 +948,12 @@ class GenicamCameraRig(_TriggeredRig):
                     execs[0].execute()
                     execs[1].execute()
 
-                # Fired until stopped: a frame a camera drops is made up by a later trigger.
-                trigger = _SoftwareTrigger(fire, None, request.fps, None, grab.skew, t_start)
+                # Fired until stopped: a frame a camera drops is made up by a later
+                # trigger. Never faster than the slower camera can take them.
+                caps = [r.max_fps for r in grab.running.values() if r.max_fps]
+                cap = min(caps) if caps else LIMITER_ABOVE_FPS * request.fps
+                trigger = _SoftwareTrigger(fire, None, request.fps, None, grab.skew, t_start,
+                                           min_gap_s=TRIGGER_GAP_MARGIN / cap)
                 trigger.start()
             by_view = dict(zip(VIEWS, ias, strict=True))
 
