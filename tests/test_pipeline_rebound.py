@@ -267,3 +267,51 @@ def test_a_slow_reading_the_bounce_could_not_check_keeps_its_tighter_plus_minus(
     _pre, post, _b = across_bounce(_reading(w_pre), own, flights, t_c, FlightModel(), R)
     assert (post is own) is kept
     assert post.flags == (["rate_uncertain"] if kept else ["from_bounce"])
+
+
+def _ambiguous(omega, rival, flag):
+    from spinscope.pipeline.spin import Candidate
+
+    sp = _reading(omega, [flag])
+    sp.runner_up = Candidate(np.asarray(rival, float), 0.001, 0.004)
+    return sp
+
+
+@pytest.mark.parametrize("doubtful", ["pre_bounce", "post_bounce"])
+@pytest.mark.parametrize("flag", ["alias_ambiguous", "smear_ambiguous"])
+def test_the_bounce_settles_a_reading_its_own_evidence_could_not_choose(topspin, doubtful,
+                                                                       flag):
+    """A segment's images (and its flight, with any real lift) could not tell
+    its reading from a runner-up; the other segment is confident. Before, it
+    stayed flagged although the contact fits one and not the other (a Cycles
+    2 ms serve: 87.6 rps or 138.8; the bounce from the 66.0 after it said
+    87.6, the truth 87.1)."""
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    truth = w_pre if doubtful == "pre_bounce" else w_post
+    alias = truth * (1 - FPS / (2 * math.pi) / _rps(truth))  # a half-turn alias
+    d = _ambiguous(truth, alias, flag)
+    readings = (d, _reading(w_post)) if doubtful == "pre_bounce" else (_reading(w_pre), d)
+    pre, post, b = across_bounce(*readings, flights, t_c, FlightModel(), R)
+    settled = pre if doubtful == "pre_bounce" else post
+    assert b is not None and b.consistent and b.transferred_to is None
+    assert settled.flags == [] and settled.alias_decided_by == "bounce"
+    assert settled.runner_up is d.runner_up  # kept, for whoever reads result.json
+    np.testing.assert_allclose(settled.omega_rad_s, truth)
+    assert any("the bounce does" in w and doubtful in w for w in b.warnings)
+
+
+def test_the_bounce_does_not_settle_what_it_cannot_tell_apart(topspin):
+    flights, t_c, w_pre, w_post, _, _ = topspin
+    # a runner-up within the contact's tolerance of the reading: not ruled out
+    near = _ambiguous(w_pre, 1.02 * w_pre, "alias_ambiguous")
+    pre, _post, _b = across_bounce(near, _reading(w_post), flights, t_c, FlightModel(), R)
+    assert pre.flags == ["alias_ambiguous"] and pre.alias_decided_by is None
+    # nor a reading doubtful for another reason too, nor one beside a doubtful one
+    other = _ambiguous(w_pre, -w_pre, "alias_ambiguous")
+    other.flags.append("low_marker_support")
+    pre, _post, _b = across_bounce(other, _reading(w_post), flights, t_c, FlightModel(), R)
+    assert "alias_ambiguous" in pre.flags
+    both = _ambiguous(w_pre, -w_pre, "smear_ambiguous")
+    pre, _post, _b = across_bounce(both, _reading(w_post, ["few_markers"]), flights, t_c,
+                                  FlightModel(), R)
+    assert pre.flags == ["smear_ambiguous"]

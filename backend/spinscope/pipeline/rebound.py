@@ -179,6 +179,8 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
         checked.mismatch_rad_s = float(np.linalg.norm(post_c - pre_c - checked.change_rad_s))
         checked.tolerance_rad_s = change_tolerance(checked.change_rad_s, pre_c, post_c)
         if checked.consistent:
+            pre, post = _settle_by_bounce(pre, post, checked, flights, t_contact, model,
+                                          radius_m)
             return pre, post, checked
         if _confident(pre) and _confident(post):
             checked.warnings.append(_inconsistent_warning(pre, post, checked))
@@ -207,6 +209,60 @@ def across_bounce(pre: SpinResult, post: SpinResult, flights: tuple[Flight, Flig
         b.mismatch_rad_s, b.tolerance_rad_s = checked.mismatch_rad_s, checked.tolerance_rad_s
         b.warnings[:0] = checked.warnings
     return (pre, moved, b) if src_is_pre else (moved, post, b)
+
+
+# What the contact can settle: a reading whose own evidence could not tell it
+# from a runner-up (the images alike: ``smear_ambiguous``; the images and the
+# flight with any real ball's lift alike: ``alias_ambiguous``).
+SETTLED_BY_BOUNCE = frozenset({"alias_ambiguous", "smear_ambiguous"})
+# The runner-up is ruled out where it misses the change by more than this many
+# times the mismatch two right readings can show.
+RULED_OUT_BY_BOUNCE = 2.0
+
+
+def _settle_by_bounce(pre: SpinResult, post: SpinResult, checked: BounceSpin,
+                      flights: tuple[Flight, Flight], t_contact: float, model: FlightModel,
+                      radius_m: float) -> tuple[SpinResult, SpinResult]:
+    """Where one segment is confident and the other doubtful only because its
+    own evidence could not choose between its reading and a runner-up, and
+    its reading meets the other's across the contact (``checked``) while the
+    runner-up misses by :data:`RULED_OUT_BY_BOUNCE` × the tolerance: the
+    bounce has chosen. The reading keeps its runner-up, is no longer flagged,
+    and says so (``alias_decided_by`` = ``bounce``)."""
+    out = {"pre_bounce": pre, "post_bounce": post}
+    for phase, other in (("pre_bounce", "post_bounce"), ("post_bounce", "pre_bounce")):
+        d, src = out[phase], out[other]
+        if not _confident(src) or not d.flags or not set(d.flags) <= SETTLED_BY_BOUNCE \
+                or d.runner_up is None or d.omega_rad_s is None:
+            continue
+        rival = np.asarray(d.runner_up.omega_rad_s, float)
+        is_pre = phase == "pre_bounce"
+        assert src.omega_rad_s is not None
+        rival_b = _measured_change(
+            flights, (rival, src.omega_rad_s) if is_pre else (src.omega_rad_s, rival),
+            t_contact, model, radius_m)
+        if rival_b is None:  # its arc strays from any flight with that spin: not compared
+            continue
+        src_c = src.omega_at(t_contact)
+        assert src_c is not None
+        before, after = (rival, src_c) if is_pre else (src_c, rival)
+        miss = float(np.linalg.norm(after - before - rival_b.change_rad_s))
+        tol = change_tolerance(rival_b.change_rad_s, before, after)
+        if miss <= RULED_OUT_BY_BOUNCE * tol:
+            continue
+        assert checked.mismatch_rad_s is not None and checked.tolerance_rad_s is not None
+        own = float(np.linalg.norm(d.omega_rad_s)) / TWO_PI
+        checked.warnings.append(
+            f"{phase}: its own evidence could not choose between {own:.1f} rps and "
+            f"{d.runner_up.spin_rps:.1f} rps ({', '.join(d.flags)}); the bounce does: with "
+            f"the {other} reading ({float(np.linalg.norm(src.omega_rad_s)) / TWO_PI:.1f} "
+            f"rps) the contact's spin change fits {own:.1f} rps (off by "
+            f"{checked.mismatch_rad_s / TWO_PI:.1f} rps, where two right readings may be "
+            f"{checked.tolerance_rad_s / TWO_PI:.1f} apart) and not {d.runner_up.spin_rps:.1f} "
+            f"rps (off by {miss / TWO_PI:.1f} rps, against {tol / TWO_PI:.1f}), so {own:.1f} "
+            f"rps is measured")
+        out[phase] = replace(d, flags=[], alias_decided_by="bounce")
+    return out["pre_bounce"], out["post_bounce"]
 
 
 def _tighter_than(dst: SpinResult, b: BounceSpin) -> bool:

@@ -301,6 +301,7 @@ def spin_from_smear(m: SmearMeasurement, t_traj: FloatArray, xyz_traj: FloatArra
     if m.margin < MIN_MARGIN and m.runner_up is not None and \
             not (reversed_second and flipped_out):
         res.flags.append("smear_ambiguous")
+        res.runner_up = cands[2]  # the runner-up's flight (the other evidence may choose)
         res.warnings.append(
             f"{phase}: the smeared markers read {rps:.1f} rps, but "
             f"{m.runner_up.spin_rps:.1f} rps explains the images almost as well "
