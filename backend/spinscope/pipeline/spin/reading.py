@@ -47,7 +47,8 @@ class SpinResult:
     method: str = "markers"  # "markers": marker centres; "smear": the smeared images
     # The best candidate left beside the reading where the evidence could not
     # rule it out (``alias_ambiguous``), and what decided among the aliases:
-    # "markers", "images" (dot/X labels), "flight" (bounded lift) or "lift"
+    # "markers", "images" (dot/X labels), "flight" (bounded lift), "bounce"
+    # (the other segment's reading across the contact, rebound.py) or "lift"
     # (the size of the lift alone: not evidence enough).
     runner_up: Candidate | None = None
     alias_decided_by: str | None = None
