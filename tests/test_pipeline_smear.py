@@ -230,6 +230,12 @@ def test_a_close_second_reading_is_flagged_unless_the_flight_decides(margin, sec
     assert ("smear_ambiguous" in res.flags) == ambiguous
     assert "magnus_ambiguous" not in res.flags
     assert res.markers_used == 40 and res.residual_deg == pytest.approx(5.0)
+    # An ambiguous reading keeps the runner-up, for the bounce to choose (stage 10).
+    if ambiguous:
+        assert res.runner_up is not None
+        np.testing.assert_allclose(res.runner_up.omega_rad_s, m.runner_up.omega_vec)
+    else:
+        assert res.runner_up is None
 
 
 @pytest.mark.parametrize("colat_deg, radius_px, near", [
