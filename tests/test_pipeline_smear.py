@@ -541,3 +541,39 @@ def test_smeared_images_are_asked_when_markers_scatter_beyond_sharp_ones(exposur
     sp = SpinResult(np.array([0.0, 2 * math.pi * 85.0, 0.0]), 20, residual_deg)
     assert not sp.flags
     assert _smear_worth_fitting(sp, exposure_s, 230.0) == asked
+
+
+@pytest.mark.parametrize("exposure_s, asked", [(3e-3, True), (1e-3, False)])
+def test_a_marker_reading_the_flight_contradicts_is_put_to_the_images(monkeypatch, exposure_s,
+                                                                      asked):
+    """Before: at 3 ms a 208 rps serve's markers read 2.9 ± 0.14 rps about a
+    wrong axis (hard tier, draw 32). Its only flag, rate_uncertain, is one the
+    images cannot lift, so they were never fitted, and the flight's
+    contradiction came only after: the segment was filled in from the bounce.
+    Now the flight is asked first; the images then read 208.4 rps."""
+    import types
+
+    from spinscope.pipeline import analyze
+    from spinscope.pipeline.spin import SpinResult, free_flight
+
+    omega = 2 * math.pi * np.array([0.0, 208.0, 0.0])
+    t, xyz, w = _flight(omega)
+    slow = SpinResult(2 * math.pi * np.array([2.9, 0.0, 0.0]), 40, 3.0,
+                      flags=["rate_uncertain"])  # about the flight's own direction
+    seen: list[list[str]] = []
+
+    def images(stage, sp, phase, arc, fr, exposure):
+        seen.append(list(sp.flags))
+        return SpinResult(omega, 90, 8.0)
+
+    monkeypatch.setattr(analyze, "spin_from", lambda *a, **k: slow)
+    monkeypatch.setattr(analyze, "spin_from_images", images)
+    fl = types.SimpleNamespace(flight_of=lambda phase: (t, xyz, w))
+    stage = types.SimpleNamespace(
+        opt=analyze.AnalysisOptions(), exposure_s=exposure_s, smear_on=True, fl=fl,
+        free_fits={"pre_bounce": free_flight(t, xyz, w, FlightModel())},
+        markers=types.SimpleNamespace(sightings=None), segment_read=lambda: None)
+    sp, _ = analyze.read_segment(stage, "pre_bounce", None, np.arange(len(t)))
+    assert seen == ([["rate_uncertain", "flight_disagrees"]] if asked else [])
+    assert (sp.markers_used == 90) == asked  # the images' reading, or the markers' flagged
+    assert ("flight_disagrees" in sp.flags) != asked

@@ -638,6 +638,15 @@ def read_segment(stage: SpinStage, phase: str, arc: SmoothedArc, fr: NDArray[np.
                    f"measured with the markers near it")
             sp, limb_used = sp_limb, True
     flag_marker_smear(sp, exposure_s, phase)
+    if stage.smear_on and exposure_s is not None and opt.flight_check and \
+            sp.omega_rad_s is not None and "no_rotation" not in sp.flags and \
+            _exposure_can_smear(exposure_s, opt.max_rate_rps):
+        # A reading the ball's flight contradicts is doubtful, whatever else
+        # it is: the images are asked. (Checked only after them, a 3 ms
+        # serve's markers read 2.9 rps ± 0.14 for 208 — rate_uncertain, which
+        # the images cannot lift — and the smeared images were never fitted.)
+        check_against_flight(sp, *stage.fl.flight_of(phase), opt.flight, phase,
+                             free_fit=stage.free_fits[phase])
     if stage.smear_on and exposure_s is not None and \
             _smear_worth_fitting(sp, exposure_s, opt.max_rate_rps):
         sp = spin_from_images(stage, sp, phase, arc, fr, exposure_s)
