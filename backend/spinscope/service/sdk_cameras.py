@@ -814,8 +814,9 @@ def _pylon_retrieve(retrieve: Callable[[], Any], view: str, i: int, grab: _Grab,
     """``view``'s next complete pylon grab result. One that arrived incomplete
     (a transfer that lost packets) is released and counted in
     ``grab.failed``, and the next one taken: its frame is a dropped one, and
-    the pairing lets the other camera's go. :data:`MAX_FAILED_IN_A_ROW` of
-    them in a row stop the recording, saying what to check."""
+    the pairing lets the other camera's go. More than
+    :data:`MAX_FAILED_IN_A_ROW` of them in a row stop the recording, saying
+    what to check."""
     why = ""
     for _ in range(MAX_FAILED_IN_A_ROW + 1):
         res = retrieve()
