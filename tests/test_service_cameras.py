@@ -411,7 +411,8 @@ class _FakeGenicam:
     TriggerSoftware; free-running without a trigger; no frame on a line that
     gets no pulse. ``skip`` frame ids are never delivered (dropped)."""
 
-    def __init__(self, triggerable: bool = True, skip: tuple[int, ...] = ()) -> None:
+    def __init__(self, triggerable: bool = True, skip: tuple[int, ...] = (),
+                 incomplete: tuple[int, ...] = ()) -> None:
         import queue
 
         nodes = {"Width": _Node(64), "Height": _Node(48), "PixelFormat": _Node("Mono8"),
@@ -429,7 +430,8 @@ class _FakeGenicam:
         self.num_buffers = 3
         self.fired: list[float] = []
         self.started_at: float | None = None
-        self.skip = skip
+        self.skip, self.incomplete = skip, incomplete
+        self.callbacks: dict = {}
         self._queue: queue.Queue = queue.Queue()
         self._next_id = 1
         self.queued: list[int] = []  # buffers handed back to the producer
@@ -440,6 +442,9 @@ class _FakeGenicam:
         self._next_id += 1
         if fid not in self.skip:
             self._queue.put(fid)
+
+    def add_callback(self, event, callback) -> None:
+        self.callbacks[event] = callback
 
     def start(self) -> None:
         self.started_at = time.perf_counter()
@@ -458,6 +463,13 @@ class _FakeGenicam:
         try:
             fid = self._queue.get(timeout=min(timeout, 0.05))
         except queue.Empty:
+            return None
+        if fid in self.incomplete:  # as harvesters does: queued back, an event, None
+            from harvesters.core import ImageAcquirer
+
+            callback = self.callbacks.get(ImageAcquirer.Events.INCOMPLETE_BUFFER)
+            if callback is not None:
+                callback.emit(context=self)
             return None
         comp = type("Comp", (), {"data": np.full(64 * 48, fid % 256, np.uint8), "width": 64,
                                  "height": 48, "num_components_per_pixel": 1})()
@@ -529,6 +541,30 @@ def test_genicam_software_trigger_is_paced_counts_drops_and_reports_skew(
     assert open_capture(out).frame_count == 30
     assert 5 in cams[0].queued and sorted(cams[1].queued)[:4] == [1, 2, 3, 4]
     assert reset == [1]
+
+
+def test_a_genicam_frame_that_arrives_incomplete_is_a_dropped_frame(short_capture, tmp_path,
+                                                                     monkeypatch) -> None:
+    """harvesters lets an incomplete buffer go and its try_fetch returns None,
+    as when no frame comes. Before, that stopped the recording with "no right
+    frame 4 within 2 s after its software trigger" and the serve was lost."""
+    cams = [_FakeGenicam(), _FakeGenicam(incomplete=(5,))]
+    rig, _ = _fake_genicam_rig(monkeypatch, cams)
+    req = CaptureRequest(7, 4, 0, frames=20, fps=500.0, exposure_s=1e-3,
+                         rig=_small_rig(short_capture))
+    meta = json.loads((rig.capture(req, tmp_path / "gc") / "capture.json").read_text())
+    cam = meta["camera"]
+    assert cam["frames_failed"] == {"left": 0, "right": 1}
+    assert cam["frames_dropped"] == {"left": 0, "right": 1}  # its number is missing too
+    assert cam["frames_unpaired"] == {"left": 1, "right": 0}
+    raw = np.load(tmp_path / "gc" / "right.npy")
+    assert raw[:, 0, 0].tolist() == [1, 2, 3, 4, *range(6, 22)]
+    # A link that loses every frame: stopped, saying what to check.
+    cams = [_FakeGenicam(), _FakeGenicam(incomplete=tuple(range(3, 100)))]
+    rig, _ = _fake_genicam_rig(monkeypatch, cams)
+    with pytest.raises(CameraError, match="9 right frames in a row arrived incomplete.*cable"):
+        rig.capture(req, tmp_path / "bad")
+    assert not (tmp_path / "bad" / "capture.json").exists()
 
 
 @pytest.mark.parametrize("trigger", ["line", "strobe"])

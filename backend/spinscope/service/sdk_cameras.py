@@ -828,11 +828,34 @@ def _pylon_retrieve(retrieve: Callable[[], Any], view: str, i: int, grab: _Grab,
         res.Release()
         grab.failed[view] += 1
         log.warning("pylon: %s frame %d arrived incomplete (%s)", view, i, why)
-    raise CameraError(
-        f"pylon: {MAX_FAILED_IN_A_ROW + 1} {view} frames in a row arrived incomplete at "
-        f"frame {i} ({why}): the link cannot carry the frames — check the cable and the "
-        f"USB/network port the camera is on (one camera per port), or ask for a lower fps "
-        f"or a smaller image")
+    raise CameraError(_too_many_incomplete("pylon", view, i, why))
+
+
+def _too_many_incomplete(sdk: str, view: str, i: int, why: str) -> str:
+    return (f"{sdk}: {MAX_FAILED_IN_A_ROW + 1} {view} frames in a row arrived incomplete at "
+            f"frame {i} ({why}): the link cannot carry the frames — check the cable and the "
+            f"USB/network port the camera is on (one camera per port), or ask for a lower "
+            f"fps or a smaller image")
+
+
+def _count_incomplete(ias: list[Any], grab: _Grab) -> None:
+    """Count in ``grab.failed`` the buffers harvesters lets go as incomplete
+    (its ``try_fetch`` then returns None as if no frame had come; its
+    INCOMPLETE_BUFFER event tells the two apart)."""
+    try:
+        from harvesters.core import Callback, ImageAcquirer
+    except ImportError:
+        return
+
+    class _Incomplete(Callback):
+        def __init__(self, view: str) -> None:
+            self.view = view
+
+        def emit(self, context: object | None = None) -> None:
+            grab.failed[self.view] += 1
+
+    for view, ia in zip(VIEWS, ias, strict=True):
+        ia.add_callback(ImageAcquirer.Events.INCOMPLETE_BUFFER, _Incomplete(view))
 
 
 def _pylon_number(res: Any, gige: bool, numbering: dict[str, str], view: str) -> int | None:
@@ -958,12 +981,21 @@ class GenicamCameraRig(_TriggeredRig):
                 trigger.start()
             by_view = dict(zip(VIEWS, ias, strict=True))
 
+            _count_incomplete(ias, grab)
+
             def fetch(i: int, view: str) -> tuple[int | None, Any]:
-                buf = by_view[view].try_fetch(timeout=timeout_ms / 1000)
-                if buf is None:
-                    _raise_trigger_error(self.name, trigger)
-                    raise CameraError(self._no_frame(view, i, timeout_ms))
-                return _frame_id(buf), buf
+                for _ in range(MAX_FAILED_IN_A_ROW + 1):
+                    failed = grab.failed[view]
+                    buf = by_view[view].try_fetch(timeout=timeout_ms / 1000)
+                    if buf is not None:
+                        return _frame_id(buf), buf
+                    if grab.failed[view] == failed:  # nothing came at all
+                        _raise_trigger_error(self.name, trigger)
+                        raise CameraError(self._no_frame(view, i, timeout_ms))
+                    # harvesters let an incomplete buffer go: a dropped frame
+                    log.warning("genicam: %s frame %d arrived incomplete", view, i)
+                raise CameraError(_too_many_incomplete("genicam", view, i,
+                                                       "harvesters: incomplete buffers"))
 
             yield from self._record(fetch, lambda b: b.queue(),  # back to the producer
                                     _pixels, _timestamp_ns, grab, sink, trigger, t_start,
