@@ -145,6 +145,37 @@ def test_streams_whose_timestamps_fall_out_of_step(serve, tmp_path, capsys):
     _fails_cleanly(capsys, ["analyze", str(cap)], "out of step at frame 41")
 
 
+@pytest.mark.parametrize("lost", ["right", "left"])
+def test_streams_a_whole_frame_apart_are_re_paired_and_said_so(serve, analysed, tmp_path, lost):
+    # One camera lost its first frame (or the two were started apart): its
+    # frame i shows the other's i + 1 for the whole recording, and the
+    # timestamps, one trigger per frame, cannot tell. The ball's pairs leave
+    # their epipolar lines by pixels; they are re-paired and measured.
+    res_all, _ = analysed
+    cap = _copy(serve, tmp_path)
+    meta = json.loads((cap / "capture.json").read_text())
+    n = meta["frame_count"]
+    other = "left" if lost == "right" else "right"
+    (cap / lost / "000000.png").unlink()
+    (cap / other / f"{n - 1:06d}.png").unlink()
+    meta["frame_count"] = n - 1
+    meta["timestamps"] = {v: ts[:-1] for v, ts in meta["timestamps"].items()}
+    (cap / "capture.json").write_text(json.dumps(meta))
+    out = tmp_path / "result.json"
+    assert main(["analyze", str(cap), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["right_frame_offset"] == (-1 if lost == "right" else 1)
+    said = [w for w in res["warnings"] if "out of step" in w]
+    assert len(said) == 1 and f"The {lost} camera lost its first frame" in said[0], said
+    assert not any("trigger skew" in w for w in res["warnings"])  # not read as a delay
+    for got, full in zip(res["segments"], res_all["segments"], strict=True):
+        assert got["spin_rps"] == pytest.approx(full["spin_rps"], rel=0.002)
+        assert got["confident"] == full["confident"]
+    assert res["detection"]["ball_left"] == pytest.approx(res_all["detection"]["ball_left"],
+                                                          abs=0.02)
+    assert res_all["right_frame_offset"] == 0
+
+
 def test_missing_frame(serve, tmp_path, capsys):
     cap = _copy(serve, tmp_path)
     (cap / "left" / "000050.png").unlink()

@@ -14,6 +14,7 @@ from spinscope.pipeline.detection import (
 from spinscope.pipeline.stereo import (
     BallPoints,
     estimate_trigger_skew,
+    find_frame_offset,
     image_offsets,
     marker_sightings,
     triangulate_balls,
@@ -59,6 +60,49 @@ def test_trigger_skew_is_not_confused_with_a_rig_that_is_off(rig, miscalibrate, 
     # The rig's own epipolar error is 2–3 px here, the skew's about 1.5 px per 0.3 ms.
     assert est.skew_s * 1000 == pytest.approx(skew_ms, abs=0.06)
     assert est.significant == (skew_ms != 0.0)
+
+
+def _apart(left: np.ndarray, right: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The two streams as recorded when right frame f + k showed left frame
+    f's instant: the frames beyond each stream's end are not seen."""
+    n = len(left)
+    r = np.full_like(right, np.nan)
+    for f in range(n):
+        if 0 <= f + k < n:
+            r[f + k] = right[f]
+    return left, r
+
+
+@pytest.mark.parametrize("k", [1, -1, 2, -5, 25])
+def test_streams_whole_frames_apart_are_found(rig, miscalibrate, k):
+    # On the rig a little off (2–3 px of its own epipolar error) and with
+    # 0.3 ms of trigger skew on top: the whole frames are found, the fraction
+    # is left to the skew estimate.
+    _, _, left, right = _seen(rig, 0.3e-3, noise_px=0.3)
+    left, right = _apart(left, right, k)
+    right[30:34] = np.nan  # a few frames the right view missed
+    off = find_frame_offset(miscalibrate(rig), left, right)
+    assert off.frames == k, off
+    assert off.epipolar_px[k] < 0.5 and 5 * off.epipolar_px[k] < off.in_step_px
+
+
+@pytest.mark.parametrize("skew_ms", [0.0, 0.5, 2.2, -2.2])
+def test_streams_in_step_are_left_as_they_are(rig, miscalibrate, skew_ms):
+    # Half a frame of skew pairs as badly one way as the other: it is a delay
+    # for the skew estimate, not whole frames.
+    _, _, left, right = _seen(rig, skew_ms / 1000, noise_px=0.3)
+    assert find_frame_offset(miscalibrate(rig), left, right).frames == 0
+
+
+def test_a_flight_along_the_epipolar_lines_is_left_in_step(rig):
+    # A ball that moves only along the baseline stays on its epipolar lines at
+    # every offset: nothing says which pairing is right, so none is changed.
+    t = np.arange(60) / FPS
+    xyz = np.stack([np.full_like(t, 1.5), 0.2 + 3.0 * t, np.full_like(t, 0.3)], 1)
+    left, right = project(rig, xyz, "left"), project(rig, xyz, "right")
+    left, right = _apart(left, right, 2)
+    off = find_frame_offset(rig, left, right)
+    assert off.frames == 0 and max(off.epipolar_px.values()) < 1.0, off
 
 
 def test_image_offsets_follow_the_ball_not_the_noise(rig, miscalibrate):

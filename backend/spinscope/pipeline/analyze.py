@@ -60,14 +60,17 @@ from .spin import (
 )
 from .stereo import (
     BallPoints,
+    FrameOffset,
     ImageOffsets,
     Sightings,
     SkewEstimate,
     compensate_skew,
     estimate_trigger_skew,
+    find_frame_offset,
     image_offsets,
     marker_sightings,
     seen_in_both_views,
+    shift_right_frames,
     triangulate_balls,
 )
 from .trajectory import (
@@ -137,6 +140,27 @@ class MemoryPairs:
         return self.pairs[index]
 
 
+class ShiftedPairs:
+    """Frame pairs re-paired: right frame ``index + frames`` goes with left
+    frame ``index`` (:func:`~spinscope.pipeline.stereo.find_frame_offset`); a
+    left frame whose partner lies outside the recording gets a black right
+    image (its right detections are empty, so nothing is read from it)."""
+
+    def __init__(self, pairs: FramePairs, frames: int):
+        self.pairs = pairs
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def read(self, index: int) -> tuple[Image, Image]:
+        j = index + self.frames
+        left = self.pairs.read(index)[0]
+        if not 0 <= j < len(self.pairs):
+            return left, np.zeros_like(left)
+        return left, self.pairs.read(j)[1]
+
+
 @dataclass(frozen=True)
 class AnalysisOptions:
     """Knobs of the pipeline (all have defaults that work on the reference rig)."""
@@ -197,6 +221,9 @@ class Analysis:
     skew_estimate: SkewEstimate | None = None
     # Without a bounce, how far the one arc lies from its best free flight (m).
     single_arc_rms_m: float | None = None
+    # Right frame f + right_frame_offset showed left frame f's instant, and the
+    # frames were re-paired so (0: the streams were in step).
+    right_frame_offset: int = 0
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -320,6 +347,11 @@ def analyze_frames(
     # check's warnings that apply to every capture (ball size, depth error, table in
     # view).
     warnings = rig_warnings(rig) + capture_warnings(rig)
+    offset = find_frame_offset(rig, dets.ball_px("left")[:, :2], dets.ball_px("right")[:, :2])
+    if offset.frames:
+        dets = shift_right_frames(dets, offset.frames)
+        pairs = ShiftedPairs(pairs, offset.frames)
+        warnings.append(_frame_offset_warning(offset))
     fl = rebuild_flight(rig, dets, times, opt, warnings)
     markers = place_markers(rig, dets, times, fl, opt, warnings)
     timing["reconstruct"] = time.perf_counter() - t1
@@ -341,7 +373,19 @@ def analyze_frames(
         progress("done", 1, 1)
     return Analysis(fps, n, dets, fl.balls, fl.inlier, fl.bounce, fl.arcs, sightings, spins,
                     warnings, timing, det.name, rig, fl.skew_s, times, markers.offsets_of,
-                    bounce_spin, fl.skew, single_arc_rms)
+                    bounce_spin, fl.skew, single_arc_rms, offset.frames)
+
+
+def _frame_offset_warning(offset: FrameOffset) -> str:
+    k = offset.frames
+    ahead, lost = ("right", "left") if k > 0 else ("left", "right")
+    n, s = abs(k), "s" if abs(k) > 1 else ""
+    return (f"the streams were {n} frame{s} out of step: {ahead} frame i + {n} shows the "
+            f"instant of {lost} frame i (the ball's pairs lie {offset.epipolar_px[k]:.1f} px "
+            f"from their epipolar lines so, {offset.in_step_px:.0f} px as recorded). The "
+            f"frames were re-paired and frame numbers are the left camera's. The {lost} "
+            f"camera lost its first frame{s}, or the streams started apart: trigger both "
+            f"cameras from one source and start them before the first trigger")
 
 
 Arc = tuple[str, SmoothedArc, NDArray[np.int64]]  # phase, smoothed arc, its frames

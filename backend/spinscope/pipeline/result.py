@@ -256,6 +256,9 @@ def build_result(a: Analysis) -> dict[str, Any]:
         "timing_s": {k: round(v, 3) for k, v in a.timing_s.items()},
         "trigger_skew_ms": round(a.trigger_skew_s * 1000, 4),
         "trigger_skew_estimate": _skew_estimate(a),
+        # Right frame f + this showed left frame f's instant; the frames were
+        # re-paired so ("detections" pairs them so too).
+        "right_frame_offset": a.right_frame_offset,
         "flags": sorted(set(flags_all)),
     }
 

@@ -187,6 +187,16 @@ def _skew(m: FloatArray) -> FloatArray:
     return np.array([[0, -m[2], m[1]], [m[2], 0, -m[0]], [-m[1], m[0], 0]])
 
 
+def _epipolar(rig: Rig, xl: FloatArray, xr: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Signed distance (normalised right-image units) of each undistorted
+    right point ``xr`` from the epipolar line of its left point ``xl``, and
+    the lines' unit normals (N,2)."""
+    lines = np.c_[xl, np.ones(len(xl))] @ (_skew(rig.T) @ rig.R).T
+    norm = np.linalg.norm(lines[:, :2], axis=1)
+    d = (np.c_[xr, np.ones(len(xr))] * lines).sum(axis=1) / norm
+    return d, lines[:, :2] / norm[:, None]
+
+
 def image_velocity(frames: NDArray[np.int64], px: FloatArray, times: FloatArray) -> FloatArray:
     """Pixel velocity (N,2) px/s of a track by finite differences over neighbours.
 
@@ -293,12 +303,8 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     step = 1e-3  # seconds of shift, for the normalised-coordinate velocity
     xr_shift = undistort_px(rig.right, pr - np.nan_to_num(vel_px) * step)
     vel_n = (xr_shift - xr) / step  # d(normalised)/d(Δ) of the corrected point, per s
-    E = _skew(rig.T) @ rig.R
-    hl = np.c_[xl, np.ones(len(xl))]
-    lines = hl @ E.T  # epipolar lines in the right normalised image
-    norm = np.linalg.norm(lines[:, :2], axis=1)
-    d0 = (np.c_[xr, np.ones(len(xr))] * lines).sum(axis=1) / norm
-    g = (vel_n * lines[:, :2]).sum(axis=1) / norm  # d(distance)/dΔ
+    d0, normal = _epipolar(rig, xl, xr)
+    g = (vel_n * normal).sum(axis=1)  # d(distance)/dΔ
     ok &= np.isfinite(g) & (np.abs(g) > 1e-9)
     if ok.sum() < 10:
         return SkewEstimate(0.0, math.inf, int(ok.sum()))
@@ -323,6 +329,104 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     # The rows are in frame order, so the blocks are stretches of the flight.
     spread = block_jackknife_se(A[sel], b[sel])
     return SkewEstimate(float(coef[0]), stderr, int(sel.sum()), max(spread, stderr))
+
+
+def epipolar_distance_px(rig: Rig, px_left: FloatArray, px_right: FloatArray) -> FloatArray:
+    """(N,) distance (right-image pixels) of each right point from the
+    epipolar line of its left point: 0 for a pair that shows one instant of
+    one point (rig.json errors and detection noise aside)."""
+    d, _ = _epipolar(rig, undistort_px(rig.left, px_left), undistort_px(rig.right, px_right))
+    return np.asarray(d * rig.right.K[0, 0])
+
+
+# Frame i of both streams shows one instant (FORMATS.md). A camera that lost its
+# first frame, or two streams started apart (two videos recorded on their own),
+# break that for the whole recording: every pair is a whole number of frames
+# apart. Offsets up to MAX_FRAME_OFFSET are tried, each scored by how far its
+# ball pairs lie from their epipolar lines once the smooth part a rig.json a
+# little off gives is taken out (:func:`_off_calibration_px`). One is taken
+# where the frames as given score above FRAME_OFFSET_MIN_PX and the offset at
+# most FRAME_OFFSET_GAIN times as much: detection noise adds alike at every
+# offset, so only pairs that are truly apart score that much better shifted
+# (in step, simulated serves score 0.03–0.3 px and one frame off 0.6–2.4 px).
+# A fraction of a frame is left to the trigger-skew estimate: half a frame of
+# skew scores alike at both neighbouring offsets.
+MAX_FRAME_OFFSET = 30
+FRAME_OFFSET_MIN_PX = 0.5
+FRAME_OFFSET_GAIN = 0.3
+FRAME_OFFSET_MIN_PAIRS = 8
+
+
+@dataclass(frozen=True)
+class FrameOffset:
+    """How many frames the right stream runs ahead of the left: right frame
+    ``f + frames`` shows the instant of left frame ``f`` (0: the streams are
+    in step). ``epipolar_px`` is the median epipolar distance of the ball's
+    pairs at each offset tried, ``pairs`` how many pairs each had."""
+
+    frames: int
+    epipolar_px: dict[int, float]
+    pairs: dict[int, int]
+
+    @property
+    def in_step_px(self) -> float:
+        return self.epipolar_px.get(0, math.nan)
+
+
+def _off_calibration_px(px_left: FloatArray, d: FloatArray) -> float:
+    """Median |epipolar distance| left after the part a rig.json a little off
+    gives: a smooth (affine) function of where the ball is in the image
+    (:func:`estimate_trigger_skew` models it so too). Robust: fitted twice,
+    the second time without the points beyond 3 medians."""
+    A = np.c_[np.ones(len(d)), px_left / 1000.0]
+    keep = np.ones(len(d), bool)
+    r = d
+    for _ in range(2):
+        coef = np.linalg.lstsq(A[keep], d[keep], rcond=None)[0]
+        r = d - A @ coef
+        keep = np.abs(r) <= 3 * float(np.median(np.abs(r))) + 1e-9
+    return float(np.median(np.abs(r)))
+
+
+def find_frame_offset(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
+                      max_offset: int = MAX_FRAME_OFFSET) -> FrameOffset:
+    """The whole-frame offset between the streams, from the ball's detections
+    (``ball_left``/``ball_right`` (T,2) pixels per frame, NaN where not seen).
+
+    A ball in flight moves tens of pixels per frame, across the epipolar lines
+    wherever it rises or falls, so pairs a frame apart leave its epipolar
+    lines by tens of pixels; pairs of one instant sit on them. Where the
+    flight runs along the epipolar lines every offset pairs well, and the
+    frames as given are kept."""
+    n = len(ball_left)
+    med: dict[int, float] = {}
+    count: dict[int, int] = {}
+    for k in range(-max_offset, max_offset + 1):
+        lo, hi = max(0, -k), min(n, n - k)
+        if hi - lo < FRAME_OFFSET_MIN_PAIRS:
+            continue
+        pl, pr = ball_left[lo:hi], ball_right[lo + k:hi + k]
+        ok = np.all(np.isfinite(pl), axis=1) & np.all(np.isfinite(pr), axis=1)
+        if ok.sum() < FRAME_OFFSET_MIN_PAIRS:
+            continue
+        med[k] = _off_calibration_px(pl[ok], epipolar_distance_px(rig, pl[ok], pr[ok]))
+        count[k] = int(ok.sum())
+    if 0 not in med or len(med) < 2:
+        return FrameOffset(0, med, count)
+    best = min(med, key=lambda k: med[k])
+    take = (best != 0 and med[0] > FRAME_OFFSET_MIN_PX
+            and med[best] < FRAME_OFFSET_GAIN * med[0])
+    return FrameOffset(best if take else 0, med, count)
+
+
+def shift_right_frames(dets: FrameDetections, frames: int) -> FrameDetections:
+    """The detections re-paired: right frame ``f + frames`` goes with left
+    frame ``f``; a left frame whose partner lies outside the recording gets
+    an empty right view."""
+    n = len(dets)
+    right = [dets.right[f + frames] if 0 <= f + frames < n else ViewDetection()
+             for f in range(n)]
+    return FrameDetections(list(dets.left), right, dict(dets.info))
 
 
 def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: float) -> BallPoints:
