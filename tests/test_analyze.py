@@ -145,35 +145,45 @@ def test_streams_whose_timestamps_fall_out_of_step(serve, tmp_path, capsys):
     _fails_cleanly(capsys, ["analyze", str(cap)], "out of step at frame 41")
 
 
-@pytest.mark.parametrize("lost", ["right", "left"])
-def test_streams_a_whole_frame_apart_are_re_paired_and_said_so(serve, analysed, tmp_path, lost):
+@pytest.mark.parametrize("lost", ["right", "left", None])
+def test_streams_swapped_or_a_whole_frame_apart_are_re_paired_and_said_so(
+        serve, analysed, tmp_path, lost):
     # One camera lost its first frame (or the two were started apart): its
     # frame i shows the other's i + 1 for the whole recording, and the
-    # timestamps, one trigger per frame, cannot tell. The ball's pairs leave
-    # their epipolar lines by pixels; they are re-paired and measured.
+    # timestamps, one trigger per frame, cannot tell. Or (lost None) the two
+    # cameras' cables were swapped. The ball's pairs leave their epipolar
+    # lines; the frames are re-paired and measured, and the warning says why.
     res_all, _ = analysed
     cap = _copy(serve, tmp_path)
     meta = json.loads((cap / "capture.json").read_text())
     n = meta["frame_count"]
-    other = "left" if lost == "right" else "right"
-    (cap / lost / "000000.png").unlink()
-    (cap / other / f"{n - 1:06d}.png").unlink()
-    meta["frame_count"] = n - 1
-    meta["timestamps"] = {v: ts[:-1] for v, ts in meta["timestamps"].items()}
+    if lost is None:
+        (cap / "left").rename(cap / "was-left")
+        (cap / "right").rename(cap / "left")
+        (cap / "was-left").rename(cap / "right")
+    else:
+        other = "left" if lost == "right" else "right"
+        (cap / lost / "000000.png").unlink()
+        (cap / other / f"{n - 1:06d}.png").unlink()
+        meta["frame_count"] = n - 1
+        meta["timestamps"] = {v: ts[:-1] for v, ts in meta["timestamps"].items()}
     (cap / "capture.json").write_text(json.dumps(meta))
     out = tmp_path / "result.json"
     assert main(["analyze", str(cap), "--out", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert res["right_frame_offset"] == (-1 if lost == "right" else 1)
-    said = [w for w in res["warnings"] if "out of step" in w]
-    assert len(said) == 1 and f"The {lost} camera lost its first frame" in said[0], said
+    assert res["right_frame_offset"] == {"right": -1, "left": 1, None: 0}[lost]
+    assert res["streams_swapped"] == (lost is None)
+    said = [w for w in res["warnings"] if "out of step" in w or "analysed swapped" in w]
+    assert len(said) == 1, res["warnings"]
+    expected = f"The {lost} camera lost its first frame" if lost else "Swap the two cameras'"
+    assert expected in said[0], said
     assert not any("trigger skew" in w for w in res["warnings"])  # not read as a delay
     for got, full in zip(res["segments"], res_all["segments"], strict=True):
         assert got["spin_rps"] == pytest.approx(full["spin_rps"], rel=0.002)
         assert got["confident"] == full["confident"]
     assert res["detection"]["ball_left"] == pytest.approx(res_all["detection"]["ball_left"],
                                                           abs=0.02)
-    assert res_all["right_frame_offset"] == 0
+    assert res_all["right_frame_offset"] == 0 and not res_all["streams_swapped"]
 
 
 def test_missing_frame(serve, tmp_path, capsys):

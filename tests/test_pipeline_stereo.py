@@ -14,7 +14,7 @@ from spinscope.pipeline.detection import (
 from spinscope.pipeline.stereo import (
     BallPoints,
     estimate_trigger_skew,
-    find_frame_offset,
+    find_pairing,
     image_offsets,
     marker_sightings,
     triangulate_balls,
@@ -62,6 +62,12 @@ def test_trigger_skew_is_not_confused_with_a_rig_that_is_off(rig, miscalibrate, 
     assert est.significant == (skew_ms != 0.0)
 
 
+def _with_radius(rig: Rig, px: np.ndarray, t: np.ndarray, view: str) -> np.ndarray:
+    """(T,3) u, v and the ball's true image radius seen from ``view``."""
+    depth = np.linalg.norm(_bouncing_track(t) - rig.camera_center_world(view), axis=1)
+    return np.c_[px, rig.camera(view).K[0, 0] * rig.ball_radius_m / depth]
+
+
 def _apart(left: np.ndarray, right: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The two streams as recorded when right frame f + k showed left frame
     f's instant: the frames beyond each stream's end are not seen."""
@@ -74,24 +80,40 @@ def _apart(left: np.ndarray, right: np.ndarray, k: int) -> tuple[np.ndarray, np.
 
 
 @pytest.mark.parametrize("k", [1, -1, 2, -5, 25])
-def test_streams_whole_frames_apart_are_found(rig, miscalibrate, k):
+@pytest.mark.parametrize("swapped", [False, True])
+def test_streams_swapped_or_whole_frames_apart_are_found(rig, miscalibrate, k, swapped):
     # On the rig a little off (2–3 px of its own epipolar error) and with
     # 0.3 ms of trigger skew on top: the whole frames are found, the fraction
-    # is left to the skew estimate.
-    _, _, left, right = _seen(rig, 0.3e-3, noise_px=0.3)
+    # is left to the skew estimate. Swapped: the stream named left is the
+    # right camera's (cables or serial numbers mixed up).
+    _, t, left, right = _seen(rig, 0.3e-3, noise_px=0.3)
+    left, right = _with_radius(rig, left, t, "left"), _with_radius(rig, right, t, "right")
     left, right = _apart(left, right, k)
     right[30:34] = np.nan  # a few frames the right view missed
-    off = find_frame_offset(miscalibrate(rig), left, right)
-    assert off.frames == k, off
-    assert off.epipolar_px[k] < 0.5 and 5 * off.epipolar_px[k] < off.in_step_px
+    if swapped:
+        left, right = right, left
+    p = find_pairing(miscalibrate(rig), left, right)
+    assert (p.frames, p.swapped) == (k, swapped), p
+    assert p.chosen_px < 0.5 and 5 * p.chosen_px < p.as_given_px
+
+
+def test_swapped_streams_in_step_are_found(rig):
+    _, t, left, right = _seen(rig, 0.0, noise_px=0.3)
+    left, right = _with_radius(rig, left, t, "left"), _with_radius(rig, right, t, "right")
+    p = find_pairing(rig, right, left)
+    assert p.swapped and p.frames == 0, p
+    assert p.reprojection_px[False] > 10 > 1 > p.reprojection_px[True], p
+    assert p.size_factor[False] > 1.45 > 1.05 > p.size_factor[True], p
+    assert not find_pairing(rig, left, right).changed
 
 
 @pytest.mark.parametrize("skew_ms", [0.0, 0.5, 2.2, -2.2])
 def test_streams_in_step_are_left_as_they_are(rig, miscalibrate, skew_ms):
     # Half a frame of skew pairs as badly one way as the other: it is a delay
     # for the skew estimate, not whole frames.
-    _, _, left, right = _seen(rig, skew_ms / 1000, noise_px=0.3)
-    assert find_frame_offset(miscalibrate(rig), left, right).frames == 0
+    _, t, left, right = _seen(rig, skew_ms / 1000, noise_px=0.3)
+    left, right = _with_radius(rig, left, t, "left"), _with_radius(rig, right, t, "right")
+    assert not find_pairing(miscalibrate(rig), left, right).changed
 
 
 def test_a_flight_along_the_epipolar_lines_is_left_in_step(rig):
@@ -99,10 +121,10 @@ def test_a_flight_along_the_epipolar_lines_is_left_in_step(rig):
     # every offset: nothing says which pairing is right, so none is changed.
     t = np.arange(60) / FPS
     xyz = np.stack([np.full_like(t, 1.5), 0.2 + 3.0 * t, np.full_like(t, 0.3)], 1)
-    left, right = project(rig, xyz, "left"), project(rig, xyz, "right")
+    left, right = (np.c_[project(rig, xyz, v), np.full(len(t), 8.0)] for v in ("left", "right"))
     left, right = _apart(left, right, 2)
-    off = find_frame_offset(rig, left, right)
-    assert off.frames == 0 and max(off.epipolar_px.values()) < 1.0, off
+    p = find_pairing(rig, left, right)
+    assert not p.changed and max(v for (sw, _), v in p.epipolar_px.items() if not sw) < 1.0, p
 
 
 def test_image_offsets_follow_the_ball_not_the_noise(rig, miscalibrate):

@@ -60,17 +60,17 @@ from .spin import (
 )
 from .stereo import (
     BallPoints,
-    FrameOffset,
     ImageOffsets,
     Sightings,
     SkewEstimate,
+    StreamPairing,
     compensate_skew,
     estimate_trigger_skew,
-    find_frame_offset,
+    find_pairing,
     image_offsets,
     marker_sightings,
+    repair_detections,
     seen_in_both_views,
-    shift_right_frames,
     triangulate_balls,
 )
 from .trajectory import (
@@ -140,25 +140,30 @@ class MemoryPairs:
         return self.pairs[index]
 
 
-class ShiftedPairs:
-    """Frame pairs re-paired: right frame ``index + frames`` goes with left
-    frame ``index`` (:func:`~spinscope.pipeline.stereo.find_frame_offset`); a
-    left frame whose partner lies outside the recording gets a black right
-    image (its right detections are empty, so nothing is read from it)."""
+class RepairedPairs:
+    """Frame pairs as a :class:`~spinscope.pipeline.stereo.StreamPairing`
+    pairs them: the views swapped where it says so, then right frame
+    ``index + frames`` with left frame ``index``. A left frame whose partner
+    lies outside the recording gets a black right image (its right detections
+    are empty, so nothing is read from it)."""
 
-    def __init__(self, pairs: FramePairs, frames: int):
+    def __init__(self, pairs: FramePairs, pairing: StreamPairing):
         self.pairs = pairs
-        self.frames = frames
+        self.pairing = pairing
 
     def __len__(self) -> int:
         return len(self.pairs)
 
+    def _view(self, index: int, view: int) -> Image:
+        pair = self.pairs.read(index)
+        return pair[1 - view] if self.pairing.swapped else pair[view]
+
     def read(self, index: int) -> tuple[Image, Image]:
-        j = index + self.frames
-        left = self.pairs.read(index)[0]
+        j = index + self.pairing.frames
+        left = self._view(index, 0)
         if not 0 <= j < len(self.pairs):
             return left, np.zeros_like(left)
-        return left, self.pairs.read(j)[1]
+        return left, self._view(j, 1)
 
 
 @dataclass(frozen=True)
@@ -221,9 +226,10 @@ class Analysis:
     skew_estimate: SkewEstimate | None = None
     # Without a bounce, how far the one arc lies from its best free flight (m).
     single_arc_rms_m: float | None = None
-    # Right frame f + right_frame_offset showed left frame f's instant, and the
-    # frames were re-paired so (0: the streams were in step).
-    right_frame_offset: int = 0
+    # How the streams were paired: swapped (the stream named left was the right
+    # camera's), then right frame f + frames with left frame f (as named and in
+    # step: not swapped, 0).
+    pairing: StreamPairing | None = None
 
     def result(self) -> dict[str, Any]:
         return build_result(self)
@@ -347,11 +353,11 @@ def analyze_frames(
     # check's warnings that apply to every capture (ball size, depth error, table in
     # view).
     warnings = rig_warnings(rig) + capture_warnings(rig)
-    offset = find_frame_offset(rig, dets.ball_px("left")[:, :2], dets.ball_px("right")[:, :2])
-    if offset.frames:
-        dets = shift_right_frames(dets, offset.frames)
-        pairs = ShiftedPairs(pairs, offset.frames)
-        warnings.append(_frame_offset_warning(offset))
+    pairing = find_pairing(rig, dets.ball_px("left"), dets.ball_px("right"))
+    if pairing.changed:
+        dets = repair_detections(dets, pairing)
+        pairs = RepairedPairs(pairs, pairing)
+        warnings.extend(_pairing_warnings(pairing))
     fl = rebuild_flight(rig, dets, times, opt, warnings)
     markers = place_markers(rig, dets, times, fl, opt, warnings)
     timing["reconstruct"] = time.perf_counter() - t1
@@ -373,19 +379,32 @@ def analyze_frames(
         progress("done", 1, 1)
     return Analysis(fps, n, dets, fl.balls, fl.inlier, fl.bounce, fl.arcs, sightings, spins,
                     warnings, timing, det.name, rig, fl.skew_s, times, markers.offsets_of,
-                    bounce_spin, fl.skew, single_arc_rms, offset.frames)
+                    bounce_spin, fl.skew, single_arc_rms, pairing)
 
 
-def _frame_offset_warning(offset: FrameOffset) -> str:
-    k = offset.frames
-    ahead, lost = ("right", "left") if k > 0 else ("left", "right")
-    n, s = abs(k), "s" if abs(k) > 1 else ""
-    return (f"the streams were {n} frame{s} out of step: {ahead} frame i + {n} shows the "
-            f"instant of {lost} frame i (the ball's pairs lie {offset.epipolar_px[k]:.1f} px "
-            f"from their epipolar lines so, {offset.in_step_px:.0f} px as recorded). The "
-            f"frames were re-paired and frame numbers are the left camera's. The {lost} "
-            f"camera lost its first frame{s}, or the streams started apart: trigger both "
-            f"cameras from one source and start them before the first trigger")
+def _pairing_warnings(p: StreamPairing) -> list[str]:
+    """What the re-pairing did and how to record so that it is not needed."""
+    how = (f"(the ball's pairs lie {p.chosen_px:.1f} px from their epipolar lines so, "
+           f"{p.as_given_px:.0f} px as recorded)")
+    out = []
+    if p.swapped:
+        out.append(
+            f"the stream named left is the right camera's, and the one named right the left's "
+            f"(as named, the ball's pairs reproject {p.reprojection_px[False]:.1f} px off and "
+            f"make it {p.size_factor[False]:.1f}× its size; swapped, "
+            f"{p.reprojection_px[True]:.1f} px and {p.size_factor[True]:.2f}×): analysed "
+            f"swapped. Swap the two cameras' cables or serial numbers in the station's "
+            f"settings (or left and right in capture.json)")
+    k = p.frames
+    if k:
+        ahead, lost = ("right", "left") if k > 0 else ("left", "right")
+        n, s = abs(k), "s" if abs(k) > 1 else ""
+        out.append(f"the streams were {n} frame{s} out of step: {ahead} frame i + {n} shows the "
+                   f"instant of {lost} frame i" + ("" if p.swapped else f" {how}") + ". The "
+                   f"frames were re-paired and frame numbers are the left camera's. The {lost} "
+                   f"camera lost its first frame{s}, or the streams started apart: trigger "
+                   f"both cameras from one source and start them before the first trigger")
+    return out
 
 
 Arc = tuple[str, SmoothedArc, NDArray[np.int64]]  # phase, smoothed arc, its frames

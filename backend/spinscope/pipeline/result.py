@@ -256,9 +256,11 @@ def build_result(a: Analysis) -> dict[str, Any]:
         "timing_s": {k: round(v, 3) for k, v in a.timing_s.items()},
         "trigger_skew_ms": round(a.trigger_skew_s * 1000, 4),
         "trigger_skew_estimate": _skew_estimate(a),
-        # Right frame f + this showed left frame f's instant; the frames were
-        # re-paired so ("detections" pairs them so too).
-        "right_frame_offset": a.right_frame_offset,
+        # How the streams were re-paired ("detections" pairs them so too): the
+        # stream named left was the right camera's, and right frame f + offset
+        # showed left frame f's instant.
+        "streams_swapped": bool(a.pairing and a.pairing.swapped),
+        "right_frame_offset": a.pairing.frames if a.pairing else 0,
         "flags": sorted(set(flags_all)),
     }
 

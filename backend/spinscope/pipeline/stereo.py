@@ -16,7 +16,7 @@ only is still used.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -339,38 +339,63 @@ def epipolar_distance_px(rig: Rig, px_left: FloatArray, px_right: FloatArray) ->
     return np.asarray(d * rig.right.K[0, 0])
 
 
-# Frame i of both streams shows one instant (FORMATS.md). A camera that lost its
-# first frame, or two streams started apart (two videos recorded on their own),
-# break that for the whole recording: every pair is a whole number of frames
-# apart. Offsets up to MAX_FRAME_OFFSET are tried, each scored by how far its
-# ball pairs lie from their epipolar lines once the smooth part a rig.json a
-# little off gives is taken out (:func:`_off_calibration_px`). One is taken
-# where the frames as given score above FRAME_OFFSET_MIN_PX and the offset at
-# most FRAME_OFFSET_GAIN times as much: detection noise adds alike at every
-# offset, so only pairs that are truly apart score that much better shifted
-# (in step, simulated serves score 0.03–0.3 px and one frame off 0.6–2.4 px).
-# A fraction of a frame is left to the trigger-skew estimate: half a frame of
+# Frame i of both streams shows one instant (FORMATS.md), and the stream named
+# left is the left camera's. A camera that lost its first frame, or two streams
+# started apart (two videos recorded on their own), break the first for the
+# whole recording: every pair is a whole number of frames apart. Two cameras'
+# cables or serial numbers mixed up break the second. Every offset up to
+# MAX_FRAME_OFFSET, with the streams as named and swapped, is scored by how far
+# its ball pairs lie from their epipolar lines once the smooth part a rig.json a
+# little off gives is taken out (:func:`_off_calibration_px`). The best is
+# taken where the streams as given score above PAIRING_MIN_PX and it at most
+# PAIRING_GAIN times as much: detection noise adds alike at every offset, so
+# only pairs that are truly apart score that much better shifted (in step,
+# simulated serves score 0.03–0.3 px and one frame off 0.6–2.4 px). A
+# fraction of a frame is left to the trigger-skew estimate: half a frame of
 # skew scores alike at both neighbouring offsets.
 MAX_FRAME_OFFSET = 30
-FRAME_OFFSET_MIN_PX = 0.5
-FRAME_OFFSET_GAIN = 0.3
-FRAME_OFFSET_MIN_PAIRS = 8
+PAIRING_MIN_PX = 0.5
+PAIRING_GAIN = 0.3
+PAIRING_MIN_PAIRS = 8
+# Swapped: the streams as named triangulate above the stereo stage's 3 px gate
+# and imply a ball more than 1.45× or under 1/1.45× its size (its size gate),
+# and swapped they do neither (on the reference rig, 13.6 px and half the
+# depth as named, 0.12 px swapped).
+PAIRING_SWAP_MIN_PX = 3.0
+PAIRING_SIZE_LN = math.log(1.45)
 
 
 @dataclass(frozen=True)
-class FrameOffset:
-    """How many frames the right stream runs ahead of the left: right frame
-    ``f + frames`` shows the instant of left frame ``f`` (0: the streams are
-    in step). ``epipolar_px`` is the median epipolar distance of the ball's
-    pairs at each offset tried, ``pairs`` how many pairs each had."""
+class StreamPairing:
+    """How the two streams pair. ``swapped``: the stream named left is the
+    right camera's and the other the left's. ``frames``: (after any swap)
+    right frame ``f + frames`` shows the instant of left frame ``f``. Both
+    False / 0 where the streams are as named and in step. ``epipolar_px`` is
+    the score (px) of the ball's pairs for each (swapped, frames) tried,
+    ``pairs`` how many pairs each had."""
 
     frames: int
-    epipolar_px: dict[int, float]
-    pairs: dict[int, int]
+    swapped: bool
+    epipolar_px: dict[tuple[bool, int], float]
+    pairs: dict[tuple[bool, int], int]
+    # Per order (swapped or not), at its best offset: the pairs' median
+    # reprojection error (px) and the ball size they imply over the real one.
+    reprojection_px: dict[bool, float] = field(default_factory=dict)
+    size_factor: dict[bool, float] = field(default_factory=dict)
 
     @property
-    def in_step_px(self) -> float:
-        return self.epipolar_px.get(0, math.nan)
+    def as_given_px(self) -> float:
+        """The streams' score as named and in step (after a swap: swapped and
+        in step, since the offset is judged among the swapped pairs)."""
+        return self.epipolar_px.get((self.swapped, 0), math.nan)
+
+    @property
+    def chosen_px(self) -> float:
+        return self.epipolar_px.get((self.swapped, self.frames), math.nan)
+
+    @property
+    def changed(self) -> bool:
+        return self.swapped or self.frames != 0
 
 
 def _off_calibration_px(px_left: FloatArray, d: FloatArray) -> float:
@@ -388,45 +413,82 @@ def _off_calibration_px(px_left: FloatArray, d: FloatArray) -> float:
     return float(np.median(np.abs(r)))
 
 
-def find_frame_offset(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
-                      max_offset: int = MAX_FRAME_OFFSET) -> FrameOffset:
-    """The whole-frame offset between the streams, from the ball's detections
-    (``ball_left``/``ball_right`` (T,2) pixels per frame, NaN where not seen).
+def _paired(first: FloatArray, second: FloatArray, k: int) -> tuple[FloatArray, FloatArray]:
+    """The rows of ``first`` at f and ``second`` at f + k where both saw the ball."""
+    n = len(first)
+    lo, hi = max(0, -k), min(n, n - k)
+    a, b = first[lo:hi], second[lo + k:hi + k]
+    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    return a[ok], b[ok]
+
+
+def _stereo_fit(rig: Rig, first: FloatArray, second: FloatArray) -> tuple[float, float]:
+    """Median reprojection error (px) of the pairs triangulated, and median
+    |ln| of the ball size they imply over a table-tennis ball's (0: right)."""
+    tri = triangulate(rig, first[:, :2], second[:, :2])
+    depth = np.linalg.norm(tri.points_world - rig.camera_center_world("left"), axis=1)
+    size = first[:, 2] * depth / rig.left.K[0, 0] / rig.ball_radius_m
+    # A pair whose rays meet behind the cameras has no finite error: the worst.
+    err = np.where(np.isfinite(tri.error_px), tri.error_px, 1e3)
+    size_ln = np.where(np.isfinite(size), np.abs(np.log(np.maximum(size, 1e-6))), 10.0)
+    return float(np.median(err)), float(np.median(size_ln))
+
+
+def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
+                 max_offset: int = MAX_FRAME_OFFSET) -> StreamPairing:
+    """How the streams pair, from the ball's detections (``ball_left`` /
+    ``ball_right`` (T,3) u, v, radius px per frame of the streams as named,
+    NaN where not seen).
 
     A ball in flight moves tens of pixels per frame, across the epipolar lines
     wherever it rises or falls, so pairs a frame apart leave its epipolar
-    lines by tens of pixels; pairs of one instant sit on them. Where the
-    flight runs along the epipolar lines every offset pairs well, and the
-    frames as given are kept."""
-    n = len(ball_left)
-    med: dict[int, float] = {}
-    count: dict[int, int] = {}
-    for k in range(-max_offset, max_offset + 1):
-        lo, hi = max(0, -k), min(n, n - k)
-        if hi - lo < FRAME_OFFSET_MIN_PAIRS:
-            continue
-        pl, pr = ball_left[lo:hi], ball_right[lo + k:hi + k]
-        ok = np.all(np.isfinite(pl), axis=1) & np.all(np.isfinite(pr), axis=1)
-        if ok.sum() < FRAME_OFFSET_MIN_PAIRS:
-            continue
-        med[k] = _off_calibration_px(pl[ok], epipolar_distance_px(rig, pl[ok], pr[ok]))
-        count[k] = int(ok.sum())
-    if 0 not in med or len(med) < 2:
-        return FrameOffset(0, med, count)
-    best = min(med, key=lambda k: med[k])
-    take = (best != 0 and med[0] > FRAME_OFFSET_MIN_PX
-            and med[best] < FRAME_OFFSET_GAIN * med[0])
-    return FrameOffset(best if take else 0, med, count)
+    lines by pixels and pairs of one instant sit on them. Where the flight
+    runs along the epipolar lines every offset pairs well, and the frames as
+    given are kept. The epipolar lines of a rig side by side run alike in
+    both images, so swapped views keep to them too (up to an offset the
+    calibration term takes out); their rays meet nowhere near the ball,
+    though: the triangulation, its reprojection error and the ball's size,
+    tells them apart."""
+    score: dict[tuple[bool, int], float] = {}
+    count: dict[tuple[bool, int], int] = {}
+    for swapped in (False, True):
+        first, second = (ball_right, ball_left) if swapped else (ball_left, ball_right)
+        for k in range(-max_offset, max_offset + 1):
+            a, b = _paired(first, second, k)
+            if len(a) < PAIRING_MIN_PAIRS:
+                continue
+            score[swapped, k] = _off_calibration_px(
+                a[:, :2], epipolar_distance_px(rig, a[:, :2], b[:, :2]))
+            count[swapped, k] = len(a)
+    if (False, 0) not in score or len(score) < 2:
+        return StreamPairing(0, False, score, count)
+    fits: dict[bool, tuple[int, float, float]] = {}
+    for swapped in (False, True):
+        ks = [k for (sw, k) in score if sw == swapped]
+        if ks:
+            k = min(ks, key=lambda k: score[swapped, k])
+            first, second = (ball_right, ball_left) if swapped else (ball_left, ball_right)
+            fits[swapped] = (k, *_stereo_fit(rig, *_paired(first, second, k)))
+    swap = (True in fits and fits[False][1] > PAIRING_SWAP_MIN_PX
+            and fits[True][1] < PAIRING_GAIN * fits[False][1]
+            and fits[True][2] < PAIRING_SIZE_LN < fits[False][2])
+    best = fits[swap][0]
+    given = score[swap, 0] if (swap, 0) in score else math.inf
+    reproj = {sw: f[1] for sw, f in fits.items()}
+    size = {sw: math.exp(f[2]) for sw, f in fits.items()}
+    shift = best != 0 and given > PAIRING_MIN_PX and score[swap, best] < PAIRING_GAIN * given
+    return StreamPairing(best if shift else 0, swap, score, count, reproj, size)
 
 
-def shift_right_frames(dets: FrameDetections, frames: int) -> FrameDetections:
-    """The detections re-paired: right frame ``f + frames`` goes with left
-    frame ``f``; a left frame whose partner lies outside the recording gets
-    an empty right view."""
-    n = len(dets)
-    right = [dets.right[f + frames] if 0 <= f + frames < n else ViewDetection()
-             for f in range(n)]
-    return FrameDetections(list(dets.left), right, dict(dets.info))
+def repair_detections(dets: FrameDetections, pairing: StreamPairing) -> FrameDetections:
+    """The detections as ``pairing`` pairs them: the views swapped where it
+    says so, then right frame ``f + frames`` with left frame ``f`` (a left
+    frame whose partner lies outside the recording gets an empty right
+    view)."""
+    left, right = (dets.right, dets.left) if pairing.swapped else (dets.left, dets.right)
+    n, k = len(dets), pairing.frames
+    shifted = [right[f + k] if 0 <= f + k < n else ViewDetection() for f in range(n)]
+    return FrameDetections(list(left), shifted, dict(dets.info))
 
 
 def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: float) -> BallPoints:
