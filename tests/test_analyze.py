@@ -171,7 +171,8 @@ def test_streams_swapped_or_a_whole_frame_apart_are_re_paired_and_said_so(
     out = tmp_path / "result.json"
     assert main(["analyze", str(cap), "--out", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert res["right_frame_offset"] == {"right": -1, "left": 1, None: 0}[lost]
+    assert res["right_frame_offsets"] == [{"from_frame": 0,
+                                           "offset": {"right": -1, "left": 1, None: 0}[lost]}]
     assert res["streams_swapped"] == (lost is None)
     said = [w for w in res["warnings"] if "out of step" in w or "analysed swapped" in w]
     assert len(said) == 1, res["warnings"]
@@ -183,7 +184,34 @@ def test_streams_swapped_or_a_whole_frame_apart_are_re_paired_and_said_so(
         assert got["confident"] == full["confident"]
     assert res["detection"]["ball_left"] == pytest.approx(res_all["detection"]["ball_left"],
                                                           abs=0.02)
-    assert res_all["right_frame_offset"] == 0 and not res_all["streams_swapped"]
+    assert res_all["right_frame_offsets"] == [{"from_frame": 0, "offset": 0}]
+    assert not res_all["streams_swapped"]
+
+
+def test_a_camera_that_drops_a_frame_without_timestamps_is_followed(serve, analysed, tmp_path):
+    # Two videos or image folders with no timestamps: the right camera lost
+    # the frame at 50, so from there its frame i shows the left's i + 1.
+    # Before, the pairs after it were a frame apart and the flight a mix.
+    res_all, _ = analysed
+    cap = _copy(serve, tmp_path)
+    meta = json.loads((cap / "capture.json").read_text())
+    del meta["timestamps"]
+    n = meta["frame_count"]
+    (cap / "right" / "000050.png").unlink()
+    (cap / "left" / f"{n - 1:06d}.png").unlink()
+    meta["frame_count"] = n - 1
+    (cap / "capture.json").write_text(json.dumps(meta))
+    out = tmp_path / "result.json"
+    assert main(["analyze", str(cap), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    steps = res["right_frame_offsets"]
+    assert len(steps) == 2 and steps[1]["offset"] == -1, steps
+    assert abs(steps[1]["from_frame"] - 50) <= 1, steps
+    said = [w for w in res["warnings"] if "fell out of step" in w]
+    assert len(said) == 1 and "the right camera lost 1 frame there" in said[0], said
+    for got, full in zip(res["segments"], res_all["segments"], strict=True):
+        assert got["spin_rps"] == pytest.approx(full["spin_rps"], rel=0.002)
+        assert got["confident"] == full["confident"]
 
 
 def test_missing_frame(serve, tmp_path, capsys):

@@ -107,6 +107,52 @@ def test_swapped_streams_in_step_are_found(rig):
     assert not find_pairing(rig, left, right).changed
 
 
+def _lost(px: np.ndarray, at: list[int]) -> np.ndarray:
+    """The stream as recorded by a camera that lost the frames ``at``: each
+    later frame moves up one (no timestamps say so), NaN at the end."""
+    keep = np.delete(px, at, axis=0)
+    return np.r_[keep, np.full((len(at), px.shape[1]), np.nan)]
+
+
+@pytest.mark.parametrize(("view", "at", "steps"), [
+    ("right", [40], ((0, 0), (40, -1))),
+    ("left", [25], ((0, 0), (25, 1))),
+    ("right", [20, 60], ((0, 0), (20, -1), (60, -2))),
+])
+def test_a_stream_that_loses_frames_mid_way_is_followed(rig, miscalibrate, view, at, steps):
+    # On the rig a little off and with 0.3 ms of skew: from each lost frame on,
+    # the pairs are a frame further apart, and the path follows them.
+    _, t, left, right = _seen(rig, 0.3e-3, noise_px=0.3)
+    left, right = _with_radius(rig, left, t, "left"), _with_radius(rig, right, t, "right")
+    if view == "right":
+        right = _lost(right, at)
+    else:
+        left = _lost(left, at)
+    p = find_pairing(miscalibrate(rig), left, right)
+    assert not p.swapped and len(p.steps) == len(steps), p.steps
+    for (first, k), (want_first, want_k) in zip(p.steps, steps, strict=True):
+        assert k == want_k and abs(first - want_first) <= 1, p.steps
+    j = p.right_index(len(left))
+    # Every pair kept shows one instant; the frames whose instant the right
+    # camera lost have none.
+    true_right = np.arange(len(left)) if view == "left" else np.delete(np.arange(90), at)
+    true_left = np.delete(np.arange(90), at) if view == "left" else np.arange(90)
+    for f, r in enumerate(j):
+        if r >= 0 and f < len(true_left) and r < len(true_right):
+            assert true_left[f] == true_right[r], (f, r)
+    if view == "right":
+        assert all(j[a - 1:a + 1].min() < 0 for a in at)
+
+
+def test_a_few_frames_found_wrong_do_not_move_the_pairing(rig, miscalibrate):
+    # Six frames in a row where the right view took something else for the
+    # ball (a head, a light): a run too short, and fitting no other offset.
+    _, t, left, right = _seen(rig, 0.0, noise_px=0.3)
+    left, right = _with_radius(rig, left, t, "left"), _with_radius(rig, right, t, "right")
+    right[50:56, :2] += np.array([35.0, -20.0])
+    assert not find_pairing(miscalibrate(rig), left, right).changed
+
+
 @pytest.mark.parametrize("skew_ms", [0.0, 0.5, 2.2, -2.2])
 def test_streams_in_step_are_left_as_they_are(rig, miscalibrate, skew_ms):
     # Half a frame of skew pairs as badly one way as the other: it is a delay

@@ -142,14 +142,14 @@ class MemoryPairs:
 
 class RepairedPairs:
     """Frame pairs as a :class:`~spinscope.pipeline.stereo.StreamPairing`
-    pairs them: the views swapped where it says so, then right frame
-    ``index + frames`` with left frame ``index``. A left frame whose partner
-    lies outside the recording gets a black right image (its right detections
-    are empty, so nothing is read from it)."""
+    pairs them: the views swapped where it says so, then each left frame with
+    its right frame. A left frame without one gets a black right image (its
+    right detections are empty, so nothing is read from it)."""
 
     def __init__(self, pairs: FramePairs, pairing: StreamPairing):
         self.pairs = pairs
         self.pairing = pairing
+        self.right_index = pairing.right_index(len(pairs))
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -159,9 +159,9 @@ class RepairedPairs:
         return pair[1 - view] if self.pairing.swapped else pair[view]
 
     def read(self, index: int) -> tuple[Image, Image]:
-        j = index + self.pairing.frames
+        j = int(self.right_index[index])
         left = self._view(index, 0)
-        if not 0 <= j < len(self.pairs):
+        if j < 0:
             return left, np.zeros_like(left)
         return left, self._view(j, 1)
 
@@ -396,7 +396,7 @@ def _pairing_warnings(p: StreamPairing) -> list[str]:
             f"swapped. Swap the two cameras' cables or serial numbers in the station's "
             f"settings (or left and right in capture.json)")
     k = p.frames
-    if k:
+    if len(p.steps) == 1 and k:
         ahead, lost = ("right", "left") if k > 0 else ("left", "right")
         n, s = abs(k), "s" if abs(k) > 1 else ""
         out.append(f"the streams were {n} frame{s} out of step: {ahead} frame i + {n} shows the "
@@ -404,6 +404,21 @@ def _pairing_warnings(p: StreamPairing) -> list[str]:
                    f"frames were re-paired and frame numbers are the left camera's. The {lost} "
                    f"camera lost its first frame{s}, or the streams started apart: trigger "
                    f"both cameras from one source and start them before the first trigger")
+    elif len(p.steps) > 1:
+        def said(first: int, k: int) -> str:
+            return (f"from frame {first}, right frame i {'+' if k >= 0 else '-'} {abs(k)} "
+                    f"shows left frame i")
+        slips = []
+        for (first, k), (_, before) in zip(p.steps[1:], p.steps[:-1], strict=True):
+            lost = "right" if k < before else "left"
+            slips.append(f"{said(first, k)} (the {lost} camera lost {abs(k - before)} "
+                         f"frame{'s' if abs(k - before) > 1 else ''} there)")
+        out.append(f"the streams fell out of step during the recording: "
+                   f"{said(*p.steps[0])}; " + "; ".join(slips) + ". The frames were re-paired "
+                   "(a frame at each seam is left unpaired) and frame numbers are the left "
+                   "camera's. A camera dropped frames that no timestamp recorded: record "
+                   "with timestamps (capture.json), or with a lower frame rate or a shorter "
+                   "image")
     return out
 
 

@@ -257,10 +257,11 @@ def build_result(a: Analysis) -> dict[str, Any]:
         "trigger_skew_ms": round(a.trigger_skew_s * 1000, 4),
         "trigger_skew_estimate": _skew_estimate(a),
         # How the streams were re-paired ("detections" pairs them so too): the
-        # stream named left was the right camera's, and right frame f + offset
-        # showed left frame f's instant.
+        # stream named left was the right camera's, and from each step's
+        # first frame on, right frame f + offset showed left frame f's instant.
         "streams_swapped": bool(a.pairing and a.pairing.swapped),
-        "right_frame_offset": a.pairing.frames if a.pairing else 0,
+        "right_frame_offsets": [{"from_frame": f, "offset": k}
+                                for f, k in (a.pairing.steps if a.pairing else ((0, 0),))],
         "flags": sorted(set(flags_all)),
     }
 

@@ -342,17 +342,21 @@ def epipolar_distance_px(rig: Rig, px_left: FloatArray, px_right: FloatArray) ->
 # Frame i of both streams shows one instant (FORMATS.md), and the stream named
 # left is the left camera's. A camera that lost its first frame, or two streams
 # started apart (two videos recorded on their own), break the first for the
-# whole recording: every pair is a whole number of frames apart. Two cameras'
-# cables or serial numbers mixed up break the second. Every offset up to
-# MAX_FRAME_OFFSET, with the streams as named and swapped, is scored by how far
-# its ball pairs lie from their epipolar lines once the smooth part a rig.json a
-# little off gives is taken out (:func:`_off_calibration_px`). The best is
-# taken where the streams as given score above PAIRING_MIN_PX and it at most
-# PAIRING_GAIN times as much: detection noise adds alike at every offset, so
-# only pairs that are truly apart score that much better shifted (in step,
-# simulated serves score 0.03–0.3 px and one frame off 0.6–2.4 px). A
-# fraction of a frame is left to the trigger-skew estimate: half a frame of
-# skew scores alike at both neighbouring offsets.
+# whole recording: every pair is a whole number of frames apart; one that
+# drops a frame mid-way, where no timestamps show it, from there on. Two
+# cameras' cables or serial numbers mixed up break the second.
+#
+# Every offset up to MAX_FRAME_OFFSET, with the streams as named and swapped,
+# is scored by how far its ball pairs lie from their epipolar lines once the
+# part a rig.json a little off gives is taken out (:func:`_off_calibration_px`).
+# A constant offset is taken where the streams as given score above
+# PAIRING_MIN_PX and it at most PAIRING_GAIN times as much: detection noise
+# adds alike at every offset, so only pairs that are truly apart score that
+# much better shifted (in step, simulated serves score 0.03–0.3 px and one
+# frame off 0.6–2.4 px). A fraction of a frame is left to the trigger-skew
+# estimate: half a frame of skew scores alike at both neighbouring offsets.
+# Where the offset changes along the recording, the frame-by-frame path of
+# least cost (:func:`_offset_path`) follows it.
 MAX_FRAME_OFFSET = 30
 PAIRING_MIN_PX = 0.5
 PAIRING_GAIN = 0.3
@@ -363,25 +367,41 @@ PAIRING_MIN_PAIRS = 8
 # depth as named, 0.12 px swapped).
 PAIRING_SWAP_MIN_PX = 3.0
 PAIRING_SIZE_LN = math.log(1.45)
+# The offset path: each frame costs its pair's epipolar distance in units of
+# its noise (the pairs' scatter, at least PATH_NOISE_FLOOR_PX, or the
+# detector's error at the ball's image speed if more), capped at PATH_COST_CAP
+# (one pair found wrong costs no more than that); each change of offset costs
+# PATH_SWITCH_COST, so a change needs a run of frames that clearly pair
+# better across it.
+PATH_NOISE_FLOOR_PX = 0.2
+PATH_COST_CAP = 6.0
+PATH_SWITCH_COST = 40.0
 
 
 @dataclass(frozen=True)
 class StreamPairing:
     """How the two streams pair. ``swapped``: the stream named left is the
-    right camera's and the other the left's. ``frames``: (after any swap)
-    right frame ``f + frames`` shows the instant of left frame ``f``. Both
-    False / 0 where the streams are as named and in step. ``epipolar_px`` is
-    the score (px) of the ball's pairs for each (swapped, frames) tried,
-    ``pairs`` how many pairs each had."""
+    right camera's and the other the left's. ``steps``: (after any swap)
+    right frame ``f + offset`` shows the instant of left frame ``f`` from
+    each step's first left frame on, as (first frame, offset) pairs in
+    order; ``((0, 0),)`` and not swapped where the streams are as named and
+    in step. ``epipolar_px`` is the score (px) of the ball's pairs for each
+    (swapped, constant offset) tried, ``pairs`` how many pairs each had."""
 
-    frames: int
+    steps: tuple[tuple[int, int], ...]
     swapped: bool
     epipolar_px: dict[tuple[bool, int], float]
     pairs: dict[tuple[bool, int], int]
-    # Per order (swapped or not), at its best offset: the pairs' median
-    # reprojection error (px) and the ball size they imply over the real one.
+    # Per order (swapped or not), at its best constant offset: the pairs'
+    # median reprojection error (px) and the ball size they imply over the
+    # real one.
     reprojection_px: dict[bool, float] = field(default_factory=dict)
     size_factor: dict[bool, float] = field(default_factory=dict)
+
+    @property
+    def frames(self) -> int:
+        """The offset the recording starts with (the only one unless it slips)."""
+        return self.steps[0][1]
 
     @property
     def as_given_px(self) -> float:
@@ -395,28 +415,43 @@ class StreamPairing:
 
     @property
     def changed(self) -> bool:
-        return self.swapped or self.frames != 0
+        return self.swapped or self.steps != ((0, 0),)
+
+    def right_index(self, n: int) -> NDArray[np.int64]:
+        """(n,) the right frame paired with each left frame, -1 for none:
+        beyond the recording, or beside a step where the offset falls (the
+        left frames whose instant the right camera lost)."""
+        f = np.arange(n)
+        off = np.zeros(n, np.int64)
+        for first, k in self.steps:
+            off[first:] = k
+        j = f + off
+        j[(j < 0) | (j >= n)] = -1
+        for (first, k), (_, k_before) in zip(self.steps[1:], self.steps[:-1], strict=True):
+            if k < k_before:
+                # The right camera lost frames here: their left frames have no
+                # pair, and the path may put the step a frame either side.
+                lost = k_before - k
+                j[max(first - lost, 0):first + lost] = -1
+        return j
 
 
-def _off_calibration_px(px_left: FloatArray, d: FloatArray) -> float:
-    """Median |epipolar distance| left after the part a rig.json a little off
-    gives: a smooth (affine) function of where the ball is in the image
-    (:func:`estimate_trigger_skew` models it so too). Robust: fitted twice,
-    the second time without the points beyond 3 medians."""
-    A = np.c_[np.ones(len(d)), px_left / 1000.0]
-    keep = np.ones(len(d), bool)
-    r = d
-    for _ in range(2):
-        coef = np.linalg.lstsq(A[keep], d[keep], rcond=None)[0]
-        r = d - A @ coef
-        keep = np.abs(r) <= 3 * float(np.median(np.abs(r))) + 1e-9
-    return float(np.median(np.abs(r)))
+def _off_calibration_px(d: FloatArray) -> float:
+    """Median |epipolar distance| (px) left after the part a rig.json a little
+    off gives. Along one flight that part is all but constant (0.1° and 2 px
+    of principal point off: 3.46–3.65 px over a serve, 0.06 px about its
+    mean), so its median is taken out; an affine term in image position, as
+    the skew estimate fits, would also absorb much of the error of pairs
+    that are apart, which grows smoothly along the flight."""
+    return float(np.median(np.abs(d - np.median(d))))
 
 
 def _paired(first: FloatArray, second: FloatArray, k: int) -> tuple[FloatArray, FloatArray]:
     """The rows of ``first`` at f and ``second`` at f + k where both saw the ball."""
     n = len(first)
     lo, hi = max(0, -k), min(n, n - k)
+    if hi <= lo:
+        return first[:0], second[:0]
     a, b = first[lo:hi], second[lo + k:hi + k]
     ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     return a[ok], b[ok]
@@ -432,6 +467,70 @@ def _stereo_fit(rig: Rig, first: FloatArray, second: FloatArray) -> tuple[float,
     err = np.where(np.isfinite(tri.error_px), tri.error_px, 1e3)
     size_ln = np.where(np.isfinite(size), np.abs(np.log(np.maximum(size, 1e-6))), 10.0)
     return float(np.median(err)), float(np.median(size_ln))
+
+
+def _offset_path(rig: Rig, first: FloatArray, second: FloatArray, k_best: int,
+                 offsets: list[int]) -> NDArray[np.int64]:
+    """(n,) the offset each left frame pairs at: the path of least cost
+    (Viterbi) over ``offsets``, each frame costing its pair's distance from
+    its epipolar line (less the pairs' median at ``k_best``: the
+    calibration's part) and each change :data:`PATH_SWITCH_COST`. Frames
+    where the left view has no ball cost nothing."""
+    n = len(first)
+    a, b = _paired(first, second, k_best)
+    d = epipolar_distance_px(rig, a[:, :2], b[:, :2])
+    calib = float(np.median(d))
+    noise = max(_off_calibration_px(d), PATH_NOISE_FLOOR_PX)
+    seen = np.all(np.isfinite(first[:, :2]), axis=1)
+    # Each frame's noise: the pairs' own scatter, or what the detector's error
+    # at the ball's image speed gives in the two views, if more (a fast ball
+    # close to a camera is found a pixel or two off).
+    speed = np.full(n, np.nan)
+    speed[seen] = np.linalg.norm(np.nan_to_num(image_velocity(
+        np.flatnonzero(seen), first[seen, :2], np.flatnonzero(seen).astype(float))), axis=1)
+    sigma = np.maximum(noise, math.sqrt(2.0) * detection_sigma_px(np.nan_to_num(speed)))
+    # A ball seen on the left whose partner shows none (or lies beyond the
+    # recording) costs the cap, as a wrong pair does: a frame the other view
+    # missed then costs alike at every offset, and an offset that pairs with
+    # nothing does not come free.
+    cost = np.where(seen[:, None], PATH_COST_CAP, 0.0) * np.ones((1, len(offsets)))
+    for c, k in enumerate(offsets):
+        j = np.arange(n) + k
+        ok = seen & (j >= 0) & (j < n)
+        ok[ok] = np.all(np.isfinite(second[j[ok], :2]), axis=1)
+        if not ok.any():
+            continue
+        pl, pr = first[ok, :2], second[j[ok], :2]
+        r = np.abs(epipolar_distance_px(rig, pl, pr) - calib) / sigma[ok]
+        cost[ok, c] = np.minimum(r, PATH_COST_CAP)
+    total = cost[0].copy()
+    back = np.zeros((n, len(offsets)), np.int64)
+    for f in range(1, n):
+        stay = total
+        move = total.min() + PATH_SWITCH_COST
+        back[f] = np.where(stay <= move, np.arange(len(offsets)), int(np.argmin(total)))
+        total = np.minimum(stay, move) + cost[f]
+    path = np.empty(n, np.int64)
+    path[-1] = int(np.argmin(total))
+    for f in range(n - 1, 0, -1):
+        path[f - 1] = back[f, path[f]]
+    return np.asarray(offsets)[path]
+
+
+def _steps(path: NDArray[np.int64], seen: NDArray[np.bool_]) -> tuple[tuple[int, int], ...]:
+    """The path's (first frame, offset) steps; a step with fewer than
+    :data:`PAIRING_MIN_PAIRS` ball frames is merged into the one before (or,
+    first, after) it: too few pairs to say so."""
+    starts = [0, *np.flatnonzero(np.diff(path)) + 1]
+    runs = [(int(s), int(path[s]), int(seen[s:e].sum()))
+            for s, e in zip(starts, [*starts[1:], len(path)], strict=True)]
+    kept: list[tuple[int, int]] = []
+    for s, k, m in runs:
+        if m >= PAIRING_MIN_PAIRS and (not kept or kept[-1][1] != k):
+            kept.append((s, k))
+    if not kept:
+        return ((0, int(np.bincount(path - path.min()).argmax() + path.min())),)
+    return ((0, kept[0][1]), *kept[1:])
 
 
 def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
@@ -458,10 +557,10 @@ def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
             if len(a) < PAIRING_MIN_PAIRS:
                 continue
             score[swapped, k] = _off_calibration_px(
-                a[:, :2], epipolar_distance_px(rig, a[:, :2], b[:, :2]))
+                epipolar_distance_px(rig, a[:, :2], b[:, :2]))
             count[swapped, k] = len(a)
     if (False, 0) not in score or len(score) < 2:
-        return StreamPairing(0, False, score, count)
+        return StreamPairing(((0, 0),), False, score, count)
     fits: dict[bool, tuple[int, float, float]] = {}
     for swapped in (False, True):
         ks = [k for (sw, k) in score if sw == swapped]
@@ -472,23 +571,33 @@ def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
     swap = (True in fits and fits[False][1] > PAIRING_SWAP_MIN_PX
             and fits[True][1] < PAIRING_GAIN * fits[False][1]
             and fits[True][2] < PAIRING_SIZE_LN < fits[False][2])
-    best = fits[swap][0]
-    given = score[swap, 0] if (swap, 0) in score else math.inf
     reproj = {sw: f[1] for sw, f in fits.items()}
     size = {sw: math.exp(f[2]) for sw, f in fits.items()}
-    shift = best != 0 and given > PAIRING_MIN_PX and score[swap, best] < PAIRING_GAIN * given
-    return StreamPairing(best if shift else 0, swap, score, count, reproj, size)
+    first, second = (ball_right, ball_left) if swap else (ball_left, ball_right)
+    best = fits[swap][0]
+    offsets = sorted(k for (sw, k) in score if sw == swap)
+    path = _offset_path(rig, first, second, best, offsets)
+    seen = np.all(np.isfinite(first[:, :2]), axis=1)
+    steps = _steps(path, seen)
+    if len(steps) == 1:
+        # One offset all along: taken only where it pairs clearly better than
+        # the frames as they are.
+        k = steps[0][1]
+        given = score.get((swap, 0), math.inf)
+        if not (k != 0 and given > PAIRING_MIN_PX and score[swap, k] < PAIRING_GAIN * given):
+            steps = ((0, 0),)
+    return StreamPairing(steps, swap, score, count, reproj, size)
 
 
 def repair_detections(dets: FrameDetections, pairing: StreamPairing) -> FrameDetections:
     """The detections as ``pairing`` pairs them: the views swapped where it
-    says so, then right frame ``f + frames`` with left frame ``f`` (a left
-    frame whose partner lies outside the recording gets an empty right
-    view)."""
+    says so, then each left frame with its right frame
+    (:meth:`StreamPairing.right_index`; an empty right view where it has
+    none)."""
     left, right = (dets.right, dets.left) if pairing.swapped else (dets.left, dets.right)
-    n, k = len(dets), pairing.frames
-    shifted = [right[f + k] if 0 <= f + k < n else ViewDetection() for f in range(n)]
-    return FrameDetections(list(left), shifted, dict(dets.info))
+    j = pairing.right_index(len(dets))
+    paired = [right[i] if i >= 0 else ViewDetection() for i in j]
+    return FrameDetections(list(left), paired, dict(dets.info))
 
 
 def compensate_skew(rig: Rig, balls: BallPoints, times: FloatArray, skew_s: float) -> BallPoints:
