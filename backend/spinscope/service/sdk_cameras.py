@@ -809,26 +809,46 @@ class PylonCameraRig(_TriggeredRig):
                           self.strobe_line, "pylon")
 
 
+def _take_complete(sdk: str, take: Callable[[], tuple[Any, int, str]], view: str, i: int,
+                   grab: _Grab, none_came: Callable[[], Exception]) -> Any:
+    """``view``'s next complete frame from ``take()``, which gives the frame's
+    handle (None where none came), how many frames it let go as incomplete
+    (a transfer that lost packets) and why. Those are counted in
+    ``grab.failed`` and the next one taken: each is a dropped frame, and the
+    pairing lets the other camera's go. More than :data:`MAX_FAILED_IN_A_ROW`
+    of them in a row stop the recording, saying what to check; no frame and
+    none let go raises ``none_came()``."""
+    in_a_row, why = 0, ""
+    while True:
+        handle, lost, why_now = take()
+        if lost:
+            why = why_now or why
+            grab.failed[view] += lost
+            in_a_row += lost
+            log.warning("%s: %s frame %d arrived incomplete (%s)", sdk, view, i, why)
+            if in_a_row > MAX_FAILED_IN_A_ROW:
+                raise CameraError(_too_many_incomplete(sdk, view, i, why))
+        if handle is not None:
+            return handle
+        if not lost:
+            raise none_came()
+
+
 def _pylon_retrieve(retrieve: Callable[[], Any], view: str, i: int, grab: _Grab,
                     none_came: Callable[[], Exception]) -> Any:
-    """``view``'s next complete pylon grab result. One that arrived incomplete
-    (a transfer that lost packets) is released and counted in
-    ``grab.failed``, and the next one taken: its frame is a dropped one, and
-    the pairing lets the other camera's go. More than
-    :data:`MAX_FAILED_IN_A_ROW` of them in a row stop the recording, saying
-    what to check."""
-    why = ""
-    for _ in range(MAX_FAILED_IN_A_ROW + 1):
+    """``view``'s next complete pylon grab result (:func:`_take_complete`): an
+    incomplete one is released and let go."""
+    def take() -> tuple[Any, int, str]:
         res = retrieve()
         if res is None or not res.IsValid():
-            raise none_came()
+            return None, 0, ""
         if res.GrabSucceeded():
-            return res
+            return res, 0, ""
         why = str(res.GetErrorDescription())
         res.Release()
-        grab.failed[view] += 1
-        log.warning("pylon: %s frame %d arrived incomplete (%s)", view, i, why)
-    raise CameraError(_too_many_incomplete("pylon", view, i, why))
+        return None, 1, why
+
+    return _take_complete("pylon", take, view, i, grab, none_came)
 
 
 def _too_many_incomplete(sdk: str, view: str, i: int, why: str) -> str:
@@ -838,24 +858,26 @@ def _too_many_incomplete(sdk: str, view: str, i: int, why: str) -> str:
             f"fps or a smaller image")
 
 
-def _count_incomplete(ias: list[Any], grab: _Grab) -> None:
-    """Count in ``grab.failed`` the buffers harvesters lets go as incomplete
+def _count_incomplete(ias: list[Any]) -> dict[str, int]:
+    """Per view, how many buffers harvesters has let go as incomplete so far
     (its ``try_fetch`` then returns None as if no frame had come; its
     INCOMPLETE_BUFFER event tells the two apart)."""
+    seen = dict.fromkeys(VIEWS, 0)
     try:
         from harvesters.core import Callback, ImageAcquirer
     except ImportError:
-        return
+        return seen
 
     class _Incomplete(Callback):
         def __init__(self, view: str) -> None:
             self.view = view
 
         def emit(self, context: object | None = None) -> None:
-            grab.failed[self.view] += 1
+            seen[self.view] += 1
 
     for view, ia in zip(VIEWS, ias, strict=True):
         ia.add_callback(ImageAcquirer.Events.INCOMPLETE_BUFFER, _Incomplete(view))
+    return seen
 
 
 def _pylon_number(res: Any, gige: bool, numbering: dict[str, str], view: str) -> int | None:
@@ -981,21 +1003,20 @@ class GenicamCameraRig(_TriggeredRig):
                 trigger.start()
             by_view = dict(zip(VIEWS, ias, strict=True))
 
-            _count_incomplete(ias, grab)
+            incomplete = _count_incomplete(ias)
 
             def fetch(i: int, view: str) -> tuple[int | None, Any]:
-                for _ in range(MAX_FAILED_IN_A_ROW + 1):
-                    failed = grab.failed[view]
+                def take() -> tuple[Any, int, str]:
+                    before = incomplete[view]
                     buf = by_view[view].try_fetch(timeout=timeout_ms / 1000)
-                    if buf is not None:
-                        return _frame_id(buf), buf
-                    if grab.failed[view] == failed:  # nothing came at all
-                        _raise_trigger_error(self.name, trigger)
-                        raise CameraError(self._no_frame(view, i, timeout_ms))
-                    # harvesters let an incomplete buffer go: a dropped frame
-                    log.warning("genicam: %s frame %d arrived incomplete", view, i)
-                raise CameraError(_too_many_incomplete("genicam", view, i,
-                                                       "harvesters: incomplete buffers"))
+                    return buf, incomplete[view] - before, "harvesters: incomplete buffers"
+
+                def none_came() -> CameraError:
+                    _raise_trigger_error(self.name, trigger)
+                    return CameraError(self._no_frame(view, i, timeout_ms))
+
+                buf = _take_complete("genicam", take, view, i, grab, none_came)
+                return _frame_id(buf), buf
 
             yield from self._record(fetch, lambda b: b.queue(),  # back to the producer
                                     _pixels, _timestamp_ns, grab, sink, trigger, t_start,
