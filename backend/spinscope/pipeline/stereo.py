@@ -446,6 +446,20 @@ def _off_calibration_px(d: FloatArray) -> float:
     return float(np.median(np.abs(d - np.median(d))))
 
 
+def _undistorted(rig: Rig, first: FloatArray, second: FloatArray
+                 ) -> tuple[FloatArray, FloatArray]:
+    """The (T,3) u, v, radius rows with their undistorted normalised
+    coordinates appended (T,5): ``first`` as the left camera saw them,
+    ``second`` as the right did."""
+    return (np.c_[first, undistort_px(rig.left, first[:, :2])],
+            np.c_[second, undistort_px(rig.right, second[:, :2])])
+
+
+def _epipolar_px(rig: Rig, first: FloatArray, second: FloatArray) -> FloatArray:
+    """:func:`epipolar_distance_px` of rows from :func:`_undistorted`."""
+    return np.asarray(_epipolar(rig, first[:, 3:5], second[:, 3:5])[0] * rig.right.K[0, 0])
+
+
 def _paired(first: FloatArray, second: FloatArray, k: int) -> tuple[FloatArray, FloatArray]:
     """The rows of ``first`` at f and ``second`` at f + k where both saw the ball."""
     n = len(first)
@@ -478,7 +492,7 @@ def _offset_path(rig: Rig, first: FloatArray, second: FloatArray, k_best: int,
     where the left view has no ball cost nothing."""
     n = len(first)
     a, b = _paired(first, second, k_best)
-    d = epipolar_distance_px(rig, a[:, :2], b[:, :2])
+    d = _epipolar_px(rig, a, b)
     calib = float(np.median(d))
     noise = max(_off_calibration_px(d), PATH_NOISE_FLOOR_PX)
     seen = np.all(np.isfinite(first[:, :2]), axis=1)
@@ -500,8 +514,7 @@ def _offset_path(rig: Rig, first: FloatArray, second: FloatArray, k_best: int,
         ok[ok] = np.all(np.isfinite(second[j[ok], :2]), axis=1)
         if not ok.any():
             continue
-        pl, pr = first[ok, :2], second[j[ok], :2]
-        r = np.abs(epipolar_distance_px(rig, pl, pr) - calib) / sigma[ok]
+        r = np.abs(_epipolar_px(rig, first[ok], second[j[ok]]) - calib) / sigma[ok]
         cost[ok, c] = np.minimum(r, PATH_COST_CAP)
     total = cost[0].copy()
     back = np.zeros((n, len(offsets)), np.int64)
@@ -550,14 +563,16 @@ def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
     tells them apart."""
     score: dict[tuple[bool, int], float] = {}
     count: dict[tuple[bool, int], int] = {}
-    for swapped in (False, True):
-        first, second = (ball_right, ball_left) if swapped else (ball_left, ball_right)
+    # Per order, the streams with their points undistorted once: the first
+    # as the left camera's, the second as the right's.
+    orders = {sw: _undistorted(rig, *((ball_right, ball_left) if sw else (ball_left, ball_right)))
+              for sw in (False, True)}
+    for swapped, (first, second) in orders.items():
         for k in range(-max_offset, max_offset + 1):
             a, b = _paired(first, second, k)
             if len(a) < PAIRING_MIN_PAIRS:
                 continue
-            score[swapped, k] = _off_calibration_px(
-                epipolar_distance_px(rig, a[:, :2], b[:, :2]))
+            score[swapped, k] = _off_calibration_px(_epipolar_px(rig, a, b))
             count[swapped, k] = len(a)
     if (False, 0) not in score or len(score) < 2:
         return StreamPairing(((0, 0),), False, score, count)
@@ -566,14 +581,13 @@ def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
         ks = [k for (sw, k) in score if sw == swapped]
         if ks:
             k = min(ks, key=lambda k: score[swapped, k])
-            first, second = (ball_right, ball_left) if swapped else (ball_left, ball_right)
-            fits[swapped] = (k, *_stereo_fit(rig, *_paired(first, second, k)))
+            fits[swapped] = (k, *_stereo_fit(rig, *_paired(*orders[swapped], k)))
     swap = (True in fits and fits[False][1] > PAIRING_SWAP_MIN_PX
             and fits[True][1] < PAIRING_GAIN * fits[False][1]
             and fits[True][2] < PAIRING_SIZE_LN < fits[False][2])
     reproj = {sw: f[1] for sw, f in fits.items()}
     size = {sw: math.exp(f[2]) for sw, f in fits.items()}
-    first, second = (ball_right, ball_left) if swap else (ball_left, ball_right)
+    first, second = orders[swap]
     best = fits[swap][0]
     offsets = sorted(k for (sw, k) in score if sw == swap)
     path = _offset_path(rig, first, second, best, offsets)
