@@ -648,7 +648,9 @@ def open_capture(folder: str | Path, confine: Sequence[str | Path] | None = None
     right = open_stream(base, meta.right, "right", roots, meta.pixel_format)
     if len(left) != len(right):
         raise CaptureError(f"capture: left has {len(left)} frames but right has {len(right)}; "
-                           f"frame i of both streams must be the same instant")
+                           f"frame i of both streams must be the same instant. Cut the longer "
+                           f"stream to the shorter's length (two recordings started a few "
+                           f"frames apart are then found and re-paired by the analysis)")
     if len(left) != meta.frame_count:
         raise CaptureError(f"capture: capture.json says frame_count {meta.frame_count} but the "
                            f"streams hold {len(left)} frames")
