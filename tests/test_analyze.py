@@ -188,6 +188,30 @@ def test_streams_swapped_or_a_whole_frame_apart_are_re_paired_and_said_so(
     assert not res_all["streams_swapped"]
 
 
+def test_re_paired_frames_are_read_as_the_pairing_says():
+    # The smeared-image fit reads frames through the pairing: each view's image
+    # must be the one its detections came from.
+    from spinscope.pipeline.analyze import MemoryPairs, RepairedPairs
+    from spinscope.pipeline.stereo import StreamPairing
+
+    def image(view: int, i: int) -> np.ndarray:
+        return np.full((2, 2), 10 * i + view, np.uint8)
+
+    pairs = MemoryPairs([(image(0, i), image(1, i)) for i in range(12)])
+    slipping = StreamPairing(((0, 0), (5, -1)), True, {}, {})
+    got = RepairedPairs(pairs, slipping)
+    # Swapped: the stream named right is the left camera's. From frame 5 on,
+    # right frame i - 1; frames 4 and 5 beside the seam have none.
+    for i in range(12):
+        left, right = got.read(i)
+        assert left[0, 0] == 10 * i + 1
+        j = {4: None, 5: None}.get(i, i if i < 5 else i - 1)
+        assert right[0, 0] == (0 if j is None else 10 * j), (i, right)
+    assert list(slipping.right_index(12)) == [0, 1, 2, 3, -1, -1, 5, 6, 7, 8, 9, 10]
+    late = RepairedPairs(pairs, StreamPairing(((0, 2),), False, {}, {}))
+    assert late.read(3)[1][0, 0] == 51 and late.read(10)[1][0, 0] == 0
+
+
 def test_a_camera_that_drops_a_frame_without_timestamps_is_followed(serve, analysed, tmp_path):
     # Two videos or image folders with no timestamps: the right camera lost
     # the frame at 50, so from there its frame i shows the left's i + 1.

@@ -144,6 +144,16 @@ def test_a_stream_that_loses_frames_mid_way_is_followed(rig, miscalibrate, view,
         assert all(j[a - 1:a + 1].min() < 0 for a in at)
 
 
+@pytest.mark.parametrize("n", [0, 3, 40])
+def test_too_few_ball_pairs_leave_the_pairing_as_it_is(rig, n):
+    # A short recording, or a ball one view never saw: nothing to judge by.
+    left = np.full((n, 3), np.nan)
+    right = np.full((n, 3), np.nan)
+    left[: n // 2] = 100.0
+    p = find_pairing(rig, left, right)
+    assert not p.changed and p.steps == ((0, 0),) and list(p.right_index(n)) == list(range(n))
+
+
 def test_a_few_frames_found_wrong_do_not_move_the_pairing(rig, miscalibrate):
     # Six frames in a row where the right view took something else for the
     # ball (a head, a light): a run too short, and fitting no other offset.
