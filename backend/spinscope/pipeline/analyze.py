@@ -227,8 +227,8 @@ class Analysis:
     # Without a bounce, how far the one arc lies from its best free flight (m).
     single_arc_rms_m: float | None = None
     # How the streams were paired: swapped (the stream named left was the right
-    # camera's), then right frame f + frames with left frame f (as named and in
-    # step: not swapped, 0).
+    # camera's), then from each step's first frame on right frame f + offset
+    # with left frame f (as named and in step: not swapped, one step of 0).
     pairing: StreamPairing | None = None
 
     def result(self) -> dict[str, Any]:
