@@ -1,8 +1,8 @@
 """Streams out of step or swapped: does the stereo stage find how they pair?
 
-    python bench/pairing.py [--frames 220] [--json FILE]
+    python bench/pairing.py [--frames 220] [--only NAME] [--json FILE]
 
-Renders a few simulated serves (raw streams, in memory afterwards) and
+Renders six simulated serves (raw streams, in memory afterwards) and
 analyses each as recorded, then as a real rig can break FORMATS.md's "frame i
 of both streams shows one instant, the stream named left is the left
 camera's" with no timestamp to show it: the right stream 1, −1, 3 or −5
@@ -27,7 +27,7 @@ from typing import Any
 from spinscope.capture import open_capture
 from spinscope.pipeline.analyze import MemoryPairs, analyze_frames
 from spinscope.sim.scene import RigPlacement
-from spinscope.sim.simulate import SimConfig, simulate_capture
+from spinscope.sim.simulate import CalibrationError, SimConfig, simulate_capture
 
 SERVES: list[tuple[str, dict[str, Any], float | None]] = [  # name, SimConfig, exposure
     ("topspin 8/2", dict(top=8, bottom=2, seed=5), None),
@@ -36,6 +36,11 @@ SERVES: list[tuple[str, dict[str, Any], float | None]] = [  # name, SimConfig, e
     ("side 35°", dict(top=7, bottom=4, angle_deg=35, seed=7), None),
     ("near-still 3/3", dict(top=3, bottom=3, seed=8), None),
     ("136 rps, 3 ms", dict(top=9, bottom=2, seed=9, spin_scale=1.6), 3e-3),
+    # The hard tier's rig.json (0.5 % focal, 2 px, 0.1° off) and 0.3 ms of skew.
+    ("rig off, 0.3 ms skew", dict(top=7, bottom=3, seed=10, trigger_skew_s=3e-4,
+                                  calibration_error=CalibrationError(
+                                      focal_rel=0.005, principal_px=2.0, rotation_deg=0.1,
+                                      click_px=0.5)), None),
 ]
 
 LOST_AT = 60
@@ -59,6 +64,7 @@ def variants(left: list[Any], right: list[Any]) -> list[tuple[str, list[Any], An
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=220)
+    ap.add_argument("--only", help="run only the serves whose name contains this")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args(argv)
     rows: list[dict[str, Any]] = []
@@ -66,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     worst = 0.0
     with tempfile.TemporaryDirectory(prefix="spinscope-pairing-") as tmp:
         for n, (name, cfg, exposure) in enumerate(SERVES):
+            if args.only and args.only not in name:
+                continue
             config = SimConfig(frames=args.frames, **cfg)
             if exposure:
                 config = replace(config, appearance=replace(config.appearance,
