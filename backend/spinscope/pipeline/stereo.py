@@ -546,6 +546,58 @@ def _steps(path: NDArray[np.int64], seen: NDArray[np.bool_]) -> tuple[tuple[int,
     return ((0, kept[0][1]), *kept[1:])
 
 
+def _piece_score(rig: Rig, first: FloatArray, second: FloatArray, lo: int, hi: int,
+                 ks: tuple[int, int]) -> tuple[float, float] | None:
+    """The scores (:func:`_off_calibration_px`) of left frames ``lo``…``hi``
+    paired at each of the two offsets, over the frames both pair; None with
+    fewer than :data:`PAIRING_MIN_PAIRS` of them."""
+    n = len(first)
+    f = np.arange(lo, hi)
+    ok = np.all(np.isfinite(first[f, :2]), axis=1)
+    for k in ks:
+        j = f + k
+        inside = (j >= 0) & (j < n)
+        ok &= inside
+        ok[inside] &= np.all(np.isfinite(second[j[inside], :2]), axis=1)
+    if ok.sum() < PAIRING_MIN_PAIRS:
+        return None
+    a, b = (_off_calibration_px(_epipolar_px(rig, first[f[ok]], second[f[ok] + k]))
+            for k in ks)
+    return a, b
+
+
+def _held_steps(rig: Rig, first: FloatArray, second: FloatArray,
+                steps: tuple[tuple[int, int], ...], best: int) -> tuple[tuple[int, int], ...]:
+    """The path's steps that its frames bear out: on each side of a step, the
+    side's own offset must score at most :data:`PAIRING_GAIN` times what the
+    other side's offset scores on the same frames (the test a constant offset
+    passes against the frames as given). A step that fails is dropped, its
+    later side joining the earlier; with none left, the best constant offset
+    ``best`` (judged then as any constant offset is). Where the ball crosses
+    the image slowly (a rig far behind the table: 2 px a frame), a frame's
+    offset moves it less than a rig.json a little off does over the flight,
+    and the path alone would step where nothing was lost."""
+    n = len(first)
+    steps = tuple(steps)
+    while len(steps) > 1:
+        ends = [s[0] for s in steps[1:]] + [n]
+        dropped = None
+        for i in range(1, len(steps)):
+            before = _piece_score(rig, first, second, steps[i - 1][0], steps[i][0],
+                                  (steps[i - 1][1], steps[i][1]))
+            after = _piece_score(rig, first, second, steps[i][0], ends[i],
+                                 (steps[i][1], steps[i - 1][1]))
+            if before is None or after is None or before[0] >= PAIRING_GAIN * before[1] \
+                    or after[0] >= PAIRING_GAIN * after[1]:
+                dropped = i
+                break
+        if dropped is None:
+            return steps
+        kept = steps[:dropped] + steps[dropped + 1:]
+        steps = tuple(st for m, st in enumerate(kept) if m == 0 or st[1] != kept[m - 1][1])
+    return ((0, best),) if steps[0][1] != best and len(steps) == 1 else steps
+
+
 def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
                  max_offset: int = MAX_FRAME_OFFSET) -> StreamPairing:
     """How the streams pair, from the ball's detections (``ball_left`` /
@@ -592,7 +644,7 @@ def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
     offsets = sorted(k for (sw, k) in score if sw == swap)
     path = _offset_path(rig, first, second, best, offsets)
     seen = np.all(np.isfinite(first[:, :2]), axis=1)
-    steps = _steps(path, seen)
+    steps = _held_steps(rig, first, second, _steps(path, seen), best)
     if len(steps) == 1:
         # One offset all along: taken only where it pairs clearly better than
         # the frames as they are.
