@@ -154,6 +154,27 @@ def test_too_few_ball_pairs_leave_the_pairing_as_it_is(rig, n):
     assert not p.changed and p.steps == ((0, 0),) and list(p.right_index(n)) == list(range(n))
 
 
+def test_a_slow_ball_on_a_rig_a_little_off_is_not_stepped(monkeypatch):
+    # The hard tier's far rig (draw 16, back-170): the ball crosses the image at
+    # ~2 px a frame, while the rig.json error moves its epipolar distance by
+    # 2.5 px over the flight. The path alone stepped from -1 to 0 at frame 73
+    # where nothing was lost, and two right readings became doubtful ones; the
+    # frames on each side of a step must bear it out.
+    import json
+    from pathlib import Path
+
+    from spinscope.pipeline import stereo
+    from spinscope.rig import load_rig
+
+    data = json.loads((Path(__file__).parent / "data" / "far-rig-ball-track.json").read_text())
+    far = load_rig(data["rig"])
+    left, right = (np.array([[np.nan if x is None else x for x in row] for row in data[v]])
+                   for v in ("left", "right"))
+    assert not find_pairing(far, left, right).changed
+    monkeypatch.setattr(stereo, "_held_steps", lambda rig, a, b, steps, best: steps)
+    assert len(find_pairing(far, left, right).steps) > 1  # what the path alone did
+
+
 def test_a_few_frames_found_wrong_do_not_move_the_pairing(rig, miscalibrate):
     # Six frames in a row where the right view took something else for the
     # ball (a head, a light): a run too short, and fitting no other offset.
