@@ -331,14 +331,6 @@ def estimate_trigger_skew(rig: Rig, balls: BallPoints, times: FloatArray) -> Ske
     return SkewEstimate(float(coef[0]), stderr, int(sel.sum()), max(spread, stderr))
 
 
-def epipolar_distance_px(rig: Rig, px_left: FloatArray, px_right: FloatArray) -> FloatArray:
-    """(N,) distance (right-image pixels) of each right point from the
-    epipolar line of its left point: 0 for a pair that shows one instant of
-    one point (rig.json errors and detection noise aside)."""
-    d, _ = _epipolar(rig, undistort_px(rig.left, px_left), undistort_px(rig.right, px_right))
-    return np.asarray(d * rig.right.K[0, 0])
-
-
 # Frame i of both streams shows one instant (FORMATS.md), and the stream named
 # left is the left camera's. A camera that lost its first frame, or two streams
 # started apart (two videos recorded on their own), break the first for the
@@ -456,19 +448,28 @@ def _undistorted(rig: Rig, first: FloatArray, second: FloatArray
 
 
 def _epipolar_px(rig: Rig, first: FloatArray, second: FloatArray) -> FloatArray:
-    """:func:`epipolar_distance_px` of rows from :func:`_undistorted`."""
+    """(N,) distance (right-image pixels) of each ``second`` point from the
+    epipolar line of its ``first`` point, rows from :func:`_undistorted`: 0
+    for a pair that shows one instant of one point (rig.json errors and
+    detection noise aside)."""
     return np.asarray(_epipolar(rig, first[:, 3:5], second[:, 3:5])[0] * rig.right.K[0, 0])
+
+
+def _partners(first: FloatArray, second: FloatArray, f: NDArray[np.int64],
+              k: int) -> NDArray[np.bool_]:
+    """Which of left frames ``f`` saw the ball and have a partner ``f + k``
+    inside the recording that saw it too."""
+    j = f + k
+    ok = np.all(np.isfinite(first[f, :2]), axis=1) & (j >= 0) & (j < len(second))
+    ok[ok] = np.all(np.isfinite(second[j[ok], :2]), axis=1)
+    return ok
 
 
 def _paired(first: FloatArray, second: FloatArray, k: int) -> tuple[FloatArray, FloatArray]:
     """The rows of ``first`` at f and ``second`` at f + k where both saw the ball."""
-    n = len(first)
-    lo, hi = max(0, -k), min(n, n - k)
-    if hi <= lo:
-        return first[:0], second[:0]
-    a, b = first[lo:hi], second[lo + k:hi + k]
-    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
-    return a[ok], b[ok]
+    f = np.arange(len(first))
+    f = f[_partners(first, second, f, k)]
+    return first[f], second[f + k]
 
 
 def _stereo_fit(rig: Rig, first: FloatArray, second: FloatArray) -> tuple[float, float]:
@@ -508,13 +509,12 @@ def _offset_path(rig: Rig, first: FloatArray, second: FloatArray, k_best: int,
     # missed then costs alike at every offset, and an offset that pairs with
     # nothing does not come free.
     cost = np.where(seen[:, None], PATH_COST_CAP, 0.0) * np.ones((1, len(offsets)))
+    frames = np.arange(n)
     for c, k in enumerate(offsets):
-        j = np.arange(n) + k
-        ok = seen & (j >= 0) & (j < n)
-        ok[ok] = np.all(np.isfinite(second[j[ok], :2]), axis=1)
+        ok = _partners(first, second, frames, k)
         if not ok.any():
             continue
-        r = np.abs(_epipolar_px(rig, first[ok], second[j[ok]]) - calib) / sigma[ok]
+        r = np.abs(_epipolar_px(rig, first[ok], second[frames[ok] + k]) - calib) / sigma[ok]
         cost[ok, c] = np.minimum(r, PATH_COST_CAP)
     total = cost[0].copy()
     back = np.zeros((n, len(offsets)), np.int64)
@@ -533,7 +533,8 @@ def _offset_path(rig: Rig, first: FloatArray, second: FloatArray, k_best: int,
 def _steps(path: NDArray[np.int64], seen: NDArray[np.bool_]) -> tuple[tuple[int, int], ...]:
     """The path's (first frame, offset) steps; a step with fewer than
     :data:`PAIRING_MIN_PAIRS` ball frames is merged into the one before (or,
-    first, after) it: too few pairs to say so."""
+    first, after) it: too few pairs to say so. None where no step has that
+    many."""
     starts = [0, *np.flatnonzero(np.diff(path)) + 1]
     runs = [(int(s), int(path[s]), int(seen[s:e].sum()))
             for s, e in zip(starts, [*starts[1:], len(path)], strict=True)]
@@ -541,9 +542,7 @@ def _steps(path: NDArray[np.int64], seen: NDArray[np.bool_]) -> tuple[tuple[int,
     for s, k, m in runs:
         if m >= PAIRING_MIN_PAIRS and (not kept or kept[-1][1] != k):
             kept.append((s, k))
-    if not kept:
-        return ((0, int(np.bincount(path - path.min()).argmax() + path.min())),)
-    return ((0, kept[0][1]), *kept[1:])
+    return ((0, kept[0][1]), *kept[1:]) if kept else ()
 
 
 def _piece_score(rig: Rig, first: FloatArray, second: FloatArray, lo: int, hi: int,
@@ -551,14 +550,8 @@ def _piece_score(rig: Rig, first: FloatArray, second: FloatArray, lo: int, hi: i
     """The scores (:func:`_off_calibration_px`) of left frames ``lo``…``hi``
     paired at each of the two offsets, over the frames both pair; None with
     fewer than :data:`PAIRING_MIN_PAIRS` of them."""
-    n = len(first)
     f = np.arange(lo, hi)
-    ok = np.all(np.isfinite(first[f, :2]), axis=1)
-    for k in ks:
-        j = f + k
-        inside = (j >= 0) & (j < n)
-        ok &= inside
-        ok[inside] &= np.all(np.isfinite(second[j[inside], :2]), axis=1)
+    ok = _partners(first, second, f, ks[0]) & _partners(first, second, f, ks[1])
     if ok.sum() < PAIRING_MIN_PAIRS:
         return None
     a, b = (_off_calibration_px(_epipolar_px(rig, first[f[ok]], second[f[ok] + k]))
@@ -578,7 +571,6 @@ def _held_steps(rig: Rig, first: FloatArray, second: FloatArray,
     offset moves it less than a rig.json a little off does over the flight,
     and the path alone would step where nothing was lost."""
     n = len(first)
-    steps = tuple(steps)
     while len(steps) > 1:
         ends = [s[0] for s in steps[1:]] + [n]
         dropped = None
@@ -595,7 +587,7 @@ def _held_steps(rig: Rig, first: FloatArray, second: FloatArray,
             return steps
         kept = steps[:dropped] + steps[dropped + 1:]
         steps = tuple(st for m, st in enumerate(kept) if m == 0 or st[1] != kept[m - 1][1])
-    return ((0, best),) if steps[0][1] != best and len(steps) == 1 else steps
+    return ((0, best),)
 
 
 def find_pairing(rig: Rig, ball_left: FloatArray, ball_right: FloatArray,
